@@ -1,0 +1,274 @@
+"""The paper benchmark: both paths × {super-twisting + differentiator, DO-CTC}, and more with ``--all``.
+
+Runs go to worker processes (all cores by default). Every run's data is saved
+as it completes; the output folder is written under a temporary name and
+renamed into place only when complete, so an interrupted benchmark never
+leaves a folder that looks finished.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import multiprocessing as mp
+import os
+import shutil
+import time
+from collections.abc import Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sensorless_ctrl.errors import InvalidParameterError, SensorlessCtrlError
+from sensorless_ctrl.metrics import compute_metrics
+from sensorless_ctrl.progress import ProgressBar
+from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
+
+__all__ = ["BenchCase", "BenchRun", "bench_cases", "prepare_output", "run_bench", "run_cases"]
+
+MAIN_LABELS = ("super_twisting+levant", "do_ctc+velocity_sensor")
+
+
+@dataclass(frozen=True)
+class BenchCase:
+    """One run of the benchmark.
+
+    Attributes:
+        path: "circle" or "rose".
+        label: Controller and velocity source, e.g. "super_twisting+levant".
+        scenario: The scenario to run.
+    """
+
+    path: str
+    label: str
+    scenario: Scenario
+
+
+@dataclass
+class BenchRun:
+    """What a finished run returns to the benchmark."""
+
+    case: BenchCase
+    metrics: dict[str, Any]
+    wall_s: float
+    data_file: str
+    error: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def _variant(base: Scenario, observer: str | None = None, controller: str | None = None, **overrides: Any) -> Scenario:
+    changes: dict[str, Any] = dict(overrides)
+    if observer is not None:
+        changes["observer.name"] = observer
+        changes["observer.params"] = {}
+    if controller is not None:
+        changes["controller.name"] = controller
+        changes["controller.params"] = {}
+    return base.with_overrides(changes)
+
+
+def bench_cases(duration_s: float | None = None, include_all: bool = False) -> list[BenchCase]:
+    """The runs of the benchmark, from the paper's scenario files."""
+    cases = []
+    for path in ("circle", "rose"):
+        sta = load_scenario(PAPER_SCENARIO_DIR / f"paper_{path}_super_twisting.toml")
+        do = load_scenario(PAPER_SCENARIO_DIR / f"paper_{path}_do_ctc.toml")
+        if duration_s is not None:
+            sta = sta.with_overrides({"duration_s": duration_s})
+            do = do.with_overrides({"duration_s": duration_s})
+        cases += [BenchCase(path, MAIN_LABELS[0], sta), BenchCase(path, MAIN_LABELS[1], do)]
+        if include_all:
+            extra = [
+                ("super_twisting+levant_explicit", _variant(sta, **{"observer.params": {"scheme": "explicit"}})),
+                ("super_twisting+finite_difference", _variant(sta, "finite_difference")),
+                ("super_twisting+dirty_derivative", _variant(sta, "dirty_derivative")),
+                ("super_twisting+high_gain", _variant(sta, "high_gain")),
+                ("super_twisting+true_state", _variant(sta, "true_state")),
+                ("do_ctc+levant", _variant(do, "levant")),
+                ("do_ctc+finite_difference", _variant(do, "finite_difference")),
+                ("do_ctc(wo=10)+velocity_sensor", _variant(do, **{"controller.params": {"observer_bandwidth_rad_s": 10.0}})),
+                ("do_ctc(wo=250)+velocity_sensor", _variant(do, **{"controller.params": {"observer_bandwidth_rad_s": 250.0}})),
+                ("computed_torque+velocity_sensor", _variant(do, controller="computed_torque")),
+                ("pd_gravity+velocity_sensor", _variant(do, controller="pd_gravity")),
+                ("smc+levant", _variant(sta, controller="smc")),
+                ("super_twisting+levant@Ts=1ms", _variant(sta, **{"Ts_s": 1e-3})),
+                ("do_ctc+velocity_sensor@Ts=1ms", _variant(do, **{"Ts_s": 1e-3})),
+            ]
+            cases += [BenchCase(path, label, scen) for label, scen in extra]
+    return cases
+
+
+# ------------------------------------------------------------- execution
+_QUEUE: Any = None
+
+
+def _init_worker(queue: Any) -> None:
+    global _QUEUE  # noqa: PLW0603 - one queue per worker process
+    _QUEUE = queue
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def _execute(index: int, case: BenchCase, runs_dir: str) -> BenchRun:
+    """Run one case in a worker: simulate, save the data, compute the metrics."""
+    last = [0.0]
+
+    def progress(fraction: float) -> None:
+        if _QUEUE is not None and (fraction - last[0] >= 0.02 or fraction >= 1.0):
+            last[0] = fraction
+            _QUEUE.put((index, fraction))
+
+    start = time.perf_counter()
+    data_file = str(Path(runs_dir) / f"{case.path}__{_slug(case.label)}.npz")
+    try:
+        result = case.scenario.run(progress)
+    except SensorlessCtrlError as exc:
+        partial = getattr(exc, "result", None)
+        if partial is not None:
+            partial.save(data_file)
+        return BenchRun(case, {}, time.perf_counter() - start, data_file if partial is not None else "", error=str(exc))
+    result.meta["label"] = case.label
+    wall = time.perf_counter() - start
+    result.save(data_file)
+    m = case.scenario.data["metrics"]
+    metrics = compute_metrics(result, m["band_rad"], m["t_settle_s"]).to_dict()
+    return BenchRun(case, metrics, wall, data_file)
+
+
+def _slug(label: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in label)
+
+
+def run_cases(
+    cases: Sequence[BenchCase], runs_dir: Path, workers: int | None = None, show_progress: bool = True
+) -> list[BenchRun]:
+    """Run cases on worker processes, with a progress bar; results in the order of ``cases``."""
+    workers = workers or os.cpu_count() or 1
+    if workers < 1:
+        raise InvalidParameterError("workers", workers, "an integer >= 1")
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    bar = ProgressBar(f"{len(cases)} runs on {min(workers, len(cases))} worker(s)", enabled=show_progress)
+    fractions = [0.0] * len(cases)
+    out: list[BenchRun | None] = [None] * len(cases)
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+    queue = ctx.Queue()
+    with ProcessPoolExecutor(min(workers, len(cases)), mp_context=ctx, initializer=_init_worker, initargs=(queue,)) as pool:
+        futures = {pool.submit(_execute, i, c, str(runs_dir)): i for i, c in enumerate(cases)}
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            while not queue.empty():
+                i, f = queue.get_nowait()
+                fractions[i] = max(fractions[i], f)
+            for fut in done:
+                i = futures[fut]
+                out[i] = fut.result()
+                fractions[i] = 1.0
+            finished = sum(r is not None for r in out)
+            bar.update(sum(fractions) / len(cases), f"{finished}/{len(cases)} done")
+    bar.close()
+    return [r for r in out if r is not None]
+
+
+def prepare_output(out_dir: Path, force: bool) -> Path:
+    """A fresh temporary folder beside ``out_dir``; refuses an existing ``out_dir`` without ``force``."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not force:
+        raise InvalidParameterError(
+            "--out", str(out_dir), "a folder that does not exist yet", "pass --force to replace it"
+        )
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_dir.with_name(f".{out_dir.name}.partial-{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    return tmp
+
+
+def commit_output(tmp: Path, out_dir: Path) -> None:
+    """Move a completed temporary folder into place (replacing ``out_dir`` if it exists)."""
+    out_dir = Path(out_dir)
+    if out_dir.exists():
+        old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
+        out_dir.replace(old)
+        tmp.replace(out_dir)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        tmp.replace(out_dir)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+
+
+def iae_table(runs: Sequence[BenchRun]) -> str:
+    """The per-joint IAE table as plain text, like the paper's Table 4."""
+    n = max((len(r.metrics.get("iae", [])) for r in runs), default=5)
+    width = max(len(r.case.label) for r in runs) + 2
+    head = f"{'path':<7}{'controller':<{width}}" + "".join(f"{'j' + str(j + 1):>9}" for j in range(n))
+    lines = [head, "-" * len(head)]
+    for r in runs:
+        if r.error:
+            lines.append(f"{r.case.path:<7}{r.case.label:<{width}}  failed: {r.error[:60]}")
+            continue
+        lines.append(f"{r.case.path:<7}{r.case.label:<{width}}" + "".join(f"{x:9.4f}" for x in r.metrics["iae"]))
+    return "\n".join(lines)
+
+
+def run_bench(
+    out_dir: str | Path,
+    duration_s: float | None = None,
+    include_all: bool = False,
+    workers: int | None = None,
+    force: bool = False,
+    show_progress: bool = True,
+) -> list[BenchRun]:
+    """Run the benchmark and write iae.csv, metrics.json, figures/, runs/ and report.md into ``out_dir``."""
+    from sensorless_ctrl.report import write_figures, write_report
+
+    out_dir = Path(out_dir)
+    start = time.perf_counter()
+    cases = bench_cases(duration_s, include_all)
+    tmp = prepare_output(out_dir, force)
+    # An interrupted or failed benchmark leaves only the folder ".NAME.partial-PID", named as such.
+    runs = run_cases(cases, tmp / "runs", workers, show_progress)
+    n = max((len(r.metrics.get("iae", [])) for r in runs), default=5)
+    with open(tmp / "iae.csv.part", "w", newline="", encoding="utf-8") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["path", "controller", *[f"j{j + 1}" for j in range(n)]])
+        for r in runs:
+            if not r.error:
+                writer.writerow([r.case.path, r.case.label, *[f"{x:.6g}" for x in r.metrics["iae"]]])
+    (tmp / "iae.csv.part").replace(tmp / "iae.csv")
+    metrics = {
+        "runs": [
+            {
+                "path": r.case.path,
+                "controller": r.case.label,
+                "scenario": r.case.scenario.data,
+                "wall_s": r.wall_s,
+                "error": r.error,
+                "data": str(Path(r.data_file).relative_to(tmp)) if r.data_file else "",
+                "metrics": r.metrics,
+            }
+            for r in runs
+        ]
+    }
+    _write_atomic(tmp / "metrics.json", json.dumps(metrics, indent=1, default=_json))
+    figures = write_figures(runs, tmp)
+    wall = time.perf_counter() - start
+    write_report(runs, tmp, figures, wall)
+    commit_output(tmp, out_dir)
+    return runs
+
+
+def _json(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)

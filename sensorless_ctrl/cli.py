@@ -1,0 +1,236 @@
+"""The ``sensorless-ctrl`` command line. Every command delegates to the library."""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from sensorless_ctrl.errors import SensorlessCtrlError
+
+__all__ = ["main"]
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from sensorless_ctrl import plots
+    from sensorless_ctrl.bench import commit_output, prepare_output
+    from sensorless_ctrl.metrics import compute_metrics
+    from sensorless_ctrl.progress import ProgressBar
+    from sensorless_ctrl.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        scenario = scenario.with_overrides({"duration_s": args.duration})
+    out = Path(args.out)
+    tmp = prepare_output(out, args.force)
+    bar = ProgressBar(f"run {scenario.name}", enabled=not args.quiet)
+    start = time.perf_counter()
+    result = scenario.run(bar.update)
+    bar.close()
+    wall = time.perf_counter() - start
+    result.meta["label"] = f"{scenario.data['controller']['name']}+{scenario.data['observer']['name']}"
+    result.save(tmp / "result.npz")
+    _write_result_csv(result, tmp / "result.csv")
+    m = scenario.data["metrics"]
+    metrics = compute_metrics(result, m["band_rad"], m["t_settle_s"])
+    (tmp / "metrics.json").write_text(
+        json.dumps({"scenario": scenario.data, "wall_s": wall, "metrics": metrics.to_dict()}, indent=1),
+        encoding="utf-8",
+    )
+    fig_dir = tmp / "figures"
+    fig_dir.mkdir()
+    plots.save_figure(plots.plot_joints([result]), fig_dir / "joints.png")
+    plots.save_figure(plots.plot_joint_errors([result]), fig_dir / "errors.png")
+    plots.save_figure(plots.plot_torques([result]), fig_dir / "torques.png")
+    plots.save_figure(plots.plot_estimation_errors(result, "Estimation errors"), fig_dir / "estimation.png")
+    plots.save_figure(plots.plot_payload(result), fig_dir / "payload.png")
+    plots.save_figure(plots.plot_disturbance(result), fig_dir / "disturbance.png")
+    commit_output(tmp, out)
+    print(_metrics_table(result.joint_names, metrics))
+    print(f"wall time {wall:.2f} s for {result.t_s[-1]:.2f} s simulated; results in {out}")
+    return 0
+
+
+def _write_result_csv(result: object, path: Path) -> None:
+    from sensorless_ctrl.simulate import SimulationResult
+
+    assert isinstance(result, SimulationResult)  # noqa: S101 - internal invariant, not input validation
+    n = result.v.shape[1]
+    cols = {"t": result.t_s[:, None]}
+    names = ["t"]
+    for key in ("q", "v", "qd", "dqd", "q_hat", "v_hat", "tau", "tau_d", "e"):
+        arr = getattr(result, key)
+        cols[key] = arr
+        names += [f"{key}{j + 1}" for j in range(arr.shape[1])]
+    del n
+    table = np.hstack([cols["t"], *(cols[k] for k in cols if k != "t"), result.payload_kg[:, None]])
+    names.append("payload_kg")
+    tmp = path.with_name(path.name + ".part")
+    np.savetxt(tmp, table, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
+    tmp.replace(path)
+
+
+def _metrics_table(joint_names: Sequence[str], metrics: object) -> str:
+    d = metrics.to_dict()  # type: ignore[attr-defined]
+    rows = [f"{'metric':<20}" + "".join(f"{name[:10]:>12}" for name in joint_names)]
+    for key in ("iae", "ise", "rms_after", "peak_after", "convergence_time_s", "effort", "rms_est_v_after"):
+        rows.append(f"{key:<20}" + "".join(f"{'-' if v is None else format(v, '.4g'):>12}" for v in d[key]))
+    return "\n".join(rows)
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.bench import iae_table, run_bench
+
+    start = time.perf_counter()
+    runs = run_bench(args.out, args.duration, args.all, args.workers, args.force, show_progress=not args.quiet)
+    print(iae_table(runs))
+    print(f"\nreport: {Path(args.out) / 'report.md'}")
+    print(f"bench wall time: {time.perf_counter() - start:.1f} s")
+    return 1 if any(r.error for r in runs) else 0
+
+
+def _signature(cls: type) -> str:
+    params = []
+    for name, p in inspect.signature(cls.__init__).parameters.items():
+        if name in ("self", "robot", "model", "dt_s"):
+            continue
+        default = "" if p.default is inspect.Parameter.empty else f"={p.default!r}"
+        params.append(f"{name}{default}")
+    return ", ".join(params)
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.controllers import CONTROLLERS
+    from sensorless_ctrl.observers import OBSERVERS
+    from sensorless_ctrl.references.paths import PATHS
+    from sensorless_ctrl.robot import known_robots
+
+    print("robots (or any URDF path):")
+    for name in known_robots():
+        print(f"  {name}")
+    print("paths:")
+    for name in PATHS.names():
+        print(f"  {name}({_signature(PATHS.get(name))})")
+    print("observers:")
+    for name in OBSERVERS.names():
+        print(f"  {name}({_signature(OBSERVERS.get(name))})")
+    print("controllers:")
+    for name in CONTROLLERS.names():
+        print(f"  {name}({_signature(CONTROLLERS.get(name))})")
+    return 0
+
+
+def _cmd_reference(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.references.defaults import make_reference
+    from sensorless_ctrl.robot import load_robot
+
+    robot = load_robot(args.robot)
+    ref = make_reference(robot, args.path, args.duration)
+    t = np.arange(0.0, args.duration + 0.5 * args.dt, args.dt)
+    samples = ref.sample(t)
+    xyz = ref.tool_position(t)
+    theta, dtheta, ddtheta = ref.coordinates(t)
+    n = robot.nv
+    header = ["t", "x_d", "y_d", "z_d"] + [f"q{j + 1}" for j in range(n)] + [f"dq{j + 1}" for j in range(n)]
+    header += [f"ddq{j + 1}" for j in range(n)]
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".part")
+    np.savetxt(tmp, np.hstack([t[:, None], xyz, theta, dtheta, ddtheta]), delimiter=",", header=",".join(header),
+               comments="", fmt="%.12g")
+    tmp.replace(out)
+    print(ref.feasibility().table())
+    print(f"wrote {len(t)} samples to {out}")
+    if args.plot:
+        from sensorless_ctrl import plots
+        from sensorless_ctrl.simulate import SimulationResult
+
+        fig_path = out.with_suffix(".png")
+        zeros = np.zeros_like(samples.v)
+        fake = SimulationResult(
+            t_s=t, q=samples.q, v=samples.v, tau=zeros, y=samples.q, q_hat=samples.q, v_hat=samples.v,
+            qd=samples.q, dqd=samples.v, ddqd=samples.a, tau_d=zeros, payload_kg=np.zeros(t.size), e=zeros,
+            e_hat_q=zeros, meta={"joint_names": list(robot.joint_names), "label": "reference"},
+        )
+        plots.save_figure(plots.plot_joints([fake], f"{args.path} on {robot.name}: joint references"),
+                          fig_path.with_name(fig_path.stem + "_joints.png"))
+        plots.save_figure(plots.plot_tool_path(xyz, [], f"{args.path} on {robot.name}"), fig_path)
+        print(f"figures: {fig_path} and {fig_path.with_name(fig_path.stem + '_joints.png')}")
+    return 0
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``sensorless-ctrl``."""
+    parser = argparse.ArgumentParser(
+        prog="sensorless-ctrl",
+        description="Speed-sensorless robot motion control on Pinocchio: simulate, compare, report.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("run", help="simulate one scenario file", description="Simulate one scenario (TOML) file.")
+    p.add_argument("scenario", help="scenario file (.toml)")
+    p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
+    p.add_argument("--duration", type=_positive_float, help="override the scenario's duration [s]")
+    p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser(
+        "bench", help="the paper's comparison", description="Both paths × {super-twisting + differentiator, DO-CTC}."
+    )
+    p.add_argument("--out", default="bench-out", help="output folder (default: bench-out)")
+    p.add_argument("--duration", type=_positive_float, help="override the duration of every run [s]")
+    p.add_argument("--all", action="store_true", help="add every other controller, velocity estimator and Ts = 1 ms")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser("list", help="robots, paths, observers and controllers", description="List what is registered.")
+    p.set_defaults(func=_cmd_list)
+
+    p = sub.add_parser(
+        "reference", help="write a joint reference to CSV", description="IK of a default path to a joint reference CSV."
+    )
+    p.add_argument("--path", choices=["circle", "rose", "segment"], required=True)
+    p.add_argument("--robot", default="catalyst5", help="robot name or URDF path (default: catalyst5)")
+    p.add_argument("--duration", type=_positive_float, default=10.0, help="duration [s] (default 10)")
+    p.add_argument("--dt", type=_positive_float, default=1e-3, help="sample step of the CSV [s] (default 1e-3)")
+    p.add_argument("--out", required=True, help="CSV file to write")
+    p.add_argument("--plot", action="store_true", help="also write figures of the path and joint references")
+    p.set_defaults(func=_cmd_reference)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``sensorless-ctrl``."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except SensorlessCtrlError as exc:
+        print(f"sensorless-ctrl: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("sensorless-ctrl: interrupted; no output folder was completed", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,16 @@
+"""Controllers, registered by name in :data:`CONTROLLERS`."""
+
+from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
+from sensorless_ctrl.controllers.classic import ComputedTorque, PDGravity, SlidingModeBoundaryLayer
+from sensorless_ctrl.controllers.do_ctc import DisturbanceObserverCTC
+from sensorless_ctrl.controllers.super_twisting import SuperTwisting
+
+__all__ = [
+    "CONTROLLERS",
+    "ComputedTorque",
+    "Controller",
+    "DisturbanceObserverCTC",
+    "PDGravity",
+    "SlidingModeBoundaryLayer",
+    "SuperTwisting",
+]

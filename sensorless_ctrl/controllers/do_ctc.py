@@ -1,0 +1,102 @@
+"""The baseline: computed torque with Chen's nonlinear disturbance observer (SPEC §5; Chen et al. 2000).
+
+Write the plant as M q̈ + C q̇ + g = τ + d, where d lumps −τd and model error.
+With p(q̇) = K q̇ and L(q) = K M̂(q)⁻¹ (K constant, diagonal, positive):
+
+    ż = −L z + L (Ĉ q̇ + ĝ − τ − p(q̇)),    d̂ = z + p(q̇)
+
+so that, for an exact M̂, d − d̂ obeys ė_d = −K M̂⁻¹ e_d (plus ḋ). The control is
+
+    τ = M̂(q) (q̈d + Kv (q̇d − q̇) + Kp (qd − q)) + Ĉ q̇ + ĝ − d̂
+
+z starts at −p(q̇0) so that d̂(0) = 0, and is advanced by forward Euler at Ts.
+
+The observer gain is not given by the paper. By default K = ωo diag(M̂(q_rest)),
+which puts every joint's observer pole near −ωo whatever its inertia (a single
+scalar K would be either useless on the heavy joints or unstable on the
+6 g wrist); ωo defaults to 50 rad/s. The velocity q̇ comes from the loop's
+observer: a noisy velocity sensor by default, or the differentiator, or a
+finite difference.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from sensorless_ctrl._validate import per_joint, positive_scalar
+from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
+from sensorless_ctrl.robot import Robot
+
+__all__ = ["PAPER_DOCTC_GAINS", "DisturbanceObserverCTC"]
+
+#: The paper's DO-CTC gains (Section 4B).
+PAPER_DOCTC_GAINS = {"kp": (375.0, 2375.0, 2375.0, 1375.0, 1125.0), "kv": (300.0, 700.0, 900.0, 300.0, 400.0)}
+
+
+@CONTROLLERS.register("do_ctc")
+class DisturbanceObserverCTC(Controller):
+    """Computed torque with Chen's nonlinear disturbance observer.
+
+    Args:
+        model: The controller's robot model.
+        dt_s: Sample time Ts [s].
+        kp: Kp per joint [1/s²]. Default: the paper's on the Catalyst, 100 elsewhere.
+        kv: Kv per joint [1/s]. Default: the paper's on the Catalyst, 20 elsewhere.
+        observer_bandwidth_rad_s: ωo [rad/s] of the default observer gain.
+        observer_gain: K per joint [kg·m²/s] (overrides ωo).
+        saturate: Clip the torque at the model's effort limits.
+    """
+
+    def __init__(
+        self,
+        model: Robot,
+        dt_s: float,
+        kp: float | tuple[float, ...] | None = None,
+        kv: float | tuple[float, ...] | None = None,
+        observer_bandwidth_rad_s: float = 50.0,
+        observer_gain: float | tuple[float, ...] | None = None,
+        saturate: bool = False,
+    ) -> None:
+        super().__init__(model, dt_s, saturate)
+        paper = model.name == "catalyst5" and model.nv == 5
+        self.kp = per_joint("kp", (PAPER_DOCTC_GAINS["kp"] if paper else 100.0) if kp is None else kp, self.n)
+        self.kv = per_joint("kv", (PAPER_DOCTC_GAINS["kv"] if paper else 20.0) if kv is None else kv, self.n)
+        self.observer_bandwidth_rad_s = positive_scalar("observer_bandwidth_rad_s", observer_bandwidth_rad_s)
+        if observer_gain is None:
+            diag = np.diag(pin.crba(self.pin_model, self.data, model.q_rest)).copy()
+            observer_gain = self.observer_bandwidth_rad_s * diag
+        self.K = per_joint("observer_gain", observer_gain, self.n)
+
+    def initial_state(self, q_hat: np.ndarray, v_hat: np.ndarray) -> np.ndarray:
+        """z(0) = −K q̇(0), so that d̂(0) = 0."""
+        return -self.K * v_hat
+
+    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):  # noqa: ANN001, ANN201, D102
+        model, data = self.pin_model, self.data
+        z = state
+        p = self.K * v_hat
+        d_hat = z + p
+        e = qd - q_hat if self.model.is_vector_space else self.model.difference(q_hat, qd)
+        M = pin.crba(model, data, q_hat)
+        M = np.triu(M) + np.triu(M, 1).T
+        nle = pin.nonLinearEffects(model, data, q_hat, v_hat)
+        tau = self.clip(M @ (ddqd + self.kv * (dqd - v_hat) + self.kp * e) + nle - d_hat)
+        z_next = z + self.dt_s * self.K * np.linalg.solve(M, nle - tau - p - z)
+        return z_next, tau
+
+    @staticmethod
+    def disturbance_estimate(state: np.ndarray, K: np.ndarray, v_hat: np.ndarray) -> np.ndarray:
+        """d̂ = z + K q̇ [N·m] from a state."""
+        return state + K * v_hat
+
+    def describe(self) -> dict[str, Any]:  # noqa: D102
+        return {
+            "name": self.registered_name,
+            "kp": self.kp.tolist(),
+            "kv": self.kv.tolist(),
+            "observer_gain": self.K.tolist(),
+            "observer_bandwidth_rad_s": self.observer_bandwidth_rad_s,
+        }

@@ -1,0 +1,81 @@
+"""The proposed controller: super-twisting on a sliding surface, with computed-torque terms (SPEC §4).
+
+With e = qd ⊖ q̂ and ė = q̇d − q̂̇ from the estimates (the differentiator's
+z0, z1), and σ = c e + ė per joint,
+
+    τ = M̂(q̂) (v + c ė + q̈d) + Ĉ(q̂, q̂̇) q̂̇ + ĝ(q̂)
+    v = a |σ|^(1/2) sign(σ) + b ∫ sign(σ) dt
+
+On the nominal model this gives σ̇ = −v, the super-twisting algorithm. The
+extracted text of the paper's eq. 10 reads "v + ė + q̈d"; the stability
+derivation (eqs. 13–16) needs c ė, which is what is implemented.
+
+The integral w = b ∫ sign(σ) dt is the controller's state, advanced by
+forward Euler at the sample time: w⁺ = w + Ts b sign(σ).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from sensorless_ctrl._validate import per_joint
+from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
+from sensorless_ctrl.robot import Robot
+
+__all__ = ["PAPER_TABLE3", "SuperTwisting"]
+
+#: Table 3 of the paper: a, b, c on every joint.
+PAPER_TABLE3 = {"a": 40.0, "b": 150.0, "c": 5.0}
+
+
+@CONTROLLERS.register("super_twisting")
+class SuperTwisting(Controller):
+    """Super-twisting sliding-mode controller with computed-torque terms.
+
+    Args:
+        model: The controller's robot model (nominal: it never sees the payload or mass errors).
+        dt_s: Sample time Ts [s].
+        a: Gain of |σ|^(1/2) sign σ per joint [rad^(1/2)/s^(3/2)] (> 0).
+        b: Gain of ∫ sign σ per joint [rad/s³] (> 0).
+        c: Slope of the sliding surface per joint [1/s] (> 0).
+        saturate: Clip the torque at the model's effort limits.
+    """
+
+    def __init__(
+        self,
+        model: Robot,
+        dt_s: float,
+        a: float | tuple[float, ...] = PAPER_TABLE3["a"],
+        b: float | tuple[float, ...] = PAPER_TABLE3["b"],
+        c: float | tuple[float, ...] = PAPER_TABLE3["c"],
+        saturate: bool = False,
+    ) -> None:
+        super().__init__(model, dt_s, saturate)
+        self.a = per_joint("a", a, self.n)
+        self.b = per_joint("b", b, self.n)
+        self.c = per_joint("c", c, self.n)
+        self._tsb = self.dt_s * self.b
+
+    def initial_state(self, q_hat: np.ndarray, v_hat: np.ndarray) -> np.ndarray:
+        """The integral term w = b ∫ sign σ starts at zero."""
+        return np.zeros(self.n)
+
+    def sliding_variable(self, q_hat: np.ndarray, v_hat: np.ndarray, qd: np.ndarray, dqd: np.ndarray) -> np.ndarray:
+        """σ = c e + ė per joint [rad/s]."""
+        e = qd - q_hat if self.model.is_vector_space else self.model.difference(q_hat, qd)
+        return self.c * e + (dqd - v_hat)
+
+    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):  # noqa: ANN001, ANN201, D102
+        edot = dqd - v_hat
+        e = qd - q_hat if self.model.is_vector_space else self.model.difference(q_hat, qd)
+        sigma = self.c * e + edot
+        sgn = np.sign(sigma)
+        v = self.a * np.sqrt(np.abs(sigma)) * sgn + state
+        tau = pin.rnea(self.pin_model, self.data, q_hat, v_hat, v + self.c * edot + ddqd)
+        return state + self._tsb * sgn, self.clip(tau)
+
+    def describe(self) -> dict[str, Any]:  # noqa: D102
+        return {"name": self.registered_name, "a": self.a.tolist(), "b": self.b.tolist(), "c": self.c.tolist()}

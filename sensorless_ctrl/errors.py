@@ -1,0 +1,115 @@
+"""The package's exceptions.
+
+Every mistake a user can make (an unknown name, a value out of range, a file
+that does not parse) raises a subclass of :class:`SensorlessCtrlError` whose
+message names the offending value, what is allowed and, where there is one,
+the fix.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+class SensorlessCtrlError(Exception):
+    """Base class of every error raised by sensorless_ctrl."""
+
+
+class InvalidParameterError(SensorlessCtrlError, ValueError):
+    """A parameter has a wrong value, type or shape.
+
+    Attributes:
+        name: Name of the parameter (a dotted path where it comes from a file).
+        value: The rejected value.
+        allowed: Human-readable description of what is allowed.
+    """
+
+    def __init__(self, name: str, value: Any, allowed: str, hint: str = "") -> None:
+        self.name = name
+        self.value = value
+        self.allowed = allowed
+        message = f"{name} = {value!r} is not allowed: {allowed}"
+        if hint:
+            message += f" ({hint})"
+        super().__init__(message)
+
+
+class UnknownNameError(SensorlessCtrlError, KeyError):
+    """A name (robot, path, observer, controller, frame) is not registered.
+
+    Attributes:
+        kind: What was looked up ("robot", "controller", ...).
+        name: The unknown name.
+        known: The names that exist.
+    """
+
+    def __init__(self, kind: str, name: str, known: list[str] | tuple[str, ...]) -> None:
+        self.kind = kind
+        self.name = name
+        self.known = tuple(known)
+        super().__init__(f"unknown {kind} {name!r}; known: {', '.join(sorted(self.known))}")
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0])
+
+
+class RobotLoadError(SensorlessCtrlError):
+    """A robot description could not be loaded or is not a serial arm."""
+
+
+class ScenarioError(SensorlessCtrlError, ValueError):
+    """A scenario file is malformed: unknown key, wrong type or bad value."""
+
+
+class InverseKinematicsError(SensorlessCtrlError):
+    """The path cannot be followed inside the joint limits.
+
+    Attributes:
+        time_s: Time along the reference [s] at which it failed.
+        joint: Name of the joint that hit its limit (or "" for a pure reach failure).
+        value: The joint value that was needed [rad or m].
+        limit: The limit it would cross [rad or m].
+        residual_m: Position residual left at that sample [m].
+    """
+
+    def __init__(
+        self, time_s: float, joint: str, value: float, limit: float, residual_m: float, detail: str = ""
+    ) -> None:
+        self.time_s = time_s
+        self.joint = joint
+        self.value = value
+        self.limit = limit
+        self.residual_m = residual_m
+        if joint:
+            message = (
+                f"the path cannot be followed inside the joint limits at t = {time_s:.4f} s: "
+                f"joint {joint!r} needs {value:.6g}, beyond its limit {limit:.6g} (with margin); "
+                f"position residual {residual_m:.3g} m"
+            )
+        else:
+            message = (
+                f"the path leaves the workspace at t = {time_s:.4f} s: "
+                f"position residual {residual_m:.3g} m after the iterations"
+            )
+        if detail:
+            message += f"; {detail}"
+        super().__init__(message)
+
+
+class SimulationDivergedError(SensorlessCtrlError):
+    """The simulated state became non-finite or left its sane bound.
+
+    Attributes:
+        time_s: Time of the first bad sample [s].
+        result: The partial :class:`~sensorless_ctrl.simulate.SimulationResult`
+            up to the last good sample.
+    """
+
+    def __init__(self, time_s: float, reason: str, result: Any) -> None:
+        self.time_s = time_s
+        self.result = result
+        super().__init__(f"the simulation diverged at t = {time_s:.6g} s: {reason}")
+
+
+class MissingDependencyError(SensorlessCtrlError, ImportError):
+    """An optional dependency or tool is not installed; the message names the fix."""

@@ -1,0 +1,232 @@
+"""Levant's robust exact differentiators (SPEC §3).
+
+First order, per joint, with measured position α and states z0 ≈ α, z1 ≈ α̇:
+
+    ż0 = −λ1 L^(1/2) |z0 − α|^(1/2) sign(z0 − α) + z1
+    ż1 = −λ0 L sign(z0 − α)
+
+(the paper writes the second line as −λ0 L sign(z1 − ż0), the same thing, since
+z1 − ż0 = λ1 L^(1/2) |z0 − α|^(1/2) sign(z0 − α)). L bounds |α̈|; λ0 > 1 is
+needed so that λ0 L dominates it.
+
+Two discretizations at the sample time h:
+
+* ``"explicit"``: forward Euler, z⁺ = z + h f(z, α⁺); accuracy ~L h² on z0 and
+  ~L h on z1, with numerical chattering.
+* ``"implicit"``: backward Euler, solved in closed form per joint (Mojallizadeh,
+  Brogliato, Acary, IJRNC 31, 2021); no numerical chattering. With k1 = λ1 √L,
+  k2 = λ0 L and b = z0 + h z1 − α⁺:
+
+      |b| ≤ h² k2:  σ = 0,  ζ = b / (h² k2)
+      otherwise:    s = (−h k1 + √(h² k1² + 4(|b| − h² k2))) / 2,  σ = sign(b) s²,  ζ = sign(b)
+      z1⁺ = z1 − h k2 ζ,   z0⁺ = α⁺ + σ
+
+The arbitrary-order differentiator (Levant 2003, recursive form) of order n
+estimates the first n derivatives; its default gains are Levant's
+λ = 1.1, 1.5, 2, 3, 5, 8 (λ0 on the innermost, sign, term).
+
+On a configuration manifold (continuous joints) the differences z0 − α are
+taken with ``pin.difference`` and z0 is moved with ``pin.integrate``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+
+from sensorless_ctrl._validate import per_joint
+from sensorless_ctrl.errors import InvalidParameterError
+from sensorless_ctrl.observers.base import OBSERVERS, Observer
+from sensorless_ctrl.robot import Robot
+
+__all__ = [
+    "LEVANT_RECURSIVE_GAINS",
+    "PAPER_TABLE2",
+    "ArbitraryOrderDifferentiator",
+    "LevantDifferentiator",
+]
+
+#: Table 2 of the paper: per-joint λ0, λ1, L of the Catalyst-5.
+PAPER_TABLE2 = {
+    "lambda0": (20.0, 20.0, 20.0, 20.0, 20.0),
+    "lambda1": (5.0, 15.0, 5.0, 2.5, 5.0),
+    "L": (15.0, 5.0, 5.0, 5.0, 15.0),
+}
+
+#: Levant (2003): λ0 … λ5 of the recursive form, suitable for orders n ≤ 5.
+LEVANT_RECURSIVE_GAINS = (1.1, 1.5, 2.0, 3.0, 5.0, 8.0)
+
+
+def _check_lambda0(lambda0: np.ndarray, raw: Any) -> None:
+    if np.any(lambda0 <= 1.0):
+        raise InvalidParameterError(
+            "lambda0",
+            raw,
+            "values > 1",
+            "the sign term's gain λ0 L must exceed the bound L of |α̈| for the differentiator to converge",
+        )
+
+
+def _default_table(robot: Robot, key: str, fallback: float) -> float | tuple[float, ...]:
+    """Table 2 for the 5-joint Catalyst, Levant's standard gain elsewhere."""
+    if robot.name == "catalyst5" and robot.nv == 5:
+        return PAPER_TABLE2[key]
+    return fallback
+
+
+@OBSERVERS.register("levant")
+class LevantDifferentiator(Observer):
+    """First-order robust exact differentiator, vectorized over joints.
+
+    Args:
+        robot: The observed robot.
+        dt_s: Sample time h [s].
+        lambda0: λ0 per joint (> 1). Default: Table 2 on the Catalyst, 1.1 elsewhere.
+        lambda1: λ1 per joint (> 0). Default: Table 2 on the Catalyst, 1.5 elsewhere.
+        L: Bound of |α̈| per joint [rad/s²] (> 0). Default: Table 2 on the Catalyst, 10 elsewhere.
+        scheme: ``"implicit"`` (default) or ``"explicit"``.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        dt_s: float,
+        lambda0: float | tuple[float, ...] | None = None,
+        lambda1: float | tuple[float, ...] | None = None,
+        L: float | tuple[float, ...] | None = None,  # noqa: N803 - the paper's symbol
+        scheme: Literal["implicit", "explicit"] = "implicit",
+    ) -> None:
+        super().__init__(robot, dt_s)
+        raw0 = _default_table(robot, "lambda0", 1.1) if lambda0 is None else lambda0
+        self.lambda0 = per_joint("lambda0", raw0, self.n)
+        _check_lambda0(self.lambda0, raw0)
+        self.lambda1 = per_joint("lambda1", _default_table(robot, "lambda1", 1.5) if lambda1 is None else lambda1, self.n)
+        self.L = per_joint(
+            "L", _default_table(robot, "L", 10.0) if L is None else L, self.n, positive=True
+        )
+        if scheme not in ("implicit", "explicit"):
+            raise InvalidParameterError("scheme", scheme, '"implicit" or "explicit"')
+        self.scheme = scheme
+        h = self.dt_s
+        self.k1 = self.lambda1 * np.sqrt(self.L)
+        self.k2 = self.lambda0 * self.L
+        self._h2k2 = h * h * self.k2
+        self._hk1 = h * self.k1
+        self._hk1sq = self._hk1**2
+        self._hk2 = h * self.k2
+
+    def start(self, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+        z0 = np.array(y, dtype=float)
+        z1 = np.zeros(self.n)
+        return (z0, z1), z0, z1
+
+    def update(self, state, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+        z0, z1 = state
+        h = self.dt_s
+        robot = self.robot
+        if self.scheme == "implicit":
+            if robot.is_vector_space:
+                b = z0 + h * z1 - y
+            else:
+                b = robot.difference(y, robot.integrate(z0, h * z1))
+            ab = np.abs(b)
+            inside = ab <= self._h2k2
+            s = 0.5 * (-self._hk1 + np.sqrt(self._hk1sq + 4.0 * np.maximum(ab - self._h2k2, 0.0)))
+            sgn = np.sign(b)
+            sigma = np.where(inside, 0.0, sgn * s * s)
+            zeta = np.where(inside, b / self._h2k2, sgn)
+            z1n = z1 - self._hk2 * zeta
+            z0n = y + sigma if robot.is_vector_space else robot.integrate(y, sigma)
+        else:
+            e = z0 - y if robot.is_vector_space else robot.difference(y, z0)
+            sgn = np.sign(e)
+            dz0 = -self.k1 * np.sqrt(np.abs(e)) * sgn + z1
+            z1n = z1 - self._hk2 * sgn
+            z0n = z0 + h * dz0 if robot.is_vector_space else robot.integrate(z0, h * dz0)
+        return (z0n, z1n), z0n, z1n
+
+    def describe(self) -> dict[str, Any]:  # noqa: D102
+        return {
+            "name": self.registered_name,
+            "scheme": self.scheme,
+            "lambda0": self.lambda0.tolist(),
+            "lambda1": self.lambda1.tolist(),
+            "L": self.L.tolist(),
+        }
+
+
+@OBSERVERS.register("levant_arbitrary")
+class ArbitraryOrderDifferentiator(Observer):
+    """Levant's arbitrary-order differentiator (recursive form), explicit Euler.
+
+    For order n, with f the measured position,
+
+        v0 = −λn L^(1/(n+1)) |z0 − f|^(n/(n+1)) sign(z0 − f) + z1
+        vi = −λ(n−i) L^(1/(n+1−i)) |zi − v(i−1)|^((n−i)/(n+1−i)) sign(zi − v(i−1)) + z(i+1)
+        vn = −λ0 L sign(zn − v(n−1)),     żi = vi.
+
+    z1 estimates the velocity, z2 the acceleration (see :meth:`derivatives`).
+
+    Args:
+        robot: The observed robot.
+        dt_s: Sample time [s].
+        order: n, from 1 to 5.
+        L: Bound of |f^(n+1)| per joint (> 0).
+        gains: λ0 … λn (default: Levant's 1.1, 1.5, 2, 3, 5, 8); λ0 > 1.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        dt_s: float,
+        order: int = 2,
+        L: float | tuple[float, ...] = 10.0,  # noqa: N803
+        gains: tuple[float, ...] | None = None,
+    ) -> None:
+        super().__init__(robot, dt_s)
+        if not isinstance(order, int | np.integer) or not 1 <= int(order) <= 5:
+            raise InvalidParameterError("order", order, "an integer from 1 to 5")
+        self.order = int(order)
+        self.L = per_joint("L", L, self.n)
+        gains = LEVANT_RECURSIVE_GAINS[: self.order + 1] if gains is None else tuple(gains)
+        if len(gains) != self.order + 1 or any(not np.isfinite(g) or g <= 0 for g in gains):
+            raise InvalidParameterError("gains", gains, f"{self.order + 1} positive gains λ0 … λ{self.order}")
+        _check_lambda0(np.array([gains[0]]), gains)
+        self.gains = tuple(float(g) for g in gains)
+        n = self.order
+        # Row i: gain λ(n−i) L^(1/(n+1−i)) and exponent (n−i)/(n+1−i).
+        self._k = [self.gains[n - i] * self.L ** (1.0 / (n + 1 - i)) for i in range(n + 1)]
+        self._p = [(n - i) / (n + 1 - i) for i in range(n + 1)]
+
+    def start(self, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+        z = [np.array(y, dtype=float)] + [np.zeros(self.n) for _ in range(self.order)]
+        return tuple(z), z[0], z[1]
+
+    def update(self, state, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+        z = list(state)
+        n, h, robot = self.order, self.dt_s, self.robot
+        rates = []
+        previous = None
+        for i in range(n + 1):
+            if i == 0:
+                e = z[0] - y if robot.is_vector_space else robot.difference(y, z[0])
+            else:
+                e = z[i] - previous
+            if i < n:
+                rate = -self._k[i] * np.abs(e) ** self._p[i] * np.sign(e) + z[i + 1]
+            else:
+                rate = -self._k[i] * np.sign(e)
+            rates.append(rate)
+            previous = rate
+        z0 = z[0] + h * rates[0] if robot.is_vector_space else robot.integrate(z[0], h * rates[0])
+        new = (z0,) + tuple(z[i] + h * rates[i] for i in range(1, n + 1))
+        return new, new[0], new[1]
+
+    @staticmethod
+    def derivatives(state: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+        """The estimates (z1, …, zn): velocity, acceleration, … from a state."""
+        return tuple(state[1:])
+
+    def describe(self) -> dict[str, Any]:  # noqa: D102
+        return {"name": self.registered_name, "order": self.order, "L": self.L.tolist(), "gains": list(self.gains)}

@@ -1,0 +1,389 @@
+"""The "true" robot: perturbed dynamics, payload profile, disturbances, friction and sensors.
+
+The plant obeys (SPEC §2)
+
+    M(q) q̈ + C(q, q̇) q̇ + g(q) + τd(t) + τf(q̇) = τ
+
+with M, C, g those of its own model (link masses scaled, payload at the tool
+frame changing in time), τd the external joint torque disturbance and τf an
+optional friction. Its forward dynamics is Pinocchio's ABA. Only the joint
+positions are measured (with seeded noise and optional quantization); a
+velocity sensor exists for the baselines that need one.
+
+Joints in user-facing parameters (``joints=(1, 2, 3, 4)``) are numbered from 1,
+as in the paper's tables.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import pinocchio as pin
+
+from sensorless_ctrl.errors import InvalidParameterError
+from sensorless_ctrl.robot import Robot, add_point_mass
+
+__all__ = [
+    "Disturbance",
+    "DisturbanceTerm",
+    "Friction",
+    "MeasurementNoise",
+    "PayloadProfile",
+    "Plant",
+    "PlantRuntime",
+    "Pulse",
+    "Sinusoid",
+    "Step",
+    "paper_disturbance",
+]
+
+
+def _positive(name: str, value: float, allow_zero: bool = False) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise InvalidParameterError(name, value, "a number") from None
+    ok = np.isfinite(x) and (x >= 0 if allow_zero else x > 0)
+    if not ok:
+        raise InvalidParameterError(name, value, "a finite number >= 0" if allow_zero else "a finite number > 0")
+    return x
+
+
+# --------------------------------------------------------------------- payload
+@dataclass(frozen=True)
+class PayloadProfile:
+    """Piecewise-constant payload mass at the tool frame.
+
+    Attributes:
+        times_s: Switch times [s], strictly increasing, the first one 0.
+        masses_kg: Mass from each switch time on [kg], each >= 0.
+    """
+
+    times_s: tuple[float, ...] = (0.0,)
+    masses_kg: tuple[float, ...] = (0.0,)
+
+    def __post_init__(self) -> None:
+        times = tuple(float(t) for t in self.times_s)
+        masses = tuple(_positive("payload.masses_kg", m, allow_zero=True) for m in self.masses_kg)
+        if len(times) != len(masses) or not times:
+            raise InvalidParameterError(
+                "payload", (self.times_s, self.masses_kg), "as many switch times as masses, at least one"
+            )
+        if times[0] != 0.0 or any(b <= a for a, b in zip(times, times[1:])):
+            raise InvalidParameterError("payload.times_s", self.times_s, "strictly increasing times starting at 0")
+        object.__setattr__(self, "times_s", times)
+        object.__setattr__(self, "masses_kg", masses)
+
+    @classmethod
+    def constant(cls, mass_kg: float = 0.0) -> PayloadProfile:
+        """The same payload throughout."""
+        return cls((0.0,), (mass_kg,))
+
+    @classmethod
+    def paper(cls) -> PayloadProfile:
+        """SPEC §7: 0 kg, then 1.0 kg from 2 s, then 0.5 kg from 6 s."""
+        return cls((0.0, 2.0, 6.0), (0.0, 1.0, 0.5))
+
+    def mass_at(self, t_s: np.ndarray | float) -> np.ndarray:
+        """Payload [kg] at time(s) ``t_s``."""
+        idx = np.searchsorted(np.asarray(self.times_s), np.asarray(t_s, dtype=float), side="right") - 1
+        return np.asarray(self.masses_kg)[np.clip(idx, 0, None)]
+
+    @property
+    def max_kg(self) -> float:
+        """Largest payload of the profile [kg]."""
+        return max(self.masses_kg)
+
+
+# ---------------------------------------------------------------- disturbance
+@dataclass(frozen=True)
+class DisturbanceTerm(ABC):
+    """One additive term of τd(t), acting on some joints.
+
+    Attributes:
+        joints: Joint numbers (from 1) the term acts on.
+        amplitude_nm: Amplitude per listed joint [N·m], or one for all of them.
+    """
+
+    joints: tuple[int, ...]
+    amplitude_nm: tuple[float, ...] | float
+
+    def amplitudes(self, nv: int) -> np.ndarray:
+        """Amplitude per joint [nv] (zero on the joints it does not act on)."""
+        joints = tuple(int(j) for j in self.joints)
+        bad = [j for j in joints if not 1 <= j <= nv]
+        if bad or not joints:
+            raise InvalidParameterError(
+                f"{type(self).__name__.lower()}.joints", self.joints, f"joint numbers from 1 to {nv}"
+            )
+        amp = np.broadcast_to(np.asarray(self.amplitude_nm, dtype=float), (len(joints),))
+        if not np.all(np.isfinite(amp)):
+            raise InvalidParameterError(f"{type(self).__name__.lower()}.amplitude_nm", self.amplitude_nm, "finite")
+        out = np.zeros(nv)
+        for j, a in zip(joints, amp):
+            out[j - 1] += a
+        return out
+
+    @abstractmethod
+    def shape(self, t_s: np.ndarray) -> np.ndarray:
+        """Dimensionless time profile in [-1, 1] at the times ``t_s`` [s]."""
+
+    def evaluate(self, t_s: np.ndarray, nv: int) -> np.ndarray:
+        """τ of this term [N·m], shape (len(t_s), nv)."""
+        return np.outer(self.shape(np.asarray(t_s, dtype=float)), self.amplitudes(nv))
+
+    def bound(self, nv: int) -> np.ndarray:
+        """Upper bound of |τ| of this term per joint [N·m]."""
+        return np.abs(self.amplitudes(nv))
+
+
+@dataclass(frozen=True)
+class Sinusoid(DisturbanceTerm):
+    """A sin(2π f t + φ) torque.
+
+    Attributes:
+        frequency_hz: Frequency f [Hz], > 0.
+        phase_rad: Phase φ [rad].
+    """
+
+    frequency_hz: float = 1.0
+    phase_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        _positive("sinusoid.frequency_hz", self.frequency_hz)
+
+    def shape(self, t_s: np.ndarray) -> np.ndarray:
+        """sin(2π f t + φ)."""
+        return np.sin(2 * np.pi * self.frequency_hz * t_s + self.phase_rad)
+
+
+@dataclass(frozen=True)
+class Pulse(DisturbanceTerm):
+    """A rectangular pulse: amplitude on [start, start + width), zero elsewhere.
+
+    Attributes:
+        start_s: Start of the pulse [s].
+        width_s: Duration [s], > 0.
+    """
+
+    start_s: float = 0.0
+    width_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        _positive("pulse.width_s", self.width_s)
+
+    def shape(self, t_s: np.ndarray) -> np.ndarray:
+        """1 inside the pulse, 0 outside."""
+        return ((t_s >= self.start_s) & (t_s < self.start_s + self.width_s)).astype(float)
+
+
+@dataclass(frozen=True)
+class Step(DisturbanceTerm):
+    """A step: zero before ``start_s``, the amplitude from then on.
+
+    Attributes:
+        start_s: Time of the step [s].
+    """
+
+    start_s: float = 0.0
+
+    def shape(self, t_s: np.ndarray) -> np.ndarray:
+        """0 before the step, 1 after."""
+        return (t_s >= self.start_s).astype(float)
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """τd(t): the sum of its terms (none: no disturbance)."""
+
+    terms: tuple[DisturbanceTerm, ...] = ()
+
+    def evaluate(self, t_s: np.ndarray, nv: int) -> np.ndarray:
+        """τd [N·m] at the times ``t_s``, shape (len(t_s), nv)."""
+        t_s = np.asarray(t_s, dtype=float)
+        out = np.zeros((t_s.size, nv))
+        for term in self.terms:
+            out += term.evaluate(t_s, nv)
+        return out
+
+    def bound(self, nv: int) -> np.ndarray:
+        """Per-joint bound of |τd| [N·m] (the sum of the terms' amplitudes)."""
+        out = np.zeros(nv)
+        for term in self.terms:
+            out += term.bound(nv)
+        return out
+
+
+def paper_disturbance() -> Disturbance:
+    """SPEC §7 default: smooth sinusoids on joints 1–4 plus short pulses ("sudden forces").
+
+    Bound per joint: 1.5, 2.5, 1.5, 0.45 N·m on joints 1–4, 0 on joint 5.
+    """
+    return Disturbance(
+        (
+            Sinusoid(joints=(1, 2, 3, 4), amplitude_nm=(0.5, 1.0, 0.5, 0.15), frequency_hz=0.5),
+            Sinusoid(joints=(1, 2, 3, 4), amplitude_nm=(0.2, 0.3, 0.2, 0.05), frequency_hz=2.3, phase_rad=1.0),
+            Pulse(joints=(1, 2, 3, 4), amplitude_nm=(0.8, 1.2, 0.8, 0.25), start_s=3.0, width_s=0.1),
+            Pulse(joints=(1, 2, 3, 4), amplitude_nm=(-0.8, -1.2, -0.8, -0.25), start_s=7.5, width_s=0.1),
+        )
+    )
+
+
+# -------------------------------------------------------------------- friction
+@dataclass(frozen=True)
+class Friction:
+    """Joint friction τf(q̇) = Fv q̇ + Fc tanh(q̇ / ε).
+
+    The Coulomb term is smoothed over ``smoothing_rad_s`` so that a fixed-step
+    integrator sees a Lipschitz right-hand side.
+
+    Attributes:
+        viscous: Fv per joint [N·m·s/rad], >= 0 (or one for all).
+        coulomb_nm: Fc per joint [N·m], >= 0 (or one for all).
+        smoothing_rad_s: ε [rad/s], > 0.
+    """
+
+    viscous: tuple[float, ...] | float = 0.0
+    coulomb_nm: tuple[float, ...] | float = 0.0
+    smoothing_rad_s: float = 1e-3
+
+    def __post_init__(self) -> None:
+        _positive("friction.smoothing_rad_s", self.smoothing_rad_s)
+        for name in ("viscous", "coulomb_nm"):
+            values = np.atleast_1d(np.asarray(getattr(self, name), dtype=float))
+            if not np.all(np.isfinite(values)) or np.any(values < 0):
+                raise InvalidParameterError(f"friction.{name}", getattr(self, name), "finite values >= 0")
+
+    def coefficients(self, nv: int) -> tuple[np.ndarray, np.ndarray]:
+        """Fv and Fc as arrays of size nv."""
+        try:
+            fv = np.broadcast_to(np.asarray(self.viscous, dtype=float), (nv,)).copy()
+            fc = np.broadcast_to(np.asarray(self.coulomb_nm, dtype=float), (nv,)).copy()
+        except ValueError:
+            raise InvalidParameterError(
+                "friction", (self.viscous, self.coulomb_nm), f"one value or {nv} values per coefficient"
+            ) from None
+        return fv, fc
+
+    def torque(self, v: np.ndarray) -> np.ndarray:
+        """τf [N·m] at the joint velocities ``v``."""
+        fv, fc = self.coefficients(v.shape[-1])
+        return fv * v + fc * np.tanh(v / self.smoothing_rad_s)
+
+
+# ----------------------------------------------------------------------- noise
+@dataclass(frozen=True)
+class MeasurementNoise:
+    """Additive sensor noise, seeded by the simulation.
+
+    Attributes:
+        kind: "uniform" (bounded by ``amplitude``) or "gaussian" (standard deviation ``amplitude``).
+        amplitude: Bound or standard deviation [rad or rad/s]; 0 for none.
+        quantization: Step of the sensor's resolution [rad or rad/s]; 0 for none.
+    """
+
+    kind: Literal["uniform", "gaussian"] = "uniform"
+    amplitude: float = 0.0
+    quantization: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("uniform", "gaussian"):
+            raise InvalidParameterError("noise.kind", self.kind, '"uniform" or "gaussian"')
+        _positive("noise.amplitude", self.amplitude, allow_zero=True)
+        _positive("noise.quantization", self.quantization, allow_zero=True)
+
+    def sample(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+        """Noise samples of the given shape."""
+        if self.amplitude == 0:
+            return np.zeros(shape)
+        if self.kind == "uniform":
+            return rng.uniform(-self.amplitude, self.amplitude, size=shape)
+        return rng.normal(0.0, self.amplitude, size=shape)
+
+    def quantize(self, x: np.ndarray) -> np.ndarray:
+        """Round to the sensor's resolution."""
+        if self.quantization == 0:
+            return x
+        return np.round(x / self.quantization) * self.quantization
+
+
+# ----------------------------------------------------------------------- plant
+@dataclass(frozen=True, eq=False)
+class Plant:
+    """Description of the true robot and its environment.
+
+    Attributes:
+        robot: The plant's own model (build it with :meth:`Plant.from_nominal`
+            to scale masses). Its payload, if any, is replaced by ``payload``.
+        payload: Payload profile at the tool frame.
+        disturbance: External joint torque disturbance τd(t).
+        friction: Joint friction, or None.
+        saturate: Clip the applied torque at the robot's effort limits.
+        position_noise: Noise on the joint position measurement [rad].
+        velocity_noise: Noise of the velocity sensor (used only by observers that read it) [rad/s].
+    """
+
+    robot: Robot
+    payload: PayloadProfile = field(default_factory=PayloadProfile)
+    disturbance: Disturbance = field(default_factory=Disturbance)
+    friction: Friction | None = None
+    saturate: bool = False
+    position_noise: MeasurementNoise = field(default_factory=MeasurementNoise)
+    velocity_noise: MeasurementNoise = field(default_factory=MeasurementNoise)
+
+    def __post_init__(self) -> None:
+        nv = self.robot.nv
+        self.disturbance.bound(nv)  # validates joint numbers against this robot
+        if self.friction is not None:
+            self.friction.coefficients(nv)
+
+    @classmethod
+    def from_nominal(
+        cls,
+        nominal: Robot,
+        mass_factors: np.ndarray | list[float] | float = 1.0,
+        **kwargs: object,
+    ) -> Plant:
+        """A plant whose link masses are the nominal ones times ``mass_factors``."""
+        return cls(robot=nominal.with_payload(0.0).perturbed(mass_factors), **kwargs)  # type: ignore[arg-type]
+
+    @property
+    def disturbance_bound_nm(self) -> np.ndarray:
+        """Per-joint bound of |τd| [N·m]."""
+        return self.disturbance.bound(self.robot.nv)
+
+    def runtime(self) -> PlantRuntime:
+        """A fresh working copy of the plant's model, for one simulation."""
+        return PlantRuntime(self)
+
+
+class PlantRuntime:
+    """The plant's working model during one run (its payload changes in place).
+
+    It owns a private copy of the plant model, so neither the nominal robot
+    nor the :class:`Plant` description is ever modified.
+    """
+
+    def __init__(self, plant: Plant) -> None:
+        base = plant.robot.with_payload(0.0)
+        self.model = pin.Model(base.model)
+        self.data = self.model.createData()
+        self._frame = base.tool_frame_id
+        self._joint = self.model.frames[self._frame].parentJoint
+        self._base_inertia = self.model.inertias[self._joint].copy()
+        self.payload_kg = 0.0
+
+    def set_payload(self, payload_kg: float) -> None:
+        """Set the payload at the tool frame [kg], replacing the previous one."""
+        payload_kg = _positive("payload_kg", payload_kg, allow_zero=True)
+        self.model.inertias[self._joint] = self._base_inertia.copy()
+        if payload_kg > 0:
+            add_point_mass(self.model, self._frame, payload_kg)
+        self.payload_kg = payload_kg
+
+    def aba(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """Joint accelerations [rad/s²] under the net torque ``tau``."""
+        return pin.aba(self.model, self.data, q, v, tau)

@@ -1,0 +1,165 @@
+"""Figures of simulation results (matplotlib is imported here only, when a figure is made).
+
+Every function returns a :class:`matplotlib.figure.Figure`; :func:`save_figure`
+writes it atomically. Several results on the same axes compare controllers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from sensorless_ctrl.simulate import SimulationResult
+
+if TYPE_CHECKING:  # pragma: no cover
+    from matplotlib.figure import Figure
+
+__all__ = [
+    "plot_disturbance",
+    "plot_estimation_errors",
+    "plot_joint_errors",
+    "plot_joints",
+    "plot_payload",
+    "plot_tool_path",
+    "plot_torques",
+    "save_figure",
+]
+
+_STYLES = ["-", "--", ":", "-."]
+
+
+def _figure(n_rows: int, title: str, height: float = 1.7) -> tuple[Figure, np.ndarray]:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(n_rows, 1, sharex=True, figsize=(8, 1.0 + height * n_rows), squeeze=False)
+    fig.suptitle(title)
+    return fig, axes[:, 0]
+
+
+def _label(result: SimulationResult) -> str:
+    return str(result.meta.get("label") or result.meta.get("controller", {}).get("name", "run"))
+
+
+def _per_joint(
+    results: Sequence[SimulationResult], values: str, ylabel: str, title: str, reference: str | None = None
+) -> Figure:
+    first = results[0]
+    n = first.v.shape[1]
+    fig, axes = _figure(n, title)
+    for j, ax in enumerate(axes):
+        if reference is not None:
+            ax.plot(first.t_s, getattr(first, reference)[:, j], "k--", lw=1.0, label="reference")
+        for i, res in enumerate(results):
+            ax.plot(res.t_s, getattr(res, values)[:, j], _STYLES[i % 4], lw=1.0, label=_label(res))
+        ax.set_ylabel(f"{first.joint_names[j]}\n{ylabel}")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize="small")
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    return fig
+
+
+def plot_joints(results: Sequence[SimulationResult], title: str = "Joint angles and references") -> Figure:
+    """Joint positions against the reference (revolute joints in rad)."""
+    return _per_joint(results, "q", "[rad]", title, reference="qd")
+
+
+def plot_joint_errors(results: Sequence[SimulationResult], title: str = "Joint tracking errors") -> Figure:
+    """Tracking errors e = qd ⊖ q."""
+    return _per_joint(results, "e", "e [rad]", title)
+
+
+def plot_torques(results: Sequence[SimulationResult], title: str = "Joint torques") -> Figure:
+    """Applied torques."""
+    return _per_joint(results, "tau", "τ [N·m]", title)
+
+
+def plot_estimation_errors(result: SimulationResult, title: str = "Differentiator estimation errors") -> Figure:
+    """Position and velocity estimation errors of one run, one row per joint, two columns."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    n = result.v.shape[1]
+    fig, axes = plt.subplots(n, 2, sharex=True, figsize=(10, 1.0 + 1.7 * n), squeeze=False)
+    fig.suptitle(title)
+    for j in range(n):
+        axes[j, 0].plot(result.t_s, result.e_hat_q[:, j], lw=0.8)
+        axes[j, 0].set_ylabel(f"{result.joint_names[j]}\nq − q̂ [rad]")
+        axes[j, 1].plot(result.t_s, result.e_hat_v[:, j], lw=0.8, color="C1")
+        axes[j, 1].set_ylabel("q̇ − q̂̇ [rad/s]")
+        for ax in axes[j]:
+            ax.grid(True, alpha=0.3)
+    axes[-1, 0].set_xlabel("time [s]")
+    axes[-1, 1].set_xlabel("time [s]")
+    fig.tight_layout()
+    return fig
+
+
+def plot_payload(result: SimulationResult, title: str = "Payload at the tool") -> Figure:
+    """The payload profile."""
+    fig, axes = _figure(1, title, height=2.5)
+    axes[0].step(result.t_s, result.payload_kg, where="post")
+    axes[0].set_ylabel("payload [kg]")
+    axes[0].set_xlabel("time [s]")
+    axes[0].grid(True, alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def plot_disturbance(result: SimulationResult, title: str = "External joint torque disturbances") -> Figure:
+    """τd(t) on every joint, on one axis."""
+    fig, axes = _figure(1, title, height=3.0)
+    for j in range(result.tau_d.shape[1]):
+        if np.any(result.tau_d[:, j]):
+            axes[0].plot(result.t_s, result.tau_d[:, j], lw=1.0, label=result.joint_names[j])
+    axes[0].set_ylabel("τd [N·m]")
+    axes[0].set_xlabel("time [s]")
+    axes[0].legend(loc="upper right", fontsize="small")
+    axes[0].grid(True, alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def plot_tool_path(
+    reference_xyz: np.ndarray,
+    tracked: Sequence[tuple[str, np.ndarray]] = (),
+    title: str = "Tool path: reference and tracked",
+) -> Figure:
+    """The 3D reference path of the tool and the tracked paths [m]."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    ax.plot(*reference_xyz.T, "k--", lw=1.2, label="reference")
+    for i, (label, xyz) in enumerate(tracked):
+        ax.plot(*xyz.T, _STYLES[i % 4], lw=1.0, label=label)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title(title)
+    ax.legend(loc="upper left", fontsize="small")
+    fig.tight_layout()
+    return fig
+
+
+def save_figure(fig: Figure, path: str | Path, dpi: int = 110) -> Path:
+    """Write a PNG atomically (temporary name, then rename) and close the figure."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    tmp = path.with_name(path.stem + ".part.png")
+    fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)
+    tmp.replace(path)
+    return path

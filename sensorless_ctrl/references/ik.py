@@ -1,0 +1,224 @@
+"""Inverse kinematics along a path, inside the joint limits.
+
+Why a small solver of our own rather than a library: the joint reference must
+reproduce the path to ~1e-10 m at every sample and be a smooth function of
+time, which needs each sample's IK converged (not one differential-IK step,
+as pink's QP takes), deterministic, and fast enough to solve thousands of
+samples in a fraction of a second; the problem is tiny (3 to 6 tasks rows,
+n ≤ 7 joints). The method is a prioritized Gauss–Newton iteration, warm-started
+from the previous sample so that the solution never changes branch:
+
+1. the tool position (priority 1, solved exactly);
+2. optionally the tool axis toward a direction (priority 2, in the null space of 1,
+   i.e. with a strictly lower weight);
+3. a rest posture (priority 3, in the remaining null space), which resolves any
+   redundancy smoothly.
+
+Joint limits (shrunk by a margin) are enforced by locking a joint at its bound
+when a step would cross it and solving again with the remaining joints. If the
+position cannot be reached that way, :class:`~sensorless_ctrl.errors.InverseKinematicsError`
+names the time, the joint, the value it needed and the limit.
+
+All of it works in joint coordinates θ (angles, unwrapped on continuous joints),
+so that θ̇ is the joint velocity v.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from sensorless_ctrl.errors import InvalidParameterError, InverseKinematicsError
+from sensorless_ctrl.robot import Robot
+
+__all__ = ["IKOptions", "IKSolution", "solve_path_ik"]
+
+
+@dataclass(frozen=True)
+class IKOptions:
+    """Options of the path IK.
+
+    Attributes:
+        margin_rad: Distance kept from every joint limit [rad or m], >= 0.
+        tool_axis: Direction [3] the tool's z axis should point to (None: free), e.g. (0, 0, -1).
+        posture: Rest posture in joint coordinates [nv] (None: the robot's ``q_rest``).
+        tolerance_m: Position residual at which a sample is solved [m].
+        max_iterations: Iterations per sample (the first sample gets ten times more).
+        max_jump_rad: Largest change between consecutive samples before it is called a branch jump [rad].
+        fail_m: Position residual above which a sample counts as unreachable [m].
+    """
+
+    margin_rad: float = 0.05
+    tool_axis: tuple[float, float, float] | None = None
+    posture: tuple[float, ...] | None = None
+    tolerance_m: float = 1e-10
+    max_iterations: int = 100
+    max_jump_rad: float = 0.25
+    fail_m: float = 1e-7
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.margin_rad) or self.margin_rad < 0:
+            raise InvalidParameterError("margin_rad", self.margin_rad, "a finite number >= 0")
+        if self.tool_axis is not None:
+            axis = np.asarray(self.tool_axis, dtype=float)
+            if axis.shape != (3,) or not np.all(np.isfinite(axis)) or np.linalg.norm(axis) == 0:
+                raise InvalidParameterError("tool_axis", self.tool_axis, "a non-zero 3-vector, or None")
+        if not self.tolerance_m > 0:
+            raise InvalidParameterError("tolerance_m", self.tolerance_m, "a number > 0")
+        if int(self.max_iterations) < 1:
+            raise InvalidParameterError("max_iterations", self.max_iterations, "an integer >= 1")
+
+
+@dataclass(frozen=True)
+class IKSolution:
+    """IK along a path.
+
+    Attributes:
+        t_s: Sample times [s], (N,).
+        theta: Joint coordinates [rad or m], (N, nv).
+        residual_m: Position residual per sample [m], (N,).
+        axis_error_rad: Angle between the tool axis and its target per sample [rad] (zeros if free).
+        iterations: Iterations used per sample, (N,).
+        locked: Per sample and joint, True where the joint sat on its (margin-shrunk) limit.
+    """
+
+    t_s: np.ndarray
+    theta: np.ndarray
+    residual_m: np.ndarray
+    axis_error_rad: np.ndarray
+    iterations: np.ndarray
+    locked: np.ndarray
+
+
+def _pinv(a: np.ndarray) -> np.ndarray:
+    return np.linalg.pinv(a, rcond=1e-6)
+
+
+def _damped_pinv(a: np.ndarray, damping: float = 1e-4) -> np.ndarray:
+    """Damped least-squares inverse aᵀ(a aᵀ + λ² I)⁻¹ (for the lower-priority tasks)."""
+    return a.T @ np.linalg.inv(a @ a.T + damping**2 * np.eye(a.shape[0]))
+
+
+def solve_path_ik(
+    robot: Robot,
+    t_s: np.ndarray,
+    positions: np.ndarray,
+    options: IKOptions | None = None,
+    theta_init: np.ndarray | None = None,
+) -> IKSolution:
+    """Solve the IK at every sample of a path, warm-started from the previous sample.
+
+    Args:
+        robot: The robot.
+        t_s: Sample times [s] (for error messages and the result), (N,).
+        positions: Tool positions to reach [m], (N, 3).
+        options: IK options.
+        theta_init: Initial guess for the first sample in joint coordinates (default: the posture).
+
+    Returns:
+        The :class:`IKSolution`.
+
+    Raises:
+        InverseKinematicsError: A sample cannot be reached inside the limits, or the solution jumps.
+    """
+    options = options or IKOptions()
+    model = robot.model
+    data = model.createData()
+    fid = robot.tool_frame_id
+    nv = robot.nv
+    lo = robot.lower + options.margin_rad
+    hi = robot.upper - options.margin_rad
+    if np.any(lo > hi):
+        j = int(np.argmax(lo > hi))
+        raise InvalidParameterError(
+            "margin_rad", options.margin_rad, f"less than half the range of joint {robot.joint_names[j]!r}"
+        )
+    posture = robot.to_coordinates(robot.q_rest) if options.posture is None else np.asarray(options.posture, float)
+    if posture.shape != (nv,):
+        raise InvalidParameterError("posture", options.posture, f"{nv} joint coordinates")
+    posture = np.clip(posture, lo, hi)
+    axis = None if options.tool_axis is None else np.asarray(options.tool_axis, float) / np.linalg.norm(options.tool_axis)
+    theta = np.clip(posture if theta_init is None else np.asarray(theta_init, float), lo, hi)
+    positions = np.asarray(positions, dtype=float)
+    n = len(t_s)
+    out = np.empty((n, nv))
+    residual = np.empty(n)
+    axis_err = np.zeros(n)
+    iterations = np.zeros(n, dtype=int)
+    locked_all = np.zeros((n, nv), dtype=bool)
+    eye = np.eye(nv)
+
+    for k in range(n):
+        target = positions[k]
+        locked = np.zeros(nv, dtype=bool)
+        wanted = np.zeros(nv)
+        max_iter = options.max_iterations * (10 if k == 0 else 1)
+        err_norm = np.inf
+        for it in range(max_iter):
+            q = robot.from_coordinates(theta)
+            pin.computeJointJacobians(model, data, q)
+            placement = pin.updateFramePlacement(model, data, fid)
+            jac = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            e1 = target - placement.translation
+            err_norm = float(np.linalg.norm(e1))
+            free = ~locked
+            j1 = jac[:3] * free
+            p1 = _pinv(j1)
+            step = p1 @ e1
+            null = (eye - p1 @ j1) * free[None, :] * free[:, None]
+            if axis is not None:
+                z = placement.rotation[:, 2]
+                e2 = axis - z
+                j2 = -pin.skew(z) @ jac[3:] * free
+                j2n = j2 @ null
+                p2 = _damped_pinv(j2n)
+                step = step + p2 @ (e2 - j2 @ step)
+                null = null - p2 @ j2n
+            step = step + null @ (posture - theta)
+            largest = np.abs(step).max()
+            if largest > 0.2:  # trust region: at most 0.2 rad per iteration
+                step *= 0.2 / largest
+            new = theta + step
+            crossing = free & ((new < lo) | (new > hi))
+            if np.any(crossing):
+                wanted[crossing] = new[crossing]
+                locked |= crossing
+                theta = np.clip(new, lo, hi)
+                continue
+            theta = new
+            if err_norm < options.tolerance_m and np.linalg.norm(step) < 1e-9:
+                break
+        q = robot.from_coordinates(theta)
+        placement = robot.tool_placement(q, data)
+        err_norm = float(np.linalg.norm(target - placement.translation))
+        iterations[k] = it + 1
+        if err_norm > options.fail_m:
+            if np.any(locked):
+                j = int(np.flatnonzero(locked)[0])
+                limit = lo[j] if wanted[j] < lo[j] else hi[j]
+                raise InverseKinematicsError(float(t_s[k]), robot.joint_names[j], float(wanted[j]), float(limit), err_norm)
+            raise InverseKinematicsError(float(t_s[k]), "", 0.0, 0.0, err_norm)
+        if k > 0:
+            jump = np.abs(theta - out[k - 1])
+            if jump.max() > options.max_jump_rad:
+                j = int(np.argmax(jump))
+                raise InverseKinematicsError(
+                    float(t_s[k]),
+                    robot.joint_names[j],
+                    float(theta[j]),
+                    float(out[k - 1, j]),
+                    err_norm,
+                    detail=f"the solution jumped by {jump[j]:.3g} rad in one sample (a branch change); "
+                    "sample the path more finely or move it away from a singularity",
+                )
+        out[k] = theta
+        residual[k] = err_norm
+        locked_all[k] = locked
+        if axis is not None:
+            axis_err[k] = float(np.arccos(np.clip(placement.rotation[:, 2] @ axis, -1.0, 1.0)))
+    return IKSolution(
+        t_s=np.asarray(t_s, float), theta=out, residual_m=residual, axis_error_rad=axis_err,
+        iterations=iterations, locked=locked_all,
+    )

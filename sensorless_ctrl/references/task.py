@@ -1,0 +1,161 @@
+"""Joint references from task-space paths: IK on a grid, then a quintic spline.
+
+The IK (:mod:`sensorless_ctrl.references.ik`) is solved on a grid of
+``dt_ik_s``; a quintic interpolating B-spline through the solutions gives
+θd(t) and, by differentiating the spline, q̇d and q̈d, which are therefore
+exactly consistent with θd. When the time law starts (or ends) at rest, the
+spline's first and second derivatives are pinned to zero there. The spline
+is evaluated once on the simulation's sample times.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.interpolate import BSpline, make_interp_spline
+
+from sensorless_ctrl.errors import InvalidParameterError
+from sensorless_ctrl.references.base import JointSamples
+from sensorless_ctrl.references.ik import IKOptions, IKSolution, solve_path_ik
+from sensorless_ctrl.references.paths import Path, TimeLaw, timed
+from sensorless_ctrl.robot import Robot
+
+__all__ = ["Feasibility", "TaskSpaceReference"]
+
+
+@dataclass(frozen=True)
+class Feasibility:
+    """How demanding a joint reference is, per joint.
+
+    Attributes:
+        joint_names: Joint names.
+        peak_velocity: max |q̇d| [rad/s].
+        velocity_limit: The robot's speed limits [rad/s].
+        peak_acceleration: max |q̈d| [rad/s²].
+        acceleration_limit: The robot's acceleration limits [rad/s²] (inf if none).
+        differentiator_L: The differentiator's L per joint [rad/s²], if given.
+        min_distance_to_limit: Closest approach to either joint limit [rad].
+        max_residual_m: Largest IK position residual on the grid [m].
+    """
+
+    joint_names: tuple[str, ...]
+    peak_velocity: np.ndarray
+    velocity_limit: np.ndarray
+    peak_acceleration: np.ndarray
+    acceleration_limit: np.ndarray
+    differentiator_L: np.ndarray | None
+    min_distance_to_limit: np.ndarray
+    max_residual_m: float
+
+    @property
+    def ok(self) -> bool:
+        """True when every peak is within its limit (and below L, when given)."""
+        good = np.all(self.peak_velocity <= self.velocity_limit) and np.all(
+            self.peak_acceleration <= self.acceleration_limit
+        )
+        if self.differentiator_L is not None:
+            good = good and np.all(self.peak_acceleration < self.differentiator_L)
+        return bool(good and np.all(self.min_distance_to_limit >= 0))
+
+    def table(self) -> str:
+        """A plain-text table, one row per joint."""
+        w = max(10, *(len(n) for n in self.joint_names))
+        head = f"{'joint':<{w}} {'|dq|max':>9} {'limit':>7} {'|ddq|max':>9} {'limit':>7} {'L':>6} {'to limit':>9}"
+        rows = [head]
+        for j, name in enumerate(self.joint_names):
+            big_l = "-" if self.differentiator_L is None else f"{self.differentiator_L[j]:.3g}"
+            rows.append(
+                f"{name:<{w}} {self.peak_velocity[j]:9.3f} {self.velocity_limit[j]:7.3g} "
+                f"{self.peak_acceleration[j]:9.3f} {self.acceleration_limit[j]:7.3g} {big_l:>6} "
+                f"{self.min_distance_to_limit[j]:9.3f}"
+            )
+        rows.append(f"max IK residual: {self.max_residual_m:.2e} m; within limits: {'yes' if self.ok else 'NO'}")
+        return "\n".join(rows)
+
+
+@dataclass(frozen=True, eq=False)
+class TaskSpaceReference:
+    """The joint reference that makes the tool follow ``path`` under ``time_law``.
+
+    Attributes:
+        robot: The robot.
+        path: The tool path.
+        time_law: φ(t).
+        duration_s: Time span covered [s], > 0.
+        ik: IK options (margin, tool axis, posture).
+        dt_ik_s: Grid step of the IK solutions [s], > 0.
+    """
+
+    robot: Robot
+    path: Path
+    time_law: TimeLaw
+    duration_s: float
+    ik: IKOptions = field(default_factory=IKOptions)
+    dt_ik_s: float = 0.005
+    solution: IKSolution = field(init=False, repr=False)
+    _splines: tuple[BSpline, BSpline, BSpline] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        for name in ("duration_s", "dt_ik_s"):
+            value = getattr(self, name)
+            if not isinstance(value, int | float) or not np.isfinite(value) or value <= 0:
+                raise InvalidParameterError(name, value, "a finite number > 0 [s]")
+        pad = 8
+        n = int(np.ceil(self.duration_s / self.dt_ik_s)) + 1 + pad
+        t = np.arange(n) * self.dt_ik_s
+        p, _, _ = timed(self.path, self.time_law, t)
+        solution = solve_path_ik(self.robot, t, p, self.ik)
+        left = [(1, np.zeros(self.robot.nv)), (2, np.zeros(self.robot.nv))]
+        if self.time_law.end_s <= t[-1]:
+            right = [(1, np.zeros(self.robot.nv)), (2, np.zeros(self.robot.nv))]
+        else:
+            right = [(1, _one_sided(solution.theta, self.dt_ik_s, 1)), (2, _one_sided(solution.theta, self.dt_ik_s, 2))]
+        spline = make_interp_spline(t, solution.theta, k=5, bc_type=(left, right))
+        object.__setattr__(self, "solution", solution)
+        object.__setattr__(self, "_splines", (spline, spline.derivative(1), spline.derivative(2)))
+
+    def coordinates(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """θd, θ̇d, θ̈d at the times ``t_s``, each (N, nv)."""
+        t = np.clip(np.asarray(t_s, dtype=float), 0.0, None)
+        s, ds, dds = self._splines
+        return s(t), ds(t), dds(t)
+
+    def sample(self, t_s: np.ndarray) -> JointSamples:
+        """Reference at the times ``t_s`` [s]."""
+        t = np.asarray(t_s, dtype=float)
+        theta, dtheta, ddtheta = self.coordinates(t)
+        q = self.robot.from_coordinates(theta).reshape(t.size, self.robot.nq)
+        return JointSamples(t_s=t, q=q, v=dtheta, a=ddtheta)
+
+    def tool_position(self, t_s: np.ndarray) -> np.ndarray:
+        """The path's position p(t) [m], (N, 3)."""
+        p, _, _ = timed(self.path, self.time_law, np.asarray(t_s, dtype=float))
+        return p
+
+    def feasibility(self, differentiator_L: np.ndarray | None = None, dt_s: float = 1e-3) -> Feasibility:
+        """Peak speeds and accelerations against the limits, and the closest approach to each limit."""
+        t = np.arange(0.0, self.duration_s + 0.5 * dt_s, dt_s)
+        theta, dtheta, ddtheta = self.coordinates(t)
+        robot = self.robot
+        dist = np.minimum(theta - robot.lower, robot.upper - theta).min(axis=0)
+        return Feasibility(
+            joint_names=robot.joint_names,
+            peak_velocity=np.abs(dtheta).max(axis=0),
+            velocity_limit=robot.velocity_limit,
+            peak_acceleration=np.abs(ddtheta).max(axis=0),
+            acceleration_limit=robot.acceleration_limit,
+            differentiator_L=None if differentiator_L is None else np.asarray(differentiator_L, dtype=float),
+            min_distance_to_limit=dist,
+            max_residual_m=float(self.solution.residual_m.max()),
+        )
+
+
+def _one_sided(theta: np.ndarray, dt: float, order: int) -> np.ndarray:
+    """Fourth-order one-sided (backward) difference at the last sample."""
+    y = theta[-5:]
+    if order == 1:
+        c = np.array([3, -16, 36, -48, 25]) / 12.0
+        return c @ y / dt
+    c = np.array([11, -56, 114, -104, 35]) / 12.0
+    return c @ y / dt**2

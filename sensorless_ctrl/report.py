@@ -1,0 +1,193 @@
+"""Figures and the reproduction report of the paper benchmark."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from sensorless_ctrl.robot import load_robot
+from sensorless_ctrl.simulate import SimulationResult
+
+if TYPE_CHECKING:  # pragma: no cover
+    from sensorless_ctrl.bench import BenchRun
+
+__all__ = ["PAPER_TABLE4", "claims", "write_figures", "write_report"]
+
+#: Table 4 of the paper (IAE per joint, units not stated; the rose comparison).
+PAPER_TABLE4 = {
+    "super_twisting+levant": (0.1673, 0.4728, 0.3110, 0.4102, 0.7478),
+    "do_ctc+velocity_sensor": (0.0756, 0.5701, 0.5405, 0.4599, 1.1516),
+}
+
+_STA, _DO = "super_twisting+levant", "do_ctc+velocity_sensor"
+
+
+def _main_runs(runs: Sequence[BenchRun], path: str) -> dict[str, BenchRun]:
+    return {r.case.label: r for r in runs if r.case.path == path and r.case.label in (_STA, _DO) and not r.error}
+
+
+def _tool_xyz(result: SimulationResult, robot_name: str, every_s: float = 0.01) -> np.ndarray:
+    robot = load_robot(robot_name)
+    step = max(1, round(every_s / float(result.meta.get("Ts_s", 1e-4))))
+    return np.array([robot.tool_position(q) for q in result.q[::step]])
+
+
+def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
+    """Write the figures of the main runs into ``out/figures``; returns name → relative path."""
+    from sensorless_ctrl import plots
+    from sensorless_ctrl.scenario import Scenario
+
+    fig_dir = out / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    written: dict[str, str] = {}
+
+    def save(name: str, fig: object) -> None:
+        plots.save_figure(fig, fig_dir / f"{name}.png")  # type: ignore[arg-type]
+        written[name] = f"figures/{name}.png"
+
+    for path in ("circle", "rose"):
+        main = _main_runs(runs, path)
+        if not main:
+            continue
+        results = []
+        for label in (_STA, _DO):
+            if label in main:
+                res = SimulationResult.load(main[label].data_file)
+                res.meta["label"] = label
+                results.append(res)
+        first = results[0]
+        scenario: Scenario = main.get(_STA, main.get(_DO)).case.scenario  # type: ignore[union-attr]
+        robot_name = scenario.data["robot"]["name"]
+        built_ref = scenario.build().reference
+        ref_xyz = built_ref.tool_position(first.t_s[:: max(1, len(first.t_s) // 2000)])
+        tracked = [(str(r.meta["label"]), _tool_xyz(r, robot_name)) for r in results]
+        save(f"{path}_tool_path", plots.plot_tool_path(ref_xyz, tracked, f"{path}: tool path, reference and tracked"))
+        save(f"{path}_joints", plots.plot_joints(results, f"{path}: joint angles and references"))
+        save(f"{path}_errors", plots.plot_joint_errors(results, f"{path}: joint tracking errors"))
+        save(f"{path}_torques", plots.plot_torques(results, f"{path}: joint torques"))
+        for res in results:
+            if res.meta["label"] == _STA:
+                save(f"{path}_estimation", plots.plot_estimation_errors(res, f"{path}: Levant differentiator errors"))
+        if path == "circle":
+            save("payload", plots.plot_payload(first))
+            save("disturbance", plots.plot_disturbance(first))
+    return written
+
+
+def claims(runs: Sequence[BenchRun]) -> list[tuple[str, str, str]]:
+    """The paper's claims (SPEC §8) with our numbers and a verdict: (claim, evidence, verdict)."""
+    out = []
+    for path in ("circle", "rose"):
+        main = _main_runs(runs, path)
+        if _STA not in main or _DO not in main:
+            out.append((f"{path}: all claims", "a main run failed or is missing", "cannot be checked"))
+            continue
+        sta, do = main[_STA].metrics, main[_DO].metrics
+        band = sta["band_rad"]
+        t_sta = _worst(sta["convergence_time_s"])
+        t_do = _worst(do["convergence_time_s"])
+        duration = float(main[_STA].case.scenario.data["duration_s"])
+        if duration < 2.5:
+            verdict = "cannot be checked (run shorter than 2.5 s)"
+        elif t_sta <= 1.25 and t_do > t_sta:
+            verdict = "holds"
+        else:
+            verdict = "does not hold"
+        out.append(
+            (
+                f"{path}: precise tracking after about 1.25 s with the proposed scheme, about 2 s with DO-CTC",
+                f"time after which every joint's |e| stays below {band:g} rad: proposed {t_sta:.3f} s, "
+                f"DO-CTC {t_do:.3f} s",
+                verdict,
+            )
+        )
+        lower = [j + 1 for j, (a, b) in enumerate(zip(sta["iae"], do["iae"])) if a < b]
+        out.append(
+            (
+                f"{path}: lower IAE on four of five joints",
+                f"the proposed scheme has the lower IAE on joints {lower or 'none'} "
+                f"({len(lower)} of {len(sta['iae'])})",
+                "holds" if len(lower) >= 4 else "does not hold",
+            )
+        )
+        eq, ev = max(sta["rms_est_q_after"]), max(sta["rms_est_v_after"])
+        noise = float(main[_STA].case.scenario.data["plant"]["noise"]["amplitude"])
+        ok = eq <= 5 * max(noise, 1e-6) and ev < 0.1
+        out.append(
+            (
+                f"{path}: the differentiator's estimation errors converge",
+                f"after {sta['t_settle_s']:g} s, RMS position error ≤ {eq:.2e} rad (noise bound {noise:g} rad), "
+                f"RMS velocity error ≤ {ev:.3g} rad/s, peak {max(sta['peak_est_v_after']):.3g} rad/s",
+                "holds (to the noise level)" if ok else "does not hold",
+            )
+        )
+        e_sta, e_do = sum(sta["effort"]), sum(do["effort"])
+        p_sta, p_do = max(sta["peak_tau"]), max(do["peak_tau"])
+        out.append(
+            (
+                f"{path}: the proposed scheme needs lower gains than DO-CTC",
+                "the gains have different units (a, b, c vs Kp, Kv) and cannot be compared directly; "
+                f"by what they cost: control effort ∫τ² dt {e_sta:.4g} vs {e_do:.4g} N²m²s, "
+                f"peak torque {p_sta:.3g} vs {p_do:.3g} N·m",
+                "holds (by effort and peak torque)" if e_sta < e_do and p_sta < p_do else "does not hold (by effort)",
+            )
+        )
+    return out
+
+
+def _worst(values: Sequence[float | None]) -> float:
+    vals = [np.inf if v is None else float(v) for v in values]
+    return max(vals)
+
+
+def write_report(runs: Sequence[BenchRun], out: Path, figures: dict[str, str], wall_s: float) -> Path:
+    """Write ``out/report.md``: Table 4 beside ours, the claims with verdicts, the figures."""
+    from sensorless_ctrl.bench import iae_table
+
+    lines = ["# Reproduction report: speed-sensorless super-twisting control of the Catalyst-5", ""]
+    lines += [
+        "Generated by `sensorless-ctrl bench`. IAE = ∫|e| dt in rad·s over the whole run, e = qd − q",
+        "(true joint angles). The paper does not state the units of its Table 4 nor its initial offset,",
+        "disturbance and noise levels; ours are in the scenario files (`benchmarks/scenarios/`).",
+        "",
+        "## Table 4 of the paper beside ours (IAE per joint)",
+        "",
+        "| source | path | controller | j1 | j2 | j3 | j4 | j5 |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for label, values in PAPER_TABLE4.items():
+        lines.append("| paper | rose | " + label + " | " + " | ".join(f"{v:.4f}" for v in values) + " |")
+    for r in runs:
+        if r.case.label in (_STA, _DO) and not r.error:
+            lines.append(
+                f"| ours | {r.case.path} | {r.case.label} | " + " | ".join(f"{v:.4f}" for v in r.metrics["iae"]) + " |"
+            )
+    lines += ["", "## The paper's claims", "", "| claim | our numbers | verdict |", "|---|---|---|"]
+    for claim, evidence, verdict in claims(runs):
+        lines.append(f"| {claim} | {evidence} | **{verdict}** |")
+    lines += ["", "## Every run", "", "```", iae_table(runs), "```", ""]
+    lines += [
+        "| path | controller | conv. time max [s] | RMS e after [rad] max | peak e after [rad] max | "
+        "effort [N²m²s] | TV(τ) [N·m] | wall [s] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in runs:
+        if r.error:
+            lines.append(f"| {r.case.path} | {r.case.label} | failed: {r.error} | | | | | |")
+            continue
+        m = r.metrics
+        lines.append(
+            f"| {r.case.path} | {r.case.label} | {_worst(m['convergence_time_s']):.3f} | {max(m['rms_after']):.2e} | "
+            f"{max(m['peak_after']):.2e} | {sum(m['effort']):.4g} | {sum(m['tv_tau']):.4g} | {r.wall_s:.1f} |"
+        )
+    lines += ["", f"Total wall time of the benchmark: {wall_s:.1f} s.", "", "## Figures", ""]
+    for name, rel in figures.items():
+        lines += [f"### {name.replace('_', ' ')}", "", f"![{name}]({rel})", ""]
+    path = out / "report.md"
+    tmp = path.with_name("report.md.part")
+    tmp.write_text("\n".join(lines), encoding="utf-8")
+    tmp.replace(path)
+    return path

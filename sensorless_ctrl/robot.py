@@ -1,0 +1,446 @@
+"""Robot models: load the bundled Catalyst-5, any URDF, or an example-robot-data arm.
+
+A :class:`Robot` wraps a Pinocchio model of a serial arm whose joints are all
+one-degree-of-freedom (revolute, prismatic, or continuous revolute, for which
+``nq != nv``), plus the frame where the tool (and a payload) sits. Joints that
+are not on the chain from the base to the tool frame (grippers' fingers, say)
+are locked at their reference value, so downstream code only sees the arm.
+
+Perturbed copies of a robot (:meth:`Robot.perturbed`, :meth:`Robot.with_payload`)
+never mutate the original.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from sensorless_ctrl.errors import InvalidParameterError, RobotLoadError, UnknownNameError
+
+__all__ = [
+    "BUNDLED_URDF_DIR",
+    "Robot",
+    "known_robots",
+    "load_robot",
+]
+
+#: Folder of the robot descriptions shipped with the package.
+BUNDLED_URDF_DIR = Path(__file__).resolve().parent / "data"
+
+_BUNDLED = {"catalyst5": "catalyst5.urdf"}
+#: Rest postures of the bundled robots: elbow up, tool pointing down (q2 + q3 + q4 = 0).
+_BUNDLED_REST = {"catalyst5": np.array([0.0, 0.25, 1.10, -1.35, 0.0])}
+
+#: Joint acceleration limits [rad/s²] (a URDF has none): the A255 family's 8.7 rad/s².
+_ACCELERATION_LIMITS = {"catalyst5": np.full(5, 8.7)}
+
+#: Tool frames for the example-robot-data arms that are known to work.
+_ERD_TOOL_FRAMES = {
+    "ur3": "tool0",
+    "ur5": "tool0",
+    "ur10": "tool0",
+    "ur3_limited": "tool0",
+    "ur5_limited": "tool0",
+    "ur10_limited": "tool0",
+    "panda": "panda_hand_tcp",
+    "double_pendulum": "link2",
+    "double_pendulum_continuous": "link2",
+    "double_pendulum_simple": "link2",
+    "kinova": "j2s6s200_end_effector",
+    "so100": "Fixed_Jaw",
+    "z1": "link06",
+    "xarm7": "link7",
+}
+
+_ONE_DOF_JOINTS = {
+    "JointModelRX",
+    "JointModelRY",
+    "JointModelRZ",
+    "JointModelRevoluteUnaligned",
+    "JointModelPX",
+    "JointModelPY",
+    "JointModelPZ",
+    "JointModelPrismaticUnaligned",
+    "JointModelRUBX",
+    "JointModelRUBY",
+    "JointModelRUBZ",
+    "JointModelRevoluteUnboundedUnaligned",
+}
+
+
+def known_robots() -> list[str]:
+    """Names accepted by :func:`load_robot` (besides URDF paths)."""
+    return sorted(set(_BUNDLED) | set(_ERD_TOOL_FRAMES))
+
+
+@dataclass(frozen=True, eq=False)
+class Robot:
+    """A serial arm: a Pinocchio model, its tool frame and its limits.
+
+    Attributes:
+        name: Short name ("catalyst5", "ur5", or the URDF's robot name).
+        model: The Pinocchio model. Treat it as read-only: derive copies with
+            :meth:`perturbed` and :meth:`with_payload`.
+        tool_frame: Name of the frame where the tool and payloads sit.
+        q_rest: A reference ("rest") configuration [nq], used as the IK posture.
+        payload_kg: Point mass already added at the tool frame [kg].
+        mass_factors: Factors applied to the link masses of the nominal model.
+        source: Where the description came from (path or "example-robot-data:NAME").
+    """
+
+    name: str
+    model: pin.Model
+    tool_frame: str
+    q_rest: np.ndarray
+    payload_kg: float = 0.0
+    mass_factors: tuple[float, ...] | None = None
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.model.existFrame(self.tool_frame):
+            frames = [f.name for f in self.model.frames]
+            raise UnknownNameError("frame", self.tool_frame, frames)
+        for j in range(1, self.model.njoints):
+            shortname = self.model.joints[j].shortname()
+            if shortname not in _ONE_DOF_JOINTS:
+                raise RobotLoadError(
+                    f"joint {self.model.names[j]!r} is a {shortname}; sensorless_ctrl handles serial arms "
+                    "whose joints are revolute, prismatic or continuous (one degree of freedom each)"
+                )
+        q_rest = np.asarray(self.q_rest, dtype=float).copy()
+        q_rest.setflags(write=False)
+        object.__setattr__(self, "q_rest", q_rest)
+
+    # ----------------------------------------------------------------- sizes
+    @property
+    def nq(self) -> int:
+        """Size of a configuration vector."""
+        return self.model.nq
+
+    @property
+    def nv(self) -> int:
+        """Number of joints (size of a velocity vector)."""
+        return self.model.nv
+
+    @cached_property
+    def joint_names(self) -> tuple[str, ...]:
+        """Names of the actuated joints, base to tip."""
+        return tuple(self.model.names[j] for j in range(1, self.model.njoints))
+
+    @cached_property
+    def tool_frame_id(self) -> int:
+        """Pinocchio index of the tool frame."""
+        return self.model.getFrameId(self.tool_frame)
+
+    @cached_property
+    def is_vector_space(self) -> bool:
+        """True when configurations add like vectors (no continuous joint)."""
+        return self.model.nq == self.model.nv
+
+    @cached_property
+    def continuous(self) -> np.ndarray:
+        """Per joint [nv]: True for continuous (unbounded revolute) joints."""
+        return np.array([self.model.joints[j].nq == 2 for j in range(1, self.model.njoints)])
+
+    @cached_property
+    def lower(self) -> np.ndarray:
+        """Lower joint limits in joint coordinates [nv] (rad or m; -inf if unbounded)."""
+        return self._limits(self.model.lowerPositionLimit, -np.inf)
+
+    @cached_property
+    def upper(self) -> np.ndarray:
+        """Upper joint limits in joint coordinates [nv] (rad or m; +inf if unbounded)."""
+        return self._limits(self.model.upperPositionLimit, np.inf)
+
+    def _limits(self, values: np.ndarray, unbounded: float) -> np.ndarray:
+        out = np.full(self.nv, unbounded)
+        for k, j in enumerate(range(1, self.model.njoints)):
+            joint = self.model.joints[j]
+            if joint.nq == 1:
+                value = float(values[joint.idx_q])
+                out[k] = value if np.isfinite(value) and abs(value) < 1e10 else unbounded
+        return out
+
+    @cached_property
+    def velocity_limit(self) -> np.ndarray:
+        """Joint speed limits [rad/s or m/s] (inf where the description gives none)."""
+        v = np.asarray(self.model.velocityLimit, dtype=float).copy()
+        v[~np.isfinite(v) | (v <= 0) | (v > 1e10)] = np.inf
+        return v
+
+    @cached_property
+    def acceleration_limit(self) -> np.ndarray:
+        """Joint acceleration limits [rad/s²] (inf where none is known)."""
+        return np.asarray(_ACCELERATION_LIMITS.get(self.name, np.full(self.nv, np.inf)), dtype=float)[: self.nv]
+
+    @cached_property
+    def effort_limit(self) -> np.ndarray:
+        """Joint torque or force limits [N·m or N] (inf where the description gives none)."""
+        e = np.asarray(self.model.effortLimit, dtype=float).copy()
+        e[~np.isfinite(e) | (e <= 0) | (e > 1e10)] = np.inf
+        return e
+
+    @cached_property
+    def total_mass(self) -> float:
+        """Total mass of the moving links, payload included [kg]."""
+        return float(sum(self.model.inertias[j].mass for j in range(1, self.model.njoints)))
+
+    # ---------------------------------------------------- configuration maps
+    def integrate(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """Configuration reached from ``q`` [nq] by the displacement ``dq`` [nv]."""
+        if self.is_vector_space:
+            return q + dq
+        return pin.integrate(self.model, q, dq)
+
+    def difference(self, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+        """Displacement [nv] that takes ``q0`` to ``q1`` (``q1 ⊖ q0``)."""
+        if self.is_vector_space:
+            return q1 - q0
+        return pin.difference(self.model, q0, q1)
+
+    def from_coordinates(self, theta: np.ndarray) -> np.ndarray:
+        """Configuration [nq] (or [N, nq]) from joint coordinates (angles, unwrapped) [nv]."""
+        theta = np.asarray(theta, dtype=float)
+        if self.is_vector_space:
+            return theta.copy()
+        neutral = pin.neutral(self.model)
+        if theta.ndim == 1:
+            return pin.integrate(self.model, neutral, theta)
+        return np.array([pin.integrate(self.model, neutral, row) for row in theta])
+
+    def to_coordinates(self, q: np.ndarray) -> np.ndarray:
+        """Joint coordinates [nv] of a configuration [nq] (continuous joints wrapped to (-pi, pi])."""
+        q = np.asarray(q, dtype=float)
+        if self.is_vector_space:
+            return q.copy()
+        neutral = pin.neutral(self.model)
+        if q.ndim == 1:
+            return pin.difference(self.model, neutral, q)
+        return np.array([pin.difference(self.model, neutral, row) for row in q])
+
+    # ---------------------------------------------------------- kinematics
+    def tool_placement(self, q: np.ndarray, data: pin.Data | None = None) -> pin.SE3:
+        """Placement of the tool frame in the base frame at ``q``."""
+        data = data if data is not None else self.model.createData()
+        pin.forwardKinematics(self.model, data, q)
+        return pin.updateFramePlacement(self.model, data, self.tool_frame_id).copy()
+
+    def tool_position(self, q: np.ndarray) -> np.ndarray:
+        """Position of the tool frame's origin in the base frame [m]."""
+        return self.tool_placement(q).translation.copy()
+
+    # ------------------------------------------------------- perturbations
+    def perturbed(self, mass_factors: np.ndarray | list[float] | float) -> Robot:
+        """A copy whose link masses are scaled by ``mass_factors`` (one per joint, or one for all).
+
+        The centre of mass of each link is kept and its rotational inertia is
+        scaled by the same factor, as for a uniformly denser link. The payload,
+        if any, is kept unchanged.
+
+        Args:
+            mass_factors: Positive factor(s), [nv] or a scalar.
+
+        Returns:
+            A new :class:`Robot`; this one is not modified.
+        """
+        factors = np.broadcast_to(np.asarray(mass_factors, dtype=float), (self.nv,)).copy()
+        if factors.shape != (self.nv,) or not np.all(np.isfinite(factors)) or np.any(factors <= 0):
+            raise InvalidParameterError(
+                "mass_factors", mass_factors, f"{self.nv} finite factors > 0 (one per joint), or one for all"
+            )
+        base = self._without_payload()
+        for k, j in enumerate(range(1, base.njoints)):
+            inertia = base.inertias[j]
+            base.inertias[j] = pin.Inertia(
+                inertia.mass * factors[k], inertia.lever.copy(), inertia.inertia * factors[k]
+            )
+        previous = np.ones(self.nv) if self.mass_factors is None else np.asarray(self.mass_factors)
+        robot = dataclasses.replace(
+            self, model=base, payload_kg=0.0, mass_factors=tuple(previous * factors)
+        )
+        return robot.with_payload(self.payload_kg)
+
+    def with_payload(self, payload_kg: float) -> Robot:
+        """A copy with a point mass of ``payload_kg`` at the tool frame (replacing any earlier payload).
+
+        The payload's inertia is *added* to the inertia of the body that carries
+        the tool frame; the link's own inertia is kept.
+
+        Args:
+            payload_kg: Mass at the tool frame's origin [kg], >= 0.
+        """
+        payload_kg = _check_payload(payload_kg)
+        model = self._without_payload()
+        if payload_kg > 0:
+            add_point_mass(model, self.tool_frame_id, payload_kg)
+        return dataclasses.replace(self, model=model, payload_kg=payload_kg)
+
+    def _without_payload(self) -> pin.Model:
+        model = pin.Model(self.model)
+        if self.payload_kg > 0:
+            add_point_mass(model, self.tool_frame_id, -self.payload_kg)
+        return model
+
+    def copy(self) -> Robot:
+        """A copy with its own Pinocchio model."""
+        return dataclasses.replace(self, model=pin.Model(self.model))
+
+
+def _check_payload(payload_kg: float) -> float:
+    try:
+        value = float(payload_kg)
+    except (TypeError, ValueError):
+        raise InvalidParameterError("payload_kg", payload_kg, "a mass >= 0 in kg") from None
+    if not np.isfinite(value) or value < 0:
+        raise InvalidParameterError("payload_kg", payload_kg, "a mass >= 0 in kg")
+    return value
+
+
+def point_mass_inertia(model: pin.Model, frame_id: int, mass_kg: float) -> tuple[int, pin.Inertia]:
+    """The spatial inertia of a point mass at a frame, in the frame's parent joint.
+
+    Returns:
+        The joint index and the inertia to add to ``model.inertias[joint]``.
+    """
+    frame = model.frames[frame_id]
+    return frame.parentJoint, pin.Inertia(mass_kg, frame.placement.translation.copy(), np.zeros((3, 3)))
+
+
+def add_point_mass(model: pin.Model, frame_id: int, mass_kg: float) -> None:
+    """Add (or, with a negative mass, remove) a point mass at a frame, in place."""
+    joint, inertia = point_mass_inertia(model, frame_id, mass_kg)
+    total = model.inertias[joint] + inertia
+    if abs(total.mass) < 1e-12:  # removing exactly what was added: avoid round-off COM noise
+        total = pin.Inertia(0.0, np.zeros(3), total.inertia)
+    model.inertias[joint] = total
+
+
+def _default_tool_frame(model: pin.Model) -> str:
+    """The last frame attached to the deepest joint (the tip of the chain)."""
+    deepest = max(range(1, model.njoints), key=lambda j: len(model.supports[j]))
+    candidates = [f for f in model.frames if f.parentJoint == deepest]
+    for frame in reversed(candidates):
+        if frame.type in (pin.FrameType.OP_FRAME, pin.FrameType.BODY):
+            return frame.name
+    return candidates[-1].name
+
+
+def _reduce_to_chain(model: pin.Model, tool_frame: str, q_ref: np.ndarray) -> tuple[pin.Model, np.ndarray]:
+    """Lock every joint that is not on the chain from the base to ``tool_frame``."""
+    if not model.existFrame(tool_frame):
+        raise UnknownNameError("frame", tool_frame, [f.name for f in model.frames])
+    tip = model.frames[model.getFrameId(tool_frame)].parentJoint
+    chain = set(model.supports[tip])
+    locked = [j for j in range(1, model.njoints) if j not in chain]
+    if not locked:
+        return model, q_ref
+    reduced = pin.buildReducedModel(model, locked, q_ref)
+    keep = []
+    for j in range(1, model.njoints):
+        if j in chain:
+            joint = model.joints[j]
+            keep.extend(range(joint.idx_q, joint.idx_q + joint.nq))
+    return reduced, np.asarray(q_ref)[keep]
+
+
+def _mid_range(model: pin.Model) -> np.ndarray:
+    q = pin.neutral(model)
+    for j in range(1, model.njoints):
+        joint = model.joints[j]
+        if joint.nq == 1:
+            lo, hi = model.lowerPositionLimit[joint.idx_q], model.upperPositionLimit[joint.idx_q]
+            if np.isfinite(lo) and np.isfinite(hi) and hi - lo < 1e9:
+                q[joint.idx_q] = 0.5 * (lo + hi)
+    return q
+
+
+def load_robot(name_or_path: str | Path = "catalyst5", tool_frame: str | None = None) -> Robot:
+    """Load a robot by name or from a URDF file.
+
+    Args:
+        name_or_path: ``"catalyst5"`` (the default, bundled), an example-robot-data
+            name such as ``"ur5"`` or ``"panda"``, or the path of a URDF file.
+        tool_frame: Frame where the tool sits. Defaults to ``"tool"`` when the
+            model has one, a known frame for example-robot-data arms, else the
+            last frame of the deepest joint.
+
+    Returns:
+        The :class:`Robot`, with joints off the base-to-tool chain locked.
+
+    Raises:
+        UnknownNameError: The name is neither bundled nor an example-robot-data robot.
+        RobotLoadError: The file is missing or is not a serial arm of 1-DOF joints.
+    """
+    key = str(name_or_path)
+    path = Path(key)
+    if key in _BUNDLED:
+        path = BUNDLED_URDF_DIR / _BUNDLED[key]
+        model = _build_urdf(path)
+        q_ref, name, source = _BUNDLED_REST.get(key, _mid_range(model)), key, str(path)
+    elif path.suffix.lower() == ".urdf" or path.exists():
+        if not path.is_file():
+            raise RobotLoadError(f"URDF file {str(path)!r} does not exist (give a path to a .urdf file)")
+        model = _build_urdf(path)
+        q_ref, name, source = _mid_range(model), model.name or path.stem, str(path)
+    else:
+        model, q_ref = _load_erd(key)
+        name, source = key, f"example-robot-data:{key}"
+    if tool_frame is None:
+        if model.existFrame("tool"):
+            tool_frame = "tool"
+        elif key in _ERD_TOOL_FRAMES and model.existFrame(_ERD_TOOL_FRAMES[key]):
+            tool_frame = _ERD_TOOL_FRAMES[key]
+        else:
+            tool_frame = _default_tool_frame(model)
+    model, q_ref = _reduce_to_chain(model, tool_frame, q_ref)
+    if model.nv == 0:
+        raise RobotLoadError(f"robot {name!r} has no joint between its base and frame {tool_frame!r}")
+    return Robot(name=name, model=model, tool_frame=tool_frame, q_rest=q_ref, source=source)
+
+
+def _build_urdf(path: Path) -> pin.Model:
+    try:
+        return pin.buildModelFromUrdf(str(path))
+    except (RuntimeError, ValueError) as exc:
+        raise RobotLoadError(f"cannot parse URDF {str(path)!r}: {exc}") from exc
+
+
+def _load_erd(name: str) -> tuple[pin.Model, np.ndarray]:
+    try:
+        import example_robot_data as erd
+        from example_robot_data.robots_loader import ROBOTS
+    except ImportError as exc:  # pragma: no cover - a dependency of the package
+        raise RobotLoadError(
+            "example-robot-data is not installed: pip install example-robot-data-loaders"
+        ) from exc
+    if name not in ROBOTS:
+        raise UnknownNameError("robot", name, sorted(set(_BUNDLED) | set(ROBOTS)))
+    try:
+        wrapper = erd.load(name)
+    except Exception as exc:  # noqa: BLE001 - the loader raises many kinds
+        raise RobotLoadError(f"example-robot-data could not load {name!r}: {exc}") from exc
+    model = wrapper.model
+    if model.joints[1].shortname() == "JointModelFreeFlyer":
+        raise RobotLoadError(f"{name!r} is a floating-base robot; sensorless_ctrl handles fixed-base serial arms")
+    q_ref = np.asarray(wrapper.q0, dtype=float).copy()
+    if name.startswith("ur") and not np.any(q_ref):
+        q_ref = _ur_rest(model)
+    return model, q_ref
+
+
+def _ur_rest(model: pin.Model) -> np.ndarray:
+    """A non-singular elbow-up posture for the UR arms (their q0 is the stretched singularity)."""
+    q = pin.neutral(model)
+    angles = [0.0, -1.2, 1.6, -1.97, -1.57, 0.0]
+    for k, j in enumerate(range(1, min(model.njoints, 7))):
+        joint = model.joints[j]
+        if joint.nq == 1:
+            q[joint.idx_q] = angles[k]
+        else:
+            q[joint.idx_q : joint.idx_q + 2] = [np.cos(angles[k]), np.sin(angles[k])]
+    return q

@@ -1,0 +1,358 @@
+"""The fixed-step sampled-data simulation loop.
+
+The plant is integrated by classical RK4 at step ``h_s``. Every ``Ts_s`` (a
+whole multiple of ``h_s``) the position is measured, the observer updates its
+estimate, the controller computes a torque, and that torque is held constant
+(zero-order hold) until the next sample. Payload switches take effect at the
+first integration step that starts at or after the switch time; disturbances
+are evaluated at the RK4 stage times.
+
+Everything that does not depend on the state (reference samples, disturbance
+on the half-step grid, noise) is computed before the loop.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from sensorless_ctrl._validate import positive_scalar
+from sensorless_ctrl.controllers.base import Controller
+from sensorless_ctrl.errors import InvalidParameterError, SimulationDivergedError
+from sensorless_ctrl.observers.base import Observer
+from sensorless_ctrl.plant import Plant
+from sensorless_ctrl.references.base import JointReference
+
+__all__ = ["SimulationResult", "simulate", "steps_per_sample"]
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationResult:
+    """Histories of one run, sampled at the controller's instants ``t_s``.
+
+    Attributes:
+        t_s: Sample times [s], (K,).
+        q: True configuration, (K, nq).
+        v: True velocity [rad/s], (K, nv).
+        tau: Applied torque (held from this sample to the next) [N·m], (K, nv).
+        y: Position measurement, (K, nq).
+        q_hat: Estimated configuration, (K, nq).
+        v_hat: Estimated velocity [rad/s], (K, nv).
+        qd: Reference configuration, (K, nq).
+        dqd: Reference velocity [rad/s], (K, nv).
+        ddqd: Reference acceleration [rad/s²], (K, nv).
+        tau_d: External disturbance at the sample times [N·m], (K, nv).
+        payload_kg: Payload at the sample times [kg], (K,).
+        e: Tracking error qd ⊖ q [rad], (K, nv).
+        e_hat_q: Position estimation error q ⊖ q_hat [rad], (K, nv).
+        meta: Names, steps, seed and parameters of the run.
+    """
+
+    t_s: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    tau: np.ndarray
+    y: np.ndarray
+    q_hat: np.ndarray
+    v_hat: np.ndarray
+    qd: np.ndarray
+    dqd: np.ndarray
+    ddqd: np.ndarray
+    tau_d: np.ndarray
+    payload_kg: np.ndarray
+    e: np.ndarray
+    e_hat_q: np.ndarray
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def e_hat_v(self) -> np.ndarray:
+        """Velocity estimation error v − v_hat [rad/s], (K, nv)."""
+        return self.v - self.v_hat
+
+    @property
+    def joint_names(self) -> list[str]:
+        """Names of the joints."""
+        return list(self.meta.get("joint_names", [f"j{i + 1}" for i in range(self.v.shape[1])]))
+
+    def truncated(self, k: int) -> SimulationResult:
+        """The first ``k`` samples."""
+        arrays = {f.name: getattr(self, f.name)[:k] for f in fields(self) if f.name != "meta"}
+        return SimulationResult(**arrays, meta=dict(self.meta))
+
+    def save(self, path: str | Path) -> Path:
+        """Write the result to a compressed ``.npz`` file (written to a temporary name, then renamed)."""
+        path = Path(path)
+        arrays = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "meta"}
+        tmp = path.with_name(path.name + ".part")
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, meta=np.array(json.dumps(self.meta, default=_json_default)), **arrays)
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> SimulationResult:
+        """Read a result written by :meth:`save`."""
+        with np.load(Path(path), allow_pickle=False) as data:
+            arrays = {f.name: data[f.name] for f in fields(cls) if f.name != "meta"}
+            meta = json.loads(str(data["meta"]))
+        return cls(**arrays, meta=meta)
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return str(obj)
+
+
+def steps_per_sample(h_s: float, Ts_s: float) -> int:
+    """How many integration steps make one control sample; Ts must be a multiple of h."""
+    h_s = positive_scalar("h_s", h_s)
+    Ts_s = positive_scalar("Ts_s", Ts_s)
+    m = round(Ts_s / h_s)
+    if m < 1 or abs(m * h_s - Ts_s) > 1e-9 * Ts_s:
+        raise InvalidParameterError(
+            "Ts_s", Ts_s, f"a whole multiple of the integration step h_s = {h_s:g} s", "e.g. Ts_s = h_s or 10 * h_s"
+        )
+    return m
+
+
+def simulate(
+    plant: Plant,
+    observer: Observer,
+    controller: Controller,
+    reference: JointReference,
+    duration_s: float,
+    *,
+    h_s: float = 1e-4,
+    Ts_s: float | None = None,
+    q0: np.ndarray | None = None,
+    v0: np.ndarray | None = None,
+    seed: int = 0,
+    velocity_bound: float = 1e3,
+    progress: Callable[[float], None] | None = None,
+) -> SimulationResult:
+    """Simulate the closed loop.
+
+    Args:
+        plant: The true robot and its environment.
+        observer: State estimator, configured for the sample time ``Ts_s``.
+        controller: Controller, configured for the sample time ``Ts_s``.
+        reference: Joint reference (qd, q̇d, q̈d).
+        duration_s: Simulated time [s].
+        h_s: RK4 step of the plant [s].
+        Ts_s: Sample time of observer and controller [s] (default: the observer's).
+        q0: Initial configuration [nq] (default: the reference at t = 0).
+        v0: Initial velocity [nv] [rad/s] (default: rest).
+        seed: Seed of the measurement noise.
+        velocity_bound: A joint speed above this [rad/s] (or a non-finite state) stops the run.
+        progress: Called with the fraction done, about a hundred times a run.
+
+    Returns:
+        The :class:`SimulationResult`.
+
+    Raises:
+        SimulationDivergedError: The state became non-finite or too fast; the
+            error carries the time and the partial result.
+        InvalidParameterError: Inconsistent steps or sizes.
+    """
+    robot = plant.robot
+    nq, nv = robot.nq, robot.nv
+    if Ts_s is None:
+        Ts_s = observer.dt_s
+    m = steps_per_sample(h_s, Ts_s)
+    for part in (observer, controller):
+        if abs(part.dt_s - Ts_s) > 1e-12 * Ts_s:
+            raise InvalidParameterError(
+                f"{type(part).__name__}.dt_s", part.dt_s, f"the loop's sample time Ts_s = {Ts_s:g} s"
+            )
+        n_part = part.n
+        if n_part != nv:
+            raise InvalidParameterError(f"{type(part).__name__} size", n_part, f"the plant's {nv} joints")
+    duration_s = positive_scalar("duration_s", duration_s)
+    K = max(1, round(duration_s / Ts_s))  # control samples; K + 1 recorded (the last one at duration)
+    n_steps = K * m
+
+    t = np.arange(K + 1) * Ts_s
+    ref = reference.sample(t)
+    if ref.q.shape != (K + 1, nq) or ref.v.shape != (K + 1, nv):
+        raise InvalidParameterError("reference", type(reference).__name__, f"samples of size nq = {nq}, nv = {nv}")
+    q = np.array(ref.q[0] if q0 is None else q0, dtype=float)
+    v = np.zeros(nv) if v0 is None else np.array(v0, dtype=float)
+    if q.shape != (nq,) or v.shape != (nv,):
+        raise InvalidParameterError("q0/v0", (q.shape, v.shape), f"shapes ({nq},) and ({nv},)")
+
+    # State-independent inputs, precomputed.
+    tau_d_half = plant.disturbance.evaluate(np.arange(2 * n_steps + 1) * (h_s / 2), nv)
+    rng_q, rng_v = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+    noise_q = plant.position_noise.sample(rng_q, (K + 1, nv))
+    reads_v = "velocity_sensor" in observer.reads
+    noise_v = plant.velocity_noise.sample(rng_v, (K + 1, nv)) if reads_v else None
+    payload = plant.payload
+    switches = [(math.ceil(ts / h_s - 1e-9), mk) for ts, mk in zip(payload.times_s[1:], payload.masses_kg[1:])]
+    switches.append((n_steps + 1, 0.0))
+
+    runtime = plant.runtime()
+    runtime.set_payload(payload.masses_kg[0])
+    model, data = runtime.model, runtime.data
+    aba = pin.aba
+    vector = robot.is_vector_space
+    integrate = robot.integrate
+    friction = plant.friction
+    limit = robot.effort_limit
+    saturate = plant.saturate
+    quant = plant.position_noise.quantize
+    quantized = plant.position_noise.quantization > 0
+    vquant = plant.velocity_noise.quantize
+
+    Q = np.empty((K + 1, nq))
+    V = np.empty((K + 1, nv))
+    TAU = np.empty((K + 1, nv))
+    Y = np.empty((K + 1, nq))
+    QH = np.empty((K + 1, nq))
+    VH = np.empty((K + 1, nv))
+    PAY = np.empty(K + 1)
+    qd_all, dqd_all, ddqd_all = ref.q, ref.v, ref.a
+    h, hh, h6 = h_s, 0.5 * h_s, h_s / 6.0
+    vb2 = velocity_bound**2
+    next_switch, next_mass = switches[0]
+    si = 0
+    ostate: Any = None
+    cstate: Any = None
+    report_every = max(1, K // 100)
+
+    def measure(k: int) -> tuple[np.ndarray, np.ndarray | None]:
+        if vector:
+            y = q + noise_q[k]
+            if quantized:
+                y = quant(y)
+        else:
+            y = robot.from_coordinates(quant(robot.to_coordinates(integrate(q, noise_q[k]))))
+        yv = vquant(v + noise_v[k]) if noise_v is not None else None
+        return y, yv
+
+    def diverged(k: int, reason: str) -> SimulationDivergedError:
+        partial = _assemble(k, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, robot, meta)
+        return SimulationDivergedError(float(t[k]), reason, partial)
+
+    meta = {
+        "robot": robot.name,
+        "joint_names": list(robot.joint_names),
+        "observer": observer.describe(),
+        "controller": controller.describe(),
+        "h_s": h_s,
+        "Ts_s": Ts_s,
+        "duration_s": K * Ts_s,
+        "seed": seed,
+        "disturbance_bound_nm": plant.disturbance_bound_nm.tolist(),
+    }
+
+    for k in range(K + 1):
+        y, yv = measure(k)
+        if k == 0:
+            ostate, qh, vh = observer.start(y, yv, q, v)
+            cstate = controller.initial_state(qh, vh)
+        else:
+            ostate, qh, vh = observer.update(ostate, y, yv, q, v)
+        cstate, tau = controller.update(cstate, float(t[k]), qh, vh, qd_all[k], dqd_all[k], ddqd_all[k])
+        if saturate:
+            tau = np.clip(tau, -limit, limit)
+        Q[k] = q
+        V[k] = v
+        TAU[k] = tau
+        Y[k] = y
+        QH[k] = qh
+        VH[k] = vh
+        PAY[k] = runtime.payload_kg
+        if not (tau @ tau < 1e300):
+            raise diverged(k, "the controller returned a non-finite torque")
+        if k == K:
+            break
+        j0 = k * m
+        for j in range(j0, j0 + m):
+            if j >= next_switch:
+                runtime.set_payload(next_mass)
+                si += 1
+                next_switch, next_mass = switches[si]
+            i2 = 2 * j
+            u1 = tau - tau_d_half[i2]
+            u2 = tau - tau_d_half[i2 + 1]
+            u4 = tau - tau_d_half[i2 + 2]
+            if friction is None and vector:
+                a1 = aba(model, data, q, v, u1)
+                v2 = v + hh * a1
+                a2 = aba(model, data, q + hh * v, v2, u2)
+                v3 = v + hh * a2
+                a3 = aba(model, data, q + hh * v2, v3, u2)
+                v4 = v + h * a3
+                a4 = aba(model, data, q + h * v3, v4, u4)
+                q = q + h6 * (v + 2.0 * (v2 + v3) + v4)
+                v = v + h6 * (a1 + 2.0 * (a2 + a3) + a4)
+            else:
+                q, v = _rk4_general(aba, model, data, integrate, friction, q, v, u1, u2, u4, h)
+        if not (v @ v < vb2) or not np.isfinite(q).all():
+            Q[k + 1], V[k + 1] = q, v
+            raise diverged(k + 1, f"|v| = {np.sqrt(v @ v):.3g} rad/s exceeds the bound {velocity_bound:g} rad/s")
+        if progress is not None and k % report_every == 0:
+            progress(k / K)
+    if progress is not None:
+        progress(1.0)
+    return _assemble(K + 1, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, robot, meta)
+
+
+def _rk4_general(aba, model, data, integrate, friction, q, v, u1, u2, u4, h):  # noqa: ANN001, ANN202
+    """RK4 on the configuration manifold, with friction if any."""
+    hh = 0.5 * h
+
+    def acc(qs: np.ndarray, vs: np.ndarray, u: np.ndarray) -> np.ndarray:
+        if friction is not None:
+            u = u - friction.torque(vs)
+        return aba(model, data, qs, vs, u)
+
+    a1 = acc(q, v, u1)
+    v2 = v + hh * a1
+    a2 = acc(integrate(q, hh * v), v2, u2)
+    v3 = v + hh * a2
+    a3 = acc(integrate(q, hh * v2), v3, u2)
+    v4 = v + h * a3
+    a4 = acc(integrate(q, h * v3), v4, u4)
+    q_new = integrate(q, (h / 6.0) * (v + 2.0 * (v2 + v3) + v4))
+    v_new = v + (h / 6.0) * (a1 + 2.0 * (a2 + a3) + a4)
+    return q_new, v_new
+
+
+def _assemble(k, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, robot, meta):  # noqa: ANN001, ANN202
+    """Build the result from the first ``k`` recorded samples."""
+    qd = ref.q[:k]
+    q = Q[:k]
+    if robot.is_vector_space:
+        e = qd - q
+        e_hat = q - QH[:k]
+    else:
+        e = np.array([robot.difference(a, b) for a, b in zip(q, qd)]).reshape(k, robot.nv)
+        e_hat = np.array([robot.difference(a, b) for a, b in zip(QH[:k], q)]).reshape(k, robot.nv)
+    return SimulationResult(
+        t_s=t[:k].copy(),
+        q=q.copy(),
+        v=V[:k].copy(),
+        tau=TAU[:k].copy(),
+        y=Y[:k].copy(),
+        q_hat=QH[:k].copy(),
+        v_hat=VH[:k].copy(),
+        qd=qd.copy(),
+        dqd=ref.v[:k].copy(),
+        ddqd=ref.a[:k].copy(),
+        tau_d=tau_d_half[: 2 * m * k : 2 * m].copy(),
+        payload_kg=PAY[:k].copy(),
+        e=e,
+        e_hat_q=e_hat,
+        meta=dict(meta),
+    )

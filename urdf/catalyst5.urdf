@@ -1,0 +1,1 @@
+../sensorless_ctrl/data/catalyst5.urdf
