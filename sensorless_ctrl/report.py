@@ -167,7 +167,8 @@ def write_report(runs: Sequence[BenchRun], out: Path, figures: dict[str, str], w
             )
     lines += ["", "## The paper's claims", "", "| claim | our numbers | verdict |", "|---|---|---|"]
     for claim, evidence, verdict in claims(runs):
-        lines.append(f"| {claim} | {evidence} | **{verdict}** |")
+        cells = (c.replace("|", "\\|") for c in (claim, evidence))
+        lines.append("| {} | {} | **{}** |".format(*cells, verdict))
     lines += ["", "## Every run", "", "```", iae_table(runs), "```", ""]
     lines += [
         "| path | controller | conv. time max [s] | RMS e after [rad] max | peak e after [rad] max | "

@@ -248,7 +248,12 @@ class Robot:
         Returns:
             A new :class:`Robot`; this one is not modified.
         """
-        factors = np.broadcast_to(np.asarray(mass_factors, dtype=float), (self.nv,)).copy()
+        try:
+            factors = np.broadcast_to(np.asarray(mass_factors, dtype=float), (self.nv,)).copy()
+        except (TypeError, ValueError):
+            raise InvalidParameterError(
+                "mass_factors", mass_factors, f"{self.nv} finite factors > 0 (one per joint), or one for all"
+            ) from None
         if factors.shape != (self.nv,) or not np.all(np.isfinite(factors)) or np.any(factors <= 0):
             raise InvalidParameterError(
                 "mass_factors", mass_factors, f"{self.nv} finite factors > 0 (one per joint), or one for all"

@@ -151,7 +151,8 @@ def simulate(
         h_s: RK4 step of the plant [s].
         Ts_s: Sample time of observer and controller [s] (default: the observer's).
         q0: Initial configuration [nq] (default: the reference at t = 0).
-        v0: Initial velocity [nv] [rad/s] (default: rest).
+        v0: Initial velocity [nv] [rad/s] (default: the reference's at t = 0 when ``q0`` is
+            not given, else rest).
         seed: Seed of the measurement noise.
         velocity_bound: A joint speed above this [rad/s] (or a non-finite state) stops the run.
         progress: Called with the fraction done, about a hundred times a run.
@@ -186,7 +187,10 @@ def simulate(
     if ref.q.shape != (K + 1, nq) or ref.v.shape != (K + 1, nv):
         raise InvalidParameterError("reference", type(reference).__name__, f"samples of size nq = {nq}, nv = {nv}")
     q = np.array(ref.q[0] if q0 is None else q0, dtype=float)
-    v = np.zeros(nv) if v0 is None else np.array(v0, dtype=float)
+    if v0 is None:
+        v = np.array(ref.v[0], dtype=float) if q0 is None else np.zeros(nv)
+    else:
+        v = np.array(v0, dtype=float)
     if q.shape != (nq,) or v.shape != (nv,):
         raise InvalidParameterError("q0/v0", (q.shape, v.shape), f"shapes ({nq},) and ({nv},)")
 
@@ -256,6 +260,10 @@ def simulate(
     }
 
     for k in range(K + 1):
+        while k * m >= next_switch:  # payload switches due at this sample
+            runtime.set_payload(next_mass)
+            si += 1
+            next_switch, next_mass = switches[si]
         y, yv = measure(k)
         if k == 0:
             ostate, qh, vh = observer.start(y, yv, q, v)

@@ -1,0 +1,28 @@
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sensorless_ctrl.robot import load_robot
+
+DATA = Path(__file__).parent / "data"
+
+
+@pytest.fixture(scope="session")
+def catalyst():
+    return load_robot("catalyst5")
+
+
+@pytest.fixture(scope="session")
+def arm_continuous():
+    return load_robot(DATA / "arm3_continuous.urdf")
+
+
+@pytest.fixture(scope="session")
+def arm_revolute():
+    return load_robot(DATA / "arm3_revolute.urdf")
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
