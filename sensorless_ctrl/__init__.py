@@ -1,0 +1,130 @@
+"""sensorless_ctrl: model-based robot motion control on Pinocchio.
+
+The whole flow in a few lines::
+
+    import sensorless_ctrl as sc
+
+    robot = sc.load_robot("catalyst5")                       # nominal model
+    plant = sc.Plant.from_nominal(robot, 1.05, payload=sc.PayloadProfile.paper())
+    reference = sc.make_reference(robot, "circle", duration_s=2.0)
+    observer = sc.LevantDifferentiator(robot, dt_s=1e-4)
+    controller = sc.SuperTwisting(robot, dt_s=1e-4)
+    result = sc.simulate(plant, observer, controller, reference, 2.0)
+    print(sc.compute_metrics(result).iae)
+
+Write your own controller by subclassing :class:`Controller` (one method,
+``update``), or your own observer by subclassing :class:`Observer`.
+"""
+
+from sensorless_ctrl.controllers import (
+    CONTROLLERS,
+    ComputedTorque,
+    Controller,
+    DisturbanceObserverCTC,
+    PDGravity,
+    SlidingModeBoundaryLayer,
+    SuperTwisting,
+)
+from sensorless_ctrl.errors import (
+    InvalidParameterError,
+    InverseKinematicsError,
+    RobotLoadError,
+    ScenarioError,
+    SensorlessCtrlError,
+    SimulationDivergedError,
+    UnknownNameError,
+)
+from sensorless_ctrl.metrics import Metrics, compute_metrics
+from sensorless_ctrl.observers import (
+    OBSERVERS,
+    ArbitraryOrderDifferentiator,
+    DirtyDerivative,
+    FiniteDifference,
+    HighGainObserver,
+    LevantDifferentiator,
+    Observer,
+    TrueState,
+    VelocitySensor,
+)
+from sensorless_ctrl.plant import (
+    Disturbance,
+    Friction,
+    MeasurementNoise,
+    PayloadProfile,
+    Plant,
+    Pulse,
+    Sinusoid,
+    Step,
+    paper_disturbance,
+)
+from sensorless_ctrl.references import (
+    Circle,
+    CustomPath,
+    FunctionReference,
+    IKOptions,
+    Rose,
+    Segment,
+    SinusoidalJointReference,
+    TaskSpaceReference,
+    TimeLaw,
+    make_reference,
+)
+from sensorless_ctrl.robot import Robot, load_robot
+from sensorless_ctrl.scenario import Scenario, load_scenario, paper_scenarios
+from sensorless_ctrl.simulate import SimulationResult, simulate
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CONTROLLERS",
+    "OBSERVERS",
+    "ArbitraryOrderDifferentiator",
+    "Circle",
+    "ComputedTorque",
+    "Controller",
+    "CustomPath",
+    "DirtyDerivative",
+    "Disturbance",
+    "DisturbanceObserverCTC",
+    "FiniteDifference",
+    "Friction",
+    "FunctionReference",
+    "HighGainObserver",
+    "IKOptions",
+    "InvalidParameterError",
+    "InverseKinematicsError",
+    "LevantDifferentiator",
+    "MeasurementNoise",
+    "Metrics",
+    "Observer",
+    "PDGravity",
+    "PayloadProfile",
+    "Plant",
+    "Pulse",
+    "Robot",
+    "RobotLoadError",
+    "Rose",
+    "Scenario",
+    "ScenarioError",
+    "Segment",
+    "SensorlessCtrlError",
+    "SimulationDivergedError",
+    "SimulationResult",
+    "Sinusoid",
+    "SinusoidalJointReference",
+    "SlidingModeBoundaryLayer",
+    "Step",
+    "SuperTwisting",
+    "TaskSpaceReference",
+    "TimeLaw",
+    "TrueState",
+    "UnknownNameError",
+    "VelocitySensor",
+    "compute_metrics",
+    "load_robot",
+    "load_scenario",
+    "make_reference",
+    "paper_disturbance",
+    "paper_scenarios",
+    "simulate",
+]

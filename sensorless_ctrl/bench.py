@@ -89,8 +89,14 @@ def bench_cases(duration_s: float | None = None, include_all: bool = False) -> l
                 ("super_twisting+true_state", _variant(sta, "true_state")),
                 ("do_ctc+levant", _variant(do, "levant")),
                 ("do_ctc+finite_difference", _variant(do, "finite_difference")),
-                ("do_ctc(wo=10)+velocity_sensor", _variant(do, **{"controller.params": {"observer_bandwidth_rad_s": 10.0}})),
-                ("do_ctc(wo=250)+velocity_sensor", _variant(do, **{"controller.params": {"observer_bandwidth_rad_s": 250.0}})),
+                (
+                    "do_ctc(wo=10)+velocity_sensor",
+                    _variant(do, **{"controller.params": {"observer_bandwidth_rad_s": 10.0}}),
+                ),
+                (
+                    "do_ctc(wo=250)+velocity_sensor",
+                    _variant(do, **{"controller.params": {"observer_bandwidth_rad_s": 250.0}}),
+                ),
                 ("computed_torque+velocity_sensor", _variant(do, controller="computed_torque")),
                 ("pd_gravity+velocity_sensor", _variant(do, controller="pd_gravity")),
                 ("smc+levant", _variant(sta, controller="smc")),
@@ -106,7 +112,7 @@ _QUEUE: Any = None
 
 
 def _init_worker(queue: Any) -> None:
-    global _QUEUE  # noqa: PLW0603 - one queue per worker process
+    global _QUEUE
     _QUEUE = queue
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -154,7 +160,9 @@ def run_cases(
     out: list[BenchRun | None] = [None] * len(cases)
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
     queue = ctx.Queue()
-    with ProcessPoolExecutor(min(workers, len(cases)), mp_context=ctx, initializer=_init_worker, initargs=(queue,)) as pool:
+    with ProcessPoolExecutor(
+        min(workers, len(cases)), mp_context=ctx, initializer=_init_worker, initargs=(queue,)
+    ) as pool:
         futures = {pool.submit(_execute, i, c, str(runs_dir)): i for i, c in enumerate(cases)}
         pending = set(futures)
         while pending:

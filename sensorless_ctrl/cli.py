@@ -60,7 +60,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _write_result_csv(result: object, path: Path) -> None:
     from sensorless_ctrl.simulate import SimulationResult
 
-    assert isinstance(result, SimulationResult)  # noqa: S101 - internal invariant, not input validation
+    assert isinstance(result, SimulationResult)
     n = result.v.shape[1]
     cols = {"t": result.t_s[:, None]}
     names = ["t"]
@@ -142,8 +142,14 @@ def _cmd_reference(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".part")
-    np.savetxt(tmp, np.hstack([t[:, None], xyz, theta, dtheta, ddtheta]), delimiter=",", header=",".join(header),
-               comments="", fmt="%.12g")
+    np.savetxt(
+        tmp,
+        np.hstack([t[:, None], xyz, theta, dtheta, ddtheta]),
+        delimiter=",",
+        header=",".join(header),
+        comments="",
+        fmt="%.12g",
+    )
     tmp.replace(out)
     print(ref.feasibility().table())
     print(f"wrote {len(t)} samples to {out}")
@@ -154,12 +160,27 @@ def _cmd_reference(args: argparse.Namespace) -> int:
         fig_path = out.with_suffix(".png")
         zeros = np.zeros_like(samples.v)
         fake = SimulationResult(
-            t_s=t, q=samples.q, v=samples.v, tau=zeros, y=samples.q, q_hat=samples.q, v_hat=samples.v,
-            qd=samples.q, dqd=samples.v, ddqd=samples.a, tau_d=zeros, payload_kg=np.zeros(t.size), e=zeros,
-            e_hat_q=zeros, meta={"joint_names": list(robot.joint_names), "label": "reference"},
+            t_s=t,
+            q=samples.q,
+            v=samples.v,
+            tau=zeros,
+            y=samples.q,
+            q_hat=samples.q,
+            v_hat=samples.v,
+            qd=samples.q,
+            dqd=samples.v,
+            ddqd=samples.a,
+            tau_d=zeros,
+            payload_kg=np.zeros(t.size),
+            e=zeros,
+            e_hat_q=zeros,
+            controller_state=np.zeros((t.size, 0)),
+            meta={"joint_names": list(robot.joint_names), "label": "reference"},
         )
-        plots.save_figure(plots.plot_joints([fake], f"{args.path} on {robot.name}: joint references"),
-                          fig_path.with_name(fig_path.stem + "_joints.png"))
+        plots.save_figure(
+            plots.plot_joints([fake], f"{args.path} on {robot.name}: joint references"),
+            fig_path.with_name(fig_path.stem + "_joints.png"),
+        )
         plots.save_figure(plots.plot_tool_path(xyz, [], f"{args.path} on {robot.name}"), fig_path)
         print(f"figures: {fig_path} and {fig_path.with_name(fig_path.stem + '_joints.png')}")
     return 0

@@ -210,7 +210,7 @@ class Disturbance:
         return out
 
     def bound(self, nv: int) -> np.ndarray:
-        """Per-joint bound of |τd| [N·m] (the sum of the terms' amplitudes)."""
+        """Per-joint bound of |τd| [N·m]: the sum of the terms' amplitudes (conservative)."""
         out = np.zeros(nv)
         for term in self.terms:
             out += term.bound(nv)
@@ -220,7 +220,8 @@ class Disturbance:
 def paper_disturbance() -> Disturbance:
     """SPEC §7 default: smooth sinusoids on joints 1–4 plus short pulses ("sudden forces").
 
-    Bound per joint: 1.5, 2.5, 1.5, 0.45 N·m on joints 1–4, 0 on joint 5.
+    Peak |τd| per joint: 1.5, 2.5, 1.5, 0.45 N·m on joints 1–4, 0 on joint 5 (the reported
+    bound, the sum of the amplitudes, is 2.3, 3.7, 2.3, 0.7 N·m: the two pulses never overlap).
     """
     return Disturbance(
         (

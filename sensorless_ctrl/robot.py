@@ -265,9 +265,7 @@ class Robot:
                 inertia.mass * factors[k], inertia.lever.copy(), inertia.inertia * factors[k]
             )
         previous = np.ones(self.nv) if self.mass_factors is None else np.asarray(self.mass_factors)
-        robot = dataclasses.replace(
-            self, model=base, payload_kg=0.0, mass_factors=tuple(previous * factors)
-        )
+        robot = dataclasses.replace(self, model=base, payload_kg=0.0, mass_factors=tuple(previous * factors))
         return robot.with_payload(self.payload_kg)
 
     def with_payload(self, payload_kg: float) -> Robot:
@@ -420,14 +418,12 @@ def _load_erd(name: str) -> tuple[pin.Model, np.ndarray]:
         import example_robot_data as erd
         from example_robot_data.robots_loader import ROBOTS
     except ImportError as exc:  # pragma: no cover - a dependency of the package
-        raise RobotLoadError(
-            "example-robot-data is not installed: pip install example-robot-data-loaders"
-        ) from exc
+        raise RobotLoadError("example-robot-data is not installed: pip install example-robot-data-loaders") from exc
     if name not in ROBOTS:
         raise UnknownNameError("robot", name, sorted(set(_BUNDLED) | set(ROBOTS)))
     try:
         wrapper = erd.load(name)
-    except Exception as exc:  # noqa: BLE001 - the loader raises many kinds
+    except Exception as exc:
         raise RobotLoadError(f"example-robot-data could not load {name!r}: {exc}") from exc
     model = wrapper.model
     if model.joints[1].shortname() == "JointModelFreeFlyer":

@@ -35,7 +35,8 @@ from sensorless_ctrl.plant import (
 )
 from sensorless_ctrl.references.defaults import default_path
 from sensorless_ctrl.references.ik import IKOptions
-from sensorless_ctrl.references.paths import Circle, Path as TaskPath, Rose, Segment, TimeLaw
+from sensorless_ctrl.references.paths import Circle, Rose, Segment, TimeLaw
+from sensorless_ctrl.references.paths import Path as TaskPath
 from sensorless_ctrl.references.task import TaskSpaceReference
 from sensorless_ctrl.robot import Robot, load_robot
 from sensorless_ctrl.simulate import SimulationResult, simulate, steps_per_sample
@@ -73,7 +74,10 @@ _NOISE = {
 
 _DISTURBANCE = {
     "kind": _Field(
-        "str", required=True, check=lambda x: x in ("sinusoid", "pulse", "step"), allowed='"sinusoid", "pulse" or "step"'
+        "str",
+        required=True,
+        check=lambda x: x in ("sinusoid", "pulse", "step"),
+        allowed='"sinusoid", "pulse" or "step"',
     ),
     "joints": _Field("ints", required=True, check=lambda x: len(x) > 0 and min(x) >= 1, allowed="joint numbers >= 1"),
     "amplitude_nm": _Field("float_or_floats", required=True),
@@ -129,7 +133,10 @@ _SCHEMA: dict[str, _Field] = {
         "table",
         schema={
             "path": _Field(
-                "str", "circle", check=lambda x: x in ("circle", "rose", "segment"), allowed='"circle", "rose" or "segment"'
+                "str",
+                "circle",
+                check=lambda x: x in ("circle", "rose", "segment"),
+                allowed='"circle", "rose" or "segment"',
             ),
             "center": _Field("floats", None, check=lambda x: len(x) == 3, allowed="three coordinates [m]"),
             "radius": _Field("float", None, check=_pos, allowed="a radius > 0 [m]"),
@@ -211,7 +218,9 @@ def _validate_table(path: str, raw: Any, schema: Mapping[str, _Field]) -> dict[s
     if unknown:
         key = unknown[0]
         where = f"{path}.{key}" if path else key
-        raise ScenarioError(f"unknown key {where!r}; allowed keys{' in ' + path if path else ''}: {', '.join(sorted(schema))}")
+        raise ScenarioError(
+            f"unknown key {where!r}; allowed keys{' in ' + path if path else ''}: {', '.join(sorted(schema))}"
+        )
     out: dict[str, Any] = {}
     for key, field in schema.items():
         where = f"{path}.{key}" if path else key
@@ -226,6 +235,9 @@ def _validate_table(path: str, raw: Any, schema: Mapping[str, _Field]) -> dict[s
                 out[key] = copy.deepcopy(field.default)
             continue
         value = raw[key]
+        if value is None and field.kind not in ("table", "tables"):  # TOML has no null: only from Python
+            out[key] = copy.deepcopy(field.default)
+            continue
         if field.kind == "table":
             if field.schema is None:
                 if not isinstance(value, dict):
@@ -318,7 +330,9 @@ class Scenario:
                     f"{section}.name = {name!r} is not allowed: known {section}s are {', '.join(registry.names())}"
                 )
             cls = registry.get(name)
-            allowed = [p for p in inspect.signature(cls.__init__).parameters if p not in ("self", "robot", "model", "dt_s")]
+            allowed = [
+                p for p in inspect.signature(cls.__init__).parameters if p not in ("self", "robot", "model", "dt_s")
+            ]
             for key in d[section]["params"]:
                 if key not in allowed:
                     raise ScenarioError(
@@ -439,7 +453,11 @@ class Scenario:
     def _initial_configuration(self, robot: Robot, reference: TaskSpaceReference) -> np.ndarray:
         offset = self.data["initial"]["offset_rad"]
         theta0 = reference.coordinates(np.zeros(1))[0][0]
-        off = np.broadcast_to(np.asarray(offset, dtype=float), (robot.nv,)) if np.ndim(offset) == 0 or len(offset) == robot.nv else None
+        off = (
+            np.broadcast_to(np.asarray(offset, dtype=float), (robot.nv,))
+            if np.ndim(offset) == 0 or len(offset) == robot.nv
+            else None
+        )
         if off is None:
             raise ScenarioError(f"initial.offset_rad = {offset!r}: expected one offset or {robot.nv} (one per joint)")
         margin = self.data["reference"]["margin_rad"]
@@ -493,4 +511,3 @@ def load_scenario(path: str | Path) -> Scenario:
 def paper_scenarios() -> list[Path]:
     """The paper's scenario files: both paths × both controllers."""
     return sorted(PAPER_SCENARIO_DIR.glob("paper_*.toml"))
-

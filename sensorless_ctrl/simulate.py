@@ -52,6 +52,8 @@ class SimulationResult:
         payload_kg: Payload at the sample times [kg], (K,).
         e: Tracking error qd ⊖ q [rad], (K, nv).
         e_hat_q: Position estimation error q ⊖ q_hat [rad], (K, nv).
+        controller_state: The controller's state at each sample, before its update, when it is a
+            flat array (e.g. the super-twisting integral, Chen's z), (K, n_state); (K, 0) otherwise.
         meta: Names, steps, seed and parameters of the run.
     """
 
@@ -69,6 +71,7 @@ class SimulationResult:
     payload_kg: np.ndarray
     e: np.ndarray
     e_hat_q: np.ndarray
+    controller_state: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -224,6 +227,7 @@ def simulate(
     QH = np.empty((K + 1, nq))
     VH = np.empty((K + 1, nv))
     PAY = np.empty(K + 1)
+    CS = np.empty((K + 1, 0))
     qd_all, dqd_all, ddqd_all = ref.q, ref.v, ref.a
     h, hh, h6 = h_s, 0.5 * h_s, h_s / 6.0
     vb2 = velocity_bound**2
@@ -244,7 +248,7 @@ def simulate(
         return y, yv
 
     def diverged(k: int, reason: str) -> SimulationDivergedError:
-        partial = _assemble(k, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, robot, meta)
+        partial = _assemble(k, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, CS, robot, meta)
         return SimulationDivergedError(float(t[k]), reason, partial)
 
     meta = {
@@ -268,8 +272,12 @@ def simulate(
         if k == 0:
             ostate, qh, vh = observer.start(y, yv, q, v)
             cstate = controller.initial_state(qh, vh)
+            if isinstance(cstate, np.ndarray) and cstate.ndim == 1:
+                CS = np.empty((K + 1, cstate.size))
         else:
             ostate, qh, vh = observer.update(ostate, y, yv, q, v)
+        if CS.shape[1]:
+            CS[k] = cstate
         cstate, tau = controller.update(cstate, float(t[k]), qh, vh, qd_all[k], dqd_all[k], ddqd_all[k])
         if saturate:
             tau = np.clip(tau, -limit, limit)
@@ -313,10 +321,10 @@ def simulate(
             progress(k / K)
     if progress is not None:
         progress(1.0)
-    return _assemble(K + 1, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, robot, meta)
+    return _assemble(K + 1, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, CS, robot, meta)
 
 
-def _rk4_general(aba, model, data, integrate, friction, q, v, u1, u2, u4, h):  # noqa: ANN001, ANN202
+def _rk4_general(aba, model, data, integrate, friction, q, v, u1, u2, u4, h):
     """RK4 on the configuration manifold, with friction if any."""
     hh = 0.5 * h
 
@@ -337,7 +345,7 @@ def _rk4_general(aba, model, data, integrate, friction, q, v, u1, u2, u4, h):  #
     return q_new, v_new
 
 
-def _assemble(k, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, robot, meta):  # noqa: ANN001, ANN202
+def _assemble(k, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, CS, robot, meta):
     """Build the result from the first ``k`` recorded samples."""
     qd = ref.q[:k]
     q = Q[:k]
@@ -362,5 +370,6 @@ def _assemble(k, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, robot, meta):
         payload_kg=PAY[:k].copy(),
         e=e,
         e_hat_q=e_hat,
+        controller_state=CS[:k].copy(),
         meta=dict(meta),
     )

@@ -48,8 +48,9 @@ def test_rk4_conserves_energy_without_gravity(catalyst):
     plant = Plant(free)
     q0 = free.q_rest.copy()
     v0 = np.array([0.8, -0.5, 0.6, 1.0, 2.0])
-    res = simulate(plant, TrueState(free, 1e-4), ZeroTorque(free, 1e-4), constant_reference(free, q0), 2.0,
-                   q0=q0, v0=v0)
+    res = simulate(
+        plant, TrueState(free, 1e-4), ZeroTorque(free, 1e-4), constant_reference(free, q0), 2.0, q0=q0, v0=v0
+    )
     model, data = free.model, free.model.createData()
 
     def energy(q, v):
@@ -75,8 +76,15 @@ def test_computed_torque_error_follows_closed_form(catalyst):
     ref = SinusoidalJointReference(catalyst, catalyst.q_rest, 0.2, 1.0)
     e0 = 0.05
     q0 = ref.sample(np.zeros(1)).q[0] - e0
-    res = simulate(Plant(catalyst), TrueState(catalyst, 1e-4), ComputedTorque(catalyst, 1e-4, kp, kd), ref, 2.0,
-                   q0=q0, v0=ref.sample(np.zeros(1)).v[0])
+    res = simulate(
+        Plant(catalyst),
+        TrueState(catalyst, 1e-4),
+        ComputedTorque(catalyst, 1e-4, kp, kd),
+        ref,
+        2.0,
+        q0=q0,
+        v0=ref.sample(np.zeros(1)).v[0],
+    )
     w = np.sqrt(kp)
     expected = e0 * (1 + w * res.t_s) * np.exp(-w * res.t_s)
     assert np.abs(res.e - expected[:, None]).max() < 0.01 * e0
@@ -85,8 +93,13 @@ def test_computed_torque_error_follows_closed_form(catalyst):
 def test_divergence_raises_with_time_and_partial_result(catalyst):
     plant = Plant(catalyst)
     with pytest.raises(SimulationDivergedError, match="diverged at t = ") as info:
-        simulate(plant, TrueState(catalyst, 1e-4), Unstable(catalyst, 1e-4),
-                 constant_reference(catalyst, catalyst.q_rest), 5.0)
+        simulate(
+            plant,
+            TrueState(catalyst, 1e-4),
+            Unstable(catalyst, 1e-4),
+            constant_reference(catalyst, catalyst.q_rest),
+            5.0,
+        )
     err = info.value
     assert 0 < err.time_s < 5.0
     assert isinstance(err.result, SimulationResult)
@@ -96,8 +109,14 @@ def test_divergence_raises_with_time_and_partial_result(catalyst):
 
 def test_ts_must_be_a_multiple_of_h(catalyst):
     with pytest.raises(InvalidParameterError, match="whole multiple"):
-        simulate(Plant(catalyst), TrueState(catalyst, 1.5e-4), ZeroTorque(catalyst, 1.5e-4),
-                 constant_reference(catalyst, catalyst.q_rest), 0.1, h_s=1e-4)
+        simulate(
+            Plant(catalyst),
+            TrueState(catalyst, 1.5e-4),
+            ZeroTorque(catalyst, 1.5e-4),
+            constant_reference(catalyst, catalyst.q_rest),
+            0.1,
+            h_s=1e-4,
+        )
 
 
 def test_payload_profile_and_validation():
@@ -111,8 +130,13 @@ def test_payload_profile_and_validation():
 
 def test_payload_switch_in_simulation(catalyst):
     prof = PayloadProfile((0.0, 0.05, 0.1), (0.0, 1.0, 0.0))
-    res = simulate(Plant(catalyst, payload=prof), TrueState(catalyst, 1e-4), PDGravity(catalyst, 1e-4),
-                   constant_reference(catalyst, catalyst.q_rest), 0.15)
+    res = simulate(
+        Plant(catalyst, payload=prof),
+        TrueState(catalyst, 1e-4),
+        PDGravity(catalyst, 1e-4),
+        constant_reference(catalyst, catalyst.q_rest),
+        0.15,
+    )
     np.testing.assert_allclose(res.payload_kg, prof.mass_at(res.t_s))
 
 
@@ -133,8 +157,13 @@ def test_disturbance_enters_the_dynamics(catalyst):
     # A constant disturbance equal to gravity holds the arm still with zero torque.
     g = pin.computeGeneralizedGravity(catalyst.model, catalyst.model.createData(), catalyst.q_rest)
     d = Disturbance(tuple(Step((j + 1,), -g[j], 0.0) for j in range(5)))
-    res = simulate(Plant(catalyst, disturbance=d), TrueState(catalyst, 1e-4), ZeroTorque(catalyst, 1e-4),
-                   constant_reference(catalyst, catalyst.q_rest), 0.5)
+    res = simulate(
+        Plant(catalyst, disturbance=d),
+        TrueState(catalyst, 1e-4),
+        ZeroTorque(catalyst, 1e-4),
+        constant_reference(catalyst, catalyst.q_rest),
+        0.5,
+    )
     assert np.abs(res.q[-1] - res.q[0]).max() < 1e-9
     np.testing.assert_allclose(res.tau_d[0], -g)
 
@@ -143,10 +172,17 @@ def test_friction_dissipates(catalyst):
     free = catalyst.copy()
     free.model.gravity = pin.Motion.Zero()
     # No friction on the 6 g wrist roll, whose tiny inertia would make the smoothed Coulomb term stiff.
-    plant = Plant(free, friction=Friction(viscous=(0.05,) * 4 + (0.0,), coulomb_nm=(0.01,) * 4 + (0.0,),
-                                          smoothing_rad_s=0.01))
-    res = simulate(plant, TrueState(free, 1e-4), ZeroTorque(free, 1e-4), constant_reference(free, free.q_rest), 0.5,
-                   v0=np.array([1.0, 1.0, 1.0, 1.0, 0.0]))
+    plant = Plant(
+        free, friction=Friction(viscous=(0.05,) * 4 + (0.0,), coulomb_nm=(0.01,) * 4 + (0.0,), smoothing_rad_s=0.01)
+    )
+    res = simulate(
+        plant,
+        TrueState(free, 1e-4),
+        ZeroTorque(free, 1e-4),
+        constant_reference(free, free.q_rest),
+        0.5,
+        v0=np.array([1.0, 1.0, 1.0, 1.0, 0.0]),
+    )
     data = free.model.createData()
     ek = [pin.computeKineticEnergy(free.model, data, q, v) for q, v in zip(res.q[::500], res.v[::500])]
     assert np.all(np.diff(ek) < 0)
@@ -154,8 +190,14 @@ def test_friction_dissipates(catalyst):
 
 def test_saturation_clips_torque(catalyst):
     plant = Plant(catalyst, saturate=True)
-    res = simulate(plant, TrueState(catalyst, 1e-4), ComputedTorque(catalyst, 1e-4, 1e4, 200.0),
-                   constant_reference(catalyst, catalyst.q_rest + 0.5), 0.05, q0=catalyst.q_rest)
+    res = simulate(
+        plant,
+        TrueState(catalyst, 1e-4),
+        ComputedTorque(catalyst, 1e-4, 1e4, 200.0),
+        constant_reference(catalyst, catalyst.q_rest + 0.5),
+        0.05,
+        q0=catalyst.q_rest,
+    )
     assert np.all(np.abs(res.tau) <= catalyst.effort_limit + 1e-12)
     assert np.any(np.isclose(np.abs(res.tau), catalyst.effort_limit))
 
@@ -163,8 +205,13 @@ def test_saturation_clips_torque(catalyst):
 def test_noise_is_seeded_and_bounded(catalyst):
     noise = MeasurementNoise("uniform", 1e-3, quantization=0.0)
     plant = Plant(catalyst, position_noise=noise)
-    args = (plant, FiniteDifference(catalyst, 1e-3), ZeroTorque(catalyst, 1e-3),
-            constant_reference(catalyst, catalyst.q_rest), 0.05)
+    args = (
+        plant,
+        FiniteDifference(catalyst, 1e-3),
+        ZeroTorque(catalyst, 1e-3),
+        constant_reference(catalyst, catalyst.q_rest),
+        0.05,
+    )
     a = simulate(*args, Ts_s=1e-3, seed=3)
     b = simulate(*args, Ts_s=1e-3, seed=3)
     c = simulate(*args, Ts_s=1e-3, seed=4)
@@ -177,8 +224,13 @@ def test_noise_is_seeded_and_bounded(catalyst):
 
 
 def test_save_and_load_roundtrip(catalyst, tmp_path):
-    res = simulate(Plant(catalyst), TrueState(catalyst, 1e-4), PDGravity(catalyst, 1e-4),
-                   constant_reference(catalyst, catalyst.q_rest), 0.01)
+    res = simulate(
+        Plant(catalyst),
+        TrueState(catalyst, 1e-4),
+        PDGravity(catalyst, 1e-4),
+        constant_reference(catalyst, catalyst.q_rest),
+        0.01,
+    )
     path = res.save(tmp_path / "r.npz")
     back = SimulationResult.load(path)
     np.testing.assert_array_equal(back.q, res.q)
@@ -189,8 +241,13 @@ def test_save_and_load_roundtrip(catalyst, tmp_path):
 def test_other_arms_simulate(name):
     robot = load_robot(name)
     ref = SinusoidalJointReference(robot, robot.to_coordinates(robot.q_rest), 0.1, 1.0)
-    res = simulate(Plant(robot.perturbed(1.05), payload=PayloadProfile.constant(0.5)), TrueState(robot, 1e-4),
-                   ComputedTorque(robot, 1e-4), ref, 0.3)
+    res = simulate(
+        Plant(robot.perturbed(1.05), payload=PayloadProfile.constant(0.5)),
+        TrueState(robot, 1e-4),
+        ComputedTorque(robot, 1e-4),
+        ref,
+        0.3,
+    )
     assert res.q.shape == (3001, robot.nq)
     assert np.abs(res.e).max() < 0.05
 
@@ -201,9 +258,15 @@ def test_continuous_joints_match_revolute(arm_continuous, arm_revolute):
     v0 = np.array([2.0, 0.0, 0.0])
     out = []
     for robot in (arm_continuous, arm_revolute):
-        res = simulate(Plant(robot), TrueState(robot, 1e-4), ZeroTorque(robot, 1e-4),
-                       constant_reference(robot, robot.from_coordinates(theta0)), 0.5,
-                       q0=robot.from_coordinates(theta0), v0=v0)
+        res = simulate(
+            Plant(robot),
+            TrueState(robot, 1e-4),
+            ZeroTorque(robot, 1e-4),
+            constant_reference(robot, robot.from_coordinates(theta0)),
+            0.5,
+            q0=robot.from_coordinates(theta0),
+            v0=v0,
+        )
         out.append(res)
     cont, rev = out
     np.testing.assert_allclose(cont.v, rev.v, atol=1e-9)

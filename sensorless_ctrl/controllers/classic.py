@@ -55,12 +55,12 @@ class PDGravity(Controller):
         self.kp = per_joint("kp", self.omega_n**2 * diag if kp is None else kp, self.n)
         self.kd = per_joint("kd", 2 * self.zeta * self.omega_n * diag if kd is None else kd, self.n)
 
-    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):  # noqa: ANN001, ANN201, D102
+    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
         g = pin.computeGeneralizedGravity(self.pin_model, self.data, q_hat)
         tau = self.kp * _error(self.model, q_hat, qd) + self.kd * (dqd - v_hat) + g
         return None, self.clip(tau)
 
-    def describe(self) -> dict[str, Any]:  # noqa: D102
+    def describe(self) -> dict[str, Any]:
         return {"name": self.registered_name, "kp": self.kp.tolist(), "kd": self.kd.tolist()}
 
 
@@ -90,11 +90,11 @@ class ComputedTorque(Controller):
         self.kp = per_joint("kp", kp, self.n)
         self.kd = per_joint("kd", kd, self.n)
 
-    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):  # noqa: ANN001, ANN201, D102
+    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
         a = ddqd + self.kd * (dqd - v_hat) + self.kp * _error(self.model, q_hat, qd)
         return None, self.clip(pin.rnea(self.pin_model, self.data, q_hat, v_hat, a))
 
-    def describe(self) -> dict[str, Any]:  # noqa: D102
+    def describe(self) -> dict[str, Any]:
         return {"name": self.registered_name, "kp": self.kp.tolist(), "kd": self.kd.tolist()}
 
 
@@ -127,11 +127,11 @@ class SlidingModeBoundaryLayer(Controller):
         self.k = per_joint("k", k, self.n)
         self.phi = per_joint("phi", phi, self.n)
 
-    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):  # noqa: ANN001, ANN201, D102
+    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
         edot = dqd - v_hat
         s = edot + self.lam * _error(self.model, q_hat, qd)
         a = ddqd + self.lam * edot + self.k * np.clip(s / self.phi, -1.0, 1.0)
         return None, self.clip(pin.rnea(self.pin_model, self.data, q_hat, v_hat, a))
 
-    def describe(self) -> dict[str, Any]:  # noqa: D102
+    def describe(self) -> dict[str, Any]:
         return {"name": self.registered_name, "lam": self.lam.tolist(), "k": self.k.tolist(), "phi": self.phi.tolist()}

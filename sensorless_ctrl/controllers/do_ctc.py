@@ -74,7 +74,7 @@ class DisturbanceObserverCTC(Controller):
         """z(0) = −K q̇(0), so that d̂(0) = 0."""
         return -self.K * v_hat
 
-    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):  # noqa: ANN001, ANN201, D102
+    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
         model, data = self.pin_model, self.data
         z = state
         p = self.K * v_hat
@@ -92,7 +92,7 @@ class DisturbanceObserverCTC(Controller):
         """d̂ = z + K q̇ [N·m] from a state."""
         return state + K * v_hat
 
-    def describe(self) -> dict[str, Any]:  # noqa: D102
+    def describe(self) -> dict[str, Any]:
         return {
             "name": self.registered_name,
             "kp": self.kp.tolist(),

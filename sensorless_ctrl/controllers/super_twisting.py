@@ -68,7 +68,7 @@ class SuperTwisting(Controller):
         e = qd - q_hat if self.model.is_vector_space else self.model.difference(q_hat, qd)
         return self.c * e + (dqd - v_hat)
 
-    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):  # noqa: ANN001, ANN201, D102
+    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
         edot = dqd - v_hat
         e = qd - q_hat if self.model.is_vector_space else self.model.difference(q_hat, qd)
         sigma = self.c * e + edot
@@ -77,5 +77,5 @@ class SuperTwisting(Controller):
         tau = pin.rnea(self.pin_model, self.data, q_hat, v_hat, v + self.c * edot + ddqd)
         return state + self._tsb * sgn, self.clip(tau)
 
-    def describe(self) -> dict[str, Any]:  # noqa: D102
+    def describe(self) -> dict[str, Any]:
         return {"name": self.registered_name, "a": self.a.tolist(), "b": self.b.tolist(), "c": self.c.tolist()}

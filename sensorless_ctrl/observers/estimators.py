@@ -35,11 +35,11 @@ __all__ = [
 class FiniteDifference(Observer):
     """Backward finite difference of the position measurement."""
 
-    def start(self, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+    def start(self, y, y_v, q, v):
         y = np.array(y, dtype=float)
         return y, y, np.zeros(self.n)
 
-    def update(self, state, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+    def update(self, state, y, y_v, q, v):
         vh = self.robot.difference(state, y) / self.dt_s
         return y, y, vh
 
@@ -60,15 +60,15 @@ class DirtyDerivative(Observer):
         w = self.cutoff_rad_s * self.dt_s
         self._gain = w / (1.0 + w)
 
-    def start(self, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+    def start(self, y, y_v, q, v):
         y = np.array(y, dtype=float)
         return y, y, np.zeros(self.n)
 
-    def update(self, state, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+    def update(self, state, y, y_v, q, v):
         x = self.robot.integrate(state, self._gain * self.robot.difference(state, y))
         return x, y, self.cutoff_rad_s * self.robot.difference(x, y)
 
-    def describe(self) -> dict[str, Any]:  # noqa: D102
+    def describe(self) -> dict[str, Any]:
         return {"name": self.registered_name, "cutoff_rad_s": self.cutoff_rad_s}
 
 
@@ -96,12 +96,12 @@ class HighGainObserver(Observer):
         self._b = ts * self.alpha2 / self.epsilon_s**2
         self._den = 1.0 + self._a + ts * self._b
 
-    def start(self, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+    def start(self, y, y_v, q, v):
         x1 = np.array(y, dtype=float)
         x2 = np.zeros(self.n)
         return (x1, x2), x1, x2
 
-    def update(self, state, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+    def update(self, state, y, y_v, q, v):
         x1, x2 = state
         ts = self.dt_s
         d = self.robot.difference(x1, y)
@@ -110,7 +110,7 @@ class HighGainObserver(Observer):
         x1n = self.robot.integrate(x1, delta1)
         return (x1n, x2n), x1n, x2n
 
-    def describe(self) -> dict[str, Any]:  # noqa: D102
+    def describe(self) -> dict[str, Any]:
         return {"name": self.registered_name, "epsilon_s": self.epsilon_s, "alpha1": self.alpha1, "alpha2": self.alpha2}
 
 
@@ -120,10 +120,10 @@ class VelocitySensor(Observer):
 
     reads: ClassVar[frozenset[str]] = frozenset({"position", "velocity_sensor"})
 
-    def start(self, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+    def start(self, y, y_v, q, v):
         return None, y, y_v
 
-    def update(self, state, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+    def update(self, state, y, y_v, q, v):
         return None, y, y_v
 
 
@@ -133,8 +133,8 @@ class TrueState(Observer):
 
     reads: ClassVar[frozenset[str]] = frozenset({"position", "truth"})
 
-    def start(self, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+    def start(self, y, y_v, q, v):
         return None, q, v
 
-    def update(self, state, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+    def update(self, state, y, y_v, q, v):
         return None, q, v

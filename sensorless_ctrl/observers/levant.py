@@ -94,17 +94,17 @@ class LevantDifferentiator(Observer):
         dt_s: float,
         lambda0: float | tuple[float, ...] | None = None,
         lambda1: float | tuple[float, ...] | None = None,
-        L: float | tuple[float, ...] | None = None,  # noqa: N803 - the paper's symbol
+        L: float | tuple[float, ...] | None = None,
         scheme: Literal["implicit", "explicit"] = "implicit",
     ) -> None:
         super().__init__(robot, dt_s)
         raw0 = _default_table(robot, "lambda0", 1.1) if lambda0 is None else lambda0
         self.lambda0 = per_joint("lambda0", raw0, self.n)
         _check_lambda0(self.lambda0, raw0)
-        self.lambda1 = per_joint("lambda1", _default_table(robot, "lambda1", 1.5) if lambda1 is None else lambda1, self.n)
-        self.L = per_joint(
-            "L", _default_table(robot, "L", 10.0) if L is None else L, self.n, positive=True
+        self.lambda1 = per_joint(
+            "lambda1", _default_table(robot, "lambda1", 1.5) if lambda1 is None else lambda1, self.n
         )
+        self.L = per_joint("L", _default_table(robot, "L", 10.0) if L is None else L, self.n, positive=True)
         if scheme not in ("implicit", "explicit"):
             raise InvalidParameterError("scheme", scheme, '"implicit" or "explicit"')
         self.scheme = scheme
@@ -116,12 +116,12 @@ class LevantDifferentiator(Observer):
         self._hk1sq = self._hk1**2
         self._hk2 = h * self.k2
 
-    def start(self, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+    def start(self, y, y_v, q, v):
         z0 = np.array(y, dtype=float)
         z1 = np.zeros(self.n)
         return (z0, z1), z0, z1
 
-    def update(self, state, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+    def update(self, state, y, y_v, q, v):
         z0, z1 = state
         h = self.dt_s
         robot = self.robot
@@ -146,7 +146,7 @@ class LevantDifferentiator(Observer):
             z0n = z0 + h * dz0 if robot.is_vector_space else robot.integrate(z0, h * dz0)
         return (z0n, z1n), z0n, z1n
 
-    def describe(self) -> dict[str, Any]:  # noqa: D102
+    def describe(self) -> dict[str, Any]:
         return {
             "name": self.registered_name,
             "scheme": self.scheme,
@@ -181,7 +181,7 @@ class ArbitraryOrderDifferentiator(Observer):
         robot: Robot,
         dt_s: float,
         order: int = 2,
-        L: float | tuple[float, ...] = 10.0,  # noqa: N803
+        L: float | tuple[float, ...] = 10.0,
         gains: tuple[float, ...] | None = None,
     ) -> None:
         super().__init__(robot, dt_s)
@@ -199,11 +199,11 @@ class ArbitraryOrderDifferentiator(Observer):
         self._k = [self.gains[n - i] * self.L ** (1.0 / (n + 1 - i)) for i in range(n + 1)]
         self._p = [(n - i) / (n + 1 - i) for i in range(n + 1)]
 
-    def start(self, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+    def start(self, y, y_v, q, v):
         z = [np.array(y, dtype=float)] + [np.zeros(self.n) for _ in range(self.order)]
         return tuple(z), z[0], z[1]
 
-    def update(self, state, y, y_v, q, v):  # noqa: ANN001, ANN201, D102
+    def update(self, state, y, y_v, q, v):
         z = list(state)
         n, h, robot = self.order, self.dt_s, self.robot
         rates = []
@@ -228,5 +228,5 @@ class ArbitraryOrderDifferentiator(Observer):
         """The estimates (z1, …, zn): velocity, acceleration, … from a state."""
         return tuple(state[1:])
 
-    def describe(self) -> dict[str, Any]:  # noqa: D102
+    def describe(self) -> dict[str, Any]:
         return {"name": self.registered_name, "order": self.order, "L": self.L.tolist(), "gains": list(self.gains)}

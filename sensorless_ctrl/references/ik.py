@@ -139,7 +139,9 @@ def solve_path_ik(
     if posture.shape != (nv,):
         raise InvalidParameterError("posture", options.posture, f"{nv} joint coordinates")
     posture = np.clip(posture, lo, hi)
-    axis = None if options.tool_axis is None else np.asarray(options.tool_axis, float) / np.linalg.norm(options.tool_axis)
+    axis = (
+        None if options.tool_axis is None else np.asarray(options.tool_axis, float) / np.linalg.norm(options.tool_axis)
+    )
     theta = np.clip(posture if theta_init is None else np.asarray(theta_init, float), lo, hi)
     positions = np.asarray(positions, dtype=float)
     n = len(t_s)
@@ -156,7 +158,7 @@ def solve_path_ik(
         wanted = np.zeros(nv)
         max_iter = options.max_iterations * (10 if k == 0 else 1)
         err_norm = np.inf
-        for it in range(max_iter):
+        for it in range(max_iter):  # noqa: B007 - the count is reported below
             q = robot.from_coordinates(theta)
             pin.computeJointJacobians(model, data, q)
             placement = pin.updateFramePlacement(model, data, fid)
@@ -198,7 +200,9 @@ def solve_path_ik(
             if np.any(locked):
                 j = int(np.flatnonzero(locked)[0])
                 limit = lo[j] if wanted[j] < lo[j] else hi[j]
-                raise InverseKinematicsError(float(t_s[k]), robot.joint_names[j], float(wanted[j]), float(limit), err_norm)
+                raise InverseKinematicsError(
+                    float(t_s[k]), robot.joint_names[j], float(wanted[j]), float(limit), err_norm
+                )
             raise InverseKinematicsError(float(t_s[k]), "", 0.0, 0.0, err_norm)
         if k > 0:
             jump = np.abs(theta - out[k - 1])
@@ -219,6 +223,10 @@ def solve_path_ik(
         if axis is not None:
             axis_err[k] = float(np.arccos(np.clip(placement.rotation[:, 2] @ axis, -1.0, 1.0)))
     return IKSolution(
-        t_s=np.asarray(t_s, float), theta=out, residual_m=residual, axis_error_rad=axis_err,
-        iterations=iterations, locked=locked_all,
+        t_s=np.asarray(t_s, float),
+        theta=out,
+        residual_m=residual,
+        axis_error_rad=axis_err,
+        iterations=iterations,
+        locked=locked_all,
     )

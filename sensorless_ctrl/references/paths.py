@@ -106,7 +106,7 @@ class _PlanarPath(Path):
         out = np.outer(u, e1) + np.outer(w, e2)
         return out + c if offset else out
 
-    def describe(self) -> dict[str, object]:  # noqa: D102
+    def describe(self) -> dict[str, object]:
         return {
             "name": self.registered_name,
             "center": list(map(float, self.center)),
@@ -130,19 +130,19 @@ class Circle(_PlanarPath):
         super().__post_init__()
         _positive("radius", self.radius)
 
-    def position(self, phi: np.ndarray) -> np.ndarray:  # noqa: D102
+    def position(self, phi: np.ndarray) -> np.ndarray:
         phi = np.asarray(phi, dtype=float)
         return self._planar(self.radius * np.cos(phi), self.radius * np.sin(phi), True)
 
-    def d_position(self, phi: np.ndarray) -> np.ndarray:  # noqa: D102
+    def d_position(self, phi: np.ndarray) -> np.ndarray:
         phi = np.asarray(phi, dtype=float)
         return self._planar(-self.radius * np.sin(phi), self.radius * np.cos(phi), False)
 
-    def dd_position(self, phi: np.ndarray) -> np.ndarray:  # noqa: D102
+    def dd_position(self, phi: np.ndarray) -> np.ndarray:
         phi = np.asarray(phi, dtype=float)
         return self._planar(-self.radius * np.cos(phi), -self.radius * np.sin(phi), False)
 
-    def describe(self) -> dict[str, object]:  # noqa: D102
+    def describe(self) -> dict[str, object]:
         return {**super().describe(), "radius": self.radius}
 
 
@@ -161,25 +161,25 @@ class Rose(_PlanarPath):
         super().__post_init__()
         _positive("amplitude", self.amplitude)
 
-    def position(self, phi: np.ndarray) -> np.ndarray:  # noqa: D102
+    def position(self, phi: np.ndarray) -> np.ndarray:
         phi = np.asarray(phi, dtype=float)
         r = self.amplitude * np.cos(2 * phi)
         return self._planar(r * np.cos(phi), r * np.sin(phi), True)
 
-    def d_position(self, phi: np.ndarray) -> np.ndarray:  # noqa: D102
+    def d_position(self, phi: np.ndarray) -> np.ndarray:
         phi = np.asarray(phi, dtype=float)
         a = self.amplitude
         r, dr = a * np.cos(2 * phi), -2 * a * np.sin(2 * phi)
         return self._planar(dr * np.cos(phi) - r * np.sin(phi), dr * np.sin(phi) + r * np.cos(phi), False)
 
-    def dd_position(self, phi: np.ndarray) -> np.ndarray:  # noqa: D102
+    def dd_position(self, phi: np.ndarray) -> np.ndarray:
         phi = np.asarray(phi, dtype=float)
         a = self.amplitude
         r, dr, ddr = a * np.cos(2 * phi), -2 * a * np.sin(2 * phi), -4 * a * np.cos(2 * phi)
         c, s = np.cos(phi), np.sin(phi)
         return self._planar(ddr * c - 2 * dr * s - r * c, ddr * s + 2 * dr * c - r * s, False)
 
-    def describe(self) -> dict[str, object]:  # noqa: D102
+    def describe(self) -> dict[str, object]:
         return {**super().describe(), "amplitude": self.amplitude}
 
 
@@ -202,20 +202,20 @@ class Segment(Path):
         if np.linalg.norm(_vec3("end", self.end) - _vec3("start", self.start)) <= 0:
             raise InvalidParameterError("end", self.end, "a point different from start")
 
-    def position(self, phi: np.ndarray) -> np.ndarray:  # noqa: D102
+    def position(self, phi: np.ndarray) -> np.ndarray:
         phi = np.asarray(phi, dtype=float)
         p0, p1 = np.asarray(self.start), np.asarray(self.end)
         return p0 + np.outer(0.5 * (1 - np.cos(phi)), p1 - p0)
 
-    def d_position(self, phi: np.ndarray) -> np.ndarray:  # noqa: D102
+    def d_position(self, phi: np.ndarray) -> np.ndarray:
         phi = np.asarray(phi, dtype=float)
         return np.outer(0.5 * np.sin(phi), np.asarray(self.end) - np.asarray(self.start))
 
-    def dd_position(self, phi: np.ndarray) -> np.ndarray:  # noqa: D102
+    def dd_position(self, phi: np.ndarray) -> np.ndarray:
         phi = np.asarray(phi, dtype=float)
         return np.outer(0.5 * np.cos(phi), np.asarray(self.end) - np.asarray(self.start))
 
-    def describe(self) -> dict[str, object]:  # noqa: D102
+    def describe(self) -> dict[str, object]:
         return {"name": self.registered_name, "start": list(map(float, self.start)), "end": list(map(float, self.end))}
 
 
@@ -242,16 +242,16 @@ class CustomPath(Path):
             raise InvalidParameterError(f"{self.name}.{what}", out.shape, f"an array of shape ({phi.size}, 3)")
         return out
 
-    def position(self, phi: np.ndarray) -> np.ndarray:  # noqa: D102
+    def position(self, phi: np.ndarray) -> np.ndarray:
         return self._call(self.p, phi, "p")
 
-    def d_position(self, phi: np.ndarray) -> np.ndarray:  # noqa: D102
+    def d_position(self, phi: np.ndarray) -> np.ndarray:
         return self._call(self.dp, phi, "dp")
 
-    def dd_position(self, phi: np.ndarray) -> np.ndarray:  # noqa: D102
+    def dd_position(self, phi: np.ndarray) -> np.ndarray:
         return self._call(self.ddp, phi, "ddp")
 
-    def describe(self) -> dict[str, object]:  # noqa: D102
+    def describe(self) -> dict[str, object]:
         return {"name": self.name}
 
 

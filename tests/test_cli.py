@@ -1,0 +1,144 @@
+"""The command line, end to end in temporary folders."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from sensorless_ctrl.cli import main
+from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR
+from sensorless_ctrl.simulate import SimulationResult
+
+FIGURES = {
+    "circle_tool_path",
+    "circle_joints",
+    "circle_errors",
+    "circle_torques",
+    "circle_estimation",
+    "rose_tool_path",
+    "rose_joints",
+    "rose_errors",
+    "rose_torques",
+    "rose_estimation",
+    "payload",
+    "disturbance",
+}
+
+
+@pytest.fixture(scope="module")
+def bench_dirs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("bench")
+    outs = []
+    for name in ("a", "b"):
+        out = base / name
+        assert main(["bench", "--out", str(out), "--duration", "1", "--quiet"]) == 0
+        outs.append(out)
+    return outs
+
+
+@pytest.mark.slow
+def test_bench_writes_every_file(bench_dirs, capsys):
+    out = bench_dirs[0]
+    assert (out / "iae.csv").is_file() and (out / "metrics.json").is_file() and (out / "report.md").is_file()
+    assert {p.stem for p in (out / "figures").glob("*.png")} == FIGURES
+    rows = list(csv.reader(open(out / "iae.csv")))
+    assert rows[0] == ["path", "controller", "j1", "j2", "j3", "j4", "j5"]
+    assert {(r[0], r[1]) for r in rows[1:]} == {
+        ("circle", "super_twisting+levant"),
+        ("circle", "do_ctc+velocity_sensor"),
+        ("rose", "super_twisting+levant"),
+        ("rose", "do_ctc+velocity_sensor"),
+    }
+    metrics = json.loads((out / "metrics.json").read_text())
+    keys = {
+        "iae",
+        "ise",
+        "itae",
+        "rms_after",
+        "peak_after",
+        "convergence_time_s",
+        "effort",
+        "tv_tau",
+        "rms_est_q_after",
+        "rms_est_v_after",
+    }
+    for run in metrics["runs"]:
+        assert keys <= set(run["metrics"])
+        assert len(run["metrics"]["iae"]) == 5
+        data = SimulationResult.load(out / run["data"])
+        np.testing.assert_allclose(run["metrics"]["iae"], np.trapezoid(np.abs(data.e), data.t_s, axis=0))
+    report = (out / "report.md").read_text()
+    assert "0.1673" in report and "figures/circle_errors.png" in report and "verdict" in report
+    assert not any(p.name.startswith(".") for p in out.parent.iterdir())  # no partial folder left
+
+
+@pytest.mark.slow
+def test_same_seed_gives_identical_iae(bench_dirs):
+    a, b = bench_dirs
+    assert (a / "iae.csv").read_text() == (b / "iae.csv").read_text()
+
+
+@pytest.mark.slow
+def test_no_overwrite_without_force(bench_dirs, capsys):
+    out = bench_dirs[0]
+    before = (out / "iae.csv").read_text()
+    assert main(["bench", "--out", str(out), "--duration", "0.2", "--quiet"]) == 2
+    assert "pass --force" in capsys.readouterr().err
+    assert (out / "iae.csv").read_text() == before
+    assert main(["bench", "--out", str(out), "--duration", "0.2", "--quiet", "--force"]) == 0
+    assert (out / "iae.csv").read_text() != before
+    assert not any(p.name.startswith(".") for p in out.parent.iterdir())
+
+
+def test_run_command(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main(
+        ["run", str(PAPER_SCENARIO_DIR / "paper_rose_do_ctc.toml"), "--out", str(out), "--duration", "0.3", "--quiet"]
+    )
+    assert code == 0
+    for name in ("result.npz", "result.csv", "metrics.json", "figures/joints.png", "figures/errors.png"):
+        assert (out / name).is_file(), name
+    res = SimulationResult.load(out / "result.npz")
+    header = (out / "result.csv").read_text().splitlines()[0].split(",")
+    assert header[:2] == ["t", "q1"] and len(header) == 1 + 9 * 5 + 1
+    assert res.t_s[-1] == pytest.approx(0.3)
+    assert "iae" in capsys.readouterr().out
+    assert main(["run", str(PAPER_SCENARIO_DIR / "paper_rose_do_ctc.toml"), "--out", str(out), "--quiet"]) == 2
+
+
+def test_run_bad_scenario(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("durration_s = 1.0\n")
+    assert main(["run", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "unknown key 'durration_s'" in capsys.readouterr().err
+
+
+def test_list(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    for word in ("catalyst5", "ur5", "panda", "circle", "rose", "levant", "super_twisting", "do_ctc", "lambda0"):
+        assert word in out
+
+
+@pytest.mark.parametrize("robot", ["catalyst5", "ur5"])
+def test_reference_command(tmp_path, robot, capsys):
+    out = tmp_path / "ref.csv"
+    assert main(["reference", "--path", "rose", "--robot", robot, "--duration", "2", "--out", str(out), "--plot"]) == 0
+    lines = out.read_text().splitlines()
+    n = 5 if robot == "catalyst5" else 6
+    header = lines[0].split(",")
+    assert header[:4] == ["t", "x_d", "y_d", "z_d"]
+    assert header[4:] == [f"q{j}" for j in range(1, n + 1)] + [f"dq{j}" for j in range(1, n + 1)] + [
+        f"ddq{j}" for j in range(1, n + 1)
+    ]
+    assert len(lines) == 2002
+    assert out.with_suffix(".png").is_file()
+
+
+@pytest.mark.parametrize("command", [[], ["run"], ["bench"], ["list"], ["reference"]])
+def test_help_everywhere(command, capsys):
+    with pytest.raises(SystemExit) as info:
+        main([*command, "--help"])
+    assert info.value.code == 0
+    assert "usage: sensorless-ctrl" in capsys.readouterr().out
