@@ -52,7 +52,6 @@ _ERD_TOOL_FRAMES = {
     "double_pendulum_continuous": "link2",
     "double_pendulum_simple": "link2",
     "kinova": "j2s6s200_end_effector",
-    "so100": "Fixed_Jaw",
     "z1": "link06",
     "xarm7": "link7",
 }
