@@ -15,9 +15,9 @@ import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-import sensorless_ctrl as sc  # noqa: E402
+import sensorless_ctrl as sc
 
 
 def main() -> None:
