@@ -186,6 +186,36 @@ def _cmd_reference(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.bench import commit_output, prepare_output
+    from sensorless_ctrl.robot import load_robot
+    from sensorless_ctrl.symbolic import export_robot
+
+    robot = load_robot(args.robot)
+    if args.payload:
+        robot = robot.with_payload(args.payload)
+    formats = ("casadi", "c") if args.format == "both" else (args.format,)
+    out = Path(args.out)
+    tmp = prepare_output(out, args.force)
+    exported = export_robot(robot, tmp, [w.strip() for w in args.what.split(",") if w.strip()], formats, args.dt)
+    commit_output(tmp, out)
+    for e in exported:
+        files = [p.name for p in (e.casadi_file, e.c_file, e.library) if p is not None]
+        print(f"{e.name:<22} {' '.join(files)}")
+    print(f"wrote {len(exported)} functions to {out} (see {out / 'README.md'})")
+    return 0
+
+
+def _nonnegative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
+
+
 def _positive_float(text: str) -> float:
     try:
         value = float(text)
@@ -236,6 +266,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="CSV file to write")
     p.add_argument("--plot", action="store_true", help="also write figures of the path and joint references")
     p.set_defaults(func=_cmd_reference)
+
+    p = sub.add_parser(
+        "export",
+        help="CasADi export of the dynamics and control laws",
+        description="Write CasADi functions (.casadi) and/or compiled C (.c, .so) of a robot's dynamics and laws.",
+    )
+    p.add_argument("--robot", default="catalyst5", help="robot name or URDF path (default: catalyst5)")
+    p.add_argument("--payload", type=_nonnegative_float, default=0.0, help="payload at the tool [kg]")
+    p.add_argument("--what", default="dynamics,controllers", help="dynamics, controllers or both (comma-separated)")
+    p.add_argument("--format", choices=["casadi", "c", "both"], default="both")
+    p.add_argument("--dt", type=_positive_float, default=1e-4, help="sample time of the control laws [s]")
+    p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
+    p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    p.set_defaults(func=_cmd_export)
     return parser
 
 

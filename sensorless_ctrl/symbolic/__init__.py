@@ -1,0 +1,87 @@
+"""CasADi symbolic export of the dynamics and the control laws, with C code generation.
+
+CasADi is imported only when this package is.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from sensorless_ctrl.errors import InvalidParameterError
+from sensorless_ctrl.robot import Robot
+from sensorless_ctrl.symbolic.dynamics import (
+    DYNAMICS_FUNCTIONS,
+    SymbolicModel,
+    build_dynamics,
+    pinocchio_casadi_available,
+)
+from sensorless_ctrl.symbolic.export import (
+    ExportedFunction,
+    c_compiler,
+    compile_c,
+    describe,
+    export_function,
+    load_compiled,
+)
+from sensorless_ctrl.symbolic.laws import do_ctc_step, levant_step, super_twisting_step
+
+__all__ = [
+    "DYNAMICS_FUNCTIONS",
+    "ExportedFunction",
+    "SymbolicModel",
+    "build_dynamics",
+    "c_compiler",
+    "compile_c",
+    "do_ctc_step",
+    "export_robot",
+    "levant_step",
+    "load_compiled",
+    "pinocchio_casadi_available",
+    "super_twisting_step",
+]
+
+
+def export_robot(
+    robot: Robot,
+    out_dir: Path,
+    what: Sequence[str] = ("dynamics", "controllers"),
+    formats: Sequence[str] = ("casadi", "c"),
+    dt_s: float = 1e-4,
+) -> list[ExportedFunction]:
+    """Export a robot's dynamics and/or the control-law steps into ``out_dir`` (which must exist).
+
+    The control laws use their default parameters (the paper's on the Catalyst) at the sample
+    time ``dt_s``. A ``README.md`` listing every function's inputs and outputs is written too.
+    """
+    from sensorless_ctrl.controllers import DisturbanceObserverCTC, SuperTwisting
+    from sensorless_ctrl.observers import LevantDifferentiator
+
+    what, formats = tuple(what), tuple(formats)
+    bad = [w for w in what if w not in ("dynamics", "controllers")] or not what
+    if bad:
+        raise InvalidParameterError("what", ",".join(what), "a comma-separated subset of dynamics,controllers")
+    bad = [f for f in formats if f not in ("casadi", "c")] or not formats
+    if bad:
+        raise InvalidParameterError("format", ",".join(formats), "casadi, c or both")
+    functions = []
+    if "dynamics" in what:
+        dyn = build_dynamics(robot)
+        functions += [dyn[name] for name in DYNAMICS_FUNCTIONS]
+    if "controllers" in what:
+        functions += [
+            levant_step(LevantDifferentiator(robot, dt_s)),
+            super_twisting_step(SuperTwisting(robot, dt_s)),
+            do_ctc_step(DisturbanceObserverCTC(robot, dt_s)),
+        ]
+    out = [export_function(f, out_dir, formats) for f in functions]
+    lines = [
+        f"# Exported functions of {robot.name}",
+        "",
+        f"Payload at the tool: {robot.payload_kg:g} kg. Control laws sampled at Ts = {dt_s:g} s.",
+        "Load a `.casadi` file with `casadi.Function.load(path)`; a `libNAME.so` with `casadi.external(NAME, path)`.",
+        "",
+    ]
+    lines += [describe(f) + "\n" for f in functions]
+    (out_dir / "README.md").write_text("\n".join(lines), encoding="utf-8")
+    return out

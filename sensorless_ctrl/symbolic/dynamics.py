@@ -1,0 +1,328 @@
+"""Symbolic rigid-body dynamics in CasADi, from the very Pinocchio model that is simulated.
+
+Pinocchio's pip wheel has no ``pinocchio.casadi`` (upstream: "Casadi packaging on PyPI / pip is
+not compatible with pinocchio yet", stack-of-tasks/pinocchio issue 2759), so the functions are
+built here by traversing the model (parents, joint placements, joint types and axes, inertias)
+with spatial algebra on CasADi SX:
+
+* ``rnea(q, v, a) -> tau``: recursive Newton–Euler, gravity included;
+* ``crba(q) -> M``: the joint-space inertia, ∂τ/∂a of the RNEA (exact: τ is linear in a);
+* ``coriolis(q, v) -> C``: Christoffel symbols of M, the convention of Pinocchio's
+  ``computeCoriolisMatrix`` (Ṁ − 2C is skew-symmetric);
+* ``gravity(q) -> g``, ``nle(q, v) -> h``;
+* ``aba(q, v, tau) -> a``: forward dynamics, M⁻¹(τ − h) by a symbolic linear solve;
+* ``fk_tool(q) -> (p, R)`` and ``jacobian_tool(q) -> J`` (6 × nv, LOCAL_WORLD_ALIGNED, linear rows first).
+
+Supported joints: revolute about X, Y, Z or any axis, prismatic along X, Y, Z or any axis,
+and continuous (unbounded) revolute joints, whose configuration is (cos θ, sin θ).
+With ``payload_input=True`` the functions take one more input, ``payload_kg``, a point mass
+at the tool frame added to the model's own inertia.
+
+Where ``pinocchio.casadi`` is importable (a conda install), :func:`build_dynamics` can use it
+instead (``backend="pinocchio"``); by default ("auto") the native builder is used, and the two
+are tested against each other when both exist.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+
+from sensorless_ctrl.errors import MissingDependencyError, UnknownNameError
+from sensorless_ctrl.robot import Robot
+from sensorless_ctrl.symbolic.spatial import (
+    act_force,
+    act_inv_motion,
+    cross_force,
+    cross_motion,
+    inertia_times,
+    rotation_about,
+)
+
+__all__ = ["DYNAMICS_FUNCTIONS", "SymbolicModel", "build_dynamics", "pinocchio_casadi_available"]
+
+#: The functions :class:`SymbolicModel` provides, by name.
+DYNAMICS_FUNCTIONS = ("rnea", "crba", "coriolis", "gravity", "nle", "aba", "fk_tool", "jacobian_tool")
+
+_AXES = {"X": np.array([1.0, 0, 0]), "Y": np.array([0, 1.0, 0]), "Z": np.array([0, 0, 1.0])}
+
+
+def pinocchio_casadi_available() -> bool:
+    """True when ``pinocchio.casadi`` can be imported (not with the pip wheel)."""
+    try:
+        import pinocchio.casadi  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _joint_kind(joint: pin.JointModel) -> tuple[str, np.ndarray]:
+    """("revolute" | "prismatic" | "continuous", unit axis) of a 1-DOF joint."""
+    name = joint.shortname()
+    if name in ("JointModelRX", "JointModelRY", "JointModelRZ"):
+        return "revolute", _AXES[name[-1]]
+    if name in ("JointModelPX", "JointModelPY", "JointModelPZ"):
+        return "prismatic", _AXES[name[-1]]
+    if name in ("JointModelRUBX", "JointModelRUBY", "JointModelRUBZ"):
+        return "continuous", _AXES[name[-1]]
+    if name == "JointModelRevoluteUnaligned":
+        return "revolute", np.asarray(joint.extract().axis, dtype=float)
+    if name == "JointModelPrismaticUnaligned":
+        return "prismatic", np.asarray(joint.extract().axis, dtype=float)
+    if name == "JointModelRevoluteUnboundedUnaligned":
+        return "continuous", np.asarray(joint.extract().axis, dtype=float)
+    raise UnknownNameError("joint type", name, ["revolute (X/Y/Z/unaligned)", "prismatic", "continuous"])
+
+
+@dataclass(frozen=True, eq=False)
+class SymbolicModel:
+    """CasADi functions of one robot model.
+
+    Attributes:
+        robot: The robot (and so the exact model, payload and masses) they were built from.
+        functions: Name → :class:`casadi.Function` (see :data:`DYNAMICS_FUNCTIONS`).
+        backend: "native" or "pinocchio".
+        payload_input: Whether every function takes a ``payload_kg`` input.
+    """
+
+    robot: Robot
+    functions: dict[str, ca.Function]
+    backend: str
+    payload_input: bool
+
+    def __getitem__(self, name: str) -> ca.Function:
+        try:
+            return self.functions[name]
+        except KeyError:
+            raise UnknownNameError("symbolic function", name, list(self.functions)) from None
+
+
+class _Builder:
+    """Expressions of one model on symbols q, v, a (and payload)."""
+
+    def __init__(self, robot: Robot, q: ca.SX, payload: ca.SX | None) -> None:
+        self.robot = robot
+        self.model = robot.model
+        self.q = q
+        self.payload = payload
+        model = self.model
+        self.joints = []
+        for j in range(1, model.njoints):
+            joint = model.joints[j]
+            kind, axis = _joint_kind(joint)
+            self.joints.append((j, model.parents[j], joint.idx_q, joint.idx_v, kind, axis))
+        self.tool = model.frames[robot.tool_frame_id]
+        # Placements of each joint relative to its parent, as functions of q.
+        self.li = {}
+        for j, _parent, iq, _iv, kind, axis in self.joints:
+            X = model.jointPlacements[j]
+            R0, p0 = ca.SX(X.rotation), ca.SX(X.translation)
+            if kind == "revolute":
+                Rj, pj = rotation_about(axis, ca.cos(q[iq]), ca.sin(q[iq])), ca.SX.zeros(3)
+            elif kind == "continuous":
+                Rj, pj = rotation_about(axis, q[iq], q[iq + 1]), ca.SX.zeros(3)
+            else:
+                Rj, pj = ca.SX.eye(3), ca.SX(axis) * q[iq]
+            self.li[j] = (R0 @ Rj, p0 + R0 @ pj)
+
+    def subspace(self, kind: str, axis: np.ndarray) -> tuple[ca.SX, ca.SX]:
+        """(linear, angular) parts of the joint's motion subspace S."""
+        a = ca.SX(axis)
+        return (a, ca.SX.zeros(3)) if kind == "prismatic" else (ca.SX.zeros(3), a)
+
+    def inertia(self, j: int) -> tuple[ca.SX | float, ca.SX, ca.SX]:
+        inertia = self.model.inertias[j]
+        mass, com, rot = inertia.mass, np.asarray(inertia.lever), np.asarray(inertia.inertia)
+        if self.payload is not None and j == self.tool.parentJoint:
+            # Add a point mass at the tool frame's origin: combined mass, COM and inertia about it.
+            c_p = np.asarray(self.tool.placement.translation)
+            m_total = mass + self.payload
+            com_new = (mass * ca.SX(com) + self.payload * ca.SX(c_p)) / m_total
+            d1, d2 = ca.SX(com) - com_new, ca.SX(c_p) - com_new
+
+            def parallel(m: ca.SX | float, d: ca.SX) -> ca.SX:
+                return m * (ca.dot(d, d) * ca.SX.eye(3) - d @ d.T)
+
+            rot_new = ca.SX(rot) + parallel(mass, d1) + parallel(self.payload, d2)
+            return m_total, com_new, rot_new
+        return mass, ca.SX(com), ca.SX(rot)
+
+    def rnea(self, v: ca.SX, a: ca.SX, gravity: bool = True) -> ca.SX:
+        g = np.asarray(self.model.gravity.linear) if gravity else np.zeros(3)
+        vel = {0: (ca.SX.zeros(3), ca.SX.zeros(3))}
+        acc = {0: (ca.SX(-g), ca.SX.zeros(3))}
+        forces = {}
+        for j, parent, _iq, iv, kind, axis in self.joints:
+            R, p = self.li[j]
+            s_lin, s_ang = self.subspace(kind, axis)
+            vp_lin, vp_ang = act_inv_motion(R, p, *vel[parent])
+            v_lin, v_ang = vp_lin + s_lin * v[iv], vp_ang + s_ang * v[iv]
+            ap_lin, ap_ang = act_inv_motion(R, p, *acc[parent])
+            c_lin, c_ang = cross_motion(v_lin, v_ang, s_lin * v[iv], s_ang * v[iv])
+            a_lin, a_ang = ap_lin + s_lin * a[iv] + c_lin, ap_ang + s_ang * a[iv] + c_ang
+            vel[j], acc[j] = (v_lin, v_ang), (a_lin, a_ang)
+            mass, com, rot = self.inertia(j)
+            f, n = inertia_times(mass, com, rot, a_lin, a_ang)
+            hv_f, hv_n = inertia_times(mass, com, rot, v_lin, v_ang)
+            xf, xn = cross_force(v_lin, v_ang, hv_f, hv_n)
+            forces[j] = (f + xf, n + xn)
+        tau = [None] * self.model.nv
+        for j, parent, _iq, iv, kind, axis in reversed(self.joints):
+            f, n = forces[j]
+            s_lin, s_ang = self.subspace(kind, axis)
+            tau[iv] = ca.dot(s_lin, f) + ca.dot(s_ang, n)
+            if parent > 0:
+                R, p = self.li[j]
+                pf, pn = act_force(R, p, f, n)
+                forces[parent] = (forces[parent][0] + pf, forces[parent][1] + pn)
+        return ca.vertcat(*tau)
+
+    def placements(self) -> dict[int, tuple[ca.SX, ca.SX]]:
+        """OMi of every joint."""
+        out = {0: (ca.SX.eye(3), ca.SX.zeros(3))}
+        for j, parent, *_ in self.joints:
+            Rp, pp = out[parent]
+            R, p = self.li[j]
+            out[j] = (Rp @ R, pp + Rp @ p)
+        return out
+
+    def tool_placement(self) -> tuple[ca.SX, ca.SX]:
+        oMi = self.placements()
+        R, p = oMi[self.tool.parentJoint]
+        F = self.tool.placement
+        return R @ ca.SX(F.rotation), p + R @ ca.SX(F.translation)
+
+    def tool_jacobian(self) -> ca.SX:
+        oMi = self.placements()
+        _, p_tool = self.tool_placement()
+        support = set(self.model.supports[self.tool.parentJoint])
+        cols = []
+        for j, _parent, _iq, _iv, kind, axis in self.joints:
+            if j not in support:
+                cols.append(ca.SX.zeros(6))
+                continue
+            R, p = oMi[j]
+            s_lin, s_ang = self.subspace(kind, axis)
+            w = R @ s_ang
+            v = R @ s_lin + ca.cross(p, w)  # world motion at the world origin
+            cols.append(ca.vertcat(v + ca.cross(w, p_tool), w))
+        return ca.horzcat(*cols)
+
+
+def _native(robot: Robot, payload_input: bool) -> dict[str, ca.Function]:
+    model = robot.model
+    nq, nv = model.nq, model.nv
+    q, v, a, tau = ca.SX.sym("q", nq), ca.SX.sym("v", nv), ca.SX.sym("a", nv), ca.SX.sym("tau", nv)
+    m = ca.SX.sym("payload_kg") if payload_input else None
+    b = _Builder(robot, q, m)
+    extra, extra_names = ([m], ["payload_kg"]) if payload_input else ([], [])
+    rnea = b.rnea(v, a)
+    M = ca.jacobian(b.rnea(ca.SX.zeros(nv), a, gravity=False), a)
+    M = ca.substitute(M, a, ca.SX.zeros(nv))
+    M = 0.5 * (M + M.T)
+    g = b.rnea(ca.SX.zeros(nv), ca.SX.zeros(nv))
+    h = b.rnea(v, ca.SX.zeros(nv))
+    # Christoffel symbols: C[k, j] = Σ_i ½ (∂M_kj/∂θ_i + ∂M_ki/∂θ_j − ∂M_ij/∂θ_k) v_i, with
+    # derivatives along the joint coordinates θ (the tangent directions of the configuration).
+    dM = _tangent_derivatives(robot, M, q)
+    C = ca.SX.zeros(nv, nv)
+    for k in range(nv):
+        for j in range(nv):
+            C[k, j] = sum(0.5 * (dM[i][k, j] + dM[j][k, i] - dM[k][i, j]) * v[i] for i in range(nv))
+    acc = ca.solve(M, tau - h)
+    R, p = b.tool_placement()
+    J = b.tool_jacobian()
+    io = {
+        "rnea": ([q, v, a], ["q", "v", "a"], [rnea], ["tau"]),
+        "crba": ([q], ["q"], [M], ["M"]),
+        "coriolis": ([q, v], ["q", "v"], [C], ["C"]),
+        "gravity": ([q], ["q"], [g], ["g"]),
+        "nle": ([q, v], ["q", "v"], [h], ["nle"]),
+        "aba": ([q, v, tau], ["q", "v", "tau"], [acc], ["a"]),
+        "fk_tool": ([q], ["q"], [p, R], ["p", "R"]),
+        "jacobian_tool": ([q], ["q"], [J], ["J"]),
+    }
+    return {
+        name: ca.Function(name, ins + extra, outs, in_names + extra_names, out_names)
+        for name, (ins, in_names, outs, out_names) in io.items()
+    }
+
+
+def _tangent_derivatives(robot: Robot, expr: ca.SX, q: ca.SX) -> list[ca.SX]:
+    """∂expr/∂θ_i for each joint coordinate, by the chain rule through q(θ)."""
+    model = robot.model
+    out = []
+    for j in range(1, model.njoints):
+        joint = model.joints[j]
+        iq = joint.idx_q
+        if joint.nq == 1:
+            out.append(ca.jacobian(ca.vec(expr), q[iq]).reshape(expr.shape))
+        else:  # (cos θ, sin θ): d/dθ = −sin θ ∂/∂c + cos θ ∂/∂s
+            dc = ca.jacobian(ca.vec(expr), q[iq]).reshape(expr.shape)
+            ds = ca.jacobian(ca.vec(expr), q[iq + 1]).reshape(expr.shape)
+            out.append(-q[iq + 1] * dc + q[iq] * ds)
+    return out
+
+
+def _pinocchio_backend(robot: Robot, payload_input: bool) -> dict[str, ca.Function]:  # pragma: no cover - conda only
+    try:
+        import pinocchio.casadi as cpin
+    except ImportError as exc:
+        raise MissingDependencyError(
+            "pinocchio.casadi is not available (Pinocchio's pip wheel does not ship it; "
+            "install Pinocchio from conda-forge, or use backend='native')"
+        ) from exc
+    if payload_input:
+        raise MissingDependencyError("payload_input is only supported by the native backend")
+    cmodel = cpin.Model(robot.model)
+    cdata = cmodel.createData()
+    nq, nv = robot.nq, robot.nv
+    q, v, a, tau = ca.SX.sym("q", nq), ca.SX.sym("v", nv), ca.SX.sym("a", nv), ca.SX.sym("tau", nv)
+    fid = robot.tool_frame_id
+    rnea = cpin.rnea(cmodel, cdata, q, v, a)
+    M = cpin.crba(cmodel, cdata, q)
+    M = ca.triu(M) + ca.triu(M, False).T
+    C = cpin.computeCoriolisMatrix(cmodel, cdata, q, v)
+    g = cpin.computeGeneralizedGravity(cmodel, cdata, q)
+    h = cpin.nonLinearEffects(cmodel, cdata, q, v)
+    acc = cpin.aba(cmodel, cdata, q, v, tau)
+    cpin.framesForwardKinematics(cmodel, cdata, q)
+    placement = cdata.oMf[fid]
+    J = cpin.computeFrameJacobian(cmodel, cdata, q, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    return {
+        "rnea": ca.Function("rnea", [q, v, a], [rnea], ["q", "v", "a"], ["tau"]),
+        "crba": ca.Function("crba", [q], [M], ["q"], ["M"]),
+        "coriolis": ca.Function("coriolis", [q, v], [C], ["q", "v"], ["C"]),
+        "gravity": ca.Function("gravity", [q], [g], ["q"], ["g"]),
+        "nle": ca.Function("nle", [q, v], [h], ["q", "v"], ["nle"]),
+        "aba": ca.Function("aba", [q, v, tau], [acc], ["q", "v", "tau"], ["a"]),
+        "fk_tool": ca.Function("fk_tool", [q], [placement.translation, placement.rotation], ["q"], ["p", "R"]),
+        "jacobian_tool": ca.Function("jacobian_tool", [q], [J], ["q"], ["J"]),
+    }
+
+
+def build_dynamics(
+    robot: Robot,
+    backend: Literal["auto", "native", "pinocchio"] = "auto",
+    payload_input: bool = False,
+) -> SymbolicModel:
+    """CasADi functions of a robot's dynamics and tool kinematics.
+
+    Args:
+        robot: The robot; its model as it is (payload and mass factors included).
+        backend: "native" (spatial algebra here), "pinocchio" (``pinocchio.casadi``), or
+            "auto" (native; the pip wheel has no ``pinocchio.casadi``).
+        payload_input: Add an input ``payload_kg``: a point mass at the tool frame (native only).
+
+    Returns:
+        The :class:`SymbolicModel`.
+    """
+    if backend not in ("auto", "native", "pinocchio"):
+        raise UnknownNameError("symbolic backend", backend, ["auto", "native", "pinocchio"])
+    if backend == "pinocchio":
+        return SymbolicModel(robot, _pinocchio_backend(robot, payload_input), "pinocchio", payload_input)
+    return SymbolicModel(robot, _native(robot, payload_input), "native", payload_input)
