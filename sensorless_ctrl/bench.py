@@ -70,15 +70,19 @@ def _variant(base: Scenario, observer: str | None = None, controller: str | None
     return base.with_overrides(changes)
 
 
-def bench_cases(duration_s: float | None = None, include_all: bool = False) -> list[BenchCase]:
+def bench_cases(
+    duration_s: float | None = None, include_all: bool = False, engine: str | None = None
+) -> list[BenchCase]:
     """The runs of the benchmark, from the paper's scenario files."""
     cases = []
     for path in ("circle", "rose"):
         sta = load_scenario(PAPER_SCENARIO_DIR / f"paper_{path}_super_twisting.toml")
         do = load_scenario(PAPER_SCENARIO_DIR / f"paper_{path}_do_ctc.toml")
+        common: dict[str, Any] = {}
         if duration_s is not None:
-            sta = sta.with_overrides({"duration_s": duration_s})
-            do = do.with_overrides({"duration_s": duration_s})
+            common["duration_s"] = duration_s
+        if common:
+            sta, do = sta.with_overrides(common), do.with_overrides(common)
         cases += [BenchCase(path, MAIN_LABELS[0], sta), BenchCase(path, MAIN_LABELS[1], do)]
         if include_all:
             extra = [
@@ -104,7 +108,19 @@ def bench_cases(duration_s: float | None = None, include_all: bool = False) -> l
                 ("do_ctc+velocity_sensor@Ts=1ms", _variant(do, **{"Ts_s": 1e-3})),
             ]
             cases += [BenchCase(path, label, scen) for label, scen in extra]
+    if engine is not None:
+        cases = [BenchCase(c.path, c.label, _with_engine(c.scenario, engine)) for c in cases]
     return cases
+
+
+def _with_engine(scenario: Scenario, engine: str) -> Scenario:
+    """The scenario on ``engine``, or on the Python engine if the compiled one does not support its parts."""
+    from sensorless_ctrl.errors import ScenarioError
+
+    try:
+        return scenario.with_overrides({"engine": engine})
+    except ScenarioError:
+        return scenario.with_overrides({"engine": "python"})
 
 
 # ------------------------------------------------------------- execution
@@ -234,13 +250,14 @@ def run_bench(
     workers: int | None = None,
     force: bool = False,
     show_progress: bool = True,
+    engine: str | None = None,
 ) -> list[BenchRun]:
     """Run the benchmark and write iae.csv, metrics.json, figures/, runs/ and report.md into ``out_dir``."""
     from sensorless_ctrl.report import write_figures, write_report
 
     out_dir = Path(out_dir)
     start = time.perf_counter()
-    cases = bench_cases(duration_s, include_all)
+    cases = bench_cases(duration_s, include_all, engine)
     tmp = prepare_output(out_dir, force)
     # An interrupted or failed benchmark leaves only the folder ".NAME.partial-PID", named as such.
     runs = run_cases(cases, tmp / "runs", workers, show_progress)

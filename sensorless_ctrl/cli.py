@@ -27,6 +27,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     if args.duration is not None:
         scenario = scenario.with_overrides({"duration_s": args.duration})
+    if args.engine is not None:
+        scenario = scenario.with_overrides({"engine": args.engine})
     out = Path(args.out)
     tmp = prepare_output(out, args.force)
     bar = ProgressBar(f"run {scenario.name}", enabled=not args.quiet)
@@ -88,7 +90,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from sensorless_ctrl.bench import iae_table, run_bench
 
     start = time.perf_counter()
-    runs = run_bench(args.out, args.duration, args.all, args.workers, args.force, show_progress=not args.quiet)
+    runs = run_bench(
+        args.out, args.duration, args.all, args.workers, args.force, show_progress=not args.quiet, engine=args.engine
+    )
     print(iae_table(runs))
     print(f"\nreport: {Path(args.out) / 'report.md'}")
     print(f"bench wall time: {time.perf_counter() - start:.1f} s")
@@ -206,6 +210,37 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.scenario import load_scenario
+    from sensorless_ctrl.sweep import parse_vary, run_sweep
+
+    scenarios = [load_scenario(p) for p in args.scenario]
+    overrides = {}
+    if args.duration is not None:
+        overrides["duration_s"] = args.duration
+    if args.engine is not None:
+        overrides["engine"] = args.engine
+    if overrides:
+        scenarios = [s.with_overrides(overrides) for s in scenarios]
+    variations = [parse_vary(v) for v in args.vary]
+    if args.workers is not None and args.scheduler:
+        print("sensorless-ctrl: error: give --workers or --scheduler, not both", file=sys.stderr)
+        return 2
+    start = time.perf_counter()
+    summary = run_sweep(
+        scenarios, args.out, args.n, variations, args.seed, args.workers, args.scheduler, show_progress=not args.quiet
+    )
+    for key, entry in summary["scenarios"].items():
+        print(
+            f"{key}: {entry['runs']} runs, failed {entry['failed_share']:.0%}, left band {entry['left_band_share']:.0%}"
+        )
+        for stat in ("iae_mean", "iae_median", "iae_p95", "iae_worst"):
+            if stat in entry:
+                print(f"  {stat:<11}" + "".join(f"{x:10.4f}" for x in entry[stat]))
+    print(f"sweep wall time {time.perf_counter() - start:.1f} s; summary in {Path(args.out) / 'summary.json'}")
+    return 0
+
+
 def _nonnegative_float(text: str) -> float:
     try:
         value = float(text)
@@ -238,6 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="scenario file (.toml)")
     p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
     p.add_argument("--duration", type=_positive_float, help="override the scenario's duration [s]")
+    p.add_argument("--engine", choices=["python", "compiled"], help="override the scenario's engine")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
@@ -249,6 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=_positive_float, help="override the duration of every run [s]")
     p.add_argument("--all", action="store_true", help="add every other controller, velocity estimator and Ts = 1 ms")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--engine", choices=["python", "compiled"], help="simulation engine (default: the scenarios')")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_bench)
@@ -266,6 +303,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="CSV file to write")
     p.add_argument("--plot", action="store_true", help="also write figures of the path and joint references")
     p.set_defaults(func=_cmd_reference)
+
+    p = sub.add_parser(
+        "sweep",
+        help="Monte Carlo robustness sweep",
+        description="N runs of one or more scenarios with parameters sampled by a Latin hypercube; "
+        "resumes an interrupted sweep in the same --out.",
+    )
+    p.add_argument("scenario", nargs="+", help="scenario file(s); every one runs on the same sampled cases")
+    p.add_argument("--n", type=int, required=True, help="runs per scenario")
+    p.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="KEY=LOW:HIGH",
+        help="a scenario key to vary, e.g. plant.payload.masses_kg[1]=0:1 (repeatable)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the sampling and of the runs' noise")
+    p.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
+    p.add_argument("--scheduler", default=None, help="address of a Dask scheduler, e.g. tcp://host:8786")
+    p.add_argument("--duration", type=_positive_float, help="override every scenario's duration [s]")
+    p.add_argument("--engine", choices=["python", "compiled"], help="override every scenario's engine")
+    p.add_argument("--out", required=True, help="output folder (an existing one of the same sweep is resumed)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser(
         "export",

@@ -94,7 +94,7 @@ _SCHEMA: dict[str, _Field] = {
     "h_s": _Field("float", 1e-4, check=_pos, allowed="a step > 0 [s]"),
     "Ts_s": _Field("float", 1e-4, check=_pos, allowed="a sample time > 0 [s], a multiple of h_s"),
     "seed": _Field("int", 0, check=lambda x: x >= 0, allowed="an integer >= 0"),
-    "engine": _Field("str", "python", check=lambda x: x == "python", allowed='"python"'),
+    "engine": _Field("str", "python", check=lambda x: x in ("python", "compiled"), allowed='"python" or "compiled"'),
     "robot": _Field(
         "table",
         schema={"name": _Field("str", "catalyst5"), "tool_frame": _Field("str", "")},
@@ -323,6 +323,15 @@ class Scenario:
             PayloadProfile(tuple(pay["times_s"]), tuple(pay["masses_kg"]))
         except InvalidParameterError as exc:
             raise ScenarioError(f"plant.payload: {exc}") from None
+        if d["engine"] == "compiled":
+            from sensorless_ctrl.engine.compiled import COMPILED_CONTROLLERS, COMPILED_OBSERVERS
+
+            for section, allowed in (("observer", COMPILED_OBSERVERS), ("controller", COMPILED_CONTROLLERS)):
+                if d[section]["name"] not in allowed:
+                    raise ScenarioError(
+                        f"{section}.name = {d[section]['name']!r} is not supported by engine = 'compiled' "
+                        f"(it supports {', '.join(allowed)}); use engine = 'python'"
+                    )
         for section, registry in (("observer", OBSERVERS), ("controller", CONTROLLERS)):
             name = d[section]["name"]
             if name not in registry:
@@ -468,10 +477,15 @@ class Scenario:
         return robot.from_coordinates(theta)
 
     def run(self, progress: Callable[[float], None] | None = None) -> SimulationResult:
-        """Build and simulate."""
+        """Build and simulate, with the scenario's engine ("python" or "compiled")."""
         built = self.build()
         d = self.data
-        result = simulate(
+        run = simulate
+        if d["engine"] == "compiled":
+            from sensorless_ctrl.engine import simulate_compiled
+
+            run = simulate_compiled
+        result = run(
             built.plant,
             built.observer,
             built.controller,

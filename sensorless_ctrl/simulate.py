@@ -30,7 +30,7 @@ from sensorless_ctrl.observers.base import Observer
 from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.references.base import JointReference
 
-__all__ = ["SimulationResult", "simulate", "steps_per_sample"]
+__all__ = ["PreparedRun", "SimulationResult", "prepare_run", "simulate", "steps_per_sample"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -128,6 +128,94 @@ def steps_per_sample(h_s: float, Ts_s: float) -> int:
     return m
 
 
+@dataclass(frozen=True, eq=False)
+class PreparedRun:
+    """Everything of a run that does not depend on the state, computed before the loop.
+
+    Both engines (Python and compiled) use it, so they see the same inputs.
+
+    Attributes:
+        K: Number of control samples (K + 1 are recorded, the last one at the end).
+        m: Integration steps per control sample.
+        Ts_s: Control sample time [s].
+        t: Sample times [s], (K + 1,).
+        ref: Reference samples at ``t``.
+        q0: Initial configuration.
+        v0: Initial velocity.
+        tau_d_half: Disturbance on the half-step grid, (2 K m + 1, nv).
+        noise_q: Position noise per sample, (K + 1, nv).
+        noise_v: Velocity sensor noise per sample, or None when the observer does not read it.
+        switches: (step index, mass) of each payload switch after the start.
+    """
+
+    K: int
+    m: int
+    Ts_s: float
+    t: np.ndarray
+    ref: Any
+    q0: np.ndarray
+    v0: np.ndarray
+    tau_d_half: np.ndarray
+    noise_q: np.ndarray
+    noise_v: np.ndarray | None
+    switches: tuple[tuple[int, float], ...]
+
+    def payload_per_step(self, initial_kg: float) -> np.ndarray:
+        """Payload [kg] during each integration step, (K m,)."""
+        out = np.full(self.K * self.m, float(initial_kg))
+        for step, mass in self.switches:
+            out[step:] = mass
+        return out
+
+
+def prepare_run(
+    plant: Plant,
+    observer: Observer,
+    controller: Controller,
+    reference: JointReference,
+    duration_s: float,
+    h_s: float,
+    Ts_s: float | None,
+    q0: np.ndarray | None,
+    v0: np.ndarray | None,
+    seed: int,
+) -> PreparedRun:
+    """Check the parts against each other and compute the state-independent inputs of a run."""
+    robot = plant.robot
+    nq, nv = robot.nq, robot.nv
+    if Ts_s is None:
+        Ts_s = observer.dt_s
+    m = steps_per_sample(h_s, Ts_s)
+    for part in (observer, controller):
+        if abs(part.dt_s - Ts_s) > 1e-12 * Ts_s:
+            raise InvalidParameterError(
+                f"{type(part).__name__}.dt_s", part.dt_s, f"the loop's sample time Ts_s = {Ts_s:g} s"
+            )
+        if part.n != nv:
+            raise InvalidParameterError(f"{type(part).__name__} size", part.n, f"the plant's {nv} joints")
+    duration_s = positive_scalar("duration_s", duration_s)
+    K = max(1, round(duration_s / Ts_s))
+    n_steps = K * m
+    t = np.arange(K + 1) * Ts_s
+    ref = reference.sample(t)
+    if ref.q.shape != (K + 1, nq) or ref.v.shape != (K + 1, nv):
+        raise InvalidParameterError("reference", type(reference).__name__, f"samples of size nq = {nq}, nv = {nv}")
+    q = np.array(ref.q[0] if q0 is None else q0, dtype=float)
+    if v0 is None:
+        v = np.array(ref.v[0], dtype=float) if q0 is None else np.zeros(nv)
+    else:
+        v = np.array(v0, dtype=float)
+    if q.shape != (nq,) or v.shape != (nv,):
+        raise InvalidParameterError("q0/v0", (q.shape, v.shape), f"shapes ({nq},) and ({nv},)")
+    tau_d_half = plant.disturbance.evaluate(np.arange(2 * n_steps + 1) * (h_s / 2), nv)
+    rng_q, rng_v = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+    noise_q = plant.position_noise.sample(rng_q, (K + 1, nv))
+    noise_v = plant.velocity_noise.sample(rng_v, (K + 1, nv)) if "velocity_sensor" in observer.reads else None
+    payload = plant.payload
+    switches = tuple((math.ceil(ts / h_s - 1e-9), mk) for ts, mk in zip(payload.times_s[1:], payload.masses_kg[1:]))
+    return PreparedRun(K, m, float(Ts_s), t, ref, q, v, tau_d_half, noise_q, noise_v, switches)
+
+
 def simulate(
     plant: Plant,
     observer: Observer,
@@ -168,44 +256,15 @@ def simulate(
             error carries the time and the partial result.
         InvalidParameterError: Inconsistent steps or sizes.
     """
+    prep = prepare_run(plant, observer, controller, reference, duration_s, h_s, Ts_s, q0, v0, seed)
     robot = plant.robot
     nq, nv = robot.nq, robot.nv
-    if Ts_s is None:
-        Ts_s = observer.dt_s
-    m = steps_per_sample(h_s, Ts_s)
-    for part in (observer, controller):
-        if abs(part.dt_s - Ts_s) > 1e-12 * Ts_s:
-            raise InvalidParameterError(
-                f"{type(part).__name__}.dt_s", part.dt_s, f"the loop's sample time Ts_s = {Ts_s:g} s"
-            )
-        n_part = part.n
-        if n_part != nv:
-            raise InvalidParameterError(f"{type(part).__name__} size", n_part, f"the plant's {nv} joints")
-    duration_s = positive_scalar("duration_s", duration_s)
-    K = max(1, round(duration_s / Ts_s))  # control samples; K + 1 recorded (the last one at duration)
-    n_steps = K * m
-
-    t = np.arange(K + 1) * Ts_s
-    ref = reference.sample(t)
-    if ref.q.shape != (K + 1, nq) or ref.v.shape != (K + 1, nv):
-        raise InvalidParameterError("reference", type(reference).__name__, f"samples of size nq = {nq}, nv = {nv}")
-    q = np.array(ref.q[0] if q0 is None else q0, dtype=float)
-    if v0 is None:
-        v = np.array(ref.v[0], dtype=float) if q0 is None else np.zeros(nv)
-    else:
-        v = np.array(v0, dtype=float)
-    if q.shape != (nq,) or v.shape != (nv,):
-        raise InvalidParameterError("q0/v0", (q.shape, v.shape), f"shapes ({nq},) and ({nv},)")
-
-    # State-independent inputs, precomputed.
-    tau_d_half = plant.disturbance.evaluate(np.arange(2 * n_steps + 1) * (h_s / 2), nv)
-    rng_q, rng_v = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-    noise_q = plant.position_noise.sample(rng_q, (K + 1, nv))
-    reads_v = "velocity_sensor" in observer.reads
-    noise_v = plant.velocity_noise.sample(rng_v, (K + 1, nv)) if reads_v else None
+    K, m, t, ref = prep.K, prep.m, prep.t, prep.ref
+    q, v = prep.q0.copy(), prep.v0.copy()
+    tau_d_half, noise_q, noise_v = prep.tau_d_half, prep.noise_q, prep.noise_v
     payload = plant.payload
-    switches = [(math.ceil(ts / h_s - 1e-9), mk) for ts, mk in zip(payload.times_s[1:], payload.masses_kg[1:])]
-    switches.append((n_steps + 1, 0.0))
+    switches = list(prep.switches)
+    switches.append((K * m + 1, 0.0))
 
     runtime = plant.runtime()
     runtime.set_payload(payload.masses_kg[0])
@@ -257,10 +316,11 @@ def simulate(
         "observer": observer.describe(),
         "controller": controller.describe(),
         "h_s": h_s,
-        "Ts_s": Ts_s,
-        "duration_s": K * Ts_s,
+        "Ts_s": prep.Ts_s,
+        "duration_s": K * prep.Ts_s,
         "seed": seed,
         "disturbance_bound_nm": plant.disturbance_bound_nm.tolist(),
+        "engine": "python",
     }
 
     for k in range(K + 1):

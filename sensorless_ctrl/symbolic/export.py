@@ -75,7 +75,7 @@ def c_compiler() -> str | None:
     return shutil.which(os.environ.get("CC", "cc"))
 
 
-def compile_c(c_file: Path, library: Path) -> Path:
+def compile_c(c_file: Path, library: Path, optimize: tuple[str, ...] = ("-O2",)) -> Path:
     """Compile generated C into a shared library.
 
     Raises:
@@ -88,7 +88,7 @@ def compile_c(c_file: Path, library: Path) -> Path:
             f"no C compiler found (looked for {os.environ.get('CC', 'cc')!r}): install one (e.g. apt-get install gcc) "
             "or set $CC; --format casadi needs none"
         )
-    cmd = [cc, "-O2", "-shared", "-fPIC", str(c_file), "-o", str(library), "-lm"]
+    cmd = [cc, *optimize, "-shared", "-fPIC", str(c_file), "-o", str(library), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise SensorlessCtrlError(f"compiling {c_file} failed: {proc.stderr.strip()[:2000]}")

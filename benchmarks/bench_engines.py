@@ -1,0 +1,86 @@
+"""The Python and the compiled engines side by side, and sweep throughput with 1 and 2 workers.
+
+Runs the 10 s paper scenario (circle) with both engines in one process and prints wall time,
+µs per step and realtime factor for each, the speed ratio, and the one-time compile time. It also
+prints the engines' agreement over the full 10 s (DO-CTC: continuous law; the sensorless loop:
+against the Python engine's own sensitivity to a 1e-15 rad change of the initial state), and the
+throughput of a sweep (runs per minute) with 1 and 2 local workers.
+
+    python benchmarks/bench_engines.py [--duration 10] [--sweep-runs 8]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sensorless_ctrl.engine import simulate_compiled
+from sensorless_ctrl.engine.compiled import get_engine
+from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
+from sensorless_ctrl.simulate import simulate, steps_per_sample
+from sensorless_ctrl.sweep import parse_vary, run_sweep
+
+
+def timed(fn, *args, repeat=1, **kw):
+    """The result and the best wall time of ``repeat`` calls (the machine is shared: the best is the least noisy)."""
+    best = float("inf")
+    for _ in range(repeat):
+        start = time.perf_counter()
+        out = fn(*args, **kw)
+        best = min(best, time.perf_counter() - start)
+    return out, best
+
+
+def main() -> None:
+    import os
+
+    # A fresh cache, so that the one-time compile is measured rather than found.
+    os.environ["SENSORLESS_CTRL_CACHE"] = tempfile.mkdtemp(prefix="sc-engine-cache-")
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=10.0)
+    parser.add_argument("--sweep-runs", type=int, default=8)
+    args = parser.parse_args()
+    print(f"paper circle, {args.duration:g} s at h = Ts = 1e-4 s (best of 2 python runs, of 5 compiled runs)")
+    print(f"{'case':<44}{'wall [s]':>10}{'µs/step':>10}{'realtime x':>12}")
+    for name in ("paper_circle_super_twisting.toml", "paper_circle_do_ctc.toml"):
+        scen = load_scenario(PAPER_SCENARIO_DIR / name).with_overrides({"duration_s": args.duration})
+        b, d = scen.build(), scen.data
+        call = (b.plant, b.observer, b.controller, b.reference, d["duration_s"])
+        kw = {"h_s": d["h_s"], "Ts_s": d["Ts_s"], "q0": b.q0, "seed": d["seed"]}
+        steps = round(d["duration_s"] / d["h_s"])
+        m = steps_per_sample(d["h_s"], d["Ts_s"])
+        _, compile_wall = timed(get_engine, b.plant, b.observer, b.controller, d["h_s"], m, 10_000)
+        py, t_py = timed(simulate, *call, repeat=2, **kw)
+        comp, t_c = timed(simulate_compiled, *call, repeat=5, **kw)
+        label = d["controller"]["name"] + "+" + d["observer"]["name"]
+        for engine, wall in (("python", t_py), ("compiled", t_c)):
+            print(
+                f"{label + ' [' + engine + ']':<44}{wall:10.3f}{1e6 * wall / steps:10.2f}{d['duration_s'] / wall:12.1f}"
+            )
+        print(f"{'  compiled / python speed-up':<44}{t_py / t_c:10.1f}x")
+        print(f"{'  one-time compile (not in the times above)':<44}{compile_wall:10.2f} s")
+        drift = np.abs(py.q - comp.q).max()
+        print(f"{'  max |q_python - q_compiled| [rad]':<44}{drift:10.2e}")
+        if d["controller"]["name"] == "super_twisting":
+            nudged = simulate(*call, **{**kw, "q0": b.q0 + 1e-15})
+            print(f"{'  python vs python(q0 + 1e-15) [rad]':<44}{np.abs(py.q - nudged.q).max():10.2e}")
+    scen = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml").with_overrides(
+        {"duration_s": args.duration, "engine": "compiled"}
+    )
+    vary = [parse_vary("plant.payload.masses_kg[1]=0:1")]
+    print(f"sweep of {args.sweep_runs} runs ({args.duration:g} s each, compiled engine, cached library)")
+    rates = {}
+    for workers in (1, 2):
+        with tempfile.TemporaryDirectory() as tmp:
+            _, wall = timed(run_sweep, [scen], Path(tmp) / "s", args.sweep_runs, vary, 0, workers, show_progress=False)
+        rates[workers] = 60 * args.sweep_runs / wall
+        print(f"  {workers} worker(s): {wall:6.2f} s, {rates[workers]:7.1f} runs/min")
+    print(f"  scaling 1 -> 2 workers: {rates[2] / rates[1]:.2f}x")
+
+
+if __name__ == "__main__":
+    main()

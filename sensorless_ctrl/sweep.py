@@ -1,0 +1,359 @@
+"""Monte Carlo robustness sweeps: N runs of one or more scenarios with sampled parameters.
+
+Parameters are sampled by a Latin hypercube (``scipy.stats.qmc.LatinHypercube``, seeded),
+which covers each varied range evenly with few runs; run i of every scenario uses the same
+sampled values and the same noise seed, so controllers are compared on identical cases.
+
+Each finished run is stored at once (``runs/SCENARIO/run_XXXXX.json``, written atomically), so
+a sweep that is interrupted and started again with the same arguments resumes: finished runs
+are kept and not redone. A run that fails (diverges, or any error) is recorded with its error.
+Runs execute on local worker processes (all cores by default) or, with ``scheduler``, on an
+existing Dask distributed cluster (``pip install 'sensorless-ctrl[cluster]'``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sensorless_ctrl.errors import InvalidParameterError, MissingDependencyError, ScenarioError, SensorlessCtrlError
+from sensorless_ctrl.metrics import compute_metrics
+from sensorless_ctrl.progress import ProgressBar
+from sensorless_ctrl.scenario import Scenario
+
+__all__ = ["Variation", "parse_vary", "plan_sweep", "run_sweep", "summarize"]
+
+_KEY = re.compile(r"^([A-Za-z_][A-Za-z0-9_.]*?)(?:\[(\d+)\])?$")
+
+
+@dataclass(frozen=True)
+class Variation:
+    """One varied scenario key.
+
+    Attributes:
+        key: Dotted scenario key, optionally with a list index, e.g. ``plant.payload.masses_kg[1]``.
+        low: Lower end of the range.
+        high: Upper end of the range (> low).
+    """
+
+    key: str
+    low: float
+    high: float
+
+
+def parse_vary(text: str) -> Variation:
+    """Parse ``KEY=LOW:HIGH``."""
+    if "=" not in text or ":" not in text.split("=", 1)[1]:
+        raise InvalidParameterError("--vary", text, "KEY=LOW:HIGH, e.g. plant.payload.masses_kg[1]=0:1")
+    key, rng = text.split("=", 1)
+    lo_text, hi_text = rng.split(":", 1)
+    try:
+        low, high = float(lo_text), float(hi_text)
+    except ValueError:
+        raise InvalidParameterError("--vary", text, "numbers LOW and HIGH in KEY=LOW:HIGH") from None
+    if not (np.isfinite(low) and np.isfinite(high)) or not high > low:
+        raise InvalidParameterError("--vary", text, "a non-empty range LOW:HIGH with LOW < HIGH")
+    if not _KEY.match(key.strip()):
+        raise InvalidParameterError("--vary", text, "a dotted scenario key, optionally with [index]")
+    return Variation(key.strip(), low, high)
+
+
+def _override(scenario: Scenario, key: str, value: float) -> dict[str, Any]:
+    """The override that sets ``key`` (maybe indexed) to ``value``; raises if the key does not exist."""
+    match = _KEY.match(key)
+    assert match is not None
+    dotted, index = match.group(1), match.group(2)
+    node: Any = scenario.data
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part not in node:
+            raise ScenarioError(f"--vary {key}: the scenario has no key {dotted!r}")
+        node = node[part]
+    if index is None:
+        if isinstance(node, list | dict) or isinstance(node, bool) or node is None:
+            raise ScenarioError(f"--vary {key}: {dotted!r} is not a number (it is {node!r}); index a list with [i]")
+        return {dotted: value}
+    i = int(index)
+    if not isinstance(node, list) or i >= len(node):
+        raise ScenarioError(f"--vary {key}: {dotted!r} is not a list with an element {i} (it is {node!r})")
+    new = list(node)
+    new[i] = value
+    return {dotted: new}
+
+
+def plan_sweep(
+    scenarios: Sequence[Scenario], n: int, variations: Sequence[Variation], seed: int
+) -> list[dict[str, Any]]:
+    """The runs of a sweep: for every scenario and i < n, the varied values, the overrides and the seed.
+
+    Raises:
+        ScenarioError: A varied key does not exist, or a sampled scenario is invalid.
+    """
+    if not isinstance(n, int) or n < 1:
+        raise InvalidParameterError("--n", n, "an integer >= 1")
+    if variations:
+        from scipy.stats import qmc
+
+        unit = qmc.LatinHypercube(d=len(variations), seed=np.random.default_rng(seed)).random(n)
+        lows = np.array([v.low for v in variations])
+        highs = np.array([v.high for v in variations])
+        values = lows + unit * (highs - lows)
+    else:
+        values = np.zeros((n, 0))
+    seeds = np.random.SeedSequence(seed).generate_state(n, dtype=np.uint32)
+    plan = []
+    for s_idx, scenario in enumerate(scenarios):
+        for i in range(n):
+            overrides: dict[str, Any] = {"seed": int(seeds[i])}
+            for v, x in zip(variations, values[i]):
+                overrides.update(_override(scenario.with_overrides(overrides), v.key, float(x)))
+            scenario.with_overrides(overrides)  # validates every sampled scenario up front
+            plan.append(
+                {
+                    "scenario": s_idx,
+                    "name": scenario.name,
+                    "index": i,
+                    "values": {v.key: float(x) for v, x in zip(variations, values[i])},
+                    "overrides": overrides,
+                }
+            )
+    return plan
+
+
+def _run_one(scenario_data: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """Run one case (in a worker): the metrics, or the error."""
+    start = time.perf_counter()
+    record: dict[str, Any] = {"token": uuid.uuid4().hex, "pid": os.getpid()}
+    try:
+        scenario = Scenario.from_dict(scenario_data).with_overrides(overrides)
+        result = scenario.run()
+        m = scenario.data["metrics"]
+        record["metrics"] = compute_metrics(result, m["band_rad"], m["t_settle_s"]).to_dict()
+        record["error"] = ""
+        record["diverged"] = False
+    except SensorlessCtrlError as exc:
+        record["metrics"] = None
+        record["error"] = f"{type(exc).__name__}: {exc}"
+        record["diverged"] = type(exc).__name__ == "SimulationDivergedError"
+    except Exception as exc:
+        record["metrics"] = None
+        record["error"] = f"{type(exc).__name__}: {exc}"
+        record["diverged"] = False
+    record["wall_s"] = time.perf_counter() - start
+    return record
+
+
+def _record_path(out: Path, case: dict[str, Any]) -> Path:
+    return out / "runs" / f"{case['scenario']:02d}_{_slug(case['name'])}" / f"run_{case['index']:05d}.json"
+
+
+def _slug(text: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in text)
+
+
+def _write_json(path: Path, data: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    tmp.write_text(json.dumps(data, indent=1, default=float), encoding="utf-8")
+    tmp.replace(path)
+
+
+def run_sweep(
+    scenarios: Sequence[Scenario],
+    out_dir: str | Path,
+    n: int,
+    variations: Sequence[Variation] = (),
+    seed: int = 0,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    show_progress: bool = True,
+    on_record: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Run (or resume) a sweep into ``out_dir`` and write its summary and figures.
+
+    Returns:
+        The summary (also written to ``summary.json``).
+    """
+    out = Path(out_dir)
+    plan = plan_sweep(scenarios, n, variations, seed)
+    request = {
+        "scenarios": [s.data for s in scenarios],
+        "n": n,
+        "vary": [v.__dict__ for v in variations],
+        "seed": seed,
+    }
+    plan_file = out / "plan.json"
+    if plan_file.exists():
+        previous = json.loads(plan_file.read_text())
+        if previous.get("request") != json.loads(json.dumps(request, default=float)):
+            raise InvalidParameterError(
+                "--out", str(out), "a new folder, or one holding this very sweep (same scenarios, --n, --vary, --seed)"
+            )
+    else:
+        _write_json(plan_file, {"request": request, "plan": plan})
+    todo = [c for c in plan if not _record_path(out, c).is_file()]
+    bar = ProgressBar(f"sweep: {len(plan)} runs, {len(plan) - len(todo)} already done", enabled=show_progress)
+    done = len(plan) - len(todo)
+
+    def store(case: dict[str, Any], record: dict[str, Any]) -> None:
+        nonlocal done
+        record = {**case, **record}
+        _write_json(_record_path(out, case), record)
+        done += 1
+        bar.update(done / len(plan), f"{done}/{len(plan)}")
+        if on_record is not None:
+            on_record(record)
+
+    if todo:
+        if scheduler:
+            _run_dask(scheduler, scenarios, todo, store)
+        else:
+            _run_local(scenarios, todo, store, workers)
+    bar.close()
+    summary = summarize(out, plan, variations)
+    _write_json(out / "summary.json", summary)
+    _write_summary_csv(out / "summary.csv", summary)
+    _plots(out, plan, variations)
+    return summary
+
+
+def _run_local(scenarios, todo, store, workers):
+    import multiprocessing as mp
+
+    workers = workers or os.cpu_count() or 1
+    if workers < 1:
+        raise InvalidParameterError("--workers", workers, "an integer >= 1")
+    if workers == 1:
+        for case in todo:
+            store(case, _run_one(scenarios[case["scenario"]].data, case["overrides"]))
+        return
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+    with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+        futures = {pool.submit(_run_one, scenarios[c["scenario"]].data, c["overrides"]): c for c in todo}
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                store(futures[fut], fut.result())
+
+
+def _run_dask(address, scenarios, todo, store):
+    try:
+        from distributed import Client, as_completed
+    except ImportError as exc:
+        raise MissingDependencyError(
+            "running on a Dask cluster needs dask.distributed: pip install 'sensorless-ctrl[cluster]'"
+        ) from exc
+    with Client(address, timeout="20s") as client:
+        futures = {
+            client.submit(_run_one, scenarios[c["scenario"]].data, c["overrides"], pure=False): i
+            for i, c in enumerate(todo)
+        }
+        for fut in as_completed(list(futures)):
+            store(todo[futures[fut]], fut.result())
+
+
+def _load_records(out: Path, plan: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [json.loads(_record_path(out, c).read_text()) for c in plan if _record_path(out, c).is_file()]
+
+
+def summarize(out: Path, plan: Sequence[dict[str, Any]], variations: Sequence[Variation]) -> dict[str, Any]:
+    """Per scenario (controller) and joint: mean, median, 95th percentile and worst IAE, failure shares."""
+    records = _load_records(out, plan)
+    by_scenario: dict[str, list[dict[str, Any]]] = {}
+    for r in records:
+        by_scenario.setdefault(f"{r['scenario']:02d}_{r['name']}", []).append(r)
+    summary: dict[str, Any] = {"runs": len(records), "planned": len(plan), "vary": [v.key for v in variations]}
+    groups = {}
+    for key, recs in sorted(by_scenario.items()):
+        recs = sorted(recs, key=lambda r: r["index"])
+        ok = [r for r in recs if r["metrics"] is not None]
+        iae = np.array([r["metrics"]["iae"] for r in ok]) if ok else np.zeros((0, 0))
+        band = [r["metrics"]["band_rad"] for r in ok]
+        left = [any(p is None or p > b for p in r["metrics"]["peak_after"]) for r, b in zip(ok, band)]
+        entry = {
+            "runs": len(recs),
+            "failed": sum(1 for r in recs if r["metrics"] is None),
+            "diverged_share": sum(1 for r in recs if r.get("diverged")) / len(recs),
+            "failed_share": sum(1 for r in recs if r["metrics"] is None) / len(recs),
+            "left_band_share": (sum(left) / len(recs)) if recs else 0.0,
+            "errors": {str(r["index"]): r["error"] for r in recs if r["error"]},
+        }
+        if iae.size:
+            entry.update(
+                {
+                    "iae_mean": iae.mean(axis=0).tolist(),
+                    "iae_median": np.median(iae, axis=0).tolist(),
+                    "iae_p95": np.percentile(iae, 95, axis=0).tolist(),
+                    "iae_worst": iae.max(axis=0).tolist(),
+                }
+            )
+        groups[key] = entry
+    summary["scenarios"] = groups
+    return summary
+
+
+def _write_summary_csv(path: Path, summary: dict[str, Any]) -> None:
+    lines = ["scenario,statistic,joint,value"]
+    for key, entry in summary["scenarios"].items():
+        for stat in ("iae_mean", "iae_median", "iae_p95", "iae_worst"):
+            for j, value in enumerate(entry.get(stat, [])):
+                lines.append(f"{key},{stat},j{j + 1},{value:.9g}")
+        for stat in ("diverged_share", "failed_share", "left_band_share"):
+            lines.append(f"{key},{stat},,{entry[stat]:.6g}")
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    tmp.replace(path)
+
+
+def _plots(out: Path, plan: Sequence[dict[str, Any]], variations: Sequence[Variation]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from sensorless_ctrl.plots import save_figure
+
+    records = [r for r in _load_records(out, plan) if r["metrics"] is not None]
+    if not records:
+        return
+    fig_dir = out / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    names = sorted({f"{r['scenario']:02d}_{r['name']}" for r in records})
+    n_joints = len(records[0]["metrics"]["iae"])
+    fig, axes = plt.subplots(1, n_joints, figsize=(3 * n_joints, 3.5), squeeze=False)
+    for j, ax in enumerate(axes[0]):
+        data = [[r["metrics"]["iae"][j] for r in records if f"{r['scenario']:02d}_{r['name']}" == nm] for nm in names]
+        ax.boxplot(data)
+        ax.set_xticks(range(1, len(names) + 1), [nm[3:][:18] for nm in names], rotation=30, ha="right", fontsize=7)
+        ax.set_title(f"joint {j + 1}")
+        ax.set_ylabel("IAE [rad·s]")
+    fig.suptitle("IAE distributions over the sweep")
+    fig.tight_layout()
+    save_figure(fig, fig_dir / "iae_distributions.png")
+    for v in variations:
+        fig, axes = plt.subplots(1, n_joints, figsize=(3 * n_joints, 3.2), squeeze=False)
+        for j, ax in enumerate(axes[0]):
+            for nm in names:
+                pts = [
+                    (r["values"][v.key], r["metrics"]["iae"][j])
+                    for r in records
+                    if f"{r['scenario']:02d}_{r['name']}" == nm
+                ]
+                xs, ys = zip(*pts)
+                ax.plot(xs, ys, "o", ms=3, label=nm[3:][:18])
+            ax.set_xlabel(v.key)
+            ax.set_title(f"joint {j + 1}")
+            ax.set_ylabel("IAE [rad·s]")
+        axes[0][0].legend(fontsize=6)
+        fig.tight_layout()
+        save_figure(fig, fig_dir / f"iae_vs_{_slug(v.key)}.png")

@@ -1,0 +1,112 @@
+"""The compiled engine against the Python engine, and its cache."""
+
+import numpy as np
+import pytest
+
+from sensorless_ctrl.engine import simulate_compiled
+from sensorless_ctrl.engine.compiled import get_engine
+from sensorless_ctrl.errors import ScenarioError
+from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
+from sensorless_ctrl.simulate import simulate
+from sensorless_ctrl.symbolic import c_compiler
+
+pytestmark = pytest.mark.skipif(c_compiler() is None, reason="the compiled engine needs a C compiler")
+
+
+@pytest.fixture(autouse=True)
+def private_cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path_factory.getbasetemp() / "engine-cache"))
+
+
+def both(scenario, **kw):
+    b = scenario.build()
+    d = scenario.data
+    args = (b.plant, b.observer, b.controller, b.reference, d["duration_s"])
+    opts = {"h_s": d["h_s"], "Ts_s": d["Ts_s"], "q0": b.q0, "seed": d["seed"], **kw}
+    return simulate(*args, **opts), simulate_compiled(*args, **opts, chunk=700)
+
+
+def paper(name, **overrides):
+    return load_scenario(PAPER_SCENARIO_DIR / name).with_overrides({"duration_s": 1.0, **overrides})
+
+
+def test_do_ctc_agrees_to_1e_8():
+    py, comp = both(paper("paper_circle_do_ctc.toml"))
+    assert np.abs(py.q - comp.q).max() < 1e-8
+    assert np.abs(py.tau - comp.tau).max() < 1e-6
+    np.testing.assert_allclose(comp.controller_state, py.controller_state, atol=1e-8)
+    np.testing.assert_array_equal(comp.payload_kg, py.payload_kg)
+    np.testing.assert_allclose(comp.tau_d, py.tau_d)
+    assert comp.meta["engine"] == "compiled" and py.meta["engine"] == "python"
+
+
+def test_super_twisting_with_true_state_agrees_to_1e_8():
+    py, comp = both(paper("paper_rose_super_twisting.toml", **{"observer.name": "true_state"}))
+    assert np.abs(py.q - comp.q).max() < 1e-8
+
+
+def test_sensorless_loop_agrees_until_its_own_sensitivity_takes_over():
+    """STA + differentiator under noise is sensitive to its initial state at the 1e-15 level.
+
+    The Python engine against itself started 1e-15 rad away drifts as far as the compiled engine
+    does from it; before that drift builds up (the first 20 ms) the engines agree to 1e-8.
+    """
+    scen = paper("paper_circle_super_twisting.toml")
+    py, comp = both(scen)
+    b = scen.build()
+    d = scen.data
+    nudged = simulate(b.plant, b.observer, b.controller, b.reference, d["duration_s"], q0=b.q0 + 1e-15, seed=d["seed"])
+    early = py.t_s <= 0.02
+    assert np.abs(py.q[early] - comp.q[early]).max() < 1e-8
+    self_drift = np.abs(py.q - nudged.q).max()
+    engine_drift = np.abs(py.q - comp.q).max()
+    assert self_drift > 1e-6  # the loop itself amplifies a 1e-15 perturbation
+    assert engine_drift < 10 * self_drift
+    # The statistics agree: IAE to a few per cent.
+    iae_py = np.trapezoid(np.abs(py.e), py.t_s, axis=0)
+    iae_c = np.trapezoid(np.abs(comp.e), comp.t_s, axis=0)
+    np.testing.assert_allclose(iae_c, iae_py, rtol=0.05)
+
+
+def test_ts_multiple_of_h_and_payload_switch_mid_sample():
+    scen = paper("paper_circle_do_ctc.toml", **{"Ts_s": 5e-4, "plant.payload.times_s": [0.0, 0.30015, 0.6]})
+    py, comp = both(scen)
+    assert np.abs(py.q - comp.q).max() < 1e-8
+
+
+def test_saturation_and_friction_in_compiled_engine():
+    scen = paper(
+        "paper_circle_do_ctc.toml",
+        **{
+            "plant.saturate": True,
+            "plant.friction.enabled": True,
+            "plant.friction.viscous": [0.05, 0.05, 0.05, 0.05, 0.0],
+            "plant.friction.coulomb_nm": [0.02, 0.02, 0.02, 0.02, 0.0],
+            "plant.friction.smoothing_rad_s": 0.05,
+        },
+    )
+    py, comp = both(scen)
+    assert np.abs(py.q - comp.q).max() < 1e-8
+    assert np.abs(py.tau).max() <= 60.0 + 1e-9
+
+
+def test_cache_reuses_the_library():
+    b = paper("paper_rose_do_ctc.toml").build()
+    first = get_engine(b.plant, b.observer, b.controller, 1e-4, 1, 500)
+    again = get_engine(b.plant, b.observer, b.controller, 1e-4, 1, 500)
+    assert again.compile_s == 0.0
+    assert again.library == first.library
+    other = get_engine(b.plant.__class__(b.robot.perturbed(1.1)), b.observer, b.controller, 1e-4, 1, 500)
+    assert other.library != first.library
+
+
+def test_unsupported_parts_are_rejected():
+    with pytest.raises(ScenarioError, match="not supported by engine = 'compiled'"):
+        paper("paper_circle_super_twisting.toml", **{"engine": "compiled", "observer.name": "high_gain"})
+    with pytest.raises(ScenarioError, match="engine"):
+        paper("paper_circle_super_twisting.toml", engine="gpu")
+
+
+def test_scenario_engine_key_runs_compiled():
+    res = paper("paper_circle_do_ctc.toml", engine="compiled", duration_s=0.1).run()
+    assert res.meta["engine"] == "compiled"

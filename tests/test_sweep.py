@@ -1,0 +1,144 @@
+"""Sweeps: sampling, local and Dask execution give the same summary, resumption after a kill."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from sensorless_ctrl.errors import InvalidParameterError, ScenarioError
+from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
+from sensorless_ctrl.sweep import parse_vary, plan_sweep, run_sweep
+
+STA = PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml"
+VARY = ["plant.payload.masses_kg[0]=0:1", "plant.mass_factors[1]=0.9:1.1"]
+
+
+def short():
+    return load_scenario(STA).with_overrides({"duration_s": 0.15})
+
+
+def sweep(out, **kw):
+    return run_sweep([short()], out, 8, [parse_vary(v) for v in VARY], seed=3, show_progress=False, **kw)
+
+
+def strip(summary):
+    return json.loads(json.dumps(summary))
+
+
+@pytest.fixture(scope="module")
+def serial_summary(tmp_path_factory):
+    return sweep(tmp_path_factory.mktemp("s1"), workers=1)
+
+
+def test_latin_hypercube_plan_is_seeded_and_covers_the_ranges():
+    variations = [parse_vary(v) for v in VARY]
+    a = plan_sweep([short()], 8, variations, seed=3)
+    b = plan_sweep([short()], 8, variations, seed=3)
+    c = plan_sweep([short()], 8, variations, seed=4)
+    assert a == b and a != c
+    values = sorted(case["values"]["plant.payload.masses_kg[0]"] for case in a)
+    # A Latin hypercube puts exactly one sample in each eighth of the range.
+    assert [int(v * 8) for v in values] == list(range(8))
+    assert all(
+        case["overrides"]["plant.payload.masses_kg"][0] == case["values"]["plant.payload.masses_kg[0]"] for case in a
+    )
+    assert len({case["overrides"]["seed"] for case in a}) == 8
+
+
+def test_summary_statistics(serial_summary):
+    entry = next(iter(serial_summary["scenarios"].values()))
+    assert entry["runs"] == 8 and entry["failed"] == 0
+    for stat in ("iae_mean", "iae_median", "iae_p95", "iae_worst"):
+        assert len(entry[stat]) == 5
+    assert all(lo <= hi for lo, hi in zip(entry["iae_median"], entry["iae_worst"]))
+    assert all(m <= w for m, w in zip(entry["iae_mean"], entry["iae_worst"]))
+
+
+def test_two_workers_give_the_same_summary(serial_summary, tmp_path):
+    assert strip(sweep(tmp_path / "s2", workers=2)) == strip(serial_summary)
+
+
+def test_dask_local_cluster_gives_the_same_summary(serial_summary, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        summary = sweep(tmp_path / "dask", scheduler=cluster.scheduler_address)
+    assert strip(summary) == strip(serial_summary)
+
+
+def test_killed_sweep_resumes_and_runs_each_case_once(serial_summary, tmp_path):
+    out = tmp_path / "killed"
+    cmd = [
+        sys.executable,
+        "-m",
+        "sensorless_ctrl.cli",
+        "sweep",
+        str(STA),
+        "--n",
+        "8",
+        "--seed",
+        "3",
+        "--duration",
+        "0.15",
+        "--workers",
+        "1",
+        "--quiet",
+        "--out",
+        str(out),
+    ]
+    for v in VARY:
+        cmd += ["--vary", v]
+    proc = subprocess.Popen(cmd, start_new_session=True)
+    runs = out / "runs"
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(runs.rglob("run_*.json"))) < 3:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = {p.name: json.loads(p.read_text())["token"] for p in runs.rglob("run_*.json")}
+    assert 3 <= len(before) < 8, "the sweep should be killed halfway"
+    assert not (out / "summary.json").exists()
+    subprocess.run(cmd, check=True)
+    after = {p.name: json.loads(p.read_text())["token"] for p in runs.rglob("run_*.json")}
+    assert len(after) == 8
+    assert all(after[name] == token for name, token in before.items())  # finished runs were not redone
+    assert strip(json.loads((out / "summary.json").read_text())) == strip(serial_summary)
+
+
+def test_failed_runs_are_recorded(tmp_path):
+    do = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml").with_overrides(
+        {"duration_s": 0.3, "observer.name": "levant"}  # DO-CTC's Kv = 900 with the differentiator diverges
+    )
+    summary = run_sweep([do], tmp_path / "f", 2, [], seed=0, workers=1, show_progress=False)
+    entry = next(iter(summary["scenarios"].values()))
+    assert entry["failed"] == 2 and entry["diverged_share"] == 1.0
+    assert "diverged" in entry["errors"]["0"]
+
+
+@pytest.mark.parametrize(
+    ("text", "exc", "match"),
+    [
+        ("plant.payload.mass=0:1", ScenarioError, "no key 'plant.payload.mass'"),
+        ("nothing=0:1", ScenarioError, "no key 'nothing'"),
+        ("plant.mass_factors=0.9:1.1", ScenarioError, "index a list"),
+        ("plant.payload.masses_kg[7]=0:1", ScenarioError, "not a list with an element 7"),
+        ("duration_s=2:1", InvalidParameterError, "non-empty range"),
+        ("duration_s=1:1", InvalidParameterError, "non-empty range"),
+        ("duration_s", InvalidParameterError, "KEY=LOW:HIGH"),
+        ("duration_s=a:b", InvalidParameterError, "numbers"),
+    ],
+)
+def test_bad_variations(text, exc, match):
+    with pytest.raises(exc, match=match):
+        plan_sweep([short()], 2, [parse_vary(text)], seed=0)
+
+
+def test_out_folder_of_another_sweep_is_refused(serial_summary, tmp_path):
+    sweep(tmp_path / "x", workers=1)
+    with pytest.raises(InvalidParameterError, match="holding this very sweep"):
+        run_sweep([short()], tmp_path / "x", 4, [], seed=3, show_progress=False)
