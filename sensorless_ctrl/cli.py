@@ -241,6 +241,49 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.bench import commit_output, prepare_output
+    from sensorless_ctrl.progress import ProgressBar
+    from sensorless_ctrl.scenario import load_scenario
+    from sensorless_ctrl.tuning import default_cases, table_text, tune, write_tuning
+
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        scenario = scenario.with_overrides({"duration_s": args.duration})
+    params = [p.strip() for p in args.params.split(",") if p.strip()]
+    bounds = {}
+    for text in args.bounds:
+        name, _, rng = text.partition("=")
+        lo, _, hi = rng.partition(":")
+        try:
+            bounds[name.strip()] = (float(lo), float(hi))
+        except ValueError:
+            print(f"sensorless-ctrl: error: --bounds {text!r}: expected NAME=LOW:HIGH", file=sys.stderr)
+            return 2
+    cases = [scenario] if args.single_case else default_cases(scenario)
+    out = Path(args.out)
+    tmp = prepare_output(out, args.force)
+    bar = ProgressBar(f"tune {','.join(params)}", enabled=not args.quiet)
+    result = tune(
+        scenario,
+        params,
+        args.budget,
+        cases,
+        bounds,
+        args.effort_weight,
+        args.seed,
+        progress=lambda i, v: bar.update(i / args.budget, f"objective {v:.5g}"),
+    )
+    bar.close()
+    write_tuning(result, tmp)
+    commit_output(tmp, out)
+    print(f"start gains {result.start}: objective {result.start_objective:.6g}")
+    print(f"best gains  {result.best}: objective {result.best_objective:.6g}")
+    print(table_text(result))
+    print(f"results in {out}")
+    return 0
+
+
 def _nonnegative_float(text: str) -> float:
     try:
         value = float(text)
@@ -327,6 +370,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder (an existing one of the same sweep is resumed)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser(
+        "tune",
+        help="tune controller gains",
+        description="Minimise IAE + w·effort over a few payload/disturbance cases (bounded Nelder-Mead).",
+    )
+    p.add_argument("scenario", help="scenario file whose controller is tuned")
+    p.add_argument("--params", required=True, help="comma-separated gains, e.g. a,b,c or kp,observer.L")
+    p.add_argument("--budget", type=int, required=True, help="number of objective evaluations")
+    p.add_argument(
+        "--bounds",
+        action="append",
+        default=[],
+        metavar="NAME=LOW:HIGH",
+        help="bounds of a gain (default: a decade either side of the start)",
+    )
+    p.add_argument("--effort-weight", type=_nonnegative_float, default=1e-5, help="weight of ∫τ² dt (default 1e-5)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the cases' noise and the initial simplex")
+    p.add_argument("--duration", type=_positive_float, help="override the scenario's duration [s]")
+    p.add_argument("--single-case", action="store_true", help="tune on the scenario alone (no robust cases)")
+    p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
+    p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser(
         "export",

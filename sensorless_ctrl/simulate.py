@@ -242,7 +242,7 @@ def simulate(
         h_s: RK4 step of the plant [s].
         Ts_s: Sample time of observer and controller [s] (default: the observer's).
         q0: Initial configuration [nq] (default: the reference at t = 0).
-        v0: Initial velocity [nv] [rad/s] (default: the reference's at t = 0 when ``q0`` is
+        v0: Initial velocity (nv) [rad/s] (default: the reference's at t = 0 when ``q0`` is
             not given, else rest).
         seed: Seed of the measurement noise.
         velocity_bound: A joint speed above this [rad/s] (or a non-finite state) stops the run.

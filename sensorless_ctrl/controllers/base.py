@@ -11,6 +11,7 @@ from abc import ABC, abstractmethod
 from typing import Any, ClassVar
 
 import numpy as np
+import pinocchio as pin
 
 from sensorless_ctrl._validate import positive_scalar
 from sensorless_ctrl.registry import Registry
@@ -63,14 +64,26 @@ class Controller(ABC):
             state: The state returned by the previous call (or :meth:`initial_state`).
             t_s: Time [s].
             q_hat: Estimated configuration [nq].
-            v_hat: Estimated joint velocity [nv] [rad/s].
+            v_hat: Estimated joint velocity (nv) [rad/s].
             qd: Reference configuration [nq].
-            dqd: Reference velocity [nv] [rad/s].
-            ddqd: Reference acceleration [nv] [rad/s²].
+            dqd: Reference velocity (nv) [rad/s].
+            ddqd: Reference acceleration (nv) [rad/s²].
 
         Returns:
-            (new state, torque [nv] [N·m]).
+            (new state, torque (nv) [N·m]).
         """
+
+    def error(self, q_hat: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Tracking error e = qd ⊖ q̂ [nv] (a plain difference unless a joint is continuous)."""
+        return qd - q_hat if self.model.is_vector_space else self.model.difference(q_hat, qd)
+
+    def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """M̂(q) a + Ĉ(q, v) v + ĝ(q) of the controller's model [N·m] (one RNEA)."""
+        return pin.rnea(self.pin_model, self.data, q, v, a)
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """ĝ(q) of the controller's model [N·m]."""
+        return pin.computeGeneralizedGravity(self.pin_model, self.data, q)
 
     def clip(self, tau: np.ndarray) -> np.ndarray:
         """The torque clipped at the effort limits when :attr:`saturate` is set."""

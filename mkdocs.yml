@@ -1,0 +1,35 @@
+site_name: sensorless_ctrl
+site_description: Speed-sensorless robot motion control on Pinocchio
+docs_dir: docs
+nav:
+  - Home: index.md
+  - Installation: installation.md
+  - Quick start: quickstart.md
+  - Concepts: concepts.md
+  - Writing a controller: custom_controller.md
+  - Mathematics: mathematics.md
+  - Modelling choices: modelling.md
+  - Command line: cli.md
+  - Tuning: tuning.md
+  - Engines and sweeps: scaling.md
+  - Symbolic export: symbolic.md
+  - API reference: api.md
+  - Reproduction report: reproduction.md
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          options:
+            docstring_style: google
+            show_source: false
+            members_order: source
+markdown_extensions:
+  - tables
+  - admonition
+  - pymdownx.snippets:
+      base_path: ["."]
+      check_paths: true
+exclude_docs: |
+  make_dataflow.py
+  gen_cli.py

@@ -1,0 +1,64 @@
+"""Every Python code block of the docs and the README runs; the worked example runs and tracks."""
+
+import os
+import re
+import runpy
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = sorted((ROOT / "docs").glob("*.md")) + [ROOT / "README.md"]
+BLOCK = re.compile(r"```python\n(.*?)```", re.DOTALL)
+
+
+def blocks(page):
+    return [b for b in BLOCK.findall(page.read_text(encoding="utf-8")) if "--8<--" not in b]
+
+
+@pytest.mark.parametrize("page", [p for p in PAGES if blocks(p)], ids=lambda p: p.name)
+def test_code_blocks_run(page, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "benchmarks").symlink_to(ROOT / "benchmarks")
+    namespace = {"__name__": "__docs__"}
+    for code in blocks(page):
+        exec(compile(code, str(page), "exec"), namespace)
+
+
+def test_worked_example_runs_and_tracks(capsys):
+    namespace = runpy.run_path(str(ROOT / "examples" / "custom_controller.py"))
+    results = namespace["results"]
+    custom = results["integral sliding PD"]
+    after = custom.t_s > 1.5
+    assert abs(custom.e[after]).max() < 0.015  # the custom controller tracks the circle (within 15 mrad)
+    assert "IAE per joint" in capsys.readouterr().out
+    assert len((ROOT / "examples" / "custom_controller.py").read_text().splitlines()) < 40
+
+
+def test_cli_page_lists_every_command_and_option():
+    from sensorless_ctrl.cli import build_parser
+
+    text = (ROOT / "docs" / "cli.md").read_text()
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    for name, cmd in sub.choices.items():
+        assert f"## `sensorless-ctrl {name}`" in text, f"docs/cli.md lacks {name}: run python docs/gen_cli.py"
+        for action in cmd._actions:
+            for opt in action.option_strings:
+                assert opt in text, f"docs/cli.md lacks {name} {opt}: run python docs/gen_cli.py"
+
+
+@pytest.mark.skipif(os.environ.get("SKIP_MKDOCS") == "1", reason="asked to skip")
+def test_documentation_builds(tmp_path):
+    pytest.importorskip("mkdocs")
+    proc = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (tmp_path / "site" / "api" / "index.html").is_file()
