@@ -23,23 +23,15 @@ class IntegralSlidingPD(sc.Controller):
 
 
 robot = sc.load_robot("catalyst5")
+noise, dist, pay = sc.MeasurementNoise("uniform", 1e-4), sc.paper_disturbance(), sc.PayloadProfile.paper()
 plant = sc.Plant.from_nominal(
-    robot,
-    [1.08, 0.92, 1.06, 0.95, 1.04],
-    payload=sc.PayloadProfile.paper(),
-    disturbance=sc.paper_disturbance(),
-    position_noise=sc.MeasurementNoise("uniform", 1e-4),
+    robot, [1.08, 0.92, 1.06, 0.95, 1.04], payload=pay, disturbance=dist, position_noise=noise
 )
-DURATION = 3.0
-reference = sc.make_reference(robot, "circle", DURATION)
+reference = sc.make_reference(robot, "circle", 3.0)
 q0 = reference.sample(np.zeros(1)).q[0] + 0.1
+controllers = {"integral sliding PD": IntegralSlidingPD(robot, 1e-4), "super-twisting": sc.SuperTwisting(robot, 1e-4)}
 results = {}
-for name, controller in [
-    ("integral sliding PD", IntegralSlidingPD(robot, 1e-4)),
-    ("super-twisting", sc.SuperTwisting(robot, 1e-4)),
-]:
-    res = sc.simulate(
-        plant, sc.LevantDifferentiator(robot, 1e-4), controller, reference, DURATION, q0=q0, v0=np.zeros(5), seed=1
-    )
-    results[name] = res
+for name, ctl in controllers.items():
+    obs = sc.LevantDifferentiator(robot, 1e-4)
+    results[name] = res = sc.simulate(plant, obs, ctl, reference, 3.0, q0=q0, v0=np.zeros(5), seed=1)
     print(f"{name:<20} IAE per joint:", np.round(sc.compute_metrics(res).iae, 4))
