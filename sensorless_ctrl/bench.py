@@ -20,12 +20,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from sensorless_ctrl.errors import InvalidParameterError, SensorlessCtrlError
 from sensorless_ctrl.metrics import compute_metrics
 from sensorless_ctrl.progress import ProgressBar
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
+from sensorless_ctrl.simulate import _json_default as json_default
 
 __all__ = ["BenchCase", "BenchRun", "bench_cases", "prepare_output", "run_bench", "run_cases"]
 
@@ -283,17 +282,9 @@ def run_bench(
             for r in runs
         ]
     }
-    _write_atomic(tmp / "metrics.json", json.dumps(metrics, indent=1, default=_json))
+    _write_atomic(tmp / "metrics.json", json.dumps(metrics, indent=1, default=json_default))
     figures = write_figures(runs, tmp)
     wall = time.perf_counter() - start
     write_report(runs, tmp, figures, wall)
     commit_output(tmp, out_dir)
     return runs
-
-
-def _json(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    return str(obj)

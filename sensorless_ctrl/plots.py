@@ -47,7 +47,12 @@ def _label(result: SimulationResult) -> str:
 
 
 def _per_joint(
-    results: Sequence[SimulationResult], values: str, ylabel: str, title: str, reference: str | None = None
+    results: Sequence[SimulationResult],
+    values: str,
+    ylabel: str,
+    title: str,
+    reference: str | None = None,
+    t_from_s: float = 0.0,
 ) -> Figure:
     first = results[0]
     n = first.v.shape[1]
@@ -56,7 +61,8 @@ def _per_joint(
         if reference is not None:
             ax.plot(first.t_s, getattr(first, reference)[:, j], "k--", lw=1.0, label="reference")
         for i, res in enumerate(results):
-            ax.plot(res.t_s, getattr(res, values)[:, j], _STYLES[i % 4], lw=1.0, label=_label(res))
+            keep = res.t_s >= t_from_s
+            ax.plot(res.t_s[keep], getattr(res, values)[keep, j], _STYLES[i % 4], lw=1.0, label=_label(res))
         ax.set_ylabel(f"{first.joint_names[j]}\n{ylabel}")
         ax.grid(True, alpha=0.3)
     axes[0].legend(loc="upper right", fontsize="small")
@@ -70,9 +76,11 @@ def plot_joints(results: Sequence[SimulationResult], title: str = "Joint angles 
     return _per_joint(results, "q", "[rad]", title, reference="qd")
 
 
-def plot_joint_errors(results: Sequence[SimulationResult], title: str = "Joint tracking errors") -> Figure:
-    """Tracking errors e = qd ⊖ q."""
-    return _per_joint(results, "e", "e [rad]", title)
+def plot_joint_errors(
+    results: Sequence[SimulationResult], title: str = "Joint tracking errors", t_from_s: float = 0.0
+) -> Figure:
+    """Tracking errors e = qd ⊖ q (from ``t_from_s`` on, to look at the error after convergence)."""
+    return _per_joint(results, "e", "e [rad]", title, t_from_s=t_from_s)
 
 
 def plot_torques(results: Sequence[SimulationResult], title: str = "Joint torques") -> Figure:

@@ -67,6 +67,10 @@ def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
         save(f"{path}_tool_path", plots.plot_tool_path(ref_xyz, tracked, f"{path}: tool path, reference and tracked"))
         save(f"{path}_joints", plots.plot_joints(results, f"{path}: joint angles and references"))
         save(f"{path}_errors", plots.plot_joint_errors(results, f"{path}: joint tracking errors"))
+        save(
+            f"{path}_errors_after_1s",
+            plots.plot_joint_errors(results, f"{path}: joint tracking errors after 1 s", t_from_s=1.0),
+        )
         save(f"{path}_torques", plots.plot_torques(results, f"{path}: joint torques"))
         for res in results:
             if res.meta["label"] == _STA:
@@ -126,13 +130,22 @@ def claims(runs: Sequence[BenchRun]) -> list[tuple[str, str, str]]:
         )
         e_sta, e_do = sum(sta["effort"]), sum(do["effort"])
         p_sta, p_do = max(sta["peak_tau"]), max(do["peak_tau"])
+        if e_sta < e_do and p_sta < p_do:
+            verdict = "holds (lower effort and peak torque)"
+        elif e_sta >= e_do and p_sta >= p_do:
+            verdict = "does not hold (higher effort and peak torque)"
+        else:
+            verdict = "partly: " + (
+                "lower peak torque, higher effort" if p_sta < p_do else "lower effort, higher peak torque"
+            )
         out.append(
             (
                 f"{path}: the proposed scheme needs lower gains than DO-CTC",
                 "the gains have different units (a, b, c vs Kp, Kv) and cannot be compared directly; "
                 f"by what they cost: control effort ∫τ² dt {e_sta:.4g} vs {e_do:.4g} N²m²s, "
-                f"peak torque {p_sta:.3g} vs {p_do:.3g} N·m",
-                "holds (by effort and peak torque)" if e_sta < e_do and p_sta < p_do else "does not hold (by effort)",
+                f"peak torque {p_sta:.3g} vs {p_do:.3g} N·m (the Catalyst's effort limits are 15 to 60 N·m "
+                "on joints 1-4; the scenarios do not saturate)",
+                verdict,
             )
         )
     return out
@@ -141,6 +154,65 @@ def claims(runs: Sequence[BenchRun]) -> list[tuple[str, str, str]]:
 def _worst(values: Sequence[float | None]) -> float:
     vals = [np.inf if v is None else float(v) for v in values]
     return max(vals)
+
+
+_FAILURE_REASONS = {
+    "do_ctc+levant": (
+        "DO-CTC's velocity gains (Kv up to 900 1/s) are far above the differentiator's bandwidth "
+        "(about λ1 √L = 6 to 34 1/s with Table 2's gains): closing that velocity loop through the "
+        "differentiator is unstable. DO-CTC needs a velocity sensor (or much lower Kv)."
+    ),
+}
+
+
+def _notes(runs: Sequence[BenchRun]) -> list[str]:
+    """Failed runs with their reasons, and the sensitivity rows of ``--all``."""
+    out: list[str] = []
+    failed = [r for r in runs if r.error]
+    if failed:
+        out += ["", "## Runs that failed", ""]
+        for r in failed:
+            reason = _FAILURE_REASONS.get(r.case.label, "")
+            out.append(f"- {r.case.path}, {r.case.label}: {r.error}. {reason}".rstrip())
+    by = {(r.case.path, r.case.label): r for r in runs if not r.error}
+    variants = (
+        ("do_ctc(wo=10)+velocity_sensor", "DO-CTC, observer bandwidth ωo = 10 rad/s"),
+        ("do_ctc+velocity_sensor", "DO-CTC, ωo = 50 rad/s (default)"),
+        ("do_ctc(wo=250)+velocity_sensor", "DO-CTC, ωo = 250 rad/s"),
+        ("do_ctc+velocity_sensor@Ts=1ms", "DO-CTC, Ts = 1 ms"),
+        ("super_twisting+levant", "super-twisting, Ts = 0.1 ms"),
+        ("super_twisting+levant@Ts=1ms", "super-twisting, Ts = 1 ms"),
+    )
+    if any("@" in label or "(wo=" in label for _, label in by):
+        out += [
+            "",
+            "## Sensitivity: DO-CTC's observer gain and the sample time",
+            "",
+            "| path | variant | Σ IAE [rad·s] | peak e after t_settle [rad] | effort [N²m²s] |",
+            "|---|---|---|---|---|",
+        ]
+        for path in ("circle", "rose"):
+            for label, what in variants:
+                r = by.get((path, label))
+                if r is not None:
+                    m = r.metrics
+                    out.append(
+                        f"| {path} | {what} | {sum(m['iae']):.4f} | {max(m['peak_after']):.2e} | "
+                        f"{sum(m['effort']):.4g} |"
+                    )
+    out += [
+        "",
+        "## Notes",
+        "",
+        "- The sensorless loop (super-twisting + differentiator, with position noise) is sensitive to its "
+        "initial state at the 1e-15 rad level (a trajectory started 1e-15 rad away drifts about 1e-3 rad "
+        "from the first within a second, then stays there), so IAE values of that controller are "
+        "reproducible with the same seed and engine but vary in the third digit across engines, seeds or "
+        "platforms. DO-CTC's do not.",
+        "- Joint 5's reference is constant (the tool axis pointing down does not fix the wrist roll), so its "
+        "IAE measures only the removal of the initial 0.1 rad offset.",
+    ]
+    return out
 
 
 def write_report(runs: Sequence[BenchRun], out: Path, figures: dict[str, str], wall_s: float) -> Path:
@@ -177,13 +249,15 @@ def write_report(runs: Sequence[BenchRun], out: Path, figures: dict[str, str], w
     ]
     for r in runs:
         if r.error:
-            lines.append(f"| {r.case.path} | {r.case.label} | failed: {r.error} | | | | | |")
+            error = r.error.replace("|", "\\|")
+            lines.append(f"| {r.case.path} | {r.case.label} | failed: {error} | | | | | |")
             continue
         m = r.metrics
         lines.append(
             f"| {r.case.path} | {r.case.label} | {_worst(m['convergence_time_s']):.3f} | {max(m['rms_after']):.2e} | "
             f"{max(m['peak_after']):.2e} | {sum(m['effort']):.4g} | {sum(m['tv_tau']):.4g} | {r.wall_s:.1f} |"
         )
+    lines += _notes(runs)
     lines += ["", f"Total wall time of the benchmark: {wall_s:.1f} s.", "", "## Figures", ""]
     for name, rel in figures.items():
         lines += [f"### {name.replace('_', ' ')}", "", f"![{name}]({rel})", ""]

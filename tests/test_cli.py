@@ -16,6 +16,8 @@ FIGURES = {
     "circle_errors",
     "circle_torques",
     "circle_estimation",
+    "circle_errors_after_1s",
+    "rose_errors_after_1s",
     "rose_tool_path",
     "rose_joints",
     "rose_errors",

@@ -19,10 +19,6 @@ from sensorless_ctrl.robot import Robot
 __all__ = ["ComputedTorque", "PDGravity", "SlidingModeBoundaryLayer"]
 
 
-def _error(model: Robot, q_hat: np.ndarray, qd: np.ndarray) -> np.ndarray:
-    return qd - q_hat if model.is_vector_space else model.difference(q_hat, qd)
-
-
 @CONTROLLERS.register("pd_gravity")
 class PDGravity(Controller):
     """τ = Kp e + Kd ė + ĝ(q̂).
@@ -57,7 +53,7 @@ class PDGravity(Controller):
 
     def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
         g = pin.computeGeneralizedGravity(self.pin_model, self.data, q_hat)
-        tau = self.kp * _error(self.model, q_hat, qd) + self.kd * (dqd - v_hat) + g
+        tau = self.kp * self.error(q_hat, qd) + self.kd * (dqd - v_hat) + g
         return None, self.clip(tau)
 
     def describe(self) -> dict[str, Any]:
@@ -91,7 +87,7 @@ class ComputedTorque(Controller):
         self.kd = per_joint("kd", kd, self.n)
 
     def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
-        a = ddqd + self.kd * (dqd - v_hat) + self.kp * _error(self.model, q_hat, qd)
+        a = ddqd + self.kd * (dqd - v_hat) + self.kp * self.error(q_hat, qd)
         return None, self.clip(pin.rnea(self.pin_model, self.data, q_hat, v_hat, a))
 
     def describe(self) -> dict[str, Any]:
@@ -129,7 +125,7 @@ class SlidingModeBoundaryLayer(Controller):
 
     def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
         edot = dqd - v_hat
-        s = edot + self.lam * _error(self.model, q_hat, qd)
+        s = edot + self.lam * self.error(q_hat, qd)
         a = ddqd + self.lam * edot + self.k * np.clip(s / self.phi, -1.0, 1.0)
         return None, self.clip(pin.rnea(self.pin_model, self.data, q_hat, v_hat, a))
 

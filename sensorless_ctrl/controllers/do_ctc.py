@@ -79,7 +79,7 @@ class DisturbanceObserverCTC(Controller):
         z = state
         p = self.K * v_hat
         d_hat = z + p
-        e = qd - q_hat if self.model.is_vector_space else self.model.difference(q_hat, qd)
+        e = self.error(q_hat, qd)
         M = pin.crba(model, data, q_hat)
         M = np.triu(M) + np.triu(M, 1).T
         nle = pin.nonLinearEffects(model, data, q_hat, v_hat)

@@ -65,13 +65,11 @@ class SuperTwisting(Controller):
 
     def sliding_variable(self, q_hat: np.ndarray, v_hat: np.ndarray, qd: np.ndarray, dqd: np.ndarray) -> np.ndarray:
         """σ = c e + ė per joint [rad/s]."""
-        e = qd - q_hat if self.model.is_vector_space else self.model.difference(q_hat, qd)
-        return self.c * e + (dqd - v_hat)
+        return self.c * self.error(q_hat, qd) + (dqd - v_hat)
 
     def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
         edot = dqd - v_hat
-        e = qd - q_hat if self.model.is_vector_space else self.model.difference(q_hat, qd)
-        sigma = self.c * e + edot
+        sigma = self.c * self.error(q_hat, qd) + edot
         sgn = np.sign(sigma)
         v = self.a * np.sqrt(np.abs(sigma)) * sgn + state
         tau = pin.rnea(self.pin_model, self.data, q_hat, v_hat, v + self.c * edot + ddqd)
