@@ -374,7 +374,7 @@ def simulate(
                 v = v + h6 * (a1 + 2.0 * (a2 + a3) + a4)
             else:
                 q, v = _rk4_general(aba, model, data, integrate, friction, q, v, u1, u2, u4, h)
-        if not (v @ v < vb2) or not np.isfinite(q).all():
+        if not (v @ v < vb2):  # also catches NaN (q only ever moves by v)
             Q[k + 1], V[k + 1] = q, v
             raise diverged(k + 1, f"|v| = {np.sqrt(v @ v):.3g} rad/s exceeds the bound {velocity_bound:g} rad/s")
         if progress is not None and k % report_every == 0:
