@@ -80,7 +80,13 @@ class InverseKinematicsError(SensorlessCtrlError):
         self.value = value
         self.limit = limit
         self.residual_m = residual_m
-        if joint:
+        if joint and detail.startswith("jump"):
+            message = (
+                f"the IK solution jumps at t = {time_s:.4f} s: joint {joint!r} goes from {limit:.6g} to {value:.6g} "
+                f"in one sample{detail[4:]}"
+            )
+            detail = ""
+        elif joint:
             message = (
                 f"the path cannot be followed inside the joint limits at t = {time_s:.4f} s: "
                 f"joint {joint!r} needs {value:.6g}, beyond its limit {limit:.6g} (with margin); "

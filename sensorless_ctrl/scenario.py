@@ -150,6 +150,7 @@ _SCHEMA: dict[str, _Field] = {
             "laps": _Field("float", None, check=_pos, allowed="a number of laps > 0"),
             "tool_axis": _Field("floats", None, check=lambda x: len(x) == 3, allowed="a 3-vector"),
             "free_tool_axis": _Field("bool", False),
+            "posture": _Field("floats", None),
             "margin_rad": _Field("float", 0.05, check=_nonneg, allowed="a margin >= 0 [rad]"),
             "dt_ik_s": _Field("float", 0.005, check=_pos, allowed="a step > 0 [s]"),
         },
@@ -443,7 +444,8 @@ class Scenario:
                     task = Rose(**planar, amplitude=pick("amplitude", base.amplitude))
             time_law = TimeLaw(pick("period_s", law.period_s), pick("ramp_s", law.ramp_s), r["laps"])
             axis = None if r["free_tool_axis"] else (tuple(r["tool_axis"]) if r["tool_axis"] else ik.tool_axis)
-            options = IKOptions(margin_rad=r["margin_rad"], tool_axis=axis)
+            posture = None if r["posture"] is None else tuple(r["posture"])
+            options = IKOptions(margin_rad=r["margin_rad"], tool_axis=axis, posture=posture)
             return TaskSpaceReference(robot, task, time_law, self.data["duration_s"], options, r["dt_ik_s"])
 
         return self._wrap("reference", make)

@@ -110,3 +110,39 @@ def test_unsupported_parts_are_rejected():
 def test_scenario_engine_key_runs_compiled():
     res = paper("paper_circle_do_ctc.toml", engine="compiled", duration_s=0.1).run()
     assert res.meta["engine"] == "compiled"
+
+
+def other_robot(robot, engine, controller="super_twisting", observer="levant", **reference):
+    raw = {
+        "duration_s": 1.0,
+        "robot": {"name": robot},
+        "engine": engine,
+        "plant": {
+            "mass_factors": 1.05,
+            "payload": {"times_s": [0.0, 0.3], "masses_kg": [0.0, 0.5]},
+            "noise": {"amplitude": 1e-4},
+            "velocity_sensor": {"amplitude": 1e-3},
+        },
+        "reference": {"path": "circle", **reference},
+        "observer": {"name": observer},
+        "controller": {"name": controller},
+    }
+    from sensorless_ctrl.scenario import Scenario
+
+    return Scenario.from_dict(raw).run()
+
+
+@pytest.mark.parametrize("engine", ["python", "compiled"])
+@pytest.mark.parametrize("robot", ["ur5", "panda", "continuous"])
+def test_other_robots_on_both_engines(robot, engine):
+    from .conftest import DATA
+
+    extra = {}
+    if robot == "continuous":
+        robot = str(DATA / "arm3_continuous.urdf")
+        extra = {"center": [0.0, 0.0, 0.45], "radius": 0.35, "posture": [0.0, 0.6, -1.2]}
+    res = other_robot(robot, engine, **extra)
+    assert res.meta["engine"] == engine
+    assert abs(res.e[-1]).max() < 0.01  # the sensorless controller removes the 0.1 rad offset on any arm
+    do = other_robot(robot, engine, "do_ctc", "velocity_sensor", **extra)
+    assert abs(do.e[-1]).max() < 0.1

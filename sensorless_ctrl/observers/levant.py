@@ -54,6 +54,9 @@ PAPER_TABLE2 = {
     "L": (15.0, 5.0, 5.0, 5.0, 15.0),
 }
 
+#: Default L [rad/s²] off the Catalyst: λ0 L = 330 rad/s², the same order as Table 2's 100 to 300.
+DEFAULT_L = 300.0
+
 #: Levant (2003): λ0 … λ5 of the recursive form, suitable for orders n ≤ 5.
 LEVANT_RECURSIVE_GAINS = (1.1, 1.5, 2.0, 3.0, 5.0, 8.0)
 
@@ -84,7 +87,9 @@ class LevantDifferentiator(Observer):
         dt_s: Sample time h [s].
         lambda0: λ0 per joint (> 1). Default: Table 2 on the Catalyst, 1.1 elsewhere.
         lambda1: λ1 per joint (> 0). Default: Table 2 on the Catalyst, 1.5 elsewhere.
-        L: Bound of |α̈| per joint [rad/s²] (> 0). Default: Table 2 on the Catalyst, 10 elsewhere.
+        L: Bound of |α̈| per joint [rad/s²] (> 0). Default: Table 2 on the Catalyst; elsewhere
+            300 rad/s², which covers the accelerations of a super-twisting controller's reaching
+            phase (a smaller L gives less noise but loses track of a fast transient).
         scheme: ``"implicit"`` (default) or ``"explicit"``.
     """
 
@@ -104,7 +109,7 @@ class LevantDifferentiator(Observer):
         self.lambda1 = per_joint(
             "lambda1", _default_table(robot, "lambda1", 1.5) if lambda1 is None else lambda1, self.n
         )
-        self.L = per_joint("L", _default_table(robot, "L", 10.0) if L is None else L, self.n, positive=True)
+        self.L = per_joint("L", _default_table(robot, "L", DEFAULT_L) if L is None else L, self.n, positive=True)
         if scheme not in ("implicit", "explicit"):
             raise InvalidParameterError("scheme", scheme, '"implicit" or "explicit"')
         self.scheme = scheme

@@ -60,17 +60,28 @@ def default_path(robot: Robot, kind: str) -> tuple[Path, TimeLaw, IKOptions]:
 
 
 def _least_mobile_direction(robot: Robot) -> tuple[float, float, float]:
-    """Vertical, unless the tool cannot move along some direction at rest (a planar arm): then that one."""
+    """Vertical, unless the tool can never move along some direction (a planar arm): then that one.
+
+    Checked at the rest posture and at a few seeded random configurations, so that a rest
+    posture that happens to be singular does not tilt the plane.
+    """
     import pinocchio as pin
 
     data = robot.model.createData()
-    jac = pin.computeFrameJacobian(
-        robot.model, data, robot.q_rest, robot.tool_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-    )[:3]
-    u, s, _ = np.linalg.svd(jac)
-    if s.size < 3 or s[-1] < 1e-6 * max(s[0], 1e-12):
-        return tuple(float(x) for x in u[:, -1])
-    return (0.0, 0.0, 1.0)
+    rng = np.random.default_rng(0)
+    lo = np.where(np.isfinite(robot.lower), robot.lower, -np.pi)
+    hi = np.where(np.isfinite(robot.upper), robot.upper, np.pi)
+    normals = []
+    for k in range(6):
+        q = robot.q_rest if k == 0 else robot.from_coordinates(rng.uniform(lo, hi))
+        jac = pin.computeFrameJacobian(
+            robot.model, data, q, robot.tool_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )
+        u, s, _ = np.linalg.svd(jac[:3])
+        if s.size == 3 and s[-1] >= 1e-6 * max(s[0], 1e-12):
+            return (0.0, 0.0, 1.0)
+        normals.append(u[:, -1])
+    return tuple(float(x) for x in normals[0])
 
 
 def make_reference(robot: Robot, kind: str = "circle", duration_s: float = 10.0) -> TaskSpaceReference:

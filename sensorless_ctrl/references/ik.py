@@ -214,8 +214,8 @@ def solve_path_ik(
                     float(theta[j]),
                     float(out[k - 1, j]),
                     err_norm,
-                    detail=f"the solution jumped by {jump[j]:.3g} rad in one sample (a branch change); "
-                    "sample the path more finely or move it away from a singularity",
+                    detail=f"jump: {jump[j]:.3g} rad, a branch change; sample the path more finely or move it "
+                    "away from a singularity",
                 )
         out[k] = theta
         residual[k] = err_norm
