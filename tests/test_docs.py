@@ -62,3 +62,29 @@ def test_documentation_builds(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert (tmp_path / "site" / "api" / "index.html").is_file()
+
+
+SHELL = re.compile(r"```bash\n(.*?)```", re.DOTALL)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "page", [p for p in PAGES if p.name != "README.md" and SHELL.findall(p.read_text())], ids=lambda p: p.name
+)
+def test_shell_blocks_run(page, tmp_path):
+    """The docs' ``bash`` blocks run as they are.
+
+    ``console`` blocks (installation, the 100 s ``--all`` benchmark, a cluster address) are shown
+    only; the README's two set-up commands are what ``.ci/run`` itself does.
+    """
+    import shutil
+
+    if shutil.which("sensorless-ctrl") is None:
+        pytest.skip("the sensorless-ctrl command is not installed")
+    (tmp_path / "benchmarks").symlink_to(ROOT / "benchmarks")
+    env = {**os.environ, "SENSORLESS_CTRL_CACHE": str(tmp_path / "cache"), "MPLBACKEND": "Agg"}
+    for block in SHELL.findall(page.read_text(encoding="utf-8")):
+        proc = subprocess.run(
+            ["bash", "-e", "-c", block], cwd=tmp_path, env=env, capture_output=True, text=True, check=False
+        )
+        assert proc.returncode == 0, f"{page.name}:\n{block}\n{proc.stderr[-2000:]}"
