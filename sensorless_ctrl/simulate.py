@@ -160,6 +160,24 @@ class PreparedRun:
     noise_v: np.ndarray | None
     switches: tuple[tuple[int, float], ...]
 
+    def meta(
+        self, plant: Plant, observer: Observer, controller: Controller, h_s: float, seed: int, engine: str
+    ) -> dict[str, Any]:
+        """The description of a run stored in its result's ``meta``."""
+        robot = plant.robot
+        return {
+            "robot": robot.name,
+            "joint_names": list(robot.joint_names),
+            "observer": observer.describe(),
+            "controller": controller.describe(),
+            "h_s": h_s,
+            "Ts_s": self.Ts_s,
+            "duration_s": self.K * self.Ts_s,
+            "seed": seed,
+            "disturbance_bound_nm": plant.disturbance_bound_nm.tolist(),
+            "engine": engine,
+        }
+
     def payload_per_step(self, initial_kg: float) -> np.ndarray:
         """Payload [kg] during each integration step, (K m,)."""
         out = np.full(self.K * self.m, float(initial_kg))
@@ -310,18 +328,7 @@ def simulate(
         partial = _assemble(k, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, CS, robot, meta)
         return SimulationDivergedError(float(t[k]), reason, partial)
 
-    meta = {
-        "robot": robot.name,
-        "joint_names": list(robot.joint_names),
-        "observer": observer.describe(),
-        "controller": controller.describe(),
-        "h_s": h_s,
-        "Ts_s": prep.Ts_s,
-        "duration_s": K * prep.Ts_s,
-        "seed": seed,
-        "disturbance_bound_nm": plant.disturbance_bound_nm.tolist(),
-        "engine": "python",
-    }
+    meta = prep.meta(plant, observer, controller, h_s, seed, "python")
 
     for k in range(K + 1):
         while k * m >= next_switch:  # payload switches due at this sample

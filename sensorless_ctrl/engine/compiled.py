@@ -455,19 +455,7 @@ def _result(prep, outs, k, engine, robot, plant, observer, controller, h_s, seed
         a, b = L[name]
         return outs[:k, a:b]
 
-    meta = {
-        "robot": robot.name,
-        "joint_names": list(robot.joint_names),
-        "observer": observer.describe(),
-        "controller": controller.describe(),
-        "h_s": h_s,
-        "Ts_s": prep.Ts_s,
-        "duration_s": prep.K * prep.Ts_s,
-        "seed": seed,
-        "disturbance_bound_nm": plant.disturbance_bound_nm.tolist(),
-        "engine": "compiled",
-        "compile_s": engine.compile_s,
-    }
+    meta = {**prep.meta(plant, observer, controller, h_s, seed, "compiled"), "compile_s": engine.compile_s}
     Q, V, TAU, Y, QH, VH = (part(n) for n in ("y.q", "y.v", "y.tau", "y.y", "y.q_hat", "y.v_hat"))
     CS = part("y.c")
     pay_steps = prep.payload_per_step(plant.payload.masses_kg[0])
