@@ -14,7 +14,8 @@ nav:
   - Engines and sweeps: scaling.md
   - Symbolic export: symbolic.md
   - API reference: api.md
-  - Reproduction report: reproduction.md
+  - Reproduction study: reproduction.md
+  - Benchmark report (gentle paths): benchmark.md
 plugins:
   - search
   - mkdocstrings:
@@ -33,3 +34,5 @@ markdown_extensions:
 exclude_docs: |
   make_dataflow.py
   gen_cli.py
+  make_reproduction.py
+  study/report.md

@@ -99,6 +99,50 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 1 if any(r.error for r in runs) else 0
 
 
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.errors import InvalidParameterError
+    from sensorless_ctrl.reproduction import StudyConfig, run_study
+
+    start = time.perf_counter()
+    config = StudyConfig.reduced() if args.quick else StudyConfig()
+    try:
+        result = run_study(args.out, config, args.workers, args.force, show_progress=not args.quiet)
+    except InvalidParameterError as exc:
+        if exc.name == "out_dir":
+            raise InvalidParameterError("--out", exc.value, exc.allowed, "pass --force to replace it") from None
+        if exc.name == "workers":
+            raise InvalidParameterError("--workers", exc.value, exc.allowed) from None
+        raise
+    except KeyboardInterrupt:
+        partial = Path(args.out).with_name(f".{Path(args.out).name}.partial")
+        print(
+            f"sensorless-ctrl: interrupted; the finished runs are kept in {partial}: "
+            "run the same command again to resume",
+            file=sys.stderr,
+        )
+        return 130
+    cal = result.calibration
+    print(
+        f"calibration: best reading {cal['best']}, offsets [rad] "
+        + " ".join(f"{x:+.4f}" for x in cal["offsets_rad"])
+        + f", band {cal['band_rad'] * 1e3:.3g} mrad"
+    )
+    print("joint  paper_do_ctc  fitted_do_ctc  paper_sta  predicted_sta  rel_error_sta")
+    for r in result.prediction:
+        print(
+            f"J{r['joint']:<5}{r['paper_do_ctc']:>12.4f}{r['fitted_do_ctc']:>15.4f}{r['paper_sta']:>11.4f}"
+            f"{r['predicted_sta']:>15.4f}{100 * r['rel_error_sta']:>+14.0f} %"
+        )
+    for v in result.verdicts:
+        print(
+            f"{v['path']:<7}{v['claim']:<22}{v['verdict']:<15}{100 * v['fraction']:5.1f} % of {v['n']} "
+            f"(95 % CI {100 * v['ci_low']:.0f}-{100 * v['ci_high']:.0f} %)"
+        )
+    print(f"\nreport: {Path(args.out) / 'report.md'}")
+    print(f"reproduce wall time: {time.perf_counter() - start:.1f} s")
+    return 0
+
+
 def _signature(cls: type) -> str:
     params = []
     for name, p in inspect.signature(cls.__init__).parameters.items():
@@ -331,6 +375,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser(
+        "reproduce",
+        help="the reproduction study of the paper",
+        description="Calibrate the paper's unstated conditions on DO-CTC, predict the proposed scheme's Table 4 "
+        "row, and test each claim over a Monte Carlo of conditions, with sensitivity and failure analysis.",
+    )
+    p.add_argument("--out", default="reproduce-out", help="output folder (default: reproduce-out)")
+    p.add_argument("--quick", action="store_true", help="the reduced study (fewer runs), about 2 minutes")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("list", help="robots, paths, observers and controllers", description="List what is registered.")
     p.set_defaults(func=_cmd_list)

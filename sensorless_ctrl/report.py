@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from sensorless_ctrl.paper import PAPER_TABLE4
 from sensorless_ctrl.robot import load_robot
 from sensorless_ctrl.simulate import SimulationResult
 
@@ -16,11 +17,6 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["PAPER_TABLE4", "claims", "write_figures", "write_report"]
 
-#: Table 4 of the paper (IAE per joint, units not stated; the rose comparison).
-PAPER_TABLE4 = {
-    "super_twisting+levant": (0.1673, 0.4728, 0.3110, 0.4102, 0.7478),
-    "do_ctc+velocity_sensor": (0.0756, 0.5701, 0.5405, 0.4599, 1.1516),
-}
 
 _STA, _DO = "super_twisting+levant", "do_ctc+velocity_sensor"
 
@@ -128,6 +124,9 @@ def claims(runs: Sequence[BenchRun]) -> list[tuple[str, str, str]]:
                 "holds (to the noise level)" if ok else "does not hold",
             )
         )
+        scenario = main[_STA].case.scenario
+        limits = load_robot(scenario.data["robot"]["name"]).effort_limit
+        saturates = "saturate" if scenario.data["plant"]["saturate"] else "do not saturate"
         e_sta, e_do = sum(sta["effort"]), sum(do["effort"])
         p_sta, p_do = max(sta["peak_tau"]), max(do["peak_tau"])
         if e_sta < e_do and p_sta < p_do:
@@ -143,8 +142,8 @@ def claims(runs: Sequence[BenchRun]) -> list[tuple[str, str, str]]:
                 f"{path}: the proposed scheme needs lower gains than DO-CTC",
                 "the gains have different units (a, b, c vs Kp, Kv) and cannot be compared directly; "
                 f"by what they cost: control effort ∫τ² dt {e_sta:.4g} vs {e_do:.4g} N²m²s, "
-                f"peak torque {p_sta:.3g} vs {p_do:.3g} N·m (the Catalyst's effort limits are 15 to 60 N·m "
-                "on joints 1-4; the scenarios do not saturate)",
+                f"peak torque {p_sta:.3g} vs {p_do:.3g} N·m (the robot's effort limits are "
+                f"{' '.join(f'{x:g}' for x in limits)} N·m; the scenarios {saturates})",
                 verdict,
             )
         )
@@ -156,15 +155,6 @@ def _worst(values: Sequence[float | None]) -> float:
     return max(vals)
 
 
-_FAILURE_REASONS = {
-    "do_ctc+levant": (
-        "DO-CTC's velocity gains (Kv up to 900 1/s) are far above the differentiator's bandwidth "
-        "(about λ1 √L = 6 to 34 1/s with Table 2's gains): closing that velocity loop through the "
-        "differentiator is unstable. DO-CTC needs a velocity sensor (or much lower Kv)."
-    ),
-}
-
-
 def _notes(runs: Sequence[BenchRun]) -> list[str]:
     """Failed runs with their reasons, and the sensitivity rows of ``--all``."""
     out: list[str] = []
@@ -172,8 +162,12 @@ def _notes(runs: Sequence[BenchRun]) -> list[str]:
     if failed:
         out += ["", "## Runs that failed", ""]
         for r in failed:
-            reason = _FAILURE_REASONS.get(r.case.label, "")
-            out.append(f"- {r.case.path}, {r.case.label}: {r.error}. {reason}".rstrip())
+            out.append(f"- {r.case.path}, {r.case.label}: {r.error}.")
+        out += [
+            "",
+            "Which conditions cause or remove a divergence is measured by `sensorless-ctrl reproduce` "
+            "(its failure analysis runs the variants).",
+        ]
     by = {(r.case.path, r.case.label): r for r in runs if not r.error}
     variants = (
         ("do_ctc(wo=10)+velocity_sensor", "DO-CTC, observer bandwidth ωo = 10 rad/s"),
@@ -200,18 +194,30 @@ def _notes(runs: Sequence[BenchRun]) -> list[str]:
                         f"| {path} | {what} | {sum(m['iae']):.4f} | {max(m['peak_after']):.2e} | "
                         f"{sum(m['effort']):.4g} |"
                     )
-    out += [
-        "",
-        "## Notes",
-        "",
-        "- The sensorless loop (super-twisting + differentiator, with position noise) is sensitive to its "
-        "initial state at the 1e-15 rad level (a trajectory started 1e-15 rad away drifts about 1e-3 rad "
-        "from the first within a second, then stays there), so IAE values of that controller are "
-        "reproducible with the same seed and engine but vary in the third digit across engines, seeds or "
-        "platforms. DO-CTC's do not.",
-        "- Joint 5's reference is constant (the tool axis pointing down does not fix the wrist roll), so its "
-        "IAE measures only the removal of the initial 0.1 rad offset.",
-    ]
+    constant = _constant_references(runs)
+    if constant:
+        out += ["", "## Notes", ""]
+        for path, joints in constant.items():
+            out.append(
+                f"- {path}: the reference of joint(s) {', '.join(map(str, joints))} is constant over the run "
+                "(peak-to-peak below 1e-9 rad), so their IAE measures only the removal of the initial offset."
+            )
+    return out
+
+
+def _constant_references(runs: Sequence[BenchRun]) -> dict[str, list[int]]:
+    """Per path, the joints whose reference does not move in the run (read from the saved data)."""
+    out = {}
+    for path in ("circle", "rose"):
+        main = _main_runs(runs, path)
+        if not main:
+            continue
+        run = next(iter(main.values()))
+        res = SimulationResult.load(run.data_file)
+        ptp = np.ptp(res.qd, axis=0) if res.qd.shape[1] == res.dqd.shape[1] else np.abs(res.dqd).max(axis=0)
+        joints = [j + 1 for j, x in enumerate(ptp) if x < 1e-9]
+        if joints:
+            out[path] = joints
     return out
 
 
@@ -224,6 +230,8 @@ def write_report(runs: Sequence[BenchRun], out: Path, figures: dict[str, str], w
         "Generated by `sensorless-ctrl bench`. IAE = ∫|e| dt in rad·s over the whole run, e = qd − q",
         "(true joint angles). The paper does not state the units of its Table 4 nor its initial offset,",
         "disturbance and noise levels; ours are in the scenario files (`benchmarks/scenarios/`).",
+        "These runs use gentle paths, not the paper's geometry, and one set of conditions: the study that",
+        "calibrates the unstated conditions and measures each claim over conditions is `sensorless-ctrl reproduce`.",
         "",
         "## Table 4 of the paper beside ours (IAE per joint)",
         "",

@@ -38,6 +38,7 @@ from sensorless_ctrl.references.ik import IKOptions
 from sensorless_ctrl.references.paths import Circle, Rose, Segment, TimeLaw
 from sensorless_ctrl.references.paths import Path as TaskPath
 from sensorless_ctrl.references.task import TaskSpaceReference
+from sensorless_ctrl.references.unwind import Unwinding
 from sensorless_ctrl.robot import Robot, load_robot
 from sensorless_ctrl.simulate import SimulationResult, simulate, steps_per_sample
 
@@ -153,6 +154,11 @@ _SCHEMA: dict[str, _Field] = {
             "posture": _Field("floats", None),
             "margin_rad": _Field("float", 0.05, check=_nonneg, allowed="a margin >= 0 [rad]"),
             "dt_ik_s": _Field("float", 0.005, check=_pos, allowed="a step > 0 [s]"),
+            "unwind_joints": _Field("ints", [], check=lambda x: all(j >= 1 for j in x), allowed="joint numbers >= 1"),
+            "unwind_limit_fraction": _Field(
+                "float", 0.95, check=lambda x: 0 < x <= 1, allowed="a fraction of the speed limits in (0, 1]"
+            ),
+            "posture_amplitude": _Field("floats", None),
         },
     ),
     "observer": _Field(
@@ -350,8 +356,12 @@ class Scenario:
                     )
 
     # ------------------------------------------------------------ building
-    def build(self) -> BuiltScenario:
+    def build(self, cache: dict[str, Any] | None = None) -> BuiltScenario:
         """Construct the robot, plant, reference, observer, controller and initial state.
+
+        Args:
+            cache: A dictionary kept between calls (by one process): the reference, whose IK is the
+                costly part, is then built once per robot, reference section and duration.
 
         Raises:
             ScenarioError: A value is valid in form but not for this robot (e.g. a list
@@ -363,7 +373,13 @@ class Scenario:
         except SensorlessCtrlError as exc:
             raise ScenarioError(f"robot.name = {d['robot']['name']!r}: {exc}") from None
         plant = self._build_plant(robot)
-        reference = self._build_reference(robot)
+        if cache is None:
+            reference = self._build_reference(robot)
+        else:
+            key = repr((d["robot"], sorted(d["reference"].items()), d["duration_s"]))
+            if key not in cache:
+                cache[key] = self._build_reference(robot)
+            reference = cache[key]
         Ts = d["Ts_s"]
         observer = self._build_part("observer", OBSERVERS, robot, Ts)
         controller = self._build_part("controller", CONTROLLERS, robot, Ts)
@@ -446,7 +462,13 @@ class Scenario:
             axis = None if r["free_tool_axis"] else (tuple(r["tool_axis"]) if r["tool_axis"] else ik.tool_axis)
             posture = None if r["posture"] is None else tuple(r["posture"])
             options = IKOptions(margin_rad=r["margin_rad"], tool_axis=axis, posture=posture)
-            return TaskSpaceReference(robot, task, time_law, self.data["duration_s"], options, r["dt_ik_s"])
+            unwind = None
+            if r["unwind_joints"]:
+                unwind = Unwinding(tuple(j - 1 for j in r["unwind_joints"]), r["unwind_limit_fraction"])
+            amplitude = None if r["posture_amplitude"] is None else tuple(r["posture_amplitude"])
+            return TaskSpaceReference(
+                robot, task, time_law, self.data["duration_s"], options, r["dt_ik_s"], unwind, amplitude
+            )
 
         return self._wrap("reference", make)
 
@@ -478,9 +500,11 @@ class Scenario:
         theta = np.where(flip, theta0 - off, theta)
         return robot.from_coordinates(theta)
 
-    def run(self, progress: Callable[[float], None] | None = None) -> SimulationResult:
-        """Build and simulate, with the scenario's engine ("python" or "compiled")."""
-        built = self.build()
+    def run(
+        self, progress: Callable[[float], None] | None = None, cache: dict[str, Any] | None = None
+    ) -> SimulationResult:
+        """Build (see :meth:`build` for ``cache``) and simulate, with the scenario's engine ("python" or "compiled")."""
+        built = self.build(cache)
         d = self.data
         run = simulate
         if d["engine"] == "compiled":

@@ -12,10 +12,12 @@ so that, for an exact M̂, d − d̂ obeys ė_d = −K M̂⁻¹ e_d (plus ḋ). 
 z starts at −p(q̇0) so that d̂(0) = 0, and is advanced by forward Euler at Ts.
 
 The observer gain is not given by the paper. By default K = ωo diag(M̂(q_rest)),
-which puts every joint's observer pole near −ωo whatever its inertia (a single
-scalar K would be either useless on the heavy joints or unstable on the
-6 g wrist); ωo defaults to 50 rad/s. The velocity q̇ comes from the loop's
-observer: a noisy velocity sensor by default, or the differentiator, or a
+which puts every joint's observer pole near −ωo at the rest posture, whatever its
+inertia (a single scalar K would be either useless on the heavy joints or unstable
+on the 6 g wrist); ωo defaults to 50 rad/s. Away from the rest posture the poles
+are the eigenvalues of −K M̂(q)⁻¹ and move with the configuration: along the
+reproduction study's rose they span about 24 to 268 rad/s (docs/reproduction.md).
+The velocity q̇ comes from the loop's observer: a noisy velocity sensor by default, or the differentiator, or a
 finite difference.
 """
 

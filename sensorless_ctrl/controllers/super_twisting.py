@@ -8,7 +8,9 @@ z0, z1), and σ = c e + ė per joint,
 
 On the nominal model this gives σ̇ = −v, the super-twisting algorithm. The
 extracted text of the paper's eq. 10 reads "v + ė + q̈d"; the stability
-derivation (eqs. 13–16) needs c ė, which is what is implemented.
+derivation (eqs. 13–16) needs c ė, which is what is implemented. Eq. 10 writes
+the perturbed matrices M_iu, M_cu, v_gu; M̂, Ĉ, ĝ here are the controller's own
+(nominal) model, since a controller cannot know the plant's mass errors.
 
 The integral w = b ∫ sign(σ) dt is the controller's state, advanced by
 forward Euler at the sample time: w⁺ = w + Ts b sign(σ).

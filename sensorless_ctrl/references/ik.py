@@ -48,6 +48,8 @@ class IKOptions:
         max_iterations: Iterations per sample (the first sample gets ten times more).
         max_jump_rad: Largest change between consecutive samples before it is called a branch jump [rad].
         fail_m: Position residual above which a sample counts as unreachable [m].
+        unbounded_joints: Joint indices (0-based) whose limits the IK ignores (joints that are unwound
+            afterwards, see :mod:`sensorless_ctrl.references.unwind`).
     """
 
     margin_rad: float = 0.05
@@ -57,6 +59,7 @@ class IKOptions:
     max_iterations: int = 100
     max_jump_rad: float = 0.25
     fail_m: float = 1e-7
+    unbounded_joints: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if not np.isfinite(self.margin_rad) or self.margin_rad < 0:
@@ -107,6 +110,7 @@ def solve_path_ik(
     positions: np.ndarray,
     options: IKOptions | None = None,
     theta_init: np.ndarray | None = None,
+    postures: np.ndarray | None = None,
 ) -> IKSolution:
     """Solve the IK at every sample of a path, warm-started from the previous sample.
 
@@ -116,6 +120,8 @@ def solve_path_ik(
         positions: Tool positions to reach [m], (N, 3).
         options: IK options.
         theta_init: Initial guess for the first sample in joint coordinates (default: the posture).
+        postures: A posture target per sample in joint coordinates, (N, nv), replacing the fixed posture
+            (it moves the joints that the position and axis tasks leave free, e.g. a wrist roll).
 
     Returns:
         The :class:`IKSolution`.
@@ -130,6 +136,10 @@ def solve_path_ik(
     nv = robot.nv
     lo = robot.lower + options.margin_rad
     hi = robot.upper - options.margin_rad
+    free_joints = [j for j in options.unbounded_joints if 0 <= j < nv]
+    if len(free_joints) != len(options.unbounded_joints):
+        raise InvalidParameterError("unbounded_joints", options.unbounded_joints, f"joint indices in 0..{nv - 1}")
+    lo[free_joints], hi[free_joints] = -np.inf, np.inf
     if np.any(lo > hi):
         j = int(np.argmax(lo > hi))
         raise InvalidParameterError(
@@ -139,10 +149,15 @@ def solve_path_ik(
     if posture.shape != (nv,):
         raise InvalidParameterError("posture", options.posture, f"{nv} joint coordinates")
     posture = np.clip(posture, lo, hi)
+    if postures is not None:
+        postures = np.clip(np.asarray(postures, dtype=float), lo, hi)
+        if postures.shape != (len(t_s), nv):
+            raise InvalidParameterError("postures", postures.shape, f"an array of shape ({len(t_s)}, {nv})")
     axis = (
         None if options.tool_axis is None else np.asarray(options.tool_axis, float) / np.linalg.norm(options.tool_axis)
     )
-    theta = np.clip(posture if theta_init is None else np.asarray(theta_init, float), lo, hi)
+    start = posture if postures is None else postures[0]
+    theta = np.clip(start if theta_init is None else np.asarray(theta_init, float), lo, hi)
     positions = np.asarray(positions, dtype=float)
     n = len(t_s)
     out = np.empty((n, nv))
@@ -154,6 +169,8 @@ def solve_path_ik(
 
     for k in range(n):
         target = positions[k]
+        if postures is not None:
+            posture = postures[k]
         locked = np.zeros(nv, dtype=bool)
         wanted = np.zeros(nv)
         max_iter = options.max_iterations * (10 if k == 0 else 1)

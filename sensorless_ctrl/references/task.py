@@ -10,6 +10,7 @@ is evaluated once on the simulation's sample times.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,6 +20,7 @@ from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.references.base import JointSamples
 from sensorless_ctrl.references.ik import IKOptions, IKSolution, solve_path_ik
 from sensorless_ctrl.references.paths import Path, TimeLaw, timed
+from sensorless_ctrl.references.unwind import Unwinding, unwind_joint
 from sensorless_ctrl.robot import Robot
 
 __all__ = ["Feasibility", "TaskSpaceReference"]
@@ -85,6 +87,12 @@ class TaskSpaceReference:
         duration_s: Time span covered [s], > 0.
         ik: IK options (margin, tool axis, posture).
         dt_ik_s: Grid step of the IK solutions [s], > 0.
+        unwind: Joints that turn through more than their range and are unwound inside their limits
+            (see :mod:`sensorless_ctrl.references.unwind`); None: none.
+        posture_amplitude: Per joint [rad], the IK posture target moves as posture + A sin φ(t), which
+            moves the joints the tool position and axis leave free (e.g. a wrist roll); None: fixed posture.
+        unwindings: The unwindings made, one record per turn removed (``joint``, ``center_s``, ``duration_s``,
+            ``direction``).
     """
 
     robot: Robot
@@ -93,7 +101,10 @@ class TaskSpaceReference:
     duration_s: float
     ik: IKOptions = field(default_factory=IKOptions)
     dt_ik_s: float = 0.005
+    unwind: Unwinding | None = None
+    posture_amplitude: tuple[float, ...] | None = None
     solution: IKSolution = field(init=False, repr=False)
+    unwindings: tuple[dict[str, float], ...] = field(init=False, repr=False, default=())
     _splines: tuple[BSpline, BSpline, BSpline] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -105,7 +116,14 @@ class TaskSpaceReference:
         n = int(np.ceil(self.duration_s / self.dt_ik_s)) + 1 + pad
         t = np.arange(n) * self.dt_ik_s
         p, _, _ = timed(self.path, self.time_law, t)
-        solution = solve_path_ik(self.robot, t, p, self.ik)
+        ik = self.ik
+        if self.unwind is not None:
+            ik = dataclasses.replace(
+                ik, unbounded_joints=tuple(sorted(set(ik.unbounded_joints) | set(self.unwind.joints)))
+            )
+        solution = solve_path_ik(self.robot, t, p, ik, postures=self._postures(t))
+        if self.unwind is not None:
+            solution = self._unwound(solution)
         left = [(1, np.zeros(self.robot.nv)), (2, np.zeros(self.robot.nv))]
         if self.time_law.end_s <= t[-1]:
             right = [(1, np.zeros(self.robot.nv)), (2, np.zeros(self.robot.nv))]
@@ -114,6 +132,40 @@ class TaskSpaceReference:
         spline = make_interp_spline(t, solution.theta, k=5, bc_type=(left, right))
         object.__setattr__(self, "solution", solution)
         object.__setattr__(self, "_splines", (spline, spline.derivative(1), spline.derivative(2)))
+
+    def _postures(self, t: np.ndarray) -> np.ndarray | None:
+        if self.posture_amplitude is None:
+            return None
+        robot = self.robot
+        amp = np.asarray(self.posture_amplitude, dtype=float)
+        if amp.shape != (robot.nv,) or not np.all(np.isfinite(amp)):
+            raise InvalidParameterError("posture_amplitude", self.posture_amplitude, f"{robot.nv} finite angles [rad]")
+        base = robot.to_coordinates(robot.q_rest) if self.ik.posture is None else np.asarray(self.ik.posture, float)
+        phi, _, _ = self.time_law(t)
+        return base + np.outer(np.sin(phi), amp)
+
+    def _unwound(self, solution: IKSolution) -> IKSolution:
+        robot, margin = self.robot, self.ik.margin_rad
+        theta = solution.theta.copy()
+        records = []
+        for j in self.unwind.joints:  # type: ignore[union-attr]
+            if j >= robot.nv:
+                raise InvalidParameterError("unwind.joints", self.unwind.joints, f"joint indices in 0..{robot.nv - 1}")
+            if not np.isfinite(robot.lower[j]) or not np.isfinite(robot.upper[j]):
+                continue  # a continuous joint wraps by itself
+            theta[:, j], made = unwind_joint(
+                solution.t_s,
+                theta[:, j],
+                robot.lower[j] + margin,
+                robot.upper[j] - margin,
+                float(robot.velocity_limit[j]),
+                float(robot.acceleration_limit[j]),
+                self.unwind,  # type: ignore[arg-type]
+                robot.joint_names[j],
+            )
+            records += [{"joint": j, **r} for r in made]
+        object.__setattr__(self, "unwindings", tuple(records))
+        return dataclasses.replace(solution, theta=theta)
 
     def coordinates(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """θd, θ̇d, θ̈d at the times ``t_s``, each (N, nv)."""
