@@ -13,9 +13,13 @@ The whole flow in a few lines::
     print(sc.compute_metrics(result).iae)
 
 Write your own controller by subclassing :class:`Controller` (one method,
-``update``), or your own observer by subclassing :class:`Observer`.
+``update``), or your own observer by subclassing :class:`Observer`. Write its arithmetic
+with the backend ``ops`` it is handed (``ops.sqrt``, ``ops.rnea``, ``ops.difference``, ...):
+the Python engine evaluates it, and the compiled engine and
+:func:`sensorless_ctrl.symbolic.export_law` trace the same code.
 """
 
+from sensorless_ctrl.backend import Backend, Measurement, NumpyBackend
 from sensorless_ctrl.controllers import (
     CONTROLLERS,
     ComputedTorque,
@@ -25,13 +29,16 @@ from sensorless_ctrl.controllers import (
     SlidingModeBoundaryLayer,
     SuperTwisting,
 )
+from sensorless_ctrl.engine.select import ENGINES, EngineFallbackWarning, run_on_engine
 from sensorless_ctrl.errors import (
     InvalidParameterError,
     InverseKinematicsError,
+    NotCompilableError,
     RobotLoadError,
     ScenarioError,
     SensorlessCtrlError,
     SimulationDivergedError,
+    UndeclaredReadError,
     UnknownNameError,
 )
 from sensorless_ctrl.metrics import Metrics, compute_metrics
@@ -45,6 +52,7 @@ from sensorless_ctrl.observers import (
     Observer,
     TrueState,
     VelocitySensor,
+    observer_label,
 )
 from sensorless_ctrl.plant import (
     Disturbance,
@@ -77,8 +85,10 @@ __version__ = "0.1.0"
 
 __all__ = [
     "CONTROLLERS",
+    "ENGINES",
     "OBSERVERS",
     "ArbitraryOrderDifferentiator",
+    "Backend",
     "Circle",
     "ComputedTorque",
     "Controller",
@@ -86,6 +96,7 @@ __all__ = [
     "DirtyDerivative",
     "Disturbance",
     "DisturbanceObserverCTC",
+    "EngineFallbackWarning",
     "FiniteDifference",
     "Friction",
     "FunctionReference",
@@ -94,8 +105,11 @@ __all__ = [
     "InvalidParameterError",
     "InverseKinematicsError",
     "LevantDifferentiator",
+    "Measurement",
     "MeasurementNoise",
     "Metrics",
+    "NotCompilableError",
+    "NumpyBackend",
     "Observer",
     "PDGravity",
     "PayloadProfile",
@@ -118,13 +132,16 @@ __all__ = [
     "TaskSpaceReference",
     "TimeLaw",
     "TrueState",
+    "UndeclaredReadError",
     "UnknownNameError",
     "VelocitySensor",
     "compute_metrics",
     "load_robot",
     "load_scenario",
     "make_reference",
+    "observer_label",
     "paper_disturbance",
     "paper_scenarios",
+    "run_on_engine",
     "simulate",
 ]

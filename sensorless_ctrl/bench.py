@@ -14,12 +14,14 @@ import multiprocessing as mp
 import os
 import shutil
 import time
+import warnings
 from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from sensorless_ctrl.engine.select import EngineFallbackWarning
 from sensorless_ctrl.errors import InvalidParameterError, SensorlessCtrlError
 from sensorless_ctrl.metrics import compute_metrics
 from sensorless_ctrl.progress import ProgressBar
@@ -56,6 +58,8 @@ class BenchRun:
     data_file: str
     error: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    engine: str = ""
+    engine_note: str = ""
 
 
 def _variant(base: Scenario, observer: str | None = None, controller: str | None = None, **overrides: Any) -> Scenario:
@@ -89,7 +93,7 @@ def bench_cases(
                 ("super_twisting+finite_difference", _variant(sta, "finite_difference")),
                 ("super_twisting+dirty_derivative", _variant(sta, "dirty_derivative")),
                 ("super_twisting+high_gain", _variant(sta, "high_gain")),
-                ("super_twisting+true_state", _variant(sta, "true_state")),
+                ("super_twisting+true_state (oracle)", _variant(sta, "true_state")),
                 ("do_ctc+levant", _variant(do, "levant")),
                 ("do_ctc+finite_difference", _variant(do, "finite_difference")),
                 (
@@ -113,13 +117,8 @@ def bench_cases(
 
 
 def _with_engine(scenario: Scenario, engine: str) -> Scenario:
-    """The scenario on ``engine``, or on the Python engine if the compiled one does not support its parts."""
-    from sensorless_ctrl.errors import ScenarioError
-
-    try:
-        return scenario.with_overrides({"engine": engine})
-    except ScenarioError:
-        return scenario.with_overrides({"engine": "python"})
+    """The scenario on ``engine`` ("auto" falls back to Python per run, and the run says why)."""
+    return scenario.with_overrides({"engine": engine})
 
 
 # ------------------------------------------------------------- execution
@@ -144,7 +143,9 @@ def _execute(index: int, case: BenchCase, runs_dir: str) -> BenchRun:
     start = time.perf_counter()
     data_file = str(Path(runs_dir) / f"{case.path}__{_slug(case.label)}.npz")
     try:
-        result = case.scenario.run(progress)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", EngineFallbackWarning)  # the run's meta says it
+            result = case.scenario.run(progress)
     except SensorlessCtrlError as exc:
         partial = getattr(exc, "result", None)
         if partial is not None:
@@ -155,7 +156,8 @@ def _execute(index: int, case: BenchCase, runs_dir: str) -> BenchRun:
     result.save(data_file)
     m = case.scenario.data["metrics"]
     metrics = compute_metrics(result, m["band_rad"], m["t_settle_s"]).to_dict()
-    return BenchRun(case, metrics, wall, data_file)
+    engine, note = str(result.meta.get("engine", "")), str(result.meta.get("engine_note", ""))
+    return BenchRun(case, metrics, wall, data_file, engine=engine, engine_note=note)
 
 
 def _slug(label: str) -> str:

@@ -7,11 +7,13 @@ import inspect
 import json
 import sys
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from sensorless_ctrl.engine.select import ENGINES
 from sensorless_ctrl.errors import SensorlessCtrlError
 
 __all__ = ["main"]
@@ -20,7 +22,9 @@ __all__ = ["main"]
 def _cmd_run(args: argparse.Namespace) -> int:
     from sensorless_ctrl import plots
     from sensorless_ctrl.bench import commit_output, prepare_output
+    from sensorless_ctrl.engine.select import EngineFallbackWarning
     from sensorless_ctrl.metrics import compute_metrics
+    from sensorless_ctrl.observers import observer_label
     from sensorless_ctrl.progress import ProgressBar
     from sensorless_ctrl.scenario import load_scenario
 
@@ -33,10 +37,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     tmp = prepare_output(out, args.force)
     bar = ProgressBar(f"run {scenario.name}", enabled=not args.quiet)
     start = time.perf_counter()
-    result = scenario.run(bar.update)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", EngineFallbackWarning)  # said below, from the result
+        result = scenario.run(bar.update)
     bar.close()
     wall = time.perf_counter() - start
-    result.meta["label"] = f"{scenario.data['controller']['name']}+{scenario.data['observer']['name']}"
+    if result.meta.get("engine_note"):
+        print(f"note: {scenario.name} {result.meta['engine_note']}", file=sys.stderr)
+    result.meta["label"] = f"{scenario.data['controller']['name']}+{observer_label(scenario.data['observer']['name'])}"
     result.save(tmp / "result.npz")
     _write_result_csv(result, tmp / "result.csv")
     m = scenario.data["metrics"]
@@ -94,6 +102,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         args.out, args.duration, args.all, args.workers, args.force, show_progress=not args.quiet, engine=args.engine
     )
     print(iae_table(runs))
+    for r in runs:
+        if r.engine_note:
+            print(f"note: {r.case.path}, {r.case.label} {r.engine_note}")
     print(f"\nreport: {Path(args.out) / 'report.md'}")
     print(f"bench wall time: {time.perf_counter() - start:.1f} s")
     return 1 if any(r.error for r in runs) else 0
@@ -359,7 +370,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="scenario file (.toml)")
     p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
     p.add_argument("--duration", type=_positive_float, help="override the scenario's duration [s]")
-    p.add_argument("--engine", choices=["python", "compiled"], help="override the scenario's engine")
+    p.add_argument("--engine", choices=ENGINES, help="override the scenario's engine (auto: compiled if it compiles)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
@@ -371,7 +382,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=_positive_float, help="override the duration of every run [s]")
     p.add_argument("--all", action="store_true", help="add every other controller, velocity estimator and Ts = 1 ms")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
-    p.add_argument("--engine", choices=["python", "compiled"], help="simulation engine (default: the scenarios')")
+    p.add_argument(
+        "--engine", choices=ENGINES, help="simulation engine (default: the scenarios'; auto: compiled if it compiles)"
+    )
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_bench)
@@ -422,7 +435,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
     p.add_argument("--scheduler", default=None, help="address of a Dask scheduler, e.g. tcp://host:8786")
     p.add_argument("--duration", type=_positive_float, help="override every scenario's duration [s]")
-    p.add_argument("--engine", choices=["python", "compiled"], help="override every scenario's engine")
+    p.add_argument("--engine", choices=ENGINES, help="override every scenario's engine (auto: compiled if it compiles)")
     p.add_argument("--out", required=True, help="output folder (an existing one of the same sweep is resumed)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_sweep)

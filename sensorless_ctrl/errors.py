@@ -119,3 +119,40 @@ class SimulationDivergedError(SensorlessCtrlError):
 
 class MissingDependencyError(SensorlessCtrlError, ImportError):
     """An optional dependency or tool is not installed; the message names the fix."""
+
+
+class UndeclaredReadError(SensorlessCtrlError, AttributeError):
+    """An observer read a part of the measurement it does not declare in its ``reads``.
+
+    Attributes:
+        part: What was read ("velocity_sensor" or "truth").
+        reads: What the observer declares.
+    """
+
+    def __init__(self, part: str, reads: frozenset[str]) -> None:
+        self.part = part
+        self.reads = frozenset(reads)
+        what = "the velocity sensor" if part == "velocity_sensor" else "the plant's true state"
+        super().__init__(
+            f"the observer read {what}, but its reads = {sorted(self.reads)} does not declare {part!r}; "
+            f"add {part!r} to the class's reads (an observer that reads 'truth' is an oracle)"
+        )
+
+
+class NotCompilableError(SensorlessCtrlError):
+    """A law cannot be traced by the CasADi backend, so the compiled engine cannot run it.
+
+    Attributes:
+        part: The observer, controller or plant that failed.
+        reason: Why.
+    """
+
+    def __init__(self, part: Any, reason: str) -> None:
+        self.part = part
+        self.reason = reason
+        name = type(part).__name__
+        super().__init__(
+            f"{name} cannot be compiled: {reason}. Write its arithmetic with the backend passed as `ops` "
+            "(ops.sqrt, ops.where, ops.rnea, ops.difference, ...) instead of numpy or Pinocchio calls; "
+            "the Python engine runs it as it is"
+        )

@@ -18,13 +18,14 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Literal
+from functools import cached_property
+from typing import Any, Literal
 
 import numpy as np
-import pinocchio as pin
 
+from sensorless_ctrl.backend import Backend
 from sensorless_ctrl.errors import InvalidParameterError
-from sensorless_ctrl.robot import Robot, add_point_mass
+from sensorless_ctrl.robot import Robot
 
 __all__ = [
     "Disturbance",
@@ -33,7 +34,6 @@ __all__ = [
     "MeasurementNoise",
     "PayloadProfile",
     "Plant",
-    "PlantRuntime",
     "Pulse",
     "Sinusoid",
     "Step",
@@ -269,10 +269,10 @@ class Friction:
             ) from None
         return fv, fc
 
-    def torque(self, v: np.ndarray) -> np.ndarray:
-        """τf [N·m] at the joint velocities ``v``."""
-        fv, fc = self.coefficients(v.shape[-1])
-        return fv * v + fc * np.tanh(v / self.smoothing_rad_s)
+    def torque(self, v: np.ndarray, ops: Backend | None = None) -> np.ndarray:
+        """τf [N·m] at the joint velocities ``v`` (on the backend ``ops``; numpy by default)."""
+        fv, fc = self.coefficients(v.shape[-1] if ops is None else ops.nv)
+        return fv * v + fc * (np.tanh if ops is None else ops.tanh)(v / self.smoothing_rad_s)
 
 
 # ----------------------------------------------------------------------- noise
@@ -304,11 +304,12 @@ class MeasurementNoise:
             return rng.uniform(-self.amplitude, self.amplitude, size=shape)
         return rng.normal(0.0, self.amplitude, size=shape)
 
-    def quantize(self, x: np.ndarray) -> np.ndarray:
-        """Round to the sensor's resolution."""
+    def quantize(self, x: np.ndarray, ops: Backend | None = None) -> np.ndarray:
+        """Round to the nearest step of the sensor's resolution, halves up (on ``ops``; numpy by default)."""
         if self.quantization == 0:
             return x
-        return np.round(x / self.quantization) * self.quantization
+        floor = np.floor if ops is None else ops.floor
+        return floor(x / self.quantization + 0.5) * self.quantization
 
 
 # ----------------------------------------------------------------------- plant
@@ -356,35 +357,72 @@ class Plant:
         """Per-joint bound of |τd| [N·m]."""
         return self.disturbance.bound(self.robot.nv)
 
-    def runtime(self) -> PlantRuntime:
-        """A fresh working copy of the plant's model, for one simulation."""
-        return PlantRuntime(self)
+    def measure(self, ops: Backend, q: Any, v: Any, noise_q: Any, noise_v: Any | None) -> tuple[Any, Any]:
+        """The sensors' readings: (position y [nq], velocity sensor [nv] or None without ``noise_v``).
 
+        y is q ⊕ noise, quantized in joint coordinates (continuous joints by their angle).
+        """
+        quantize = self.position_noise.quantize
+        if ops.is_vector_space:
+            y = quantize(q + noise_q, ops)
+        else:
+            neutral = self._neutral
+            y = ops.integrate(neutral, quantize(ops.difference(neutral, ops.integrate(q, noise_q)), ops))
+        yv = None if noise_v is None else self.velocity_noise.quantize(v + noise_v, ops)
+        return y, yv
 
-class PlantRuntime:
-    """The plant's working model during one run (its payload changes in place).
+    def applied_torque(self, ops: Backend, tau: Any) -> Any:
+        """The torque the actuators apply: ``tau`` clipped at the effort limits when :attr:`saturate` is set."""
+        if not self.saturate:
+            return tau
+        limit = self._effort
+        return ops.clip(tau, -limit, limit)
 
-    It owns a private copy of the plant model, so neither the nominal robot
-    nor the :class:`Plant` description is ever modified.
-    """
+    def rk4(
+        self, ops: Backend, q: Any, v: Any, tau: Any, d0: Any, d1: Any, d2: Any, payload_kg: Any, h_s: float
+    ) -> tuple[Any, Any]:
+        """One classical RK4 step of ``h_s`` on the configuration manifold, under ``tau`` held.
 
-    def __init__(self, plant: Plant) -> None:
-        base = plant.robot.with_payload(0.0)
-        self.model = pin.Model(base.model)
-        self.data = self.model.createData()
-        self._frame = base.tool_frame_id
-        self._joint = self.model.frames[self._frame].parentJoint
-        self._base_inertia = self.model.inertias[self._joint].copy()
-        self.payload_kg = 0.0
+        Args:
+            ops: A plant backend (see :meth:`~sensorless_ctrl.backend.Backend.forward_dynamics`).
+            q: Configuration [nq].
+            v: Velocity [nv].
+            tau: Applied torque [N·m].
+            d0: The disturbance τd at the step's start [N·m].
+            d1: τd at its middle [N·m].
+            d2: τd at its end [N·m].
+            payload_kg: The payload during the step [kg].
+            h_s: Step [s].
 
-    def set_payload(self, payload_kg: float) -> None:
-        """Set the payload at the tool frame [kg], replacing the previous one."""
-        payload_kg = _positive("payload_kg", payload_kg, allow_zero=True)
-        self.model.inertias[self._joint] = self._base_inertia.copy()
-        if payload_kg > 0:
-            add_point_mass(self.model, self._frame, payload_kg)
-        self.payload_kg = payload_kg
+        Returns:
+            (q, v) after the step.
+        """
+        hh = 0.5 * h_s
+        u1, u2, u4 = tau - d0, tau - d1, tau - d2
+        aba = ops.forward_dynamics(payload_kg)
+        friction = self.friction
+        if friction is not None:
+            plain = aba
 
-    def aba(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        """Joint accelerations [rad/s²] under the net torque ``tau``."""
-        return pin.aba(self.model, self.data, q, v, tau)
+            def aba(qs, vs, u):
+                return plain(qs, vs, u - friction.torque(vs, ops))
+
+        integrate = ops.integrate
+        a1 = aba(q, v, u1)
+        v2 = v + hh * a1
+        a2 = aba(integrate(q, hh * v), v2, u2)
+        v3 = v + hh * a2
+        a3 = aba(integrate(q, hh * v2), v3, u2)
+        v4 = v + h_s * a3
+        a4 = aba(integrate(q, h_s * v3), v4, u4)
+        h6 = h_s / 6.0
+        return integrate(q, h6 * (v + 2.0 * (v2 + v3) + v4)), v + h6 * (a1 + 2.0 * (a2 + a3) + a4)
+
+    @cached_property
+    def _neutral(self) -> np.ndarray:
+        return self.robot.from_coordinates(np.zeros(self.robot.nv))
+
+    @cached_property
+    def _effort(self) -> np.ndarray:
+        limit = self.robot.effort_limit
+        return np.where(np.isfinite(limit), limit, 1e300)

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
+from sensorless_ctrl.engine.select import ENGINES, run_on_engine
 from sensorless_ctrl.errors import InvalidParameterError, ScenarioError, SensorlessCtrlError
 from sensorless_ctrl.observers.base import OBSERVERS, Observer
 from sensorless_ctrl.plant import (
@@ -40,7 +41,7 @@ from sensorless_ctrl.references.paths import Path as TaskPath
 from sensorless_ctrl.references.task import TaskSpaceReference
 from sensorless_ctrl.references.unwind import Unwinding
 from sensorless_ctrl.robot import Robot, load_robot
-from sensorless_ctrl.simulate import SimulationResult, simulate, steps_per_sample
+from sensorless_ctrl.simulate import SimulationResult, steps_per_sample
 
 __all__ = ["PAPER_SCENARIO_DIR", "BuiltScenario", "Scenario", "load_scenario", "paper_scenarios"]
 
@@ -95,7 +96,12 @@ _SCHEMA: dict[str, _Field] = {
     "h_s": _Field("float", 1e-4, check=_pos, allowed="a step > 0 [s]"),
     "Ts_s": _Field("float", 1e-4, check=_pos, allowed="a sample time > 0 [s], a multiple of h_s"),
     "seed": _Field("int", 0, check=lambda x: x >= 0, allowed="an integer >= 0"),
-    "engine": _Field("str", "python", check=lambda x: x in ("python", "compiled"), allowed='"python" or "compiled"'),
+    "engine": _Field(
+        "str",
+        "python",
+        check=lambda x: x in ENGINES,
+        allowed='"python", "compiled" or "auto" (compiled when every part compiles, else Python, saying why)',
+    ),
     "robot": _Field(
         "table",
         schema={"name": _Field("str", "catalyst5"), "tool_frame": _Field("str", "")},
@@ -330,15 +336,6 @@ class Scenario:
             PayloadProfile(tuple(pay["times_s"]), tuple(pay["masses_kg"]))
         except InvalidParameterError as exc:
             raise ScenarioError(f"plant.payload: {exc}") from None
-        if d["engine"] == "compiled":
-            from sensorless_ctrl.engine.compiled import COMPILED_CONTROLLERS, COMPILED_OBSERVERS
-
-            for section, allowed in (("observer", COMPILED_OBSERVERS), ("controller", COMPILED_CONTROLLERS)):
-                if d[section]["name"] not in allowed:
-                    raise ScenarioError(
-                        f"{section}.name = {d[section]['name']!r} is not supported by engine = 'compiled' "
-                        f"(it supports {', '.join(allowed)}); use engine = 'python'"
-                    )
         for section, registry in (("observer", OBSERVERS), ("controller", CONTROLLERS)):
             name = d[section]["name"]
             if name not in registry:
@@ -503,15 +500,11 @@ class Scenario:
     def run(
         self, progress: Callable[[float], None] | None = None, cache: dict[str, Any] | None = None
     ) -> SimulationResult:
-        """Build (see :meth:`build` for ``cache``) and simulate, with the scenario's engine ("python" or "compiled")."""
+        """Build (see :meth:`build` for ``cache``) and simulate on the scenario's engine (see :func:`run_on_engine`)."""
         built = self.build(cache)
         d = self.data
-        run = simulate
-        if d["engine"] == "compiled":
-            from sensorless_ctrl.engine import simulate_compiled
-
-            run = simulate_compiled
-        result = run(
+        result = run_on_engine(
+            d["engine"],
             built.plant,
             built.observer,
             built.controller,

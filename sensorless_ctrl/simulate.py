@@ -21,16 +21,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from sensorless_ctrl._validate import positive_scalar
+from sensorless_ctrl.backend import Measurement, NumpyBackend, flatten_state
 from sensorless_ctrl.controllers.base import Controller
 from sensorless_ctrl.errors import InvalidParameterError, SimulationDivergedError
 from sensorless_ctrl.observers.base import Observer
 from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.references.base import JointReference
 
-__all__ = ["PreparedRun", "SimulationResult", "prepare_run", "simulate", "steps_per_sample"]
+__all__ = ["PreparedRun", "SimulationResult", "prepare_run", "sample_function", "simulate", "steps_per_sample"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -185,6 +185,15 @@ class PreparedRun:
             out[step:] = mass
         return out
 
+    def payload_at_samples(self, initial_kg: float) -> np.ndarray:
+        """Payload [kg] at each sample, (K + 1,): a switch due exactly at a sample applies to it."""
+        steps = self.payload_per_step(initial_kg)
+        out = np.append(steps[:: self.m], steps[-1] if steps.size else float(initial_kg))
+        for step, mass in self.switches:
+            if step % self.m == 0 and step // self.m < out.size:
+                out[step // self.m :] = mass
+        return out
+
 
 def prepare_run(
     plant: Plant,
@@ -277,110 +286,45 @@ def simulate(
     prep = prepare_run(plant, observer, controller, reference, duration_s, h_s, Ts_s, q0, v0, seed)
     robot = plant.robot
     nq, nv = robot.nq, robot.nv
-    K, m, t, ref = prep.K, prep.m, prep.t, prep.ref
+    K, t, ref = prep.K, prep.t, prep.ref
     q, v = prep.q0.copy(), prep.v0.copy()
-    tau_d_half, noise_q, noise_v = prep.tau_d_half, prep.noise_q, prep.noise_v
-    payload = plant.payload
-    switches = list(prep.switches)
-    switches.append((K * m + 1, 0.0))
-
-    runtime = plant.runtime()
-    runtime.set_payload(payload.masses_kg[0])
-    model, data = runtime.model, runtime.data
-    aba = pin.aba
-    vector = robot.is_vector_space
-    integrate = robot.integrate
-    friction = plant.friction
-    limit = robot.effort_limit
-    saturate = plant.saturate
-    quant = plant.position_noise.quantize
-    quantized = plant.position_noise.quantization > 0
-    vquant = plant.velocity_noise.quantize
-
+    sample = sample_function(plant, observer, controller, prep, h_s)
     Q = np.empty((K + 1, nq))
     V = np.empty((K + 1, nv))
     TAU = np.empty((K + 1, nv))
     Y = np.empty((K + 1, nq))
     QH = np.empty((K + 1, nq))
     VH = np.empty((K + 1, nv))
-    PAY = np.empty(K + 1)
+    PAY = prep.payload_at_samples(plant.payload.masses_kg[0])
     CS = np.empty((K + 1, 0))
-    qd_all, dqd_all, ddqd_all = ref.q, ref.v, ref.a
-    h, hh, h6 = h_s, 0.5 * h_s, h_s / 6.0
     vb2 = velocity_bound**2
-    next_switch, next_mass = switches[0]
-    si = 0
     ostate: Any = None
     cstate: Any = None
     report_every = max(1, K // 100)
-
-    def measure(k: int) -> tuple[np.ndarray, np.ndarray | None]:
-        if vector:
-            y = q + noise_q[k]
-            if quantized:
-                y = quant(y)
-        else:
-            y = robot.from_coordinates(quant(robot.to_coordinates(integrate(q, noise_q[k]))))
-        yv = vquant(v + noise_v[k]) if noise_v is not None else None
-        return y, yv
-
-    def diverged(k: int, reason: str) -> SimulationDivergedError:
-        partial = _assemble(k, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, CS, robot, meta)
-        return SimulationDivergedError(float(t[k]), reason, partial)
-
     meta = prep.meta(plant, observer, controller, h_s, seed, "python")
 
+    def diverged(k: int, reason: str) -> SimulationDivergedError:
+        partial = _assemble(k, t, Q, V, TAU, Y, QH, VH, ref, prep.tau_d_half, prep.m, PAY, CS, robot, meta)
+        return SimulationDivergedError(float(t[k]), reason, partial)
+
     for k in range(K + 1):
-        while k * m >= next_switch:  # payload switches due at this sample
-            runtime.set_payload(next_mass)
-            si += 1
-            next_switch, next_mass = switches[si]
-        y, yv = measure(k)
-        if k == 0:
-            ostate, qh, vh = observer.start(y, yv, q, v)
-            cstate = controller.initial_state(qh, vh)
-            if isinstance(cstate, np.ndarray) and cstate.ndim == 1:
-                CS = np.empty((K + 1, cstate.size))
-        else:
-            ostate, qh, vh = observer.update(ostate, y, yv, q, v)
+        q_next, v_next, ostate, cstate_next, tau, y, qh, vh, c_before = sample(k, q, v, ostate, cstate)
+        if k == 0 and c_before.size:
+            CS = np.empty((K + 1, c_before.size))
         if CS.shape[1]:
-            CS[k] = cstate
-        cstate, tau = controller.update(cstate, float(t[k]), qh, vh, qd_all[k], dqd_all[k], ddqd_all[k])
-        if saturate:
-            tau = np.clip(tau, -limit, limit)
+            CS[k] = c_before
+        cstate = cstate_next
         Q[k] = q
         V[k] = v
         TAU[k] = tau
         Y[k] = y
         QH[k] = qh
         VH[k] = vh
-        PAY[k] = runtime.payload_kg
         if not (tau @ tau < 1e300):
             raise diverged(k, "the controller returned a non-finite torque")
         if k == K:
             break
-        j0 = k * m
-        for j in range(j0, j0 + m):
-            if j >= next_switch:
-                runtime.set_payload(next_mass)
-                si += 1
-                next_switch, next_mass = switches[si]
-            i2 = 2 * j
-            u1 = tau - tau_d_half[i2]
-            u2 = tau - tau_d_half[i2 + 1]
-            u4 = tau - tau_d_half[i2 + 2]
-            if friction is None and vector:
-                a1 = aba(model, data, q, v, u1)
-                v2 = v + hh * a1
-                a2 = aba(model, data, q + hh * v, v2, u2)
-                v3 = v + hh * a2
-                a3 = aba(model, data, q + hh * v2, v3, u2)
-                v4 = v + h * a3
-                a4 = aba(model, data, q + h * v3, v4, u4)
-                q = q + h6 * (v + 2.0 * (v2 + v3) + v4)
-                v = v + h6 * (a1 + 2.0 * (a2 + a3) + a4)
-            else:
-                q, v = _rk4_general(aba, model, data, integrate, friction, q, v, u1, u2, u4, h)
+        q, v = q_next, v_next
         if not (v @ v < vb2):  # also catches NaN (q only ever moves by v)
             Q[k + 1], V[k + 1] = q, v
             raise diverged(k + 1, f"|v| = {np.sqrt(v @ v):.3g} rad/s exceeds the bound {velocity_bound:g} rad/s")
@@ -388,28 +332,53 @@ def simulate(
             progress(k / K)
     if progress is not None:
         progress(1.0)
-    return _assemble(K + 1, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, CS, robot, meta)
+    return _assemble(K + 1, t, Q, V, TAU, Y, QH, VH, ref, prep.tau_d_half, prep.m, PAY, CS, robot, meta)
 
 
-def _rk4_general(aba, model, data, integrate, friction, q, v, u1, u2, u4, h):
-    """RK4 on the configuration manifold, with friction if any."""
-    hh = 0.5 * h
+def sample_function(plant: Plant, observer: Observer, controller: Controller, prep: PreparedRun, h_s: float):
+    """The Python engine's control sample k, on the numpy backend.
 
-    def acc(qs: np.ndarray, vs: np.ndarray, u: np.ndarray) -> np.ndarray:
-        if friction is not None:
-            u = u - friction.torque(vs)
-        return aba(model, data, qs, vs, u)
+    Returns ``sample(k, q, v, observer_state, controller_state)`` →
+    ``(q, v, observer_state, controller_state, tau, y, q_hat, v_hat, controller_state_before)``:
+    the measurement, the observer, the controller, the actuators, then the plant's ``m`` RK4
+    steps to the next sample. At k = 0 the observer starts and the controller takes its
+    initial state (the states passed in are ignored). The observer is given only what it
+    declares it reads: the true q and v reach it only if it reads ``"truth"``.
+    """
+    ops = NumpyBackend(plant.robot, payload=True)
+    ops_o, ops_c = observer.ops, controller.ops
+    reads = observer.reads
+    truth = "truth" in reads
+    m = prep.m
+    noise_q, noise_v = prep.noise_q, prep.noise_v
+    qd, dqd, ddqd, t = prep.ref.q, prep.ref.v, prep.ref.a, prep.t
+    pay = prep.payload_per_step(plant.payload.masses_kg[0])
+    pay = np.append(pay, np.full(m, pay[-1] if pay.size else plant.payload.masses_kg[0]))
+    tau_d = prep.tau_d_half
+    last = len(tau_d) - 3
+    measure, applied, rk4 = plant.measure, plant.applied_torque, plant.rk4
+    empty = np.zeros(0)
 
-    a1 = acc(q, v, u1)
-    v2 = v + hh * a1
-    a2 = acc(integrate(q, hh * v), v2, u2)
-    v3 = v + hh * a2
-    a3 = acc(integrate(q, hh * v2), v3, u2)
-    v4 = v + h * a3
-    a4 = acc(integrate(q, h * v3), v4, u4)
-    q_new = integrate(q, (h / 6.0) * (v + 2.0 * (v2 + v3) + v4))
-    v_new = v + (h / 6.0) * (a1 + 2.0 * (a2 + a3) + a4)
-    return q_new, v_new
+    def sample(k: int, q: np.ndarray, v: np.ndarray, ostate: Any, cstate: Any):
+        y, yv = measure(ops, q, v, noise_q[k], None if noise_v is None else noise_v[k])
+        meas = Measurement(reads, y, yv, q, v) if truth else Measurement(reads, y, yv)
+        if k == 0:
+            ostate, qh, vh = observer.start(ops_o, meas)
+            cstate = controller.initial_state(ops_c, qh, vh)
+        else:
+            ostate, qh, vh = observer.update(ops_o, ostate, meas)
+        if cstate is None:
+            c_before = empty
+        else:
+            c_before = cstate if type(cstate) is np.ndarray else flatten_state(ops_c, cstate)
+        cstate, tau = controller.update(ops_c, cstate, float(t[k]), qh, vh, qd[k], dqd[k], ddqd[k])
+        tau = applied(ops, tau)
+        for j in range(k * m, k * m + m):
+            i2 = min(2 * j, last)
+            q, v = rk4(ops, q, v, tau, tau_d[i2], tau_d[i2 + 1], tau_d[i2 + 2], pay[j], h_s)
+        return q, v, ostate, cstate, tau, y, qh, vh, c_before
+
+    return sample
 
 
 def _assemble(k, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, CS, robot, meta):

@@ -1,5 +1,6 @@
 """Every Python code block of the docs and the README runs; the worked example runs and tracks."""
 
+import ast
 import os
 import re
 import runpy
@@ -7,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,14 +29,21 @@ def test_code_blocks_run(page, tmp_path, monkeypatch):
         exec(compile(code, str(page), "exec"), namespace)
 
 
-def test_worked_example_runs_and_tracks(capsys):
+def test_worked_example_runs_on_both_engines_and_tracks(capsys, tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path_factory.getbasetemp() / "engine-cache"))
     namespace = runpy.run_path(str(ROOT / "examples" / "custom_controller.py"))
-    results = namespace["results"]
+    results = namespace["main"]()
     custom = results["integral sliding PD"]
-    after = custom.t_s > 1.5
-    assert abs(custom.e[after]).max() < 0.015  # the custom controller tracks the circle (within 15 mrad)
-    assert "IAE per joint" in capsys.readouterr().out
-    assert len((ROOT / "examples" / "custom_controller.py").read_text().splitlines()) < 40
+    after = custom["python"].t_s > 1.5
+    assert abs(custom["python"].e[after]).max() < 0.015  # the custom controller tracks the circle (within 15 mrad)
+    assert custom["compiled"].meta["engine"] == "compiled"
+    early = custom["python"].t_s <= 0.02
+    assert np.abs(custom["python"].q[early] - custom["compiled"].q[early]).max() < 1e-8
+    out = capsys.readouterr().out
+    assert "IAE per joint" in out and "µs/step (compiled)" in out and "exported IntegralSlidingPD_step" in out
+    tree = ast.parse((ROOT / "examples" / "custom_controller.py").read_text())
+    law = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "IntegralSlidingPD")
+    assert law.end_lineno - law.lineno + 1 < 20  # the law itself is short
 
 
 def test_cli_page_lists_every_command_and_option():

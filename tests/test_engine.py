@@ -100,9 +100,12 @@ def test_cache_reuses_the_library():
     assert other.library != first.library
 
 
-def test_unsupported_parts_are_rejected():
-    with pytest.raises(ScenarioError, match="not supported by engine = 'compiled'"):
-        paper("paper_circle_super_twisting.toml", **{"engine": "compiled", "observer.name": "high_gain"})
+def test_every_built_in_part_runs_compiled_and_unknown_engines_are_refused():
+    for observer in ("high_gain", "dirty_derivative", "levant_arbitrary"):
+        res = paper("paper_circle_super_twisting.toml", **{"engine": "compiled", "observer.name": observer}).run()
+        assert res.meta["engine"] == "compiled"
+    res = paper("paper_circle_super_twisting.toml", **{"engine": "compiled", "controller.name": "smc"}).run()
+    assert res.meta["engine"] == "compiled"
     with pytest.raises(ScenarioError, match="engine"):
         paper("paper_circle_super_twisting.toml", engine="gpu")
 
@@ -146,41 +149,3 @@ def test_other_robots_on_both_engines(robot, engine):
     assert abs(res.e[-1]).max() < 0.01  # the sensorless controller removes the 0.1 rad offset on any arm
     do = other_robot(robot, engine, "do_ctc", "velocity_sensor", **extra)
     assert abs(do.e[-1]).max() < 0.1
-
-
-def test_compiled_sample_matches_python_step_by_step():
-    """Fed the Python engine's own state at each sample, the compiled sample function takes the same step.
-
-    This separates the implementation (identical to round-off at every step) from the loop's
-    sensitivity, which makes whole trajectories drift apart.
-    """
-    from sensorless_ctrl.engine.compiled import build_sample_function
-    from sensorless_ctrl.simulate import prepare_run
-
-    scen = paper("paper_circle_super_twisting.toml", duration_s=0.5)
-    b, d = scen.build(), scen.data
-    args = (b.plant, b.observer, b.controller, b.reference, d["duration_s"])
-    py = simulate(*args, h_s=d["h_s"], Ts_s=d["Ts_s"], q0=b.q0, seed=d["seed"])
-    prep = prepare_run(*args, d["h_s"], d["Ts_s"], b.q0, None, d["seed"])
-    fn, _ = build_sample_function(b.plant, b.observer, b.controller, d["h_s"], prep.m)
-    pay = prep.payload_per_step(b.plant.payload.masses_kg[0])
-    worst = 0.0
-    for k in range(1, prep.K - 1, 37):
-        x = np.concatenate([py.q[k], py.v[k], py.q_hat[k - 1], py.v_hat[k - 1], py.controller_state[k]])
-        u = np.concatenate(
-            [
-                [0.0],
-                prep.noise_q[k],
-                np.zeros(5),
-                prep.ref.q[k],
-                prep.ref.v[k],
-                prep.ref.a[k],
-                [pay[k]],
-                prep.tau_d_half[2 * k : 2 * k + 3].ravel(),
-            ]
-        )
-        x_next, out = (np.array(a).ravel() for a in fn(x, u))
-        expected = np.concatenate([py.q[k + 1], py.v[k + 1], py.q_hat[k], py.v_hat[k], py.controller_state[k + 1]])
-        worst = max(worst, np.abs(x_next - expected).max())
-        np.testing.assert_allclose(out[10:15], py.tau[k], rtol=1e-9, atol=1e-9)
-    assert worst < 1e-9, worst

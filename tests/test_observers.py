@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sensorless_ctrl.errors import InvalidParameterError
+from sensorless_ctrl.errors import InvalidParameterError, UndeclaredReadError
 from sensorless_ctrl.observers import (
     ArbitraryOrderDifferentiator,
     DirtyDerivative,
@@ -12,6 +12,7 @@ from sensorless_ctrl.observers import (
     LevantDifferentiator,
     TrueState,
     VelocitySensor,
+    observer_label,
 )
 from sensorless_ctrl.robot import load_robot
 
@@ -26,10 +27,15 @@ def run(observer, y, q=None, v=None):
     """Feed measurements y (N, n) to an observer; returns the velocity estimates (N, n)."""
     n = y.shape[1]
     zeros = np.zeros(n)
-    state, _, vh = observer.start(y[0], None, zeros if q is None else q[0], zeros if v is None else v[0])
+
+    def meas(k):
+        return observer.measurement(y[k], None, zeros if q is None else q[k], zeros if v is None else v[k])
+
+    ops = observer.ops
+    state, _, vh = observer.start(ops, meas(0))
     out = [vh]
     for k in range(1, len(y)):
-        state, _, vh = observer.update(state, y[k], None, zeros if q is None else q[k], zeros if v is None else v[k])
+        state, _, vh = observer.update(ops, state, meas(k))
         out.append(vh)
     return np.array(out)
 
@@ -115,10 +121,10 @@ def test_arbitrary_order_estimates_the_second_derivative(robot1):
     f = 0.5 * t**2 - 0.1 * t**3 + np.sin(2 * t)
     d2f = 1.0 - 0.6 * t - 4 * np.sin(2 * t)  # |f'''| <= 8.6
     obs = ArbitraryOrderDifferentiator(robot1, H, order=2, L=20.0)
-    state, _, _ = obs.start(np.full(5, f[0]), None, None, None)
+    state, _, _ = obs.start(obs.ops, obs.measurement(np.full(5, f[0])))
     acc = []
     for k in range(1, t.size):
-        state, _, _ = obs.update(state, np.full(5, f[k]), None, None, None)
+        state, _, _ = obs.update(obs.ops, state, obs.measurement(np.full(5, f[k])))
         acc.append(obs.derivatives(state)[1][0])
     acc = np.array(acc)
     late = t[1:] > 3.0
@@ -191,12 +197,27 @@ def test_dirty_derivative_is_a_first_order_filter(robot1):
 
 def test_sensor_and_oracle(robot1):
     obs = VelocitySensor(robot1, 1e-3)
-    _, q, v = obs.update(None, np.ones(5), np.full(5, 2.0), np.zeros(5), np.zeros(5))
+    _, q, v = obs.update(obs.ops, None, obs.measurement(np.ones(5), np.full(5, 2.0), np.zeros(5), np.zeros(5)))
     assert v.tolist() == [2.0] * 5 and q.tolist() == [1.0] * 5
-    assert "velocity_sensor" in obs.reads
+    assert "velocity_sensor" in obs.reads and not obs.oracle
     oracle = TrueState(robot1, 1e-3)
-    _, q, v = oracle.update(None, np.ones(5), None, np.full(5, 3.0), np.full(5, 4.0))
+    _, q, v = oracle.update(oracle.ops, None, oracle.measurement(np.ones(5), None, np.full(5, 3.0), np.full(5, 4.0)))
     assert q.tolist() == [3.0] * 5 and v.tolist() == [4.0] * 5
+    assert oracle.oracle and observer_label(oracle) == "true_state (oracle)" == observer_label("true_state")
+    assert observer_label(obs) == "velocity_sensor"
+
+
+def test_measurement_holds_only_what_is_declared(robot1):
+    """A differentiator's measurement has no velocity and no true state; reading them is an error."""
+    obs = LevantDifferentiator(robot1, 1e-3)
+    meas = obs.measurement(np.ones(5), np.full(5, 2.0), np.zeros(5), np.full(5, 9.0))
+    assert meas.position.tolist() == [1.0] * 5
+    with pytest.raises(UndeclaredReadError, match="does not declare 'velocity_sensor'"):
+        _ = meas.velocity
+    with pytest.raises(UndeclaredReadError, match="does not declare 'truth'"):
+        _ = meas.true_v
+    with pytest.raises(UndeclaredReadError, match="truth"):
+        _ = VelocitySensor(robot1, 1e-3).measurement(np.ones(5), np.ones(5), np.ones(5), np.ones(5)).true_q
 
 
 @pytest.mark.parametrize("scheme", ["implicit", "explicit"])

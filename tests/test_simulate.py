@@ -25,12 +25,12 @@ from sensorless_ctrl.simulate import SimulationResult, simulate
 
 
 class ZeroTorque(Controller):
-    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
-        return None, np.zeros(self.n)
+    def update(self, ops, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
+        return None, ops.zeros(self.n)
 
 
 class Unstable(Controller):
-    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
+    def update(self, ops, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
         return None, 1e3 * v_hat + 10.0
 
 

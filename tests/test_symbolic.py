@@ -19,12 +19,10 @@ from sensorless_ctrl.simulate import simulate
 from sensorless_ctrl.symbolic import (
     build_dynamics,
     c_compiler,
-    do_ctc_step,
     export_robot,
-    levant_step,
     load_compiled,
     pinocchio_casadi_available,
-    super_twisting_step,
+    trace,
 )
 
 from .conftest import DATA
@@ -163,8 +161,11 @@ def test_generated_c_and_serialized_files(tmp_path, catalyst):
         "aba",
         "fk_tool",
         "jacobian_tool",
+        "levant_start",
         "levant_step",
+        "super_twisting_start",
         "super_twisting_step",
+        "do_ctc_start",
         "do_ctc_step",
     }
     sym = build_dynamics(catalyst.with_payload(1.0))
@@ -201,20 +202,22 @@ def paper_like_plant(robot):
 
 
 def test_exported_sensorless_law_reproduces_the_simulation(catalyst):
+    """The traced Levant and super-twisting steps, fed the run's measurements, give its estimates and torques."""
     ref = make_reference(catalyst, "circle", 1.0)
     obs, ctl = LevantDifferentiator(catalyst, 1e-4), SuperTwisting(catalyst, 1e-4)
     q0 = ref.sample(np.zeros(1)).q[0] + 0.1
     res = simulate(paper_like_plant(catalyst), obs, ctl, ref, 1.0, q0=q0, v0=np.zeros(5), seed=4)
-    lev = levant_step(obs).map(1)
-    sta = super_twisting_step(ctl)
-    z0, z1 = res.y[0], np.zeros(5)
-    w = np.zeros(5)
+    lev, sta = trace(obs), trace(ctl)
+    z = np.array(lev.start(res.y[0])[0]).ravel()
+    w = np.array(sta.start(res.q_hat[0], res.v_hat[0])).ravel()
     worst_tau = worst_est = 0.0
     for k in range(len(res.t_s)):
         if k > 0:
-            z0, z1 = (np.array(x).ravel() for x in lev(z0, z1, res.y[k]))
-        worst_est = max(worst_est, np.abs(z0 - res.q_hat[k]).max(), np.abs(z1 - res.v_hat[k]).max())
-        w_next, tau = sta(w, z0, z1, res.qd[k], res.dqd[k], res.ddqd[k])
+            z, qh, vh = (np.array(x).ravel() for x in lev.step(z, res.y[k]))
+        else:
+            qh, vh = z[:5], z[5:]
+        worst_est = max(worst_est, np.abs(qh - res.q_hat[k]).max(), np.abs(vh - res.v_hat[k]).max())
+        w_next, tau = sta.step(w, res.t_s[k], qh, vh, res.qd[k], res.dqd[k], res.ddqd[k])
         worst_tau = max(worst_tau, np.abs(np.array(tau).ravel() - res.tau[k]).max())
         w = np.array(w_next).ravel()
     assert worst_est < 1e-10
@@ -228,11 +231,12 @@ def test_exported_do_ctc_reproduces_the_simulation(catalyst):
     res = simulate(
         paper_like_plant(catalyst), VelocitySensor(catalyst, 1e-4), ctl, ref, 1.0, q0=q0, v0=np.zeros(5), seed=4
     )
-    step = do_ctc_step(ctl)
-    z = res.controller_state[0]
+    law = trace(ctl)
+    z = np.array(law.start(res.q_hat[0], res.v_hat[0])).ravel()
+    np.testing.assert_allclose(z, res.controller_state[0], rtol=1e-15)
     worst = 0.0
     for k in range(len(res.t_s)):
-        z_next, tau, _ = step(z, res.q_hat[k], res.v_hat[k], res.qd[k], res.dqd[k], res.ddqd[k])
+        z_next, tau = law.step(z, res.t_s[k], res.q_hat[k], res.v_hat[k], res.qd[k], res.dqd[k], res.ddqd[k])
         worst = max(worst, np.abs(np.array(tau).ravel() - res.tau[k]).max() / max(1.0, np.abs(res.tau[k]).max()))
         z = np.array(z_next).ravel()
     assert worst < 1e-10
@@ -240,15 +244,15 @@ def test_exported_do_ctc_reproduces_the_simulation(catalyst):
 
 def test_levant_step_on_continuous_joints(arm_continuous):
     obs = LevantDifferentiator(arm_continuous, 1e-4, L=10.0)
-    fn = levant_step(obs)
+    fn = trace(obs).step
     rng = np.random.default_rng(2)
     z0 = arm_continuous.from_coordinates(np.array([3.1, 0.2, -0.1]))
     z1 = rng.uniform(-1, 1, 3)
     y = arm_continuous.from_coordinates(np.array([-3.1, 0.21, -0.1]))  # across the wrap
-    (state, _, _) = obs.update((z0, z1), y, None, None, None)
-    got = fn(z0, z1, y)
-    np.testing.assert_allclose(np.array(got[0]).ravel(), state[0], atol=1e-12)
-    np.testing.assert_allclose(np.array(got[1]).ravel(), state[1], atol=1e-12)
+    (state, _, _) = obs.update(obs.ops, (z0, z1), obs.measurement(y))
+    got = np.array(fn(np.concatenate([z0, z1]), y)[0]).ravel()
+    np.testing.assert_allclose(got[: z0.size], state[0], atol=1e-12)
+    np.testing.assert_allclose(got[z0.size :], state[1], atol=1e-12)
 
 
 def test_export_errors(tmp_path, monkeypatch, capsys):

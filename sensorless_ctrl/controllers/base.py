@@ -2,7 +2,9 @@
 
 A controller owns its model of the robot (a :class:`~sensorless_ctrl.robot.Robot`,
 nominal by default): it never sees the plant's. Like observers it is a pure
-function of a state that the simulation loop keeps.
+function of a state that the simulation loop keeps, written once on the backend ``ops``
+(:mod:`sensorless_ctrl.backend`), whose model operations (``ops.rnea``, ``ops.mass``, ...)
+are those of the controller's own model.
 """
 
 from __future__ import annotations
@@ -11,9 +13,9 @@ from abc import ABC, abstractmethod
 from typing import Any, ClassVar
 
 import numpy as np
-import pinocchio as pin
 
 from sensorless_ctrl._validate import positive_scalar
+from sensorless_ctrl.backend import Backend, NumpyBackend
 from sensorless_ctrl.registry import Registry
 from sensorless_ctrl.robot import Robot
 
@@ -30,37 +32,42 @@ class Controller(ABC):
         model: The controller's own robot model (it never sees the plant's).
         dt_s: Sample time Ts [s] at which :meth:`update` is called.
         saturate: Clip the commanded torque at the model's effort limits.
+
+    Attributes:
+        ops: The numeric backend bound to ``model``, for evaluating the law by hand.
     """
 
     registered_name: ClassVar[str] = ""
 
     def __init__(self, model: Robot, dt_s: float, saturate: bool = False) -> None:
         self.model = model
-        self.pin_model = model.model
-        self.data = model.model.createData()
         self.dt_s = positive_scalar("dt_s", dt_s)
         self.n = model.nv
         self.saturate = bool(saturate)
-        self._limit = model.effort_limit
+        limit = model.effort_limit
+        self._limit = np.where(np.isfinite(limit), limit, 1e300)
+        self.ops = NumpyBackend(model)
 
-    def initial_state(self, q_hat: np.ndarray, v_hat: np.ndarray) -> Any:
+    def initial_state(self, ops: Backend, q_hat: Any, v_hat: Any) -> Any:
         """The controller's internal state at the first sample (default: none)."""
         return None
 
     @abstractmethod
     def update(
         self,
+        ops: Backend,
         state: Any,
-        t_s: float,
-        q_hat: np.ndarray,
-        v_hat: np.ndarray,
-        qd: np.ndarray,
-        dqd: np.ndarray,
-        ddqd: np.ndarray,
-    ) -> tuple[Any, np.ndarray]:
+        t_s: Any,
+        q_hat: Any,
+        v_hat: Any,
+        qd: Any,
+        dqd: Any,
+        ddqd: Any,
+    ) -> tuple[Any, Any]:
         """One control sample.
 
         Args:
+            ops: The backend to compute with (its model is the controller's).
             state: The state returned by the previous call (or :meth:`initial_state`).
             t_s: Time [s].
             q_hat: Estimated configuration [nq].
@@ -73,22 +80,10 @@ class Controller(ABC):
             (new state, torque (nv) [N·m]).
         """
 
-    def error(self, q_hat: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        """Tracking error e = qd ⊖ q̂ [nv] (a plain difference unless a joint is continuous)."""
-        return qd - q_hat if self.model.is_vector_space else self.model.difference(q_hat, qd)
-
-    def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
-        """M̂(q) a + Ĉ(q, v) v + ĝ(q) of the controller's model [N·m] (one RNEA)."""
-        return pin.rnea(self.pin_model, self.data, q, v, a)
-
-    def gravity(self, q: np.ndarray) -> np.ndarray:
-        """ĝ(q) of the controller's model [N·m]."""
-        return pin.computeGeneralizedGravity(self.pin_model, self.data, q)
-
-    def clip(self, tau: np.ndarray) -> np.ndarray:
+    def clip(self, ops: Backend, tau: Any) -> Any:
         """The torque clipped at the effort limits when :attr:`saturate` is set."""
         if self.saturate:
-            return np.clip(tau, -self._limit, self._limit)
+            return ops.clip(tau, -self._limit, self._limit)
         return tau
 
     def describe(self) -> dict[str, Any]:

@@ -10,7 +10,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from sensorless_ctrl._validate import per_joint, positive_scalar
 from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
@@ -47,14 +46,13 @@ class PDGravity(Controller):
         super().__init__(model, dt_s, saturate)
         self.omega_n = positive_scalar("omega_n", omega_n)
         self.zeta = positive_scalar("zeta", zeta)
-        diag = np.diag(pin.crba(self.pin_model, self.data, model.q_rest)).copy()
+        diag = np.diag(self.ops.mass(model.q_rest)).copy()
         self.kp = per_joint("kp", self.omega_n**2 * diag if kp is None else kp, self.n)
         self.kd = per_joint("kd", 2 * self.zeta * self.omega_n * diag if kd is None else kd, self.n)
 
-    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
-        g = pin.computeGeneralizedGravity(self.pin_model, self.data, q_hat)
-        tau = self.kp * self.error(q_hat, qd) + self.kd * (dqd - v_hat) + g
-        return None, self.clip(tau)
+    def update(self, ops, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
+        tau = self.kp * ops.difference(q_hat, qd) + self.kd * (dqd - v_hat) + ops.gravity(q_hat)
+        return None, self.clip(ops, tau)
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.registered_name, "kp": self.kp.tolist(), "kd": self.kd.tolist()}
@@ -86,9 +84,9 @@ class ComputedTorque(Controller):
         self.kp = per_joint("kp", kp, self.n)
         self.kd = per_joint("kd", kd, self.n)
 
-    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
-        a = ddqd + self.kd * (dqd - v_hat) + self.kp * self.error(q_hat, qd)
-        return None, self.clip(pin.rnea(self.pin_model, self.data, q_hat, v_hat, a))
+    def update(self, ops, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
+        a = ddqd + self.kd * (dqd - v_hat) + self.kp * ops.difference(q_hat, qd)
+        return None, self.clip(ops, ops.rnea(q_hat, v_hat, a))
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.registered_name, "kp": self.kp.tolist(), "kd": self.kd.tolist()}
@@ -123,11 +121,11 @@ class SlidingModeBoundaryLayer(Controller):
         self.k = per_joint("k", k, self.n)
         self.phi = per_joint("phi", phi, self.n)
 
-    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
+    def update(self, ops, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
         edot = dqd - v_hat
-        s = edot + self.lam * self.error(q_hat, qd)
-        a = ddqd + self.lam * edot + self.k * np.clip(s / self.phi, -1.0, 1.0)
-        return None, self.clip(pin.rnea(self.pin_model, self.data, q_hat, v_hat, a))
+        s = edot + self.lam * ops.difference(q_hat, qd)
+        a = ddqd + self.lam * edot + self.k * ops.clip(s / self.phi, -1.0, 1.0)
+        return None, self.clip(ops, ops.rnea(q_hat, v_hat, a))
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.registered_name, "lam": self.lam.tolist(), "k": self.k.tolist(), "phi": self.phi.tolist()}

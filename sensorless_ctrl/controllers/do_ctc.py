@@ -26,7 +26,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from sensorless_ctrl._validate import per_joint, positive_scalar
 from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
@@ -68,25 +67,23 @@ class DisturbanceObserverCTC(Controller):
         self.kv = per_joint("kv", (PAPER_DOCTC_GAINS["kv"] if paper else 20.0) if kv is None else kv, self.n)
         self.observer_bandwidth_rad_s = positive_scalar("observer_bandwidth_rad_s", observer_bandwidth_rad_s)
         if observer_gain is None:
-            diag = np.diag(pin.crba(self.pin_model, self.data, model.q_rest)).copy()
+            diag = np.diag(self.ops.mass(model.q_rest)).copy()
             observer_gain = self.observer_bandwidth_rad_s * diag
         self.K = per_joint("observer_gain", observer_gain, self.n)
 
-    def initial_state(self, q_hat: np.ndarray, v_hat: np.ndarray) -> np.ndarray:
+    def initial_state(self, ops, q_hat, v_hat):
         """z(0) = −K q̇(0), so that d̂(0) = 0."""
         return -self.K * v_hat
 
-    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
-        model, data = self.pin_model, self.data
+    def update(self, ops, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
         z = state
         p = self.K * v_hat
         d_hat = z + p
-        e = self.error(q_hat, qd)
-        M = pin.crba(model, data, q_hat)
-        M = np.triu(M) + np.triu(M, 1).T
-        nle = pin.nonLinearEffects(model, data, q_hat, v_hat)
-        tau = self.clip(M @ (ddqd + self.kv * (dqd - v_hat) + self.kp * e) + nle - d_hat)
-        z_next = z + self.dt_s * self.K * np.linalg.solve(M, nle - tau - p - z)
+        e = ops.difference(q_hat, qd)
+        M = ops.mass(q_hat)
+        nle = ops.nle(q_hat, v_hat)
+        tau = self.clip(ops, M @ (ddqd + self.kv * (dqd - v_hat) + self.kp * e) + nle - d_hat)
+        z_next = z + self.dt_s * self.K * ops.solve(M, nle - tau - p - z)
         return z_next, tau
 
     @staticmethod

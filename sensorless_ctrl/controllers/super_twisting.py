@@ -20,9 +20,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-import pinocchio as pin
-
 from sensorless_ctrl._validate import per_joint
 from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
 from sensorless_ctrl.robot import Robot
@@ -61,21 +58,21 @@ class SuperTwisting(Controller):
         self.c = per_joint("c", c, self.n)
         self._tsb = self.dt_s * self.b
 
-    def initial_state(self, q_hat: np.ndarray, v_hat: np.ndarray) -> np.ndarray:
+    def initial_state(self, ops, q_hat, v_hat):
         """The integral term w = b ∫ sign σ starts at zero."""
-        return np.zeros(self.n)
+        return ops.zeros(self.n)
 
-    def sliding_variable(self, q_hat: np.ndarray, v_hat: np.ndarray, qd: np.ndarray, dqd: np.ndarray) -> np.ndarray:
+    def sliding_variable(self, ops, q_hat, v_hat, qd, dqd):
         """σ = c e + ė per joint [rad/s]."""
-        return self.c * self.error(q_hat, qd) + (dqd - v_hat)
+        return self.c * ops.difference(q_hat, qd) + (dqd - v_hat)
 
-    def update(self, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
+    def update(self, ops, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
         edot = dqd - v_hat
-        sigma = self.c * self.error(q_hat, qd) + edot
-        sgn = np.sign(sigma)
-        v = self.a * np.sqrt(np.abs(sigma)) * sgn + state
-        tau = pin.rnea(self.pin_model, self.data, q_hat, v_hat, v + self.c * edot + ddqd)
-        return state + self._tsb * sgn, self.clip(tau)
+        sigma = self.c * ops.difference(q_hat, qd) + edot
+        sgn = ops.sign(sigma)
+        v = self.a * ops.sqrt(ops.abs(sigma)) * sgn + state
+        tau = ops.rnea(q_hat, v_hat, v + self.c * edot + ddqd)
+        return state + self._tsb * sgn, self.clip(ops, tau)
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.registered_name, "a": self.a.tolist(), "b": self.b.tolist(), "c": self.c.tolist()}

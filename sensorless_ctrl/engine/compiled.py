@@ -28,21 +28,23 @@ import casadi as ca
 import numpy as np
 
 from sensorless_ctrl.controllers.base import Controller
-from sensorless_ctrl.errors import InvalidParameterError, SimulationDivergedError
+from sensorless_ctrl.errors import SimulationDivergedError
 from sensorless_ctrl.observers.base import Observer
 from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.references.base import JointReference
 from sensorless_ctrl.robot import Robot
-from sensorless_ctrl.simulate import SimulationResult, _assemble, prepare_run
+from sensorless_ctrl.simulate import PreparedRun, SimulationResult, _assemble, prepare_run
 
-__all__ = ["COMPILED_CONTROLLERS", "COMPILED_OBSERVERS", "CompiledEngine", "cache_dir", "simulate_compiled"]
+__all__ = [
+    "CompiledEngine",
+    "build_sample_function",
+    "cache_dir",
+    "law_signature",
+    "sample_inputs",
+    "simulate_compiled",
+]
 
-#: Observers the compiled engine supports.
-COMPILED_OBSERVERS = ("levant", "velocity_sensor", "true_state", "finite_difference")
-#: Controllers the compiled engine supports.
-COMPILED_CONTROLLERS = ("super_twisting", "do_ctc", "computed_torque", "pd_gravity")
-
-_VERSION = "2"
+_VERSION = "3"
 
 
 def cache_dir() -> Path:
@@ -132,158 +134,58 @@ class CompiledEngine:
     compile_s: float
 
 
-def _observer_parts(observer: Observer, robot: Robot):
-    """Symbolic (start, update) of a supported observer; each returns (state, q_hat, v_hat)."""
-    from sensorless_ctrl.symbolic.laws import levant_step, sym_difference
-
-    name = observer.registered_name
-    nq, nv = robot.nq, robot.nv
-    if name == "levant":
-        step = levant_step(observer)  # type: ignore[arg-type]
-
-        def start(y, yv, q, v):
-            return ca.vertcat(y, ca.SX.zeros(nv)), y, ca.SX.zeros(nv)
-
-        def update(state, y, yv, q, v):
-            z0n, z1n = step(state[:nq], state[nq:], y)
-            return ca.vertcat(z0n, z1n), z0n, z1n
-
-        return nq + nv, start, update
-    if name == "velocity_sensor":
-        return 0, (lambda y, yv, q, v: (ca.SX.zeros(0), y, yv)), (lambda s, y, yv, q, v: (s, y, yv))
-    if name == "true_state":
-        return 0, (lambda y, yv, q, v: (ca.SX.zeros(0), q, v)), (lambda s, y, yv, q, v: (s, q, v))
-    if name == "finite_difference":
-        ts = observer.dt_s
-
-        def fd_update(s, y, yv, q, v):
-            return y, y, sym_difference(robot, s, y) / ts
-
-        return nq, (lambda y, yv, q, v: (y, y, ca.SX.zeros(nv))), fd_update
-    raise InvalidParameterError(
-        "observer", name, f"one of {', '.join(COMPILED_OBSERVERS)} for the compiled engine", "use engine = 'python'"
-    )
-
-
-def _controller_parts(controller: Controller):
-    """Symbolic (size, init, update) of a supported controller; update returns (state, tau)."""
-    from sensorless_ctrl.symbolic.dynamics import build_dynamics
-    from sensorless_ctrl.symbolic.laws import do_ctc_step, super_twisting_step, sym_difference
-
-    name = controller.registered_name
-    robot = controller.model
-    nv = robot.nv
-    if name == "super_twisting":
-        step = super_twisting_step(controller)  # type: ignore[arg-type]
-        return nv, (lambda qh, vh: ca.SX.zeros(nv)), (lambda s, qh, vh, qd, dqd, ddqd: step(s, qh, vh, qd, dqd, ddqd))
-    if name == "do_ctc":
-        step = do_ctc_step(controller)  # type: ignore[arg-type]
-        K = ca.DM(controller.K)  # type: ignore[attr-defined]
-
-        def do_update(s, qh, vh, qd, dqd, ddqd):
-            z_next, tau, _ = step(s, qh, vh, qd, dqd, ddqd)
-            return z_next, tau
-
-        return nv, (lambda qh, vh: -K * vh), do_update
-    dyn = build_dynamics(robot)
-    kp, kd = ca.DM(controller.kp), ca.DM(controller.kd)  # type: ignore[attr-defined]
-    lim = np.where(np.isfinite(robot.effort_limit), robot.effort_limit, 1e300)
-
-    def clip(tau: ca.SX) -> ca.SX:
-        return ca.fmin(ca.fmax(tau, -ca.DM(lim)), ca.DM(lim)) if controller.saturate else tau
-
-    if name == "computed_torque":
-
-        def ct_update(s, qh, vh, qd, dqd, ddqd):
-            a = ddqd + kd * (dqd - vh) + kp * sym_difference(robot, qh, qd)
-            return s, clip(dyn["rnea"](qh, vh, a))
-
-        return 0, (lambda qh, vh: ca.SX.zeros(0)), ct_update
-    if name == "pd_gravity":
-
-        def pd_update(s, qh, vh, qd, dqd, ddqd):
-            return s, clip(kp * sym_difference(robot, qh, qd) + kd * (dqd - vh) + dyn["gravity"](qh))
-
-        return 0, (lambda qh, vh: ca.SX.zeros(0)), pd_update
-    raise InvalidParameterError(
-        "controller", name, f"one of {', '.join(COMPILED_CONTROLLERS)} for the compiled engine", "use engine = 'python'"
-    )
-
-
 def build_sample_function(plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int):
-    """The CasADi function of one control sample: (x, u) → (x_next, outputs), and its layout."""
-    from sensorless_ctrl.symbolic.dynamics import build_dynamics
-    from sensorless_ctrl.symbolic.laws import sym_difference, sym_integrate
+    """The CasADi function of one control sample: (x, u) → (x_next, outputs), and its layout.
 
-    robot = plant.robot.with_payload(0.0)
+    It is the Python engine's sample (:func:`sensorless_ctrl.simulate.sample_function`) traced
+    on the CasADi backend: the plant's :meth:`~sensorless_ctrl.plant.Plant.measure`,
+    :meth:`~sensorless_ctrl.plant.Plant.applied_torque` and :meth:`~sensorless_ctrl.plant.Plant.rk4`,
+    the observer's and the controller's own methods.
+
+    Raises:
+        NotCompilableError: A part's code does not run on CasADi symbols.
+    """
+    from sensorless_ctrl.symbolic.backend import CasadiBackend
+    from sensorless_ctrl.symbolic.trace import trace_controller, trace_observer
+
+    robot = plant.robot
     nq, nv = robot.nq, robot.nv
-    n_o, obs_start, obs_update = _observer_parts(observer, robot)
-    n_c, ctl_init, ctl_update = _controller_parts(controller)
-    aba = build_dynamics(robot, payload_input=True)["aba"]
+    obs, ctl = trace_observer(observer), trace_controller(controller)
+    n_o, n_c = obs.n_state, ctl.n_state
+    ops = CasadiBackend(robot, payload=True)
     x = ca.SX.sym("x", nq + nv + n_o + n_c)
     q, v = x[:nq], x[nq : nq + nv]
     o_state, c_state = x[nq + nv : nq + nv + n_o], x[nq + nv + n_o :]
-    first = ca.SX.sym("first")
+    first, t = ca.SX.sym("first"), ca.SX.sym("t")
     noise_q, noise_v = ca.SX.sym("noise_q", nv), ca.SX.sym("noise_v", nv)
     qd, dqd, ddqd = ca.SX.sym("qd", nq), ca.SX.sym("dqd", nv), ca.SX.sym("ddqd", nv)
     payload = ca.SX.sym("payload", m)
     tau_d = ca.SX.sym("tau_d", (2 * m + 1) * nv)
-    u = ca.vertcat(first, noise_q, noise_v, qd, dqd, ddqd, payload, tau_d)
+    u = ca.vertcat(first, t, noise_q, noise_v, qd, dqd, ddqd, payload, tau_d)
 
-    pos_noise, vel_noise = plant.position_noise, plant.velocity_noise
-
-    def quantize(z: ca.SX, step: float) -> ca.SX:
-        return z if step == 0 else ca.floor(z / step + 0.5) * step
-
-    # Measurement, as the Python loop takes it.
-    if robot.is_vector_space:
-        y = quantize(q + noise_q, pos_noise.quantization)
-    else:
-        neutral = ca.DM(robot.from_coordinates(np.zeros(nv)))
-        theta = sym_difference(robot, neutral, sym_integrate(robot, q, noise_q))
-        y = sym_integrate(robot, neutral, quantize(theta, pos_noise.quantization))
-    yv = quantize(v + noise_v, vel_noise.quantization)
-    s0, qh0, vh0 = obs_start(y, yv, q, v)
-    s1, qh1, vh1 = obs_update(o_state, y, yv, q, v)
-    o_next = ca.if_else(first, s0, s1) if n_o else ca.SX.zeros(0)
-    qh = ca.if_else(first, qh0, qh1)
-    vh = ca.if_else(first, vh0, vh1)
-    c_before = ca.if_else(first, ctl_init(qh, vh), c_state) if n_c else ca.SX.zeros(0)
-    c_next, tau = ctl_update(c_before, qh, vh, qd, dqd, ddqd)
-    if plant.saturate:
-        lim = np.where(np.isfinite(robot.effort_limit), robot.effort_limit, 1e300)
-        tau = ca.fmin(ca.fmax(tau, -ca.DM(lim)), ca.DM(lim))
-
-    friction = plant.friction
-    fv, fc = friction.coefficients(nv) if friction is not None else (np.zeros(nv), np.zeros(nv))
-
-    def acc(qs: ca.SX, vs: ca.SX, ui: ca.SX, pay: ca.SX) -> ca.SX:
-        if friction is not None:
-            ui = ui - (ca.DM(fv) * vs + ca.DM(fc) * ca.tanh(vs / friction.smoothing_rad_s))
-        return aba(qs, vs, ui, pay)
-
-    h, hh = h_s, 0.5 * h_s
+    sensor = "velocity_sensor" in observer.reads
+    y, yv = plant.measure(ops, q, v, noise_q, noise_v if sensor else None)
+    given = {"y": y, "y_v": yv, "q": q, "v": v}
+    args = {name: given[name] for name in obs.start.name_in()}
+    start = obs.start.call(args)
+    update = obs.step.call({**args, "state": o_state})
+    o_next = ca.if_else(first, start["state"], update["state_next"]) if n_o else ca.SX.zeros(0)
+    qh = ca.if_else(first, start["q_hat"], update["q_hat"])
+    vh = ca.if_else(first, start["v_hat"], update["v_hat"])
+    c_before = ca.if_else(first, ctl.start(qh, vh), c_state) if n_c else ca.SX.zeros(0)
+    c_next, tau = ctl.step(c_before, t, qh, vh, qd, dqd, ddqd)
+    tau = plant.applied_torque(ops, tau)
     qk, vk = q, v
     for j in range(m):
-        d = [tau_d[(2 * j + i) * nv : (2 * j + i + 1) * nv] for i in range(3)]
-        u1, u2, u4 = tau - d[0], tau - d[1], tau - d[2]
-        pay = payload[j]
-        a1 = acc(qk, vk, u1, pay)
-        v2 = vk + hh * a1
-        a2 = acc(sym_integrate(robot, qk, hh * vk), v2, u2, pay)
-        v3 = vk + hh * a2
-        a3 = acc(sym_integrate(robot, qk, hh * v2), v3, u2, pay)
-        v4 = vk + h * a3
-        a4 = acc(sym_integrate(robot, qk, h * v3), v4, u4, pay)
-        qk, vk = (
-            sym_integrate(robot, qk, (h / 6.0) * (vk + 2.0 * (v2 + v3) + v4)),
-            vk + (h / 6.0) * (a1 + 2.0 * (a2 + a3) + a4),
-        )
+        d = tuple(tau_d[(2 * j + i) * nv : (2 * j + i + 1) * nv] for i in range(3))
+        qk, vk = plant.rk4(ops, qk, vk, tau, *d, payload[j], h_s)
     x_next = ca.vertcat(qk, vk, o_next, c_next)
     out = ca.vertcat(q, v, tau, y, qh, vh, c_before)
     layout = {
         "x.q": (0, nq),
         "x.v": (nq, nq + nv),
+        "x.observer": (nq + nv, nq + nv + n_o),
+        "x.controller": (nq + nv + n_o, nq + nv + n_o + n_c),
         "y.q": (0, nq),
         "y.v": (nq, nq + nv),
         "y.tau": (nq + nv, nq + 2 * nv),
@@ -295,6 +197,33 @@ def build_sample_function(plant: Plant, observer: Observer, controller: Controll
     }
     fn = ca.Function("sample", [x, u], [x_next, out], ["x", "u"], ["x_next", "out"])
     return fn, layout
+
+
+def law_signature(part: Observer | Controller) -> dict[str, Any]:
+    """What a compiled law depends on: its class and code, and its parameters.
+
+    The code is that of every method of the class and its bases up to the contract (so that
+    editing a user's law, or defining two laws under one name, never reuses a stale library);
+    the parameters are the instance's numbers, arrays, strings and tuples of them.
+    """
+    import marshal
+
+    code = hashlib.sha256()
+    for cls in type(part).__mro__:
+        if cls in (Observer, Controller, object) or cls.__module__ == "abc":
+            continue
+        code.update(f"{cls.__module__}.{cls.__qualname__}".encode())
+        for name, member in sorted(vars(cls).items()):
+            func = getattr(member, "__func__", member)
+            if hasattr(func, "__code__"):
+                code.update(name.encode() + marshal.dumps(func.__code__))
+    params = {}
+    for name, value in sorted(vars(part).items()):
+        if isinstance(value, np.ndarray):
+            params[name] = value.tolist()
+        elif isinstance(value, bool | int | float | str | tuple | list) or value is None:
+            params[name] = value
+    return {"describe": part.describe(), "code": code.hexdigest(), "params": params}
 
 
 def _cpu_signature() -> str:
@@ -328,8 +257,8 @@ def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m
         "version": _VERSION,
         "casadi": ca.__version__,
         "plant": plant_sig,
-        "observer": observer.describe(),
-        "controller": controller.describe(),
+        "observer": law_signature(observer),
+        "controller": law_signature(controller),
         "controller_model": _model_signature(controller.model),
         "saturate_ctrl": controller.saturate,
         "dt": [h_s, m, observer.dt_s],
@@ -379,6 +308,33 @@ def get_engine(
     return CompiledEngine(compiled, meta["n_state"], meta["n_out"], layout, chunk, library, time.perf_counter() - start)
 
 
+def sample_inputs(prep: PreparedRun, plant: Plant, rows: int | None = None) -> np.ndarray:
+    """The sample function's input u for every sample, one row each (see :func:`build_sample_function`).
+
+    Rows past the run's K + 1 samples (``rows`` pads to whole chunks) repeat the last one,
+    with ``first`` = 0; they are never recorded.
+    """
+    n_samples = prep.K + 1
+    m, nv = prep.m, plant.robot.nv
+    rows = n_samples if rows is None else rows
+    noise_v = prep.noise_v if prep.noise_v is not None else np.zeros((n_samples, nv))
+    pay = prep.payload_per_step(plant.payload.masses_kg[0])
+    pay = np.concatenate([pay, np.full(m, pay[-1] if pay.size else plant.payload.masses_kg[0])]).reshape(-1, m)
+    idx = 2 * m * np.arange(n_samples)[:, None] + np.arange(2 * m + 1)[None, :]
+    td = prep.tau_d_half[np.minimum(idx, len(prep.tau_d_half) - 1)].reshape(n_samples, -1)
+    first = np.zeros((n_samples, 1))
+    first[0] = 1.0
+    parts = [first, prep.t[:, None], prep.noise_q, noise_v, prep.ref.q, prep.ref.v, prep.ref.a, pay[:n_samples], td]
+    U = np.empty((rows, sum(p.shape[1] for p in parts)))
+    col = 0
+    for p in parts:
+        U[:n_samples, col : col + p.shape[1]] = p
+        col += p.shape[1]
+    U[n_samples:] = U[n_samples - 1]
+    U[n_samples:, 0] = 0.0
+    return U
+
+
 def simulate_compiled(
     plant: Plant,
     observer: Observer,
@@ -410,22 +366,7 @@ def simulate_compiled(
     n_samples = K + 1
     n_chunks = -(-n_samples // chunk)
     total = n_chunks * chunk
-    # Inputs, one column per sample (padded to whole chunks).
-    noise_v = prep.noise_v if prep.noise_v is not None else np.zeros((n_samples, nv))
-    pay = prep.payload_per_step(plant.payload.masses_kg[0])
-    pay = np.concatenate([pay, np.full(m, pay[-1] if pay.size else plant.payload.masses_kg[0])]).reshape(-1, m)
-    idx = 2 * m * np.arange(n_samples)[:, None] + np.arange(2 * m + 1)[None, :]
-    td = prep.tau_d_half[np.minimum(idx, len(prep.tau_d_half) - 1)].reshape(n_samples, -1)
-    first = np.zeros((n_samples, 1))
-    first[0] = 1.0
-    parts = [first, prep.noise_q, noise_v, prep.ref.q, prep.ref.v, prep.ref.a, pay[:n_samples], td]
-    U = np.empty((total, sum(p.shape[1] for p in parts)))
-    col = 0
-    for p in parts:
-        U[:n_samples, col : col + p.shape[1]] = p
-        col += p.shape[1]
-    U[n_samples:] = U[n_samples - 1]  # padding to a whole chunk, never recorded
-    U[n_samples:, 0] = 0.0
+    U = sample_inputs(prep, plant, total)
     x = np.zeros(engine.n_state)
     x[:nq], x[nq : nq + nv] = prep.q0, prep.v0
     outs = np.empty((total, engine.n_out))
@@ -458,9 +399,5 @@ def _result(prep, outs, k, engine, robot, plant, observer, controller, h_s, seed
     meta = {**prep.meta(plant, observer, controller, h_s, seed, "compiled"), "compile_s": engine.compile_s}
     Q, V, TAU, Y, QH, VH = (part(n) for n in ("y.q", "y.v", "y.tau", "y.y", "y.q_hat", "y.v_hat"))
     CS = part("y.c")
-    pay_steps = prep.payload_per_step(plant.payload.masses_kg[0])
-    PAY = np.append(pay_steps[:: prep.m], pay_steps[-1] if pay_steps.size else plant.payload.masses_kg[0])
-    for step, mass in prep.switches:  # a switch due exactly at a sample applies to it (as in the Python loop)
-        if step % prep.m == 0 and step // prep.m < PAY.size:
-            PAY[step // prep.m :] = mass
+    PAY = prep.payload_at_samples(plant.payload.masses_kg[0])
     return _assemble(k, prep.t, Q, V, TAU, Y, QH, VH, prep.ref, prep.tau_d_half, prep.m, PAY, CS, robot, meta)

@@ -1,6 +1,6 @@
 """Observers (velocity estimators), registered by name in :data:`OBSERVERS`."""
 
-from sensorless_ctrl.observers.base import OBSERVERS, Observer
+from sensorless_ctrl.observers.base import OBSERVERS, Observer, observer_label
 from sensorless_ctrl.observers.estimators import (
     DirtyDerivative,
     FiniteDifference,
@@ -20,4 +20,5 @@ __all__ = [
     "Observer",
     "TrueState",
     "VelocitySensor",
+    "observer_label",
 ]

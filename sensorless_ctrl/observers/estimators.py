@@ -16,8 +16,6 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
-import numpy as np
-
 from sensorless_ctrl._validate import positive_scalar
 from sensorless_ctrl.observers.base import OBSERVERS, Observer
 from sensorless_ctrl.robot import Robot
@@ -35,13 +33,13 @@ __all__ = [
 class FiniteDifference(Observer):
     """Backward finite difference of the position measurement."""
 
-    def start(self, y, y_v, q, v):
-        y = np.array(y, dtype=float)
-        return y, y, np.zeros(self.n)
+    def start(self, ops, meas):
+        y = meas.position
+        return y, y, ops.zeros(self.n)
 
-    def update(self, state, y, y_v, q, v):
-        vh = self.robot.difference(state, y) / self.dt_s
-        return y, y, vh
+    def update(self, ops, state, meas):
+        y = meas.position
+        return y, y, ops.difference(state, y) / self.dt_s
 
 
 @OBSERVERS.register("dirty_derivative")
@@ -60,13 +58,14 @@ class DirtyDerivative(Observer):
         w = self.cutoff_rad_s * self.dt_s
         self._gain = w / (1.0 + w)
 
-    def start(self, y, y_v, q, v):
-        y = np.array(y, dtype=float)
-        return y, y, np.zeros(self.n)
+    def start(self, ops, meas):
+        y = meas.position
+        return y, y, ops.zeros(self.n)
 
-    def update(self, state, y, y_v, q, v):
-        x = self.robot.integrate(state, self._gain * self.robot.difference(state, y))
-        return x, y, self.cutoff_rad_s * self.robot.difference(x, y)
+    def update(self, ops, state, meas):
+        y = meas.position
+        x = ops.integrate(state, self._gain * ops.difference(state, y))
+        return x, y, self.cutoff_rad_s * ops.difference(x, y)
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.registered_name, "cutoff_rad_s": self.cutoff_rad_s}
@@ -96,18 +95,18 @@ class HighGainObserver(Observer):
         self._b = ts * self.alpha2 / self.epsilon_s**2
         self._den = 1.0 + self._a + ts * self._b
 
-    def start(self, y, y_v, q, v):
-        x1 = np.array(y, dtype=float)
-        x2 = np.zeros(self.n)
+    def start(self, ops, meas):
+        x1 = meas.position
+        x2 = ops.zeros(self.n)
         return (x1, x2), x1, x2
 
-    def update(self, state, y, y_v, q, v):
+    def update(self, ops, state, meas):
         x1, x2 = state
         ts = self.dt_s
-        d = self.robot.difference(x1, y)
+        d = ops.difference(x1, meas.position)
         delta1 = (ts * x2 + (self._a + ts * self._b) * d) / self._den
         x2n = x2 + self._b * (d - delta1)
-        x1n = self.robot.integrate(x1, delta1)
+        x1n = ops.integrate(x1, delta1)
         return (x1n, x2n), x1n, x2n
 
     def describe(self) -> dict[str, Any]:
@@ -120,11 +119,11 @@ class VelocitySensor(Observer):
 
     reads: ClassVar[frozenset[str]] = frozenset({"position", "velocity_sensor"})
 
-    def start(self, y, y_v, q, v):
-        return None, y, y_v
+    def start(self, ops, meas):
+        return None, meas.position, meas.velocity
 
-    def update(self, state, y, y_v, q, v):
-        return None, y, y_v
+    def update(self, ops, state, meas):
+        return None, meas.position, meas.velocity
 
 
 @OBSERVERS.register("true_state")
@@ -133,8 +132,8 @@ class TrueState(Observer):
 
     reads: ClassVar[frozenset[str]] = frozenset({"position", "truth"})
 
-    def start(self, y, y_v, q, v):
-        return None, q, v
+    def start(self, ops, meas):
+        return None, meas.true_q, meas.true_v
 
-    def update(self, state, y, y_v, q, v):
-        return None, q, v
+    def update(self, ops, state, meas):
+        return None, meas.true_q, meas.true_v

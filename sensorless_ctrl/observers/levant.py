@@ -121,34 +121,31 @@ class LevantDifferentiator(Observer):
         self._hk1sq = self._hk1**2
         self._hk2 = h * self.k2
 
-    def start(self, y, y_v, q, v):
-        z0 = np.array(y, dtype=float)
-        z1 = np.zeros(self.n)
+    def start(self, ops, meas):
+        z0 = meas.position
+        z1 = ops.zeros(self.n)
         return (z0, z1), z0, z1
 
-    def update(self, state, y, y_v, q, v):
+    def update(self, ops, state, meas):
         z0, z1 = state
+        y = meas.position
         h = self.dt_s
-        robot = self.robot
         if self.scheme == "implicit":
-            if robot.is_vector_space:
-                b = z0 + h * z1 - y
-            else:
-                b = robot.difference(y, robot.integrate(z0, h * z1))
-            ab = np.abs(b)
+            b = ops.difference(y, ops.integrate(z0, h * z1))
+            ab = ops.abs(b)
             inside = ab <= self._h2k2
-            s = 0.5 * (-self._hk1 + np.sqrt(self._hk1sq + 4.0 * np.maximum(ab - self._h2k2, 0.0)))
-            sgn = np.sign(b)
-            sigma = np.where(inside, 0.0, sgn * s * s)
-            zeta = np.where(inside, b / self._h2k2, sgn)
+            s = 0.5 * (-self._hk1 + ops.sqrt(self._hk1sq + 4.0 * ops.maximum(ab - self._h2k2, 0.0)))
+            sgn = ops.sign(b)
+            sigma = ops.where(inside, 0.0, sgn * s * s)
+            zeta = ops.where(inside, b / self._h2k2, sgn)
             z1n = z1 - self._hk2 * zeta
-            z0n = y + sigma if robot.is_vector_space else robot.integrate(y, sigma)
+            z0n = ops.integrate(y, sigma)
         else:
-            e = z0 - y if robot.is_vector_space else robot.difference(y, z0)
-            sgn = np.sign(e)
-            dz0 = -self.k1 * np.sqrt(np.abs(e)) * sgn + z1
+            e = ops.difference(y, z0)
+            sgn = ops.sign(e)
+            dz0 = -self.k1 * ops.sqrt(ops.abs(e)) * sgn + z1
             z1n = z1 - self._hk2 * sgn
-            z0n = z0 + h * dz0 if robot.is_vector_space else robot.integrate(z0, h * dz0)
+            z0n = ops.integrate(z0, h * dz0)
         return (z0n, z1n), z0n, z1n
 
     def describe(self) -> dict[str, Any]:
@@ -204,28 +201,24 @@ class ArbitraryOrderDifferentiator(Observer):
         self._k = [self.gains[n - i] * self.L ** (1.0 / (n + 1 - i)) for i in range(n + 1)]
         self._p = [(n - i) / (n + 1 - i) for i in range(n + 1)]
 
-    def start(self, y, y_v, q, v):
-        z = [np.array(y, dtype=float)] + [np.zeros(self.n) for _ in range(self.order)]
-        return tuple(z), z[0], z[1]
+    def start(self, ops, meas):
+        z = (meas.position,) + tuple(ops.zeros(self.n) for _ in range(self.order))
+        return z, z[0], z[1]
 
-    def update(self, state, y, y_v, q, v):
-        z = list(state)
-        n, h, robot = self.order, self.dt_s, self.robot
+    def update(self, ops, state, meas):
+        z = state
+        n, h = self.order, self.dt_s
         rates = []
         previous = None
         for i in range(n + 1):
-            if i == 0:
-                e = z[0] - y if robot.is_vector_space else robot.difference(y, z[0])
-            else:
-                e = z[i] - previous
+            e = ops.difference(meas.position, z[0]) if i == 0 else z[i] - previous
             if i < n:
-                rate = -self._k[i] * np.abs(e) ** self._p[i] * np.sign(e) + z[i + 1]
+                rate = -self._k[i] * ops.abs(e) ** self._p[i] * ops.sign(e) + z[i + 1]
             else:
-                rate = -self._k[i] * np.sign(e)
+                rate = -self._k[i] * ops.sign(e)
             rates.append(rate)
             previous = rate
-        z0 = z[0] + h * rates[0] if robot.is_vector_space else robot.integrate(z[0], h * rates[0])
-        new = (z0,) + tuple(z[i] + h * rates[i] for i in range(1, n + 1))
+        new = (ops.integrate(z[0], h * rates[0]),) + tuple(z[i] + h * rates[i] for i in range(1, n + 1))
         return new, new[0], new[1]
 
     @staticmethod

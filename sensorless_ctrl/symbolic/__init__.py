@@ -8,7 +8,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from sensorless_ctrl.controllers.base import Controller
 from sensorless_ctrl.errors import InvalidParameterError
+from sensorless_ctrl.observers.base import Observer
 from sensorless_ctrl.robot import Robot
 from sensorless_ctrl.symbolic.dynamics import (
     DYNAMICS_FUNCTIONS,
@@ -24,21 +26,24 @@ from sensorless_ctrl.symbolic.export import (
     export_function,
     load_compiled,
 )
-from sensorless_ctrl.symbolic.laws import do_ctc_step, levant_step, super_twisting_step
+from sensorless_ctrl.symbolic.trace import TracedLaw, law_name, trace, trace_controller, trace_observer
 
 __all__ = [
     "DYNAMICS_FUNCTIONS",
     "ExportedFunction",
     "SymbolicModel",
+    "TracedLaw",
     "build_dynamics",
     "c_compiler",
     "compile_c",
-    "do_ctc_step",
+    "export_law",
     "export_robot",
-    "levant_step",
+    "law_name",
     "load_compiled",
     "pinocchio_casadi_available",
-    "super_twisting_step",
+    "trace",
+    "trace_controller",
+    "trace_observer",
 ]
 
 
@@ -69,11 +74,9 @@ def export_robot(
         dyn = build_dynamics(robot)
         functions += [dyn[name] for name in DYNAMICS_FUNCTIONS]
     if "controllers" in what:
-        functions += [
-            levant_step(LevantDifferentiator(robot, dt_s)),
-            super_twisting_step(SuperTwisting(robot, dt_s)),
-            do_ctc_step(DisturbanceObserverCTC(robot, dt_s)),
-        ]
+        for law in (LevantDifferentiator(robot, dt_s), SuperTwisting(robot, dt_s), DisturbanceObserverCTC(robot, dt_s)):
+            traced = trace(law)
+            functions += [traced.start, traced.step]
     out = [export_function(f, out_dir, formats) for f in functions]
     lines = [
         f"# Exported functions of {robot.name}",
@@ -85,3 +88,19 @@ def export_robot(
     lines += [describe(f) + "\n" for f in functions]
     (out_dir / "README.md").write_text("\n".join(lines), encoding="utf-8")
     return out
+
+
+def export_law(
+    part: Observer | Controller, out_dir: Path, formats: Sequence[str] = ("casadi", "c")
+) -> list[ExportedFunction]:
+    """Export an observer's or a controller's law (any, a user's included) into ``out_dir``.
+
+    The law is traced from its own code (:func:`trace`) into ``NAME_start`` and ``NAME_step``;
+    each is written as ``NAME.casadi`` and/or C with its compiled library, checked against the
+    CasADi function.
+
+    Raises:
+        NotCompilableError: The law's code calls numpy or Pinocchio directly.
+    """
+    traced = trace(part)
+    return [export_function(f, Path(out_dir), tuple(formats)) for f in (traced.start, traced.step)]

@@ -43,7 +43,7 @@ from sensorless_ctrl.symbolic.spatial import (
     rotation_about,
 )
 
-__all__ = ["DYNAMICS_FUNCTIONS", "SymbolicModel", "build_dynamics", "pinocchio_casadi_available"]
+__all__ = ["DYNAMICS_FUNCTIONS", "SymbolicModel", "build_dynamics", "dynamics_function", "pinocchio_casadi_available"]
 
 #: The functions :class:`SymbolicModel` provides, by name.
 DYNAMICS_FUNCTIONS = ("rnea", "crba", "coriolis", "gravity", "nle", "aba", "fk_tool", "jacobian_tool")
@@ -213,43 +213,59 @@ class _Builder:
         return ca.horzcat(*cols)
 
 
-def _native(robot: Robot, payload_input: bool) -> dict[str, ca.Function]:
+def _native(robot: Robot, payload_input: bool, names: tuple[str, ...] = DYNAMICS_FUNCTIONS) -> dict[str, ca.Function]:
     model = robot.model
     nq, nv = model.nq, model.nv
     q, v, a, tau = ca.SX.sym("q", nq), ca.SX.sym("v", nv), ca.SX.sym("a", nv), ca.SX.sym("tau", nv)
     m = ca.SX.sym("payload_kg") if payload_input else None
     b = _Builder(robot, q, m)
     extra, extra_names = ([m], ["payload_kg"]) if payload_input else ([], [])
-    rnea = b.rnea(v, a)
-    M = ca.jacobian(b.rnea(ca.SX.zeros(nv), a, gravity=False), a)
-    M = ca.substitute(M, a, ca.SX.zeros(nv))
-    M = 0.5 * (M + M.T)
-    g = b.rnea(ca.SX.zeros(nv), ca.SX.zeros(nv))
-    h = b.rnea(v, ca.SX.zeros(nv))
-    # Christoffel symbols: C[k, j] = Σ_i ½ (∂M_kj/∂θ_i + ∂M_ki/∂θ_j − ∂M_ij/∂θ_k) v_i, with
-    # derivatives along the joint coordinates θ (the tangent directions of the configuration).
-    dM = _tangent_derivatives(robot, M, q)
-    C = ca.SX.zeros(nv, nv)
-    for k in range(nv):
-        for j in range(nv):
-            C[k, j] = sum(0.5 * (dM[i][k, j] + dM[j][k, i] - dM[k][i, j]) * v[i] for i in range(nv))
-    acc = ca.solve(M, tau - h)
-    R, p = b.tool_placement()
-    J = b.tool_jacobian()
+    cache: dict[str, ca.SX] = {}
+
+    def mass() -> ca.SX:
+        if "M" not in cache:
+            M = ca.jacobian(b.rnea(ca.SX.zeros(nv), a, gravity=False), a)
+            M = ca.substitute(M, a, ca.SX.zeros(nv))
+            cache["M"] = 0.5 * (M + M.T)
+        return cache["M"]
+
+    def nle() -> ca.SX:
+        if "h" not in cache:
+            cache["h"] = b.rnea(v, ca.SX.zeros(nv))
+        return cache["h"]
+
+    def coriolis() -> ca.SX:
+        # Christoffel symbols: C[k, j] = Σ_i ½ (∂M_kj/∂θ_i + ∂M_ki/∂θ_j − ∂M_ij/∂θ_k) v_i, with
+        # derivatives along the joint coordinates θ (the tangent directions of the configuration).
+        dM = _tangent_derivatives(robot, mass(), q)
+        C = ca.SX.zeros(nv, nv)
+        for k in range(nv):
+            for j in range(nv):
+                C[k, j] = sum(0.5 * (dM[i][k, j] + dM[j][k, i] - dM[k][i, j]) * v[i] for i in range(nv))
+        return C
+
     io = {
-        "rnea": ([q, v, a], ["q", "v", "a"], [rnea], ["tau"]),
-        "crba": ([q], ["q"], [M], ["M"]),
-        "coriolis": ([q, v], ["q", "v"], [C], ["C"]),
-        "gravity": ([q], ["q"], [g], ["g"]),
-        "nle": ([q, v], ["q", "v"], [h], ["nle"]),
-        "aba": ([q, v, tau], ["q", "v", "tau"], [acc], ["a"]),
-        "fk_tool": ([q], ["q"], [p, R], ["p", "R"]),
-        "jacobian_tool": ([q], ["q"], [J], ["J"]),
+        "rnea": lambda: ([q, v, a], ["q", "v", "a"], [b.rnea(v, a)], ["tau"]),
+        "crba": lambda: ([q], ["q"], [mass()], ["M"]),
+        "coriolis": lambda: ([q, v], ["q", "v"], [coriolis()], ["C"]),
+        "gravity": lambda: ([q], ["q"], [b.rnea(ca.SX.zeros(nv), ca.SX.zeros(nv))], ["g"]),
+        "nle": lambda: ([q, v], ["q", "v"], [nle()], ["nle"]),
+        "aba": lambda: ([q, v, tau], ["q", "v", "tau"], [ca.solve(mass(), tau - nle())], ["a"]),
+        "fk_tool": lambda: ([q], ["q"], list(b.tool_placement())[::-1], ["p", "R"]),
+        "jacobian_tool": lambda: ([q], ["q"], [b.tool_jacobian()], ["J"]),
     }
-    return {
-        name: ca.Function(name, ins + extra, outs, in_names + extra_names, out_names)
-        for name, (ins, in_names, outs, out_names) in io.items()
-    }
+    out = {}
+    for name in names:
+        ins, in_names, outs, out_names = io[name]()
+        out[name] = ca.Function(name, ins + extra, outs, in_names + extra_names, out_names)
+    return out
+
+
+def dynamics_function(robot: Robot, name: str, payload_input: bool = False) -> ca.Function:
+    """One of the functions of :func:`build_dynamics`, built alone (e.g. ``aba`` without the Coriolis matrix)."""
+    if name not in DYNAMICS_FUNCTIONS:
+        raise UnknownNameError("symbolic function", name, list(DYNAMICS_FUNCTIONS))
+    return _native(robot, payload_input, (name,))[name]
 
 
 def _tangent_derivatives(robot: Robot, expr: ca.SX, q: ca.SX) -> list[ca.SX]:

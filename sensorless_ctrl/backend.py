@@ -1,0 +1,332 @@
+"""The backend a law is written on: array and model operations, numeric or symbolic.
+
+Every observer, controller and the plant step are written once, against a :class:`Backend`
+passed to them as ``ops``. The Python engine evaluates them with :class:`NumpyBackend`
+(numpy and Pinocchio); the compiled engine and the CasADi export trace the very same code
+with :class:`~sensorless_ctrl.symbolic.backend.CasadiBackend` (CasADi SX and the symbolic
+dynamics of :mod:`sensorless_ctrl.symbolic.dynamics`).
+
+A law may use, besides ``ops``:
+
+* the arithmetic operators ``+ - * / ** @`` and comparisons, elementwise on vectors,
+  between arrays, scalars and constants (numpy arrays computed in ``__init__``);
+* indexing and slicing of vectors;
+* Python ``if`` on anything fixed when the law is configured (gains, sizes,
+  ``ops.is_vector_space``), never on a value that depends on the state.
+
+A law that calls numpy or Pinocchio directly still runs on the Python engine, but cannot be
+traced: the compiled engine then says why (:class:`~sensorless_ctrl.errors.NotCompilableError`).
+
+The state of an observer or a controller is ``None``, a vector, or a tuple of states;
+:func:`flatten_state` and :func:`unflatten_state` turn it into one vector and back (the
+compiled engine stores it so).
+
+The measurement given to an observer (:class:`Measurement`) holds exactly what the observer
+declares in its ``reads``: the position samples always, the noisy velocity sensor for
+``"velocity_sensor"``, the plant's true state only for ``"truth"`` (oracles).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Any, ClassVar
+
+import numpy as np
+import pinocchio as pin
+
+from sensorless_ctrl.errors import UndeclaredReadError
+from sensorless_ctrl.robot import Robot, add_point_mass
+
+__all__ = [
+    "READS",
+    "Backend",
+    "Measurement",
+    "NumpyBackend",
+    "flatten_state",
+    "state_sizes",
+    "unflatten_state",
+]
+
+#: What an observer may declare it reads.
+READS = ("position", "velocity_sensor", "truth")
+
+
+class Backend:
+    """The operations a law may call, bound to one robot model.
+
+    Array operations (elementwise on vectors): :meth:`sqrt`, :meth:`abs`, :meth:`sign`,
+    :meth:`tanh`, :meth:`floor`, :meth:`sin`, :meth:`cos`, :meth:`where`, :meth:`maximum`,
+    :meth:`minimum`, :meth:`clip`; linear algebra: :meth:`solve`; construction:
+    :meth:`zeros`, :meth:`concat`.
+
+    Model operations of :attr:`robot` (the controller's own model for a controller):
+    :meth:`rnea`, :meth:`mass`, :meth:`nle`, :meth:`gravity`, :meth:`aba`, and the
+    configuration maps :meth:`integrate` (q ⊕ dv) and :meth:`difference` (q1 ⊖ q0).
+
+    Attributes:
+        robot: The model the model operations use.
+        symbolic: True for a tracing backend.
+        is_vector_space: True when configurations add like vectors (no continuous joint).
+        nq: Size of a configuration.
+        nv: Size of a velocity.
+    """
+
+    name: ClassVar[str] = ""
+    symbolic: ClassVar[bool] = False
+
+    def __init__(self, robot: Robot) -> None:
+        self.robot = robot
+        self.is_vector_space = robot.is_vector_space
+        self.nq, self.nv = robot.nq, robot.nv
+
+    # The signatures, for the reader; each backend binds its own implementations.
+    def sqrt(self, x: Any) -> Any:
+        """√x."""
+        raise NotImplementedError
+
+    def abs(self, x: Any) -> Any:
+        """|x|."""
+        raise NotImplementedError
+
+    def sign(self, x: Any) -> Any:
+        """Sign x (0 at 0)."""
+        raise NotImplementedError
+
+    def tanh(self, x: Any) -> Any:
+        """Tanh x."""
+        raise NotImplementedError
+
+    def floor(self, x: Any) -> Any:
+        """⌊x⌋."""
+        raise NotImplementedError
+
+    def sin(self, x: Any) -> Any:
+        """Sin x."""
+        raise NotImplementedError
+
+    def cos(self, x: Any) -> Any:
+        """Cos x."""
+        raise NotImplementedError
+
+    def where(self, condition: Any, a: Any, b: Any) -> Any:
+        """A where ``condition`` holds, else b (elementwise)."""
+        raise NotImplementedError
+
+    def maximum(self, a: Any, b: Any) -> Any:
+        """max(a, b) elementwise."""
+        raise NotImplementedError
+
+    def minimum(self, a: Any, b: Any) -> Any:
+        """min(a, b) elementwise."""
+        raise NotImplementedError
+
+    def clip(self, x: Any, lower: Any, upper: Any) -> Any:
+        """X clipped to [lower, upper] elementwise."""
+        return self.minimum(self.maximum(x, lower), upper)
+
+    def solve(self, A: Any, b: Any) -> Any:
+        """X with A x = b."""
+        raise NotImplementedError
+
+    def zeros(self, n: int) -> Any:
+        """A vector of n zeros."""
+        raise NotImplementedError
+
+    def concat(self, *parts: Any) -> Any:
+        """The vectors one after the other."""
+        raise NotImplementedError
+
+    def rnea(self, q: Any, v: Any, a: Any) -> Any:
+        """M(q) a + C(q, v) v + g(q) [N·m] (recursive Newton–Euler)."""
+        raise NotImplementedError
+
+    def mass(self, q: Any) -> Any:
+        """The joint-space inertia M(q), full and symmetric [nv × nv]."""
+        raise NotImplementedError
+
+    def nle(self, q: Any, v: Any) -> Any:
+        """C(q, v) v + g(q) [N·m]."""
+        raise NotImplementedError
+
+    def gravity(self, q: Any) -> Any:
+        """g(q) [N·m]."""
+        raise NotImplementedError
+
+    def aba(self, q: Any, v: Any, tau: Any) -> Any:
+        """Forward dynamics [rad/s²] (articulated-body algorithm)."""
+        raise NotImplementedError
+
+    def forward_dynamics(self, payload_kg: Any) -> Any:
+        """The forward dynamics (q, v, τ) → q̈ with ``payload_kg`` at the tool frame (a plant backend only)."""
+        raise NotImplementedError
+
+    def integrate(self, q: Any, dv: Any) -> Any:
+        """Q ⊕ dv [nq]."""
+        raise NotImplementedError
+
+    def difference(self, q0: Any, q1: Any) -> Any:
+        """q1 ⊖ q0 [nv]."""
+        raise NotImplementedError
+
+
+class NumpyBackend(Backend):
+    """Numeric evaluation: numpy for arrays, Pinocchio for the model.
+
+    Args:
+        robot: The model.
+        payload: Provide :meth:`forward_dynamics` with a payload (a private copy of the model
+            then carries it at the tool frame, changed only when the value changes).
+    """
+
+    name = "numpy"
+    sqrt = staticmethod(np.sqrt)
+    abs = staticmethod(np.abs)
+    sign = staticmethod(np.sign)
+    tanh = staticmethod(np.tanh)
+    floor = staticmethod(np.floor)
+    sin = staticmethod(np.sin)
+    cos = staticmethod(np.cos)
+    where = staticmethod(np.where)
+    maximum = staticmethod(np.maximum)
+    minimum = staticmethod(np.minimum)
+    solve = staticmethod(np.linalg.solve)
+    zeros = staticmethod(np.zeros)
+
+    def __init__(self, robot: Robot, payload: bool = False) -> None:
+        super().__init__(robot)
+        base = robot.with_payload(0.0) if payload else robot
+        model = pin.Model(base.model) if payload else base.model
+        data = model.createData()
+        self._model, self._data = model, data
+        self.rnea = partial(pin.rnea, model, data)
+        self.nle = partial(pin.nonLinearEffects, model, data)
+        self.gravity = partial(pin.computeGeneralizedGravity, model, data)
+        self.aba = partial(pin.aba, model, data)
+        if payload:
+            self._frame = base.tool_frame_id
+            self._joint = model.frames[self._frame].parentJoint
+            self._base_inertia = model.inertias[self._joint].copy()
+            self._payload = 0.0
+        if robot.is_vector_space:
+            self.integrate = np.add
+            self.difference = _vector_difference
+        else:
+            self.integrate = partial(pin.integrate, model)
+            self.difference = partial(pin.difference, model)
+
+    def concat(self, *parts: Any) -> np.ndarray:
+        return np.concatenate([np.atleast_1d(p) for p in parts])
+
+    def mass(self, q: np.ndarray) -> np.ndarray:
+        M = pin.crba(self._model, self._data, q)
+        return np.triu(M) + np.triu(M, 1).T
+
+    def forward_dynamics(self, payload_kg: float) -> Any:
+        if payload_kg != self._payload:
+            self._model.inertias[self._joint] = self._base_inertia.copy()
+            if payload_kg > 0:
+                add_point_mass(self._model, self._frame, float(payload_kg))
+            self._payload = payload_kg
+        return self.aba
+
+
+def _vector_difference(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+    return q1 - q0
+
+
+# ----------------------------------------------------------------- states
+def state_sizes(state: Any) -> Any:
+    """The structure of a state: None, the size of a vector, or a tuple of structures."""
+    if state is None:
+        return None
+    if isinstance(state, tuple | list):
+        return tuple(state_sizes(s) for s in state)
+    shape = getattr(state, "shape", ())
+    return int(np.prod(shape)) if len(shape) else 1
+
+
+def flatten_state(ops: Backend, state: Any) -> Any:
+    """All the vectors of a state, one after the other (an empty vector for None)."""
+    leaves: list[Any] = []
+
+    def walk(s: Any) -> None:
+        if s is None:
+            return
+        if isinstance(s, tuple | list):
+            for x in s:
+                walk(x)
+        else:
+            leaves.append(s)
+
+    walk(state)
+    if not leaves:
+        return ops.zeros(0)
+    return ops.concat(*leaves) if len(leaves) > 1 else leaves[0]
+
+
+def unflatten_state(flat: Any, sizes: Any) -> Any:
+    """The state of structure ``sizes`` (from :func:`state_sizes`) from its flat vector."""
+    position = 0
+
+    def build(s: Any) -> Any:
+        nonlocal position
+        if s is None:
+            return None
+        if isinstance(s, tuple):
+            return tuple(build(x) for x in s)
+        part = flat[position : position + s]
+        position += s
+        return part
+
+    return build(sizes)
+
+
+# ------------------------------------------------------------ measurement
+class Measurement:
+    """What an observer is given at one sample: exactly what it declares in ``reads``.
+
+    Args:
+        reads: The observer's declaration (a subset of :data:`READS`).
+        position: The measured configuration y [nq] (noise and quantization applied).
+        velocity: The velocity sensor's reading [nv], given only for ``"velocity_sensor"``.
+        true_q: The plant's configuration [nq], given only for ``"truth"``.
+        true_v: The plant's velocity [nv], given only for ``"truth"``.
+    """
+
+    __slots__ = ("_true_q", "_true_v", "_velocity", "position", "reads")
+
+    def __init__(
+        self,
+        reads: frozenset[str],
+        position: Any,
+        velocity: Any = None,
+        true_q: Any = None,
+        true_v: Any = None,
+    ) -> None:
+        self.reads = reads
+        self.position = position
+        self._velocity = velocity if "velocity_sensor" in reads else None
+        truth = "truth" in reads
+        self._true_q = true_q if truth else None
+        self._true_v = true_v if truth else None
+
+    @property
+    def velocity(self) -> Any:
+        """The velocity sensor's reading [nv] (only for observers that read ``"velocity_sensor"``)."""
+        if self._velocity is None:
+            raise UndeclaredReadError("velocity_sensor", self.reads)
+        return self._velocity
+
+    @property
+    def true_q(self) -> Any:
+        """The plant's configuration [nq] (oracles only: ``"truth"`` in reads)."""
+        if self._true_q is None:
+            raise UndeclaredReadError("truth", self.reads)
+        return self._true_q
+
+    @property
+    def true_v(self) -> Any:
+        """The plant's velocity [nv] (oracles only: ``"truth"`` in reads)."""
+        if self._true_v is None:
+            raise UndeclaredReadError("truth", self.reads)
+        return self._true_v
