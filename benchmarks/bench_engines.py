@@ -6,7 +6,11 @@ prints the engines' agreement over the full 10 s (DO-CTC: continuous law; the se
 against the Python engine's own sensitivity to a 1e-15 rad change of the initial state), and the
 throughput of a sweep (runs per minute) with 1 and 2 local workers.
 
-    python benchmarks/bench_engines.py [--duration 10] [--sweep-runs 8]
+With ``--baseline REV`` it measures the two engines' µs per step for this tree and for the
+revision REV of the package side by side instead (alternating rounds in child processes, each
+tree with its own engine cache, best of each), and prints the ratios.
+
+    python benchmarks/bench_engines.py [--duration 10] [--sweep-runs 8] [--baseline REV] [--rounds 3]
 """
 
 from __future__ import annotations
@@ -35,15 +39,64 @@ def timed(fn, *args, repeat=1, **kw):
     return out, best
 
 
+def per_step(duration: float) -> dict[str, float]:
+    """µs per step of both engines on both paper controllers (the compiled library built first)."""
+    out = {}
+    for name in ("paper_circle_super_twisting.toml", "paper_circle_do_ctc.toml"):
+        scen = load_scenario(PAPER_SCENARIO_DIR / name).with_overrides({"duration_s": duration})
+        b, d = scen.build(), scen.data
+        call = (b.plant, b.observer, b.controller, b.reference, d["duration_s"])
+        kw = {"h_s": d["h_s"], "Ts_s": d["Ts_s"], "q0": b.q0, "seed": d["seed"]}
+        steps = round(d["duration_s"] / d["h_s"])
+        get_engine(b.plant, b.observer, b.controller, d["h_s"], steps_per_sample(d["h_s"], d["Ts_s"]), 10_000)
+        label = d["controller"]["name"] + "+" + d["observer"]["name"]
+        _, t_py = timed(simulate, *call, **kw)
+        _, t_c = timed(simulate_compiled, *call, repeat=3, **kw)
+        out[f"{label} [python]"] = 1e6 * t_py / steps
+        out[f"{label} [compiled]"] = 1e6 * t_c / steps
+    return out
+
+
+def side_by_side(args: argparse.Namespace) -> None:
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from _baseline import ROOT, best_of, worktree
+
+    script = Path(__file__).resolve()
+    rest = ["--duration", str(args.duration)]
+    with worktree(args.baseline) as tree, tempfile.TemporaryDirectory() as caches:
+        trees = {
+            "this tree": (ROOT, script, rest, {"SENSORLESS_CTRL_CACHE": f"{caches}/now"}),
+            args.baseline: (tree, script, rest, {"SENSORLESS_CTRL_CACHE": f"{caches}/base"}),
+        }
+        best = best_of(trees, args.rounds)
+    now, base = best["this tree"], best[args.baseline]
+    print(f"paper circle, {args.duration:g} s at h = Ts = 1e-4 s; µs/step, best of {args.rounds} alternating rounds")
+    print(f"{'case':<44}{'this tree':>11}{args.baseline[:10]:>11}{'ratio':>8}")
+    for label in now:
+        print(f"{label:<44}{now[label]:11.2f}{base[label]:11.2f}{now[label] / base[label]:8.2f}")
+
+
 def main() -> None:
+    import json
     import os
 
-    # A fresh cache, so that the one-time compile is measured rather than found.
-    os.environ["SENSORLESS_CTRL_CACHE"] = tempfile.mkdtemp(prefix="sc-engine-cache-")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=10.0)
     parser.add_argument("--sweep-runs", type=int, default=8)
+    parser.add_argument("--baseline", help="a git revision to measure side by side with this tree")
+    parser.add_argument("--rounds", type=int, default=3, help="alternating rounds with --baseline (best of)")
+    parser.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.measure:
+        print(json.dumps(per_step(args.duration)))
+        return
+    if args.baseline is not None:
+        side_by_side(args)
+        return
+    # A fresh cache, so that the one-time compile is measured rather than found.
+    os.environ["SENSORLESS_CTRL_CACHE"] = tempfile.mkdtemp(prefix="sc-engine-cache-")
     print(f"paper circle, {args.duration:g} s at h = Ts = 1e-4 s (best of 2 python runs, of 5 compiled runs)")
     print(f"{'case':<44}{'wall [s]':>10}{'µs/step':>10}{'realtime x':>12}")
     for name in ("paper_circle_super_twisting.toml", "paper_circle_do_ctc.toml"):

@@ -305,10 +305,11 @@ class Measurement:
     ) -> None:
         self.reads = reads
         self.position = position
-        self._velocity = velocity if "velocity_sensor" in reads else None
-        truth = "truth" in reads
-        self._true_q = true_q if truth else None
-        self._true_v = true_v if truth else None
+        self._velocity = None if velocity is None or "velocity_sensor" not in reads else velocity
+        if true_q is None or "truth" not in reads:
+            self._true_q = self._true_v = None
+        else:
+            self._true_q, self._true_v = true_q, true_v
 
     @property
     def velocity(self) -> Any:

@@ -362,12 +362,14 @@ class Plant:
 
         y is q ⊕ noise, quantized in joint coordinates (continuous joints by their angle).
         """
-        quantize = self.position_noise.quantize
+        position = self.position_noise
         if ops.is_vector_space:
-            y = quantize(q + noise_q, ops)
+            y = q + noise_q
+            if position.quantization:
+                y = position.quantize(y, ops)
         else:
             neutral = self._neutral
-            y = ops.integrate(neutral, quantize(ops.difference(neutral, ops.integrate(q, noise_q)), ops))
+            y = ops.integrate(neutral, position.quantize(ops.difference(neutral, ops.integrate(q, noise_q)), ops))
         yv = None if noise_v is None else self.velocity_noise.quantize(v + noise_v, ops)
         return y, yv
 

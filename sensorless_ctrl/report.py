@@ -194,6 +194,10 @@ def _notes(runs: Sequence[BenchRun]) -> list[str]:
                         f"| {path} | {what} | {sum(m['iae']):.4f} | {max(m['peak_after']):.2e} | "
                         f"{sum(m['effort']):.4g} |"
                     )
+    fallbacks = [r for r in runs if r.engine_note]
+    if fallbacks:
+        out += ["", "## Runs on the Python engine instead of the compiled one", ""]
+        out += [f"- {r.case.path}, {r.case.label}: {r.engine_note}." for r in fallbacks]
     constant = _constant_references(runs)
     if constant:
         out += ["", "## Notes", ""]
@@ -252,18 +256,19 @@ def write_report(runs: Sequence[BenchRun], out: Path, figures: dict[str, str], w
     lines += ["", "## Every run", "", "```", iae_table(runs), "```", ""]
     lines += [
         "| path | controller | conv. time max [s] | RMS e after [rad] max | peak e after [rad] max | "
-        "effort [N²m²s] | TV(τ) [N·m] | wall [s] |",
-        "|---|---|---|---|---|---|---|---|",
+        "effort [N²m²s] | TV(τ) [N·m] | wall [s] | engine |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in runs:
         if r.error:
             error = r.error.replace("|", "\\|")
-            lines.append(f"| {r.case.path} | {r.case.label} | failed: {error} | | | | | |")
+            lines.append(f"| {r.case.path} | {r.case.label} | failed: {error} | | | | | | |")
             continue
         m = r.metrics
         lines.append(
             f"| {r.case.path} | {r.case.label} | {_worst(m['convergence_time_s']):.3f} | {max(m['rms_after']):.2e} | "
-            f"{max(m['peak_after']):.2e} | {sum(m['effort']):.4g} | {sum(m['tv_tau']):.4g} | {r.wall_s:.1f} |"
+            f"{max(m['peak_after']):.2e} | {sum(m['effort']):.4g} | {sum(m['tv_tau']):.4g} | {r.wall_s:.1f} | "
+            f"{r.engine or '-'} |"
         )
     lines += _notes(runs)
     lines += ["", f"Total wall time of the benchmark: {wall_s:.1f} s.", "", "## Figures", ""]

@@ -351,7 +351,7 @@ def sample_function(plant: Plant, observer: Observer, controller: Controller, pr
     truth = "truth" in reads
     m = prep.m
     noise_q, noise_v = prep.noise_q, prep.noise_v
-    qd, dqd, ddqd, t = prep.ref.q, prep.ref.v, prep.ref.a, prep.t
+    qd, dqd, ddqd, t = prep.ref.q, prep.ref.v, prep.ref.a, prep.t.tolist()
     pay = prep.payload_per_step(plant.payload.masses_kg[0])
     pay = np.append(pay, np.full(m, pay[-1] if pay.size else plant.payload.masses_kg[0]))
     tau_d = prep.tau_d_half
@@ -371,7 +371,7 @@ def sample_function(plant: Plant, observer: Observer, controller: Controller, pr
             c_before = empty
         else:
             c_before = cstate if type(cstate) is np.ndarray else flatten_state(ops_c, cstate)
-        cstate, tau = controller.update(ops_c, cstate, float(t[k]), qh, vh, qd[k], dqd[k], ddqd[k])
+        cstate, tau = controller.update(ops_c, cstate, t[k], qh, vh, qd[k], dqd[k], ddqd[k])
         tau = applied(ops, tau)
         for j in range(k * m, k * m + m):
             i2 = min(2 * j, last)

@@ -378,11 +378,15 @@ def simulate_compiled(
         vv = Y[:, nq : nq + nv]
         bad = ~(np.einsum("ij,ij->i", vv, vv) < vb2) | ~np.isfinite(Y).all(axis=1)
         if np.any(bad):
-            k = c * chunk + int(np.argmax(bad))
+            i = int(np.argmax(bad))
+            k = c * chunk + i
             result = _result(prep, outs, min(k, n_samples), engine, robot, plant, observer, controller, h_s, seed)
-            raise SimulationDivergedError(
-                float(prep.t[min(k, K)]), "the state left its bound (compiled engine)", result
-            )
+            speed = float(np.sqrt(vv[i] @ vv[i]))
+            if np.isfinite(speed) and speed >= velocity_bound:
+                reason = f"|v| = {speed:.3g} rad/s exceeds the bound {velocity_bound:g} rad/s"
+            else:
+                reason = "the state or the torque became non-finite"
+            raise SimulationDivergedError(float(prep.t[min(k, K)]), reason, result)
         done += chunk
         if progress is not None:
             progress(min(1.0, done / n_samples))
