@@ -323,3 +323,20 @@ def test_observer_reads_must_be_declared_properly(catalyst):
         sc.simulate(plant, Cheat(catalyst, H), sc.PDGravity(catalyst, H), ref, 0.01)
     with pytest.raises(sc.UndeclaredReadError, match="does not declare 'truth'"):
         trace(Cheat(catalyst, H))
+
+
+def test_quantization_rounds_halves_up_on_both_backends(catalyst):
+    """Ties go up (⌊x / step + ½⌋ step) on numpy and on CasADi alike; the old engines disagreed there."""
+    from sensorless_ctrl.symbolic.backend import CasadiBackend
+
+    plant = sc.Plant(catalyst, position_noise=sc.MeasurementNoise("uniform", 0.0, 0.25))
+    q = np.array([0.125, -0.125, 0.375, 0.3, -0.6])  # the first three are exact ties
+    expected = np.floor(q / 0.25 + 0.5) * 0.25
+    assert expected[:3].tolist() == [0.25, 0.0, 0.5]
+    y_np, _ = plant.measure(sc.NumpyBackend(catalyst, payload=True), q, np.zeros(5), np.zeros(5), None)
+    ops = CasadiBackend(catalyst, payload=True)
+    qs = ca.SX.sym("q", 5)
+    y_sym, _ = plant.measure(ops, qs, ca.SX.zeros(5), ca.SX.zeros(5), None)
+    y_ca = np.array(ca.Function("y", [qs], [y_sym])(q)).ravel()
+    np.testing.assert_array_equal(y_np, expected)
+    np.testing.assert_array_equal(y_ca, expected)

@@ -204,7 +204,9 @@ def law_signature(part: Observer | Controller) -> dict[str, Any]:
 
     The code is that of every method of the class and its bases up to the contract (so that
     editing a user's law, or defining two laws under one name, never reuses a stale library);
-    the parameters are the instance's numbers, arrays, strings and tuples of them.
+    the parameters are the instance's numbers, arrays, strings and tuples of them. A module-level
+    function that a method calls is not part of it: after editing one, clear the cache
+    (:func:`cache_dir`) or give the law a parameter that changes.
     """
     import marshal
 
@@ -260,6 +262,7 @@ def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m
         "observer": law_signature(observer),
         "controller": law_signature(controller),
         "controller_model": _model_signature(controller.model),
+        "observer_model": _model_signature(observer.robot),
         "saturate_ctrl": controller.saturate,
         "dt": [h_s, m, observer.dt_s],
         "chunk": chunk,
