@@ -122,7 +122,12 @@ def _with_engine(scenario: Scenario, engine: str) -> Scenario:
 
 
 # ------------------------------------------------------------- execution
+#: The sample time of the histories a benchmark stores in ``runs/`` [s] (metrics use every sample).
+STORED_SAMPLE_S = 1e-3
+
 _QUEUE: Any = None
+#: What a worker builds once and reuses across its cases (robots, references and their IK).
+_BUILD_CACHE: dict[str, Any] = {}
 
 
 def _init_worker(queue: Any) -> None:
@@ -131,8 +136,11 @@ def _init_worker(queue: Any) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def _execute(index: int, case: BenchCase, runs_dir: str) -> BenchRun:
-    """Run one case in a worker: simulate, save the data, compute the metrics."""
+def _execute(index: int, case: BenchCase, runs_dir: str, full_histories: bool = False) -> BenchRun:
+    """Run one case in a worker: simulate, compute the metrics (on every sample), save the histories.
+
+    The histories are stored every :data:`STORED_SAMPLE_S` unless ``full_histories``.
+    """
     last = [0.0]
 
     def progress(fraction: float) -> None:
@@ -145,17 +153,18 @@ def _execute(index: int, case: BenchCase, runs_dir: str) -> BenchRun:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", EngineFallbackWarning)  # the run's meta says it
-            result = case.scenario.run(progress)
+            result = case.scenario.run(progress, cache=_BUILD_CACHE)
     except SensorlessCtrlError as exc:
         partial = getattr(exc, "result", None)
         if partial is not None:
-            partial.save(data_file)
+            partial.save(data_file, compress=False)
         return BenchRun(case, {}, time.perf_counter() - start, data_file if partial is not None else "", error=str(exc))
     result.meta["label"] = case.label
     wall = time.perf_counter() - start
-    result.save(data_file)
     m = case.scenario.data["metrics"]
-    metrics = compute_metrics(result, m["band_rad"], m["t_settle_s"]).to_dict()
+    metrics = compute_metrics(result, m["band_rad"], m["t_settle_s"]).to_dict()  # on every sample
+    every = 1 if full_histories else max(1, round(STORED_SAMPLE_S / case.scenario.data["Ts_s"]))
+    result.decimated(every).save(data_file, compress=False)
     engine, note = str(result.meta.get("engine", "")), str(result.meta.get("engine_note", ""))
     return BenchRun(case, metrics, wall, data_file, engine=engine, engine_note=note)
 
@@ -165,7 +174,11 @@ def _slug(label: str) -> str:
 
 
 def run_cases(
-    cases: Sequence[BenchCase], runs_dir: Path, workers: int | None = None, show_progress: bool = True
+    cases: Sequence[BenchCase],
+    runs_dir: Path,
+    workers: int | None = None,
+    show_progress: bool = True,
+    full_histories: bool = False,
 ) -> list[BenchRun]:
     """Run cases on worker processes, with a progress bar; results in the order of ``cases``."""
     workers = workers or os.cpu_count() or 1
@@ -180,7 +193,7 @@ def run_cases(
     with ProcessPoolExecutor(
         min(workers, len(cases)), mp_context=ctx, initializer=_init_worker, initargs=(queue,)
     ) as pool:
-        futures = {pool.submit(_execute, i, c, str(runs_dir)): i for i, c in enumerate(cases)}
+        futures = {pool.submit(_execute, i, c, str(runs_dir), full_histories): i for i, c in enumerate(cases)}
         pending = set(futures)
         while pending:
             done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
@@ -252,16 +265,23 @@ def run_bench(
     force: bool = False,
     show_progress: bool = True,
     engine: str | None = None,
+    full_histories: bool = False,
 ) -> list[BenchRun]:
-    """Run the benchmark and write iae.csv, metrics.json, figures/, runs/ and report.md into ``out_dir``."""
+    """Run the benchmark and write iae.csv, metrics.json, figures/, runs/ and report.md into ``out_dir``.
+
+    ``engine`` defaults to ``"auto"``: the compiled engine for every case whose parts compile, the
+    Python engine (with the reason in the run's record and the report) for the others.
+    ``runs/`` holds each run's histories every :data:`STORED_SAMPLE_S` (every sample with
+    ``full_histories``); the metrics are computed on every sample either way.
+    """
     from sensorless_ctrl.report import write_figures, write_report
 
     out_dir = Path(out_dir)
     start = time.perf_counter()
-    cases = bench_cases(duration_s, include_all, engine)
+    cases = bench_cases(duration_s, include_all, "auto" if engine is None else engine)
     tmp = prepare_output(out_dir, force)
     # An interrupted or failed benchmark leaves only the folder ".NAME.partial-PID", named as such.
-    runs = run_cases(cases, tmp / "runs", workers, show_progress)
+    runs = run_cases(cases, tmp / "runs", workers, show_progress, full_histories)
     n = max((len(r.metrics.get("iae", [])) for r in runs), default=5)
     with open(tmp / "iae.csv.part", "w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh)
@@ -277,6 +297,8 @@ def run_bench(
                 "controller": r.case.label,
                 "scenario": r.case.scenario.data,
                 "wall_s": r.wall_s,
+                "engine": r.engine,
+                "engine_note": r.engine_note,
                 "error": r.error,
                 "data": str(Path(r.data_file).relative_to(tmp)) if r.data_file else "",
                 "metrics": r.metrics,

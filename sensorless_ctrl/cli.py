@@ -99,7 +99,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     start = time.perf_counter()
     runs = run_bench(
-        args.out, args.duration, args.all, args.workers, args.force, show_progress=not args.quiet, engine=args.engine
+        args.out,
+        args.duration,
+        args.all,
+        args.workers,
+        args.force,
+        show_progress=not args.quiet,
+        engine=args.engine,
+        full_histories=args.full_histories,
     )
     print(iae_table(runs))
     for r in runs:
@@ -381,9 +388,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="bench-out", help="output folder (default: bench-out)")
     p.add_argument("--duration", type=_positive_float, help="override the duration of every run [s]")
     p.add_argument("--all", action="store_true", help="add every other controller, velocity estimator and Ts = 1 ms")
+    p.add_argument("--full-histories", action="store_true", help="store every sample in runs/ (default: every 1 ms)")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
     p.add_argument(
-        "--engine", choices=ENGINES, help="simulation engine (default: the scenarios'; auto: compiled if it compiles)"
+        "--engine",
+        choices=ENGINES,
+        help="simulation engine (default: auto, the compiled engine for every case that compiles, else Python)",
     )
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -18,6 +18,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
 
 __all__ = [
+    "MAX_POINTS",
+    "envelope",
     "plot_disturbance",
     "plot_estimation_errors",
     "plot_joint_errors",
@@ -29,6 +31,30 @@ __all__ = [
 ]
 
 _STYLES = ["-", "--", ":", "-."]
+
+#: Samples drawn per line at most; longer histories are reduced to their min/max envelope per bin.
+MAX_POINTS = 4000
+
+
+def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) reduced to at most about ``max_points`` points that keep every bin's min and max.
+
+    A figure is some hundreds of pixels wide, so drawing 100 000 samples per line costs time and
+    shows nothing more; the envelope keeps what a reader looks for (peaks, chattering bands).
+    """
+    n = len(t)
+    if n <= max_points:
+        return t, y
+    bins = max_points // 2
+    edges = np.linspace(0, n, bins + 1).astype(int)
+    idx = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        if b > a:
+            seg = y[a:b]
+            lo, hi = a + int(np.argmin(seg)), a + int(np.argmax(seg))
+            idx += sorted({lo, hi})
+    idx = np.asarray(idx)
+    return t[idx], y[idx]
 
 
 def _figure(n_rows: int, title: str, height: float = 1.7) -> tuple[Figure, np.ndarray]:
@@ -59,10 +85,11 @@ def _per_joint(
     fig, axes = _figure(n, title)
     for j, ax in enumerate(axes):
         if reference is not None:
-            ax.plot(first.t_s, getattr(first, reference)[:, j], "k--", lw=1.0, label="reference")
+            ax.plot(*envelope(first.t_s, getattr(first, reference)[:, j]), "k--", lw=1.0, label="reference")
         for i, res in enumerate(results):
             keep = res.t_s >= t_from_s
-            ax.plot(res.t_s[keep], getattr(res, values)[keep, j], _STYLES[i % 4], lw=1.0, label=_label(res))
+            t, y = envelope(res.t_s[keep], getattr(res, values)[keep, j])
+            ax.plot(t, y, _STYLES[i % 4], lw=1.0, label=_label(res))
         ax.set_ylabel(f"{first.joint_names[j]}\n{ylabel}")
         ax.grid(True, alpha=0.3)
     axes[0].legend(loc="upper right", fontsize="small")
@@ -99,9 +126,9 @@ def plot_estimation_errors(result: SimulationResult, title: str = "Differentiato
     fig, axes = plt.subplots(n, 2, sharex=True, figsize=(10, 1.0 + 1.7 * n), squeeze=False)
     fig.suptitle(title)
     for j in range(n):
-        axes[j, 0].plot(result.t_s, result.e_hat_q[:, j], lw=0.8)
+        axes[j, 0].plot(*envelope(result.t_s, result.e_hat_q[:, j]), lw=0.8)
         axes[j, 0].set_ylabel(f"{result.joint_names[j]}\nq − q̂ [rad]")
-        axes[j, 1].plot(result.t_s, result.e_hat_v[:, j], lw=0.8, color="C1")
+        axes[j, 1].plot(*envelope(result.t_s, result.e_hat_v[:, j]), lw=0.8, color="C1")
         axes[j, 1].set_ylabel("q̇ − q̂̇ [rad/s]")
         for ax in axes[j]:
             ax.grid(True, alpha=0.3)
@@ -127,7 +154,7 @@ def plot_disturbance(result: SimulationResult, title: str = "External joint torq
     fig, axes = _figure(1, title, height=3.0)
     for j in range(result.tau_d.shape[1]):
         if np.any(result.tau_d[:, j]):
-            axes[0].plot(result.t_s, result.tau_d[:, j], lw=1.0, label=result.joint_names[j])
+            axes[0].plot(*envelope(result.t_s, result.tau_d[:, j]), lw=1.0, label=result.joint_names[j])
     axes[0].set_ylabel("τd [N·m]")
     axes[0].set_xlabel("time [s]")
     axes[0].legend(loc="upper right", fontsize="small")

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from sensorless_ctrl.paper import PAPER_TABLE4
-from sensorless_ctrl.robot import load_robot
+from sensorless_ctrl.robot import Robot, load_robot
 from sensorless_ctrl.simulate import SimulationResult
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -25,10 +25,12 @@ def _main_runs(runs: Sequence[BenchRun], path: str) -> dict[str, BenchRun]:
     return {r.case.label: r for r in runs if r.case.path == path and r.case.label in (_STA, _DO) and not r.error}
 
 
-def _tool_xyz(result: SimulationResult, robot_name: str, every_s: float = 0.01) -> np.ndarray:
-    robot = load_robot(robot_name)
-    step = max(1, round(every_s / float(result.meta.get("Ts_s", 1e-4))))
-    return np.array([robot.tool_position(q) for q in result.q[::step]])
+def _tool_xyz(result: SimulationResult, robot: Robot, every_s: float = 0.01, which: str = "q") -> np.ndarray:
+    """The tool's position along the run's true configurations (or the reference's, ``which="qd"``)."""
+    t = result.t_s
+    dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
+    step = max(1, round(every_s / dt))
+    return np.array([robot.tool_position(q) for q in getattr(result, which)[::step]])
 
 
 def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
@@ -56,10 +58,9 @@ def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
                 results.append(res)
         first = results[0]
         scenario: Scenario = main.get(_STA, main.get(_DO)).case.scenario  # type: ignore[union-attr]
-        robot_name = scenario.data["robot"]["name"]
-        built_ref = scenario.build().reference
-        ref_xyz = built_ref.tool_position(first.t_s[:: max(1, len(first.t_s) // 2000)])
-        tracked = [(str(r.meta["label"]), _tool_xyz(r, robot_name)) for r in results]
+        robot = load_robot(scenario.data["robot"]["name"], scenario.data["robot"]["tool_frame"] or None)
+        ref_xyz = _tool_xyz(first, robot, which="qd")  # the reference's own joint angles, through FK
+        tracked = [(str(r.meta["label"]), _tool_xyz(r, robot)) for r in results]
         save(f"{path}_tool_path", plots.plot_tool_path(ref_xyz, tracked, f"{path}: tool path, reference and tracked"))
         save(f"{path}_joints", plots.plot_joints(results, f"{path}: joint angles and references"))
         save(f"{path}_errors", plots.plot_joint_errors(results, f"{path}: joint tracking errors"))

@@ -357,18 +357,24 @@ class Scenario:
         """Construct the robot, plant, reference, observer, controller and initial state.
 
         Args:
-            cache: A dictionary kept between calls (by one process): the reference, whose IK is the
-                costly part, is then built once per robot, reference section and duration.
+            cache: A dictionary kept between calls (by one process): the robot and the reference,
+                whose IK is the costly part, are then built once per robot, reference section and
+                duration (robots are never modified, so sharing them is safe).
 
         Raises:
             ScenarioError: A value is valid in form but not for this robot (e.g. a list
                 of the wrong length), or the reference cannot be followed.
         """
         d = self.data
-        try:
-            robot = load_robot(d["robot"]["name"], d["robot"]["tool_frame"] or None)
-        except SensorlessCtrlError as exc:
-            raise ScenarioError(f"robot.name = {d['robot']['name']!r}: {exc}") from None
+        robot_key = "robot:" + repr(sorted(d["robot"].items()))
+        robot = None if cache is None else cache.get(robot_key)
+        if robot is None:
+            try:
+                robot = load_robot(d["robot"]["name"], d["robot"]["tool_frame"] or None)
+            except SensorlessCtrlError as exc:
+                raise ScenarioError(f"robot.name = {d['robot']['name']!r}: {exc}") from None
+            if cache is not None:
+                cache[robot_key] = robot
         plant = self._build_plant(robot)
         if cache is None:
             reference = self._build_reference(robot)

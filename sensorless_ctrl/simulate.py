@@ -89,13 +89,31 @@ class SimulationResult:
         arrays = {f.name: getattr(self, f.name)[:k] for f in fields(self) if f.name != "meta"}
         return SimulationResult(**arrays, meta=dict(self.meta))
 
-    def save(self, path: str | Path) -> Path:
-        """Write the result to a compressed ``.npz`` file (written to a temporary name, then renamed)."""
+    def decimated(self, every: int) -> SimulationResult:
+        """Every ``every``-th sample (the first one included); ``meta["decimated_every"]`` says so."""
+        every = int(every)
+        if every < 1:
+            raise InvalidParameterError("every", every, "a whole number of samples >= 1")
+        if every == 1:
+            return self
+        arrays = {f.name: getattr(self, f.name)[::every] for f in fields(self) if f.name != "meta"}
+        meta = {**self.meta, "decimated_every": every * int(self.meta.get("decimated_every", 1))}
+        return SimulationResult(**arrays, meta=meta)
+
+    def save(self, path: str | Path, compress: bool = True) -> Path:
+        """Write the result to an ``.npz`` file (written to a temporary name, then renamed).
+
+        Args:
+            path: The file.
+            compress: Deflate the arrays (about 25 % smaller for noisy histories, and some 30 times
+                slower to write).
+        """
         path = Path(path)
         arrays = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "meta"}
         tmp = path.with_name(path.name + ".part")
+        write = np.savez_compressed if compress else np.savez
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, meta=np.array(json.dumps(self.meta, default=_json_default)), **arrays)
+            write(fh, meta=np.array(json.dumps(self.meta, default=_json_default)), **arrays)
         tmp.replace(path)
         return path
 

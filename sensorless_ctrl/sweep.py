@@ -129,13 +129,24 @@ def plan_sweep(
     return plan
 
 
+#: What a worker builds once and reuses across its runs: robots and references (IK).
+_BUILD_CACHE: dict[str, Any] = {}
+
+
+def _run_batch(cases: list[tuple[dict[str, Any], dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Run several cases in one task (a worker then pays the hand-over once per batch)."""
+    return [_run_one(data, overrides) for data, overrides in cases]
+
+
 def _run_one(scenario_data: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
     """Run one case (in a worker): the metrics, or the error."""
     start = time.perf_counter()
     record: dict[str, Any] = {"token": uuid.uuid4().hex, "pid": os.getpid()}
     try:
         scenario = Scenario.from_dict(scenario_data).with_overrides(overrides)
-        result = scenario.run()
+        if len(_BUILD_CACHE) > 64:  # bounded: a sweep varies few reference sections
+            _BUILD_CACHE.clear()
+        result = scenario.run(cache=_BUILD_CACHE)
         m = scenario.data["metrics"]
         record["metrics"] = compute_metrics(result, m["band_rad"], m["t_settle_s"]).to_dict()
         record["error"] = ""
@@ -226,24 +237,35 @@ def run_sweep(
     return summary
 
 
+def _batches(todo: list[dict[str, Any]], workers: int) -> list[list[dict[str, Any]]]:
+    """Cases in batches: about four per worker and pass, at most eight cases each (so progress and resume stay fine)."""
+    size = max(1, min(8, len(todo) // (4 * workers)))
+    return [todo[i : i + size] for i in range(0, len(todo), size)]
+
+
 def _run_local(scenarios, todo, store, workers):
     import multiprocessing as mp
 
     workers = workers or os.cpu_count() or 1
     if workers < 1:
         raise InvalidParameterError("--workers", workers, "an integer >= 1")
+    workers = min(workers, len(todo))
     if workers == 1:
         for case in todo:
             store(case, _run_one(scenarios[case["scenario"]].data, case["overrides"]))
         return
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
     with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-        futures = {pool.submit(_run_one, scenarios[c["scenario"]].data, c["overrides"]): c for c in todo}
+        futures = {
+            pool.submit(_run_batch, [(scenarios[c["scenario"]].data, c["overrides"]) for c in batch]): batch
+            for batch in _batches(todo, workers)
+        }
         pending = set(futures)
         while pending:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in finished:
-                store(futures[fut], fut.result())
+                for case, record in zip(futures[fut], fut.result()):
+                    store(case, record)
 
 
 def _run_dask(address, scenarios, todo, store):
@@ -254,12 +276,17 @@ def _run_dask(address, scenarios, todo, store):
             "running on a Dask cluster needs dask.distributed: pip install 'sensorless-ctrl[cluster]'"
         ) from exc
     with Client(address, timeout="20s") as client:
+        n_workers = max(1, len(client.scheduler_info().get("workers", {})))
+        batches = _batches(todo, n_workers)
         futures = {
-            client.submit(_run_one, scenarios[c["scenario"]].data, c["overrides"], pure=False): i
-            for i, c in enumerate(todo)
+            client.submit(
+                _run_batch, [(scenarios[c["scenario"]].data, c["overrides"]) for c in batch], pure=False
+            ): batch
+            for batch in batches
         }
         for fut in as_completed(list(futures)):
-            store(todo[futures[fut]], fut.result())
+            for case, record in zip(futures[fut], fut.result()):
+                store(case, record)
 
 
 def _load_records(out: Path, plan: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:

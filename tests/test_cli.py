@@ -9,6 +9,7 @@ import pytest
 from sensorless_ctrl.cli import main
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR
 from sensorless_ctrl.simulate import SimulationResult
+from sensorless_ctrl.symbolic import c_compiler
 
 FIGURES = {
     "circle_tool_path",
@@ -32,9 +33,9 @@ FIGURES = {
 def bench_dirs(tmp_path_factory):
     base = tmp_path_factory.mktemp("bench")
     outs = []
-    for name in ("a", "b"):
+    for name, extra in (("a", []), ("b", ["--full-histories"])):
         out = base / name
-        assert main(["bench", "--out", str(out), "--duration", "1", "--quiet"]) == 0
+        assert main(["bench", "--out", str(out), "--duration", "1", "--quiet", *extra]) == 0
         outs.append(out)
     return outs
 
@@ -68,7 +69,15 @@ def test_bench_writes_every_file(bench_dirs, capsys):
     for run in metrics["runs"]:
         assert keys <= set(run["metrics"])
         assert len(run["metrics"]["iae"]) == 5
+        assert run["engine"] == ("compiled" if c_compiler() else "python")
+        # runs/ holds the histories every 1 ms (10 samples): the IAE from them is close, not equal.
         data = SimulationResult.load(out / run["data"])
+        assert data.meta["decimated_every"] == 10 and np.allclose(np.diff(data.t_s), 1e-3)
+        np.testing.assert_allclose(run["metrics"]["iae"], np.trapezoid(np.abs(data.e), data.t_s, axis=0), rtol=0.02)
+    # With --full-histories every sample is kept, and the IAE is recomputed exactly from them.
+    for run in json.loads((bench_dirs[1] / "metrics.json").read_text())["runs"]:
+        data = SimulationResult.load(bench_dirs[1] / run["data"])
+        assert "decimated_every" not in data.meta
         np.testing.assert_allclose(run["metrics"]["iae"], np.trapezoid(np.abs(data.e), data.t_s, axis=0))
     report = (out / "report.md").read_text()
     assert "0.1673" in report and "figures/circle_errors.png" in report and "verdict" in report

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from sensorless_ctrl.controllers import DisturbanceObserverCTC
 from sensorless_ctrl.engine import simulate_compiled
 from sensorless_ctrl.engine.compiled import get_engine
 from sensorless_ctrl.errors import ScenarioError
@@ -96,8 +97,20 @@ def test_cache_reuses_the_library():
     again = get_engine(b.plant, b.observer, b.controller, 1e-4, 1, 500)
     assert again.compile_s == 0.0
     assert again.library == first.library
-    other = get_engine(b.plant.__class__(b.robot.perturbed(1.1)), b.observer, b.controller, 1e-4, 1, 500)
+    # The plant's masses are an input: a perturbed plant uses the same library, a new gain does not.
+    heavier = get_engine(b.plant.__class__(b.robot.perturbed(1.1)), b.observer, b.controller, 1e-4, 1, 500)
+    assert heavier.library == first.library and heavier.compile_s == 0.0
+    other = get_engine(b.plant, b.observer, DisturbanceObserverCTC(b.robot, 1e-4, kp=50.0), 1e-4, 1, 500)
     assert other.library != first.library
+
+
+def test_one_library_serves_every_mass_perturbation():
+    """Two plants with different link masses: one compile, and each run matches the Python engine."""
+    base = paper("paper_circle_do_ctc.toml", duration_s=0.3)
+    for factors in ([1.0] * 5, [1.2, 0.8, 1.1, 0.9, 1.3]):
+        py, comp = both(base.with_overrides({"plant.mass_factors": factors}))
+        assert np.abs(py.q - comp.q).max() < 1e-9
+    assert comp.meta["compile_s"] == 0.0
 
 
 def test_every_built_in_part_runs_compiled_and_unknown_engines_are_refused():

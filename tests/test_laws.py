@@ -122,20 +122,22 @@ def test_compiled_sample_takes_the_python_step(observer_name, controller_name, r
     nq, nv = robot.nq, robot.nv
     a, b = layout["x.observer"]
     n_o, n_c = b - a, layout["x.controller"][1] - layout["x.controller"][0]
+    # The plant's link inertias, written here from Pinocchio's own parameters.
+    pi = np.concatenate([plant.robot.model.inertias[j].toDynamicParameters() for j in range(1, robot.nv + 1)])
     q, v, ostate, cstate = prep.q0, prep.v0, None, None
     worst = 0.0
     for k in range(prep.K):
-        x = np.concatenate([q, v, flat(ostate) if k else np.zeros(n_o), flat(cstate) if k else np.zeros(n_c)])
+        x = np.concatenate([q, v, flat(ostate) if k else np.zeros(n_o), flat(cstate) if k else np.zeros(n_c), pi])
         x_next, out = (np.array(z).ravel() for z in fn(x, U[k]))
         q1, v1, ostate, cstate, tau, y, qh, vh, c_before = sample(k, q, v, ostate, cstate)
-        expected_x = np.concatenate([q1, v1, flat(ostate), flat(cstate)])
+        expected_x = np.concatenate([q1, v1, flat(ostate), flat(cstate), pi])
         expected_out = np.concatenate([q, v, tau, y, qh, vh, c_before])
         scale = np.maximum(1.0, np.abs(expected_x))
         worst = max(worst, (np.abs(x_next - expected_x) / scale).max())
         np.testing.assert_allclose(out, expected_out, rtol=1e-9, atol=1e-9)
         q, v = q1, v1
     assert worst < 1e-9, worst
-    assert nq + nv + n_o + n_c == fn.size1_in(0)
+    assert nq + nv + n_o + n_c + pi.size == fn.size1_in(0)
 
 
 def random_configuration(robot, rng):

@@ -34,6 +34,7 @@ from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.references.base import JointReference
 from sensorless_ctrl.robot import Robot
 from sensorless_ctrl.simulate import PreparedRun, SimulationResult, _assemble, prepare_run
+from sensorless_ctrl.symbolic.dynamics import model_inertias
 
 __all__ = [
     "CompiledEngine",
@@ -53,9 +54,9 @@ def cache_dir() -> Path:
     return Path(root) / "engines"
 
 
-def _model_signature(robot: Robot) -> dict[str, Any]:
+def _model_signature(robot: Robot, inertias: bool = True) -> dict[str, Any]:
     model = robot.model
-    return {
+    out = {
         "name": robot.name,
         "tool": robot.tool_frame,
         "joints": [model.joints[j].shortname() for j in range(1, model.njoints)],
@@ -65,11 +66,14 @@ def _model_signature(robot: Robot) -> dict[str, Any]:
         ],
         "inertias": [
             np.asarray(model.inertias[j].toDynamicParameters()).round(15).tolist() for j in range(model.njoints)
-        ],
+        ]
+        if inertias
+        else None,
         "gravity": np.asarray(model.gravity.linear).tolist(),
         "frame": np.asarray(model.frames[robot.tool_frame_id].placement.homogeneous).tolist(),
         "effort": robot.effort_limit.tolist(),
     }
+    return out
 
 
 class _CRollout:
@@ -137,6 +141,10 @@ class CompiledEngine:
 def build_sample_function(plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int):
     """The CasADi function of one control sample: (x, u) → (x_next, outputs), and its layout.
 
+    The state x is (q, v, observer state, controller state, the plant's link inertias); the
+    inertias (:func:`~sensorless_ctrl.symbolic.dynamics.model_inertias`) are carried unchanged,
+    so that one compiled function serves every mass perturbation of the plant.
+
     It is the Python engine's sample (:func:`sensorless_ctrl.simulate.sample_function`) traced
     on the CasADi backend: the plant's :meth:`~sensorless_ctrl.plant.Plant.measure`,
     :meth:`~sensorless_ctrl.plant.Plant.applied_torque` and :meth:`~sensorless_ctrl.plant.Plant.rk4`,
@@ -151,11 +159,12 @@ def build_sample_function(plant: Plant, observer: Observer, controller: Controll
     robot = plant.robot
     nq, nv = robot.nq, robot.nv
     obs, ctl = trace_observer(observer), trace_controller(controller)
-    n_o, n_c = obs.n_state, ctl.n_state
-    ops = CasadiBackend(robot, payload=True)
-    x = ca.SX.sym("x", nq + nv + n_o + n_c)
+    n_o, n_c, n_p = obs.n_state, ctl.n_state, 10 * nv
+    x = ca.SX.sym("x", nq + nv + n_o + n_c + n_p)
     q, v = x[:nq], x[nq : nq + nv]
-    o_state, c_state = x[nq + nv : nq + nv + n_o], x[nq + nv + n_o :]
+    o_state, c_state = x[nq + nv : nq + nv + n_o], x[nq + nv + n_o : nq + nv + n_o + n_c]
+    inertias = x[nq + nv + n_o + n_c :]  # the plant's link inertias: carried along, never changed
+    ops = CasadiBackend(robot, payload=True, inertias=inertias)
     first, t = ca.SX.sym("first"), ca.SX.sym("t")
     noise_q, noise_v = ca.SX.sym("noise_q", nv), ca.SX.sym("noise_v", nv)
     qd, dqd, ddqd = ca.SX.sym("qd", nq), ca.SX.sym("dqd", nv), ca.SX.sym("ddqd", nv)
@@ -179,13 +188,14 @@ def build_sample_function(plant: Plant, observer: Observer, controller: Controll
     for j in range(m):
         d = tuple(tau_d[(2 * j + i) * nv : (2 * j + i + 1) * nv] for i in range(3))
         qk, vk = plant.rk4(ops, qk, vk, tau, *d, payload[j], h_s)
-    x_next = ca.vertcat(qk, vk, o_next, c_next)
+    x_next = ca.vertcat(qk, vk, o_next, c_next, inertias)
     out = ca.vertcat(q, v, tau, y, qh, vh, c_before)
     layout = {
         "x.q": (0, nq),
         "x.v": (nq, nq + nv),
         "x.observer": (nq + nv, nq + nv + n_o),
         "x.controller": (nq + nv + n_o, nq + nv + n_o + n_c),
+        "x.plant_inertias": (nq + nv + n_o + n_c, nq + nv + n_o + n_c + n_p),
         "y.q": (0, nq),
         "y.v": (nq, nq + nv),
         "y.tau": (nq + nv, nq + 2 * nv),
@@ -247,7 +257,7 @@ def _cpu_signature() -> str:
 
 def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int, chunk: int) -> str:
     plant_sig = {
-        "model": _model_signature(plant.robot.with_payload(0.0)),
+        "model": _model_signature(plant.robot, inertias=False),  # its inertias are an input
         "saturate": plant.saturate,
         "friction": None
         if plant.friction is None
@@ -271,6 +281,10 @@ def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m
     return hashlib.sha256(json.dumps(sig, sort_keys=True, default=str).encode()).hexdigest()[:24]
 
 
+#: Libraries already loaded by this process, by cache folder (a sweep's worker loads each once).
+_LOADED: dict[str, CompiledEngine] = {}
+
+
 def get_engine(
     plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int, chunk: int
 ) -> CompiledEngine:
@@ -281,13 +295,18 @@ def get_engine(
 
     key = _key(plant, observer, controller, h_s, m, chunk)
     folder = cache_dir() / key
+    loaded = _LOADED.get(str(folder))
+    if loaded is not None and loaded.library.is_file():
+        return loaded
     library = folder / "librollout.so"
     meta_file = folder / "meta.json"
     if library.is_file() and meta_file.is_file():
         meta = json.loads(meta_file.read_text())
         rollout = _CRollout(library, meta["n_state"], meta["n_u"], meta["n_out"], chunk)
         layout = {k: tuple(v) for k, v in meta["layout"].items()}
-        return CompiledEngine(rollout, meta["n_state"], meta["n_out"], layout, chunk, library, 0.0)
+        engine = CompiledEngine(rollout, meta["n_state"], meta["n_out"], layout, chunk, library, 0.0)
+        _LOADED[str(folder)] = engine
+        return engine
     start = time.perf_counter()
     fn, layout = build_sample_function(plant, observer, controller, h_s, m)
     acc = fn.mapaccum("acc", chunk)
@@ -364,7 +383,7 @@ def simulate_compiled(
     robot = plant.robot
     nq, nv = robot.nq, robot.nv
     K, m = prep.K, prep.m
-    chunk = max(1, min(int(chunk), K + 1))
+    chunk = max(1, int(chunk))  # one library per chunk size, whatever the duration (short runs are padded)
     engine = get_engine(plant, observer, controller, h_s, m, chunk)
     n_samples = K + 1
     n_chunks = -(-n_samples // chunk)
@@ -372,14 +391,17 @@ def simulate_compiled(
     U = sample_inputs(prep, plant, total)
     x = np.zeros(engine.n_state)
     x[:nq], x[nq : nq + nv] = prep.q0, prep.v0
+    a, b = engine.layout["x.plant_inertias"]
+    x[a:b] = model_inertias(robot.with_payload(0.0))
     outs = np.empty((total, engine.n_out))
     vb2 = velocity_bound**2
     done = 0
     for c in range(n_chunks):
         x, Y = engine.rollout(x, U[c * chunk : (c + 1) * chunk])
         outs[c * chunk : (c + 1) * chunk] = Y
-        vv = Y[:, nq : nq + nv]
-        bad = ~(np.einsum("ij,ij->i", vv, vv) < vb2) | ~np.isfinite(Y).all(axis=1)
+        valid = min(chunk, n_samples - c * chunk)  # the padding past the run is never checked nor recorded
+        vv = Y[:valid, nq : nq + nv]
+        bad = ~(np.einsum("ij,ij->i", vv, vv) < vb2) | ~np.isfinite(Y[:valid]).all(axis=1)
         if np.any(bad):
             i = int(np.argmax(bad))
             k = c * chunk + i

@@ -62,6 +62,9 @@ class CasadiBackend(Backend):
         robot: The model.
         payload: Provide :meth:`forward_dynamics` with a payload input (a point mass at the
             tool frame added to the model's inertia); the robot's own payload is removed first.
+        inertias: Symbols of the link inertias (dynamic parameters, see
+            :func:`~sensorless_ctrl.symbolic.dynamics.model_inertias`) to use instead of the
+            model's: the functions then serve any mass perturbation of the model.
     """
 
     name = "casadi"
@@ -77,15 +80,17 @@ class CasadiBackend(Backend):
     minimum = staticmethod(ca.fmin)
     solve = staticmethod(ca.solve)
 
-    def __init__(self, robot: Robot, payload: bool = False) -> None:
+    def __init__(self, robot: Robot, payload: bool = False, inertias: ca.SX | None = None) -> None:
         super().__init__(robot.with_payload(0.0) if payload else robot)
         self._payload = payload
+        self.inertias = inertias
         self._functions: dict[str, ca.Function] = {}
 
     def _fn(self, name: str) -> ca.Function:
         fn = self._functions.get(name)
         if fn is None:
-            fn = self._functions[name] = dynamics_function(self.robot, name, self._payload)
+            fn = dynamics_function(self.robot, name, self._payload, self.inertias is not None)
+            self._functions[name] = fn
         return fn
 
     def where(self, condition: Any, a: Any, b: Any) -> ca.SX:
@@ -122,6 +127,8 @@ class CasadiBackend(Backend):
         inputs = [_sx(x) for x in args]
         if self._payload:
             inputs.append(_sx(0.0 if payload_kg is None else payload_kg))
+        if self.inertias is not None:
+            inputs.append(self.inertias)
         return self._fn(name)(*inputs)
 
     def integrate(self, q: Any, dv: Any) -> ca.SX:

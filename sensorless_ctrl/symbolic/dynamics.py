@@ -43,7 +43,15 @@ from sensorless_ctrl.symbolic.spatial import (
     rotation_about,
 )
 
-__all__ = ["DYNAMICS_FUNCTIONS", "SymbolicModel", "build_dynamics", "dynamics_function", "pinocchio_casadi_available"]
+__all__ = [
+    "DYNAMICS_FUNCTIONS",
+    "SymbolicModel",
+    "build_dynamics",
+    "dynamics_function",
+    "model_inertias",
+    "pinocchio_casadi_available",
+    "point_mass_parameters",
+]
 
 #: The functions :class:`SymbolicModel` provides, by name.
 DYNAMICS_FUNCTIONS = ("rnea", "crba", "coriolis", "gravity", "nle", "aba", "fk_tool", "jacobian_tool")
@@ -104,11 +112,13 @@ class SymbolicModel:
 class _Builder:
     """Expressions of one model on symbols q, v, a (and payload)."""
 
-    def __init__(self, robot: Robot, q: ca.SX, payload: ca.SX | None) -> None:
+    def __init__(self, robot: Robot, q: ca.SX, payload: ca.SX | None, inertias: ca.SX | None = None) -> None:
         self.robot = robot
         self.model = robot.model
         self.q = q
         self.payload = payload
+        # Link inertias as dynamic parameters π (10 per joint, Pinocchio's order): the model's, or symbols.
+        self.inertias = ca.SX(ca.DM(model_inertias(robot))) if inertias is None else inertias
         model = self.model
         self.joints = []
         for j in range(1, model.njoints):
@@ -134,22 +144,18 @@ class _Builder:
         a = ca.SX(axis)
         return (a, ca.SX.zeros(3)) if kind == "prismatic" else (ca.SX.zeros(3), a)
 
-    def inertia(self, j: int) -> tuple[ca.SX | float, ca.SX, ca.SX]:
-        inertia = self.model.inertias[j]
-        mass, com, rot = inertia.mass, np.asarray(inertia.lever), np.asarray(inertia.inertia)
+    def inertia(self, j: int) -> tuple[ca.SX, ca.SX, ca.SX]:
+        """(m, h = m c, I about the joint frame's origin) of body j, the payload included."""
+        k = 10 * (j - 1)
+        pi = self.inertias[k : k + 10]
         if self.payload is not None and j == self.tool.parentJoint:
-            # Add a point mass at the tool frame's origin: combined mass, COM and inertia about it.
-            c_p = np.asarray(self.tool.placement.translation)
-            m_total = mass + self.payload
-            com_new = (mass * ca.SX(com) + self.payload * ca.SX(c_p)) / m_total
-            d1, d2 = ca.SX(com) - com_new, ca.SX(c_p) - com_new
-
-            def parallel(m: ca.SX | float, d: ca.SX) -> ca.SX:
-                return m * (ca.dot(d, d) * ca.SX.eye(3) - d @ d.T)
-
-            rot_new = ca.SX(rot) + parallel(mass, d1) + parallel(self.payload, d2)
-            return m_total, com_new, rot_new
-        return mass, ca.SX(com), ca.SX(rot)
+            # A point mass at the tool frame's origin adds linearly to the dynamic parameters.
+            pi = pi + self.payload * ca.SX(ca.DM(point_mass_parameters(self.tool.placement.translation)))
+        m, h = pi[0], pi[1:4]
+        rot = ca.vertcat(
+            ca.horzcat(pi[4], pi[5], pi[7]), ca.horzcat(pi[5], pi[6], pi[8]), ca.horzcat(pi[7], pi[8], pi[9])
+        )
+        return m, h, rot
 
     def rnea(self, v: ca.SX, a: ca.SX, gravity: bool = True) -> ca.SX:
         g = np.asarray(self.model.gravity.linear) if gravity else np.zeros(3)
@@ -165,9 +171,9 @@ class _Builder:
             c_lin, c_ang = cross_motion(v_lin, v_ang, s_lin * v[iv], s_ang * v[iv])
             a_lin, a_ang = ap_lin + s_lin * a[iv] + c_lin, ap_ang + s_ang * a[iv] + c_ang
             vel[j], acc[j] = (v_lin, v_ang), (a_lin, a_ang)
-            mass, com, rot = self.inertia(j)
-            f, n = inertia_times(mass, com, rot, a_lin, a_ang)
-            hv_f, hv_n = inertia_times(mass, com, rot, v_lin, v_ang)
+            mass, h, rot = self.inertia(j)
+            f, n = inertia_times(mass, h, rot, a_lin, a_ang)
+            hv_f, hv_n = inertia_times(mass, h, rot, v_lin, v_ang)
             xf, xn = cross_force(v_lin, v_ang, hv_f, hv_n)
             forces[j] = (f + xf, n + xn)
         tau = [None] * self.model.nv
@@ -213,13 +219,31 @@ class _Builder:
         return ca.horzcat(*cols)
 
 
-def _native(robot: Robot, payload_input: bool, names: tuple[str, ...] = DYNAMICS_FUNCTIONS) -> dict[str, ca.Function]:
+def model_inertias(robot: Robot) -> np.ndarray:
+    """The link inertias of a robot as dynamic parameters, 10 per joint (Pinocchio's order), [10 nv]."""
+    model = robot.model
+    return np.concatenate([np.asarray(model.inertias[j].toDynamicParameters()) for j in range(1, model.njoints)])
+
+
+def point_mass_parameters(position: np.ndarray) -> np.ndarray:
+    """The dynamic parameters of a unit point mass at ``position`` (in the body's frame)."""
+    c = np.asarray(position, dtype=float)
+    rot = c @ c * np.eye(3) - np.outer(c, c)
+    return np.array([1.0, *c, rot[0, 0], rot[0, 1], rot[1, 1], rot[0, 2], rot[1, 2], rot[2, 2]])
+
+
+def _native(
+    robot: Robot, payload_input: bool, names: tuple[str, ...] = DYNAMICS_FUNCTIONS, inertia_input: bool = False
+) -> dict[str, ca.Function]:
     model = robot.model
     nq, nv = model.nq, model.nv
     q, v, a, tau = ca.SX.sym("q", nq), ca.SX.sym("v", nv), ca.SX.sym("a", nv), ca.SX.sym("tau", nv)
     m = ca.SX.sym("payload_kg") if payload_input else None
-    b = _Builder(robot, q, m)
+    pi = ca.SX.sym("inertias", 10 * nv) if inertia_input else None
+    b = _Builder(robot, q, m, pi)
     extra, extra_names = ([m], ["payload_kg"]) if payload_input else ([], [])
+    if inertia_input:
+        extra, extra_names = [*extra, pi], [*extra_names, "inertias"]
     cache: dict[str, ca.SX] = {}
 
     def mass() -> ca.SX:
@@ -261,11 +285,15 @@ def _native(robot: Robot, payload_input: bool, names: tuple[str, ...] = DYNAMICS
     return out
 
 
-def dynamics_function(robot: Robot, name: str, payload_input: bool = False) -> ca.Function:
-    """One of the functions of :func:`build_dynamics`, built alone (e.g. ``aba`` without the Coriolis matrix)."""
+def dynamics_function(robot: Robot, name: str, payload_input: bool = False, inertia_input: bool = False) -> ca.Function:
+    """One of the functions of :func:`build_dynamics`, built alone (e.g. ``aba`` without the Coriolis matrix).
+
+    With ``inertia_input`` the function takes one more input, ``inertias``: the link inertias as
+    dynamic parameters (:func:`model_inertias`), so that one function serves every mass perturbation.
+    """
     if name not in DYNAMICS_FUNCTIONS:
         raise UnknownNameError("symbolic function", name, list(DYNAMICS_FUNCTIONS))
-    return _native(robot, payload_input, (name,))[name]
+    return _native(robot, payload_input, (name,), inertia_input)[name]
 
 
 def _tangent_derivatives(robot: Robot, expr: ca.SX, q: ca.SX) -> list[ca.SX]:

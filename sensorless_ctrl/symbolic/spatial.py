@@ -59,9 +59,14 @@ def cross_force(v: ca.SX, w: ca.SX, f: ca.SX, n: ca.SX) -> tuple[ca.SX, ca.SX]:
 
 
 def inertia_times(
-    mass: float | ca.SX, com: np.ndarray | ca.SX, inertia: np.ndarray | ca.SX, v: ca.SX, w: ca.SX
+    mass: float | ca.SX, h: np.ndarray | ca.SX, inertia: np.ndarray | ca.SX, v: ca.SX, w: ca.SX
 ) -> tuple[ca.SX, ca.SX]:
-    """The force I m of a spatial inertia (mass, COM, rotational inertia about the COM) on a motion."""
-    f = mass * (v - ca.cross(com, w))
-    n = ca.mtimes(inertia, w) + ca.cross(com, f)
+    """The force I m of a spatial inertia on a motion (v, w).
+
+    The inertia is given by its dynamic parameters at the frame's origin: the mass m, the first
+    moment h = m c and the rotational inertia I about the origin (not the COM), so that
+    f = m v − h × w and n = I w + h × v, linear in the parameters and defined for m = 0.
+    """
+    f = mass * v - ca.cross(h, w)
+    n = ca.mtimes(inertia, w) + ca.cross(h, v)
     return f, n
