@@ -48,7 +48,7 @@ def per_step(duration: float) -> dict[str, float]:
         call = (b.plant, b.observer, b.controller, b.reference, d["duration_s"])
         kw = {"h_s": d["h_s"], "Ts_s": d["Ts_s"], "q0": b.q0, "seed": d["seed"]}
         steps = round(d["duration_s"] / d["h_s"])
-        get_engine(b.plant, b.observer, b.controller, d["h_s"], steps_per_sample(d["h_s"], d["Ts_s"]), 10_000)
+        simulate_compiled(*call, **kw)  # compiles (or loads) the library; the same call in every revision
         label = d["controller"]["name"] + "+" + d["observer"]["name"]
         _, t_py = timed(simulate, *call, **kw)
         _, t_c = timed(simulate_compiled, *call, repeat=3, **kw)
@@ -106,7 +106,7 @@ def main() -> None:
         kw = {"h_s": d["h_s"], "Ts_s": d["Ts_s"], "q0": b.q0, "seed": d["seed"]}
         steps = round(d["duration_s"] / d["h_s"])
         m = steps_per_sample(d["h_s"], d["Ts_s"])
-        _, compile_wall = timed(get_engine, b.plant, b.observer, b.controller, d["h_s"], m, 10_000)
+        _, compile_wall = timed(get_engine, b.plant, b.observer, b.controller, d["h_s"], m)
         py, t_py = timed(simulate, *call, repeat=2, **kw)
         comp, t_c = timed(simulate_compiled, *call, repeat=5, **kw)
         label = d["controller"]["name"] + "+" + d["observer"]["name"]

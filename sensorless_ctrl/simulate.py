@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -242,7 +243,7 @@ def prepare_run(
     K = max(1, round(duration_s / Ts_s))
     n_steps = K * m
     t = np.arange(K + 1) * Ts_s
-    ref = reference.sample(t)
+    ref = _reference_samples(reference, t)
     if ref.q.shape != (K + 1, nq) or ref.v.shape != (K + 1, nv):
         raise InvalidParameterError("reference", type(reference).__name__, f"samples of size nq = {nq}, nv = {nv}")
     q = np.array(ref.q[0] if q0 is None else q0, dtype=float)
@@ -252,13 +253,53 @@ def prepare_run(
         v = np.array(v0, dtype=float)
     if q.shape != (nq,) or v.shape != (nv,):
         raise InvalidParameterError("q0/v0", (q.shape, v.shape), f"shapes ({nq},) and ({nv},)")
-    tau_d_half = plant.disturbance.evaluate(np.arange(2 * n_steps + 1) * (h_s / 2), nv)
+    tau_d_half = _disturbance_grid(plant, n_steps, h_s)
     rng_q, rng_v = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
     noise_q = plant.position_noise.sample(rng_q, (K + 1, nv))
     noise_v = plant.velocity_noise.sample(rng_v, (K + 1, nv)) if "velocity_sensor" in observer.reads else None
     payload = plant.payload
     switches = tuple((math.ceil(ts / h_s - 1e-9), mk) for ts, mk in zip(payload.times_s[1:], payload.masses_kg[1:]))
     return PreparedRun(K, m, float(Ts_s), t, ref, q, v, tau_d_half, noise_q, noise_v, switches)
+
+
+#: Reference samples already computed, per reference object and time grid (a sweep samples one
+#: reference for every run). The arrays are read-only: results share them.
+_SAMPLES: weakref.WeakKeyDictionary[Any, dict[tuple[int, float], Any]] = weakref.WeakKeyDictionary()
+_GRIDS: dict[Any, np.ndarray] = {}
+
+
+def _reference_samples(reference: JointReference, t: np.ndarray) -> Any:
+    key = (len(t), float(t[-1]))
+    try:
+        per_reference = _SAMPLES.setdefault(reference, {})
+    except TypeError:  # not weak-referenceable: sample every time
+        return reference.sample(t)
+    samples = per_reference.get(key)
+    if samples is None:
+        samples = reference.sample(t)
+        for name in ("q", "v", "a"):
+            getattr(samples, name).setflags(write=False)
+        if len(per_reference) > 8:
+            per_reference.clear()
+        per_reference[key] = samples
+    return samples
+
+
+def _disturbance_grid(plant: Plant, n_steps: int, h_s: float) -> np.ndarray:
+    """τd on the half-step grid (cached per disturbance and grid: every run of a sweep uses the same)."""
+    nv = plant.robot.nv
+    try:
+        key = (plant.disturbance, n_steps, float(h_s), nv)
+        grid = _GRIDS.get(key)
+    except TypeError:  # an unhashable disturbance: no cache
+        return plant.disturbance.evaluate(np.arange(2 * n_steps + 1) * (h_s / 2), nv)
+    if grid is None:
+        grid = plant.disturbance.evaluate(np.arange(2 * n_steps + 1) * (h_s / 2), nv)
+        grid.setflags(write=False)
+        if len(_GRIDS) > 8:
+            _GRIDS.clear()
+        _GRIDS[key] = grid
+    return grid
 
 
 def simulate(
@@ -409,21 +450,28 @@ def _assemble(k, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, CS, robot, me
     else:
         e = np.array([robot.difference(a, b) for a, b in zip(q, qd)]).reshape(k, robot.nv)
         e_hat = np.array([robot.difference(a, b) for a, b in zip(QH[:k], q)]).reshape(k, robot.nv)
+    full = k == len(t)
+
+    def take(a: np.ndarray) -> np.ndarray:
+        # A whole run keeps its arrays as they are (views of the engine's buffers, or read-only
+        # shared reference samples); a truncated one copies, so that the rest can be freed.
+        return a[:k] if full else a[:k].copy()
+
     return SimulationResult(
-        t_s=t[:k].copy(),
-        q=q.copy(),
-        v=V[:k].copy(),
-        tau=TAU[:k].copy(),
-        y=Y[:k].copy(),
-        q_hat=QH[:k].copy(),
-        v_hat=VH[:k].copy(),
-        qd=qd.copy(),
-        dqd=ref.v[:k].copy(),
-        ddqd=ref.a[:k].copy(),
+        t_s=take(t),
+        q=take(q),
+        v=take(V),
+        tau=take(TAU),
+        y=take(Y),
+        q_hat=take(QH),
+        v_hat=take(VH),
+        qd=take(qd),
+        dqd=take(ref.v),
+        ddqd=take(ref.a),
         tau_d=tau_d_half[: 2 * m * k : 2 * m].copy(),
-        payload_kg=PAY[:k].copy(),
+        payload_kg=take(PAY),
         e=e,
         e_hat_q=e_hat,
-        controller_state=CS[:k].copy(),
+        controller_state=take(CS),
         meta=dict(meta),
     )

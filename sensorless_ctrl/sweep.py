@@ -133,9 +133,80 @@ def plan_sweep(
 _BUILD_CACHE: dict[str, Any] = {}
 
 
-def _run_batch(cases: list[tuple[dict[str, Any], dict[str, Any]]]) -> list[dict[str, Any]]:
-    """Run several cases in one task (a worker then pays the hand-over once per batch)."""
-    return [_run_one(data, overrides) for data, overrides in cases]
+def _run_batch(cases: list[tuple[dict[str, Any], dict[str, Any]]], lanes: int = 8) -> list[dict[str, Any]]:
+    """Run several cases in one task.
+
+    The cases on the compiled engine that share a library advance ``lanes`` at a time
+    (:func:`~sensorless_ctrl.engine.compiled.simulate_compiled_batch`), the others one by one.
+    A case's record does not depend on the batch it ran in.
+    """
+    records: list[dict[str, Any] | None] = [None] * len(cases)
+    groups: dict[str, list[tuple[int, Scenario, Any, float]]] = {}
+    for i, (data, overrides) in enumerate(cases):
+        start = time.perf_counter()
+        try:
+            scenario = Scenario.from_dict(data).with_overrides(overrides)
+            if scenario.data["engine"] != "python" and lanes > 1:
+                built = scenario.build(cache=_BUILD_CACHE)
+                key = _library_key(scenario, built)
+                if key is not None:
+                    groups.setdefault(key, []).append((i, scenario, built, time.perf_counter() - start))
+                    continue
+        except SensorlessCtrlError:
+            pass  # _run_one records the error in the usual way
+        records[i] = _run_one(data, overrides)
+    for members in groups.values():
+        _run_compiled_group(members, cases, records, lanes)
+    return [r for r in records if r is not None]
+
+
+def _library_key(scenario: Scenario, built: Any) -> str | None:
+    from sensorless_ctrl.engine.compiled import library_key
+    from sensorless_ctrl.simulate import steps_per_sample
+
+    d = scenario.data
+    try:
+        return library_key(
+            built.plant, built.observer, built.controller, d["h_s"], steps_per_sample(d["h_s"], d["Ts_s"])
+        )
+    except SensorlessCtrlError:
+        return None
+
+
+def _run_compiled_group(members, cases, records, lanes) -> None:
+    from sensorless_ctrl.engine.compiled import CompiledRun, simulate_compiled_batch
+    from sensorless_ctrl.errors import NotCompilableError
+
+    d0 = members[0][1].data
+    runs = [
+        CompiledRun(b.plant, b.observer, b.controller, b.reference, s.data["duration_s"], b.q0, None, s.data["seed"])
+        for _, s, b, _ in members
+    ]
+    start = time.perf_counter()
+    try:
+        outs = simulate_compiled_batch(runs, h_s=d0["h_s"], Ts_s=d0["Ts_s"], lanes=min(lanes, _lanes_for(len(runs))))
+    except (NotCompilableError, MissingDependencyError):
+        for i, *_ in members:  # "auto" falls back to Python, "compiled" records the reason: as alone
+            records[i] = _run_one(*cases[i])
+        return
+    share = (time.perf_counter() - start) / len(members)
+    for (i, scenario, _, build_s), out in zip(members, outs):
+        record: dict[str, Any] = {"token": uuid.uuid4().hex, "pid": os.getpid()}
+        if isinstance(out, SensorlessCtrlError):
+            record.update(metrics=None, error=f"{type(out).__name__}: {out}", diverged=True)
+        else:
+            m = scenario.data["metrics"]
+            record.update(
+                metrics=compute_metrics(out, m["band_rad"], m["t_settle_s"]).to_dict(), error="", diverged=False
+            )
+        record["wall_s"] = build_s + share
+        records[i] = record
+
+
+def _lanes_for(n: int) -> int:
+    from sensorless_ctrl.engine.compiled import LANES
+
+    return next(b for b in LANES if b >= min(n, LANES[-1]))
 
 
 def _run_one(scenario_data: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
@@ -188,8 +259,14 @@ def run_sweep(
     scheduler: str | None = None,
     show_progress: bool = True,
     on_record: Callable[[dict[str, Any]], None] | None = None,
+    lanes: int = 8,
 ) -> dict[str, Any]:
     """Run (or resume) a sweep into ``out_dir`` and write its summary and figures.
+
+    Runs on the compiled engine (``engine = "compiled"`` or ``"auto"``) that share a library are
+    advanced ``lanes`` at a time on each core (1, 2, 4 or 8; see
+    :func:`~sensorless_ctrl.engine.compiled.simulate_compiled_batch`); every run's record is
+    the same whatever ``lanes`` and ``workers``.
 
     Returns:
         The summary (also written to ``summary.json``).
@@ -225,10 +302,12 @@ def run_sweep(
             on_record(record)
 
     if todo:
+        if lanes not in (1, 2, 4, 8):
+            raise InvalidParameterError("--lanes", lanes, "1, 2, 4 or 8")
         if scheduler:
-            _run_dask(scheduler, scenarios, todo, store)
+            _run_dask(scheduler, scenarios, todo, store, lanes)
         else:
-            _run_local(scenarios, todo, store, workers)
+            _run_local(scenarios, todo, store, workers, lanes)
     bar.close()
     summary = summarize(out, plan, variations)
     _write_json(out / "summary.json", summary)
@@ -237,13 +316,19 @@ def run_sweep(
     return summary
 
 
-def _batches(todo: list[dict[str, Any]], workers: int) -> list[list[dict[str, Any]]]:
-    """Cases in batches: about four per worker and pass, at most eight cases each (so progress and resume stay fine)."""
-    size = max(1, min(8, len(todo) // (4 * workers)))
-    return [todo[i : i + size] for i in range(0, len(todo), size)]
+def _batches(scenarios, todo: list[dict[str, Any]], workers: int, lanes: int) -> list[list[dict[str, Any]]]:
+    """Tasks: ``lanes`` compiled cases each (one batched rollout).
+
+    Tasks are smaller when there are too few cases to keep every worker busy; a case on the Python
+    engine is a task of its own (it is stored, and so kept, as soon as it ends).
+    """
+    python = [c for c in todo if scenarios[c["scenario"]].data["engine"] == "python"]
+    batched = [c for c in todo if scenarios[c["scenario"]].data["engine"] != "python"]
+    size = max(1, min(lanes, -(-len(batched) // workers)))
+    return [batched[i : i + size] for i in range(0, len(batched), size)] + [[c] for c in python]
 
 
-def _run_local(scenarios, todo, store, workers):
+def _run_local(scenarios, todo, store, workers, lanes):
     import multiprocessing as mp
 
     workers = workers or os.cpu_count() or 1
@@ -251,14 +336,16 @@ def _run_local(scenarios, todo, store, workers):
         raise InvalidParameterError("--workers", workers, "an integer >= 1")
     workers = min(workers, len(todo))
     if workers == 1:
-        for case in todo:
-            store(case, _run_one(scenarios[case["scenario"]].data, case["overrides"]))
+        for batch in _batches(scenarios, todo, 1, lanes):
+            records = _run_batch([(scenarios[c["scenario"]].data, c["overrides"]) for c in batch], lanes)
+            for case, record in zip(batch, records):
+                store(case, record)
         return
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
     with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
         futures = {
-            pool.submit(_run_batch, [(scenarios[c["scenario"]].data, c["overrides"]) for c in batch]): batch
-            for batch in _batches(todo, workers)
+            pool.submit(_run_batch, [(scenarios[c["scenario"]].data, c["overrides"]) for c in batch], lanes): batch
+            for batch in _batches(scenarios, todo, workers, lanes)
         }
         pending = set(futures)
         while pending:
@@ -268,7 +355,7 @@ def _run_local(scenarios, todo, store, workers):
                     store(case, record)
 
 
-def _run_dask(address, scenarios, todo, store):
+def _run_dask(address, scenarios, todo, store, lanes):
     try:
         from distributed import Client, as_completed
     except ImportError as exc:
@@ -277,10 +364,10 @@ def _run_dask(address, scenarios, todo, store):
         ) from exc
     with Client(address, timeout="20s") as client:
         n_workers = max(1, len(client.scheduler_info().get("workers", {})))
-        batches = _batches(todo, n_workers)
+        batches = _batches(scenarios, todo, n_workers, lanes)
         futures = {
             client.submit(
-                _run_batch, [(scenarios[c["scenario"]].data, c["overrides"]) for c in batch], pure=False
+                _run_batch, [(scenarios[c["scenario"]].data, c["overrides"]) for c in batch], lanes, pure=False
             ): batch
             for batch in batches
         }

@@ -93,14 +93,14 @@ def test_saturation_and_friction_in_compiled_engine():
 
 def test_cache_reuses_the_library():
     b = paper("paper_rose_do_ctc.toml").build()
-    first = get_engine(b.plant, b.observer, b.controller, 1e-4, 1, 500)
-    again = get_engine(b.plant, b.observer, b.controller, 1e-4, 1, 500)
+    first = get_engine(b.plant, b.observer, b.controller, 1e-4, 1)
+    again = get_engine(b.plant, b.observer, b.controller, 1e-4, 1)
     assert again.compile_s == 0.0
     assert again.library == first.library
     # The plant's masses are an input: a perturbed plant uses the same library, a new gain does not.
-    heavier = get_engine(b.plant.__class__(b.robot.perturbed(1.1)), b.observer, b.controller, 1e-4, 1, 500)
+    heavier = get_engine(b.plant.__class__(b.robot.perturbed(1.1)), b.observer, b.controller, 1e-4, 1)
     assert heavier.library == first.library and heavier.compile_s == 0.0
-    other = get_engine(b.plant, b.observer, DisturbanceObserverCTC(b.robot, 1e-4, kp=50.0), 1e-4, 1, 500)
+    other = get_engine(b.plant, b.observer, DisturbanceObserverCTC(b.robot, 1e-4, kp=50.0), 1e-4, 1)
     assert other.library != first.library
 
 

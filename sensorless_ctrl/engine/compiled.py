@@ -1,14 +1,17 @@
-"""The compiled closed-loop engine: one control sample as a CasADi function, rolled out and compiled to C.
+"""The compiled closed-loop engine: one control sample as a CasADi function, written out as C for B runs at once.
 
 One sample of the loop (measurement, observer, controller, saturation, then ``m`` RK4 steps
 of the plant with the payload and the disturbance as inputs) is a CasADi function of the
-state x = (q, v, observer state, controller state) and of the sample's inputs (noise,
-reference, payload per step, disturbance on the half-step grid). ``mapaccum`` rolls it out
-over a chunk of samples; the chunk is generated as C, compiled with the system compiler and
-cached on disk by a hash of everything it was built from, so the second run does not
-compile again. A run is a few calls of the chunk (one per ``chunk`` samples, 10 000 by
-default; set ``chunk`` to the number of samples for a single call), with the divergence
-check and the progress report between calls.
+state x = (q, v, observer state, controller state, the plant's link inertias) and of the
+sample's inputs (noise, reference, payload per step, disturbance on the half-step grid). It
+is traced from the very code the Python engine runs (:func:`build_sample_function`).
+:mod:`sensorless_ctrl.engine.batched_c` writes its instructions out as C that advances B runs
+at once (one vector instruction per operation, across runs), with the time loop in C; the
+library is compiled with the system compiler and cached on disk by a hash of everything it was
+built from, so the second run does not compile again. A run is a few calls of the library (one
+per ``chunk`` samples, 10 000 by default), with the divergence check and the progress report
+between calls. :func:`simulate_compiled_batch` runs several runs that share a library B at a
+time; a run's numbers do not depend on the batch it is computed in.
 
 The time-varying inputs are those of :func:`sensorless_ctrl.simulate.prepare_run`, the same
 arrays as the Python engine, drawn from the same seeded generators.
@@ -16,10 +19,11 @@ arrays as the Python engine, drawn from the same seeded generators.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,7 +32,7 @@ import casadi as ca
 import numpy as np
 
 from sensorless_ctrl.controllers.base import Controller
-from sensorless_ctrl.errors import SimulationDivergedError
+from sensorless_ctrl.errors import InvalidParameterError, SimulationDivergedError
 from sensorless_ctrl.observers.base import Observer
 from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.references.base import JointReference
@@ -37,15 +41,19 @@ from sensorless_ctrl.simulate import PreparedRun, SimulationResult, _assemble, p
 from sensorless_ctrl.symbolic.dynamics import model_inertias
 
 __all__ = [
+    "LANES",
     "CompiledEngine",
+    "CompiledRun",
     "build_sample_function",
     "cache_dir",
     "law_signature",
+    "library_key",
     "sample_inputs",
     "simulate_compiled",
+    "simulate_compiled_batch",
 ]
 
-_VERSION = "3"
+_VERSION = "4"
 
 
 def cache_dir() -> Path:
@@ -76,40 +84,34 @@ def _model_signature(robot: Robot, inertias: bool = True) -> dict[str, Any]:
     return out
 
 
-class _CRollout:
-    """Calls the generated C rollout directly through ctypes, on numpy buffers (no copies)."""
+class _BatchedRollout:
+    """Calls the generated C rollout of B lanes directly through ctypes, on numpy buffers (no copies)."""
 
-    def __init__(self, library: Path, n_state: int, n_u: int, n_out: int, chunk: int) -> None:
+    def __init__(self, library: Path) -> None:
         import ctypes
 
         self._ct = ctypes
         self.lib = ctypes.CDLL(str(library))
         ll = ctypes.c_longlong
-        sizes = [ll(), ll(), ll(), ll()]
-        self.lib.rollout_work(*(ctypes.byref(x) for x in sizes))
-        n_arg, n_res, n_iw, n_w = (int(x.value) for x in sizes)
-        self._arg = (ctypes.POINTER(ctypes.c_double) * max(n_arg, 2))()
-        self._res = (ctypes.POINTER(ctypes.c_double) * max(n_res, 2))()
-        self._iw = (ll * max(n_iw, 1))()
-        self._w = np.zeros(max(n_w, 1))
-        self.n_state, self.n_u, self.n_out, self.chunk = n_state, n_u, n_out, chunk
+        sizes = [ll(), ll(), ll()]
+        self.lib.rollout_sizes(*(ctypes.byref(x) for x in sizes))
+        self.n_state, self.n_u, self.n_out = (int(x.value) for x in sizes)
+        self.lanes = int(self.lib.rollout_batch())
+        dp = ctypes.POINTER(ctypes.c_double)
+        self.lib.rollout.argtypes = [dp, dp, dp, dp, ll]
         self.lib.rollout.restype = ctypes.c_int
-        self.lib.rollout_checkout.restype = ctypes.c_int
-        self._mem = self.lib.rollout_checkout()
 
-    def __call__(self, x0: np.ndarray, U_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Run a chunk: x0 (n_state,), U_rows (chunk, n_u) C-contiguous → x_end, Y_rows (chunk, n_out)."""
-        ct = self._ct
-        dp = ct.POINTER(ct.c_double)
-        x0 = np.ascontiguousarray(x0, dtype=float)
-        U_rows = np.ascontiguousarray(U_rows, dtype=float)
-        x_end = np.empty(self.n_state)
-        Y = np.empty((self.chunk, self.n_out))
-        self._arg[0] = x0.ctypes.data_as(dp)
-        self._arg[1] = U_rows.ctypes.data_as(dp)
-        self._res[0] = x_end.ctypes.data_as(dp)
-        self._res[1] = Y.ctypes.data_as(dp)
-        status = self.lib.rollout(self._arg, self._res, self._iw, self._w.ctypes.data_as(dp), self._mem)
+    def __call__(self, x0: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Advance the lanes: x0 (n_state, B), U (steps, n_u, B) → x_end (n_state, B), Y (steps, n_out, B)."""
+        dp = self._ct.POINTER(self._ct.c_double)
+        B = self.lanes
+        x0 = np.ascontiguousarray(x0, dtype=float).reshape(self.n_state, B)
+        U = np.ascontiguousarray(U, dtype=float).reshape(-1, self.n_u, B)
+        x_end = np.empty((self.n_state, B))
+        Y = np.empty((U.shape[0], self.n_out, B))
+        status = self.lib.rollout(
+            x0.ctypes.data_as(dp), U.ctypes.data_as(dp), x_end.ctypes.data_as(dp), Y.ctypes.data_as(dp), U.shape[0]
+        )
         if status != 0:
             raise RuntimeError(f"the compiled rollout returned {status}")
         return x_end, Y
@@ -117,23 +119,23 @@ class _CRollout:
 
 @dataclass(frozen=True, eq=False)
 class CompiledEngine:
-    """A compiled rollout of ``chunk`` control samples.
+    """A compiled rollout of B runs at once (B = :attr:`lanes`), any number of samples per call.
 
     Attributes:
-        rollout: The CasADi function (loaded from the compiled library): (x0, U) → (X, Y).
+        rollout: The library's rollout: (x0 (n_state, B), U (steps, n_u, B)) → (x_end, Y (steps, n_out, B)).
         n_state: Size of x.
         n_out: Size of one sample's outputs.
         layout: Offsets of the parts of x and of the outputs.
-        chunk: Samples per call.
+        lanes: B, the runs advanced together.
         library: The shared library.
         compile_s: Seconds spent generating and compiling (0 when it came from the cache).
     """
 
-    rollout: _CRollout
+    rollout: _BatchedRollout
     n_state: int
     n_out: int
     layout: dict[str, tuple[int, int]]
-    chunk: int
+    lanes: int
     library: Path
     compile_s: float
 
@@ -255,7 +257,7 @@ def _cpu_signature() -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int, chunk: int) -> str:
+def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int, lanes: int) -> str:
     plant_sig = {
         "model": _model_signature(plant.robot, inertias=False),  # its inertias are an input
         "saturate": plant.saturate,
@@ -275,25 +277,40 @@ def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m
         "observer_model": _model_signature(observer.robot),
         "saturate_ctrl": controller.saturate,
         "dt": [h_s, m, observer.dt_s],
-        "chunk": chunk,
+        "lanes": lanes,
         "cpu": _cpu_signature(),
     }
     return hashlib.sha256(json.dumps(sig, sort_keys=True, default=str).encode()).hexdigest()[:24]
 
 
+def library_key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int) -> str:
+    """Runs with the same key share one compiled library (and so can be batched together)."""
+    return _key(plant, observer, controller, h_s, m, 1)
+
+
 #: Libraries already loaded by this process, by cache folder (a sweep's worker loads each once).
 _LOADED: dict[str, CompiledEngine] = {}
 
+#: Lane counts a library may have (vector widths); a batch is padded up to the next one.
+LANES = (1, 2, 4, 8)
+
 
 def get_engine(
-    plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int, chunk: int
+    plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int, lanes: int = 1
 ) -> CompiledEngine:
-    """The compiled rollout for these parts, from the cache or freshly compiled."""
+    """The compiled rollout of ``lanes`` runs at once for these parts, from the cache or freshly compiled.
+
+    Runs that share a library differ only in what is an input: the reference, the noise, the
+    disturbance, the payload and the plant's link inertias.
+    """
     import time
 
+    from sensorless_ctrl.engine.batched_c import COMPILE_FLAGS, generate
     from sensorless_ctrl.symbolic.export import compile_c
 
-    key = _key(plant, observer, controller, h_s, m, chunk)
+    if lanes not in LANES:
+        raise InvalidParameterError("lanes", lanes, f"one of {', '.join(map(str, LANES))}")
+    key = _key(plant, observer, controller, h_s, m, lanes)
     folder = cache_dir() / key
     loaded = _LOADED.get(str(folder))
     if loaded is not None and loaded.library.is_file():
@@ -302,39 +319,35 @@ def get_engine(
     meta_file = folder / "meta.json"
     if library.is_file() and meta_file.is_file():
         meta = json.loads(meta_file.read_text())
-        rollout = _CRollout(library, meta["n_state"], meta["n_u"], meta["n_out"], chunk)
         layout = {k: tuple(v) for k, v in meta["layout"].items()}
-        engine = CompiledEngine(rollout, meta["n_state"], meta["n_out"], layout, chunk, library, 0.0)
+        engine = CompiledEngine(_BatchedRollout(library), meta["n_state"], meta["n_out"], layout, lanes, library, 0.0)
         _LOADED[str(folder)] = engine
         return engine
     start = time.perf_counter()
     fn, layout = build_sample_function(plant, observer, controller, h_s, m)
-    acc = fn.mapaccum("acc", chunk)
-    x0, U = ca.MX.sym("x0", fn.size1_in(0)), ca.MX.sym("U", fn.size1_in(1), chunk)
-    X, Y = acc(x0, U)
-    rollout = ca.Function("rollout", [x0, U], [X[:, -1], Y], ["x0", "U"], ["x_end", "Y"])
     folder.mkdir(parents=True, exist_ok=True)
     tmp = folder.with_name(folder.name + f".part-{os.getpid()}")
     tmp.mkdir(parents=True, exist_ok=True)
-    cg = ca.CodeGenerator("rollout.c", {"with_header": False})
-    cg.add(rollout)
-    cg.generate(str(tmp) + os.sep)
-    compile_c(tmp / "rollout.c", tmp / "librollout.so", optimize=("-O3", "-march=native"))
+    (tmp / "rollout.c").write_text(generate(fn, lanes), encoding="utf-8")
+    compile_c(tmp / "rollout.c", tmp / "librollout.so", optimize=COMPILE_FLAGS)
     (tmp / "librollout.so").replace(library)
     meta = {"n_state": fn.size1_in(0), "n_u": fn.size1_in(1), "n_out": fn.size1_out(1), "layout": layout}
     (tmp / "meta.json").write_text(json.dumps(meta))
     (tmp / "meta.json").replace(meta_file)
     (tmp / "rollout.c").replace(folder / "rollout.c")
     tmp.rmdir()
-    compiled = _CRollout(library, meta["n_state"], meta["n_u"], meta["n_out"], chunk)
-    return CompiledEngine(compiled, meta["n_state"], meta["n_out"], layout, chunk, library, time.perf_counter() - start)
+    engine = CompiledEngine(
+        _BatchedRollout(library), meta["n_state"], meta["n_out"], layout, lanes, library, time.perf_counter() - start
+    )
+    _LOADED[str(folder)] = dataclasses.replace(engine, compile_s=0.0)  # later calls find it compiled
+    return engine
 
 
 def sample_inputs(prep: PreparedRun, plant: Plant, rows: int | None = None) -> np.ndarray:
     """The sample function's input u for every sample, one row each (see :func:`build_sample_function`).
 
-    Rows past the run's K + 1 samples (``rows`` pads to whole chunks) repeat the last one,
-    with ``first`` = 0; they are never recorded.
+    Rows past the run's K + 1 samples (``rows`` pads a shorter run of a batch to the longest)
+    repeat the last one, with ``first`` = 0; they are never recorded.
     """
     n_samples = prep.K + 1
     m, nv = prep.m, plant.robot.nv
@@ -357,6 +370,20 @@ def sample_inputs(prep: PreparedRun, plant: Plant, rows: int | None = None) -> n
     return U
 
 
+@dataclass(frozen=True, eq=False)
+class CompiledRun:
+    """One run of a batch for :func:`simulate_compiled_batch` (arguments as for ``simulate``)."""
+
+    plant: Plant
+    observer: Observer
+    controller: Controller
+    reference: JointReference
+    duration_s: float
+    q0: np.ndarray | None = None
+    v0: np.ndarray | None = None
+    seed: int = 0
+
+
 def simulate_compiled(
     plant: Plant,
     observer: Observer,
@@ -376,57 +403,147 @@ def simulate_compiled(
     """The same run as :func:`sensorless_ctrl.simulate.simulate`, by the compiled engine.
 
     Arguments are those of :func:`~sensorless_ctrl.simulate.simulate`, plus ``chunk``, the
-    number of samples per call of the compiled rollout. The result's ``meta["compile_s"]``
-    says how long the (first) compilation took.
+    number of samples per call of the compiled rollout (between calls: the divergence check and
+    the progress report). The result's ``meta["compile_s"]`` says how long the compilation took.
     """
-    prep = prepare_run(plant, observer, controller, reference, duration_s, h_s, Ts_s, q0, v0, seed)
-    robot = plant.robot
-    nq, nv = robot.nq, robot.nv
-    K, m = prep.K, prep.m
-    chunk = max(1, int(chunk))  # one library per chunk size, whatever the duration (short runs are padded)
-    engine = get_engine(plant, observer, controller, h_s, m, chunk)
-    n_samples = K + 1
-    n_chunks = -(-n_samples // chunk)
-    total = n_chunks * chunk
-    U = sample_inputs(prep, plant, total)
-    x = np.zeros(engine.n_state)
-    x[:nq], x[nq : nq + nv] = prep.q0, prep.v0
-    a, b = engine.layout["x.plant_inertias"]
-    x[a:b] = model_inertias(robot.with_payload(0.0))
-    outs = np.empty((total, engine.n_out))
-    vb2 = velocity_bound**2
+    run = CompiledRun(plant, observer, controller, reference, duration_s, q0, v0, seed)
+    (out,) = simulate_compiled_batch(
+        [run], h_s=h_s, Ts_s=Ts_s, velocity_bound=velocity_bound, progress=progress, chunk=chunk, lanes=1
+    )
+    if isinstance(out, SimulationDivergedError):
+        raise out
+    return out
+
+
+def simulate_compiled_batch(
+    runs: Sequence[CompiledRun],
+    *,
+    h_s: float = 1e-4,
+    Ts_s: float | None = None,
+    velocity_bound: float = 1e3,
+    progress: Callable[[float], None] | None = None,
+    chunk: int = 10_000,
+    lanes: int | None = None,
+) -> list[SimulationResult | SimulationDivergedError]:
+    """Several runs that share one compiled library, advanced ``lanes`` at a time (SIMD across runs).
+
+    The runs may differ in all that is an input of the library (reference, duration, initial
+    state, seed, disturbance, payload, the plant's link masses) but not in the laws, their
+    gains, the steps or the plant's kinematics. Each run's numbers are those it has alone: a lane
+    computes exactly what a single run computes.
+
+    Args:
+        runs: The runs.
+        h_s: RK4 step [s].
+        Ts_s: Sample time [s] (default: the observers').
+        velocity_bound: A joint speed above this [rad/s] (or a non-finite state) stops a run.
+        progress: Called with the fraction of the batch done.
+        chunk: Samples per call of the rollout.
+        lanes: Runs advanced together, one of :data:`LANES` (default: the smallest that holds the
+            runs, at most 8); a last, partial group is padded with copies that are discarded.
+
+    Returns:
+        Per run, its result, or the :class:`SimulationDivergedError` (with the partial result) it met.
+
+    Raises:
+        InvalidParameterError: The runs do not share one library, or ``lanes`` is not allowed.
+    """
+    runs = list(runs)
+    if not runs:
+        return []
+    preps = [
+        prepare_run(r.plant, r.observer, r.controller, r.reference, r.duration_s, h_s, Ts_s, r.q0, r.v0, r.seed)
+        for r in runs
+    ]
+    m = preps[0].m
+    keys = {_key(r.plant, r.observer, r.controller, h_s, m, 1) for r in runs}
+    if len(keys) > 1:
+        raise InvalidParameterError(
+            "runs", f"{len(runs)} runs", "runs that differ only in inputs (one compiled library); group them first"
+        )
+    if lanes is None:
+        lanes = next(b for b in LANES if b >= min(len(runs), LANES[-1]))
+    first = runs[0]
+    engine = get_engine(first.plant, first.observer, first.controller, h_s, m, lanes)
+    chunk = max(1, int(chunk))
+    out: list[SimulationResult | SimulationDivergedError] = []
+    groups = [list(range(i, min(i + lanes, len(runs)))) for i in range(0, len(runs), lanes)]
+    total_samples = sum(p.K + 1 for p in preps)
     done = 0
+    for group in groups:
+        members = group + [group[-1]] * (lanes - len(group))  # padding lanes repeat the last run
+
+        def report(fraction: float, done: int = done, group: list[int] = group) -> None:
+            if progress is not None:
+                size = sum(preps[i].K + 1 for i in group)
+                progress(min(1.0, (done + fraction * size) / total_samples))
+
+        out += _run_group(
+            [runs[i] for i in members], [preps[i] for i in members], engine, h_s, velocity_bound, chunk, report
+        )[: len(group)]
+        done += sum(preps[i].K + 1 for i in group)
+    return out
+
+
+def _run_group(runs, preps, engine, h_s, velocity_bound, chunk, report):
+    """One rollout of B lanes, chunk by chunk, each lane checked for divergence on its own samples."""
+    B = engine.lanes
+    robot = runs[0].plant.robot
+    nq, nv = robot.nq, robot.nv
+    n_samples = [p.K + 1 for p in preps]
+    total = max(n_samples)  # the library takes any number of samples: no padding to whole chunks
+    n_chunks = -(-total // chunk)
+    inputs = [sample_inputs(prep, run.plant, total) for run, prep in zip(runs, preps)]  # (total, n_u) each
+    x = np.zeros((engine.n_state, B))
+    a, b = engine.layout["x.plant_inertias"]
+    for i, (run, prep) in enumerate(zip(runs, preps)):
+        x[:nq, i], x[nq : nq + nv, i] = prep.q0, prep.v0
+        x[a:b, i] = model_inertias(run.plant.robot.with_payload(0.0))
+    outs = [np.empty((total, engine.n_out)) for _ in range(B)]  # one contiguous history per lane
+    vb2 = velocity_bound**2
+    stopped: dict[int, tuple[int, str]] = {}
     for c in range(n_chunks):
-        x, Y = engine.rollout(x, U[c * chunk : (c + 1) * chunk])
-        outs[c * chunk : (c + 1) * chunk] = Y
-        valid = min(chunk, n_samples - c * chunk)  # the padding past the run is never checked nor recorded
-        vv = Y[:valid, nq : nq + nv]
-        bad = ~(np.einsum("ij,ij->i", vv, vv) < vb2) | ~np.isfinite(Y[:valid]).all(axis=1)
-        if np.any(bad):
-            i = int(np.argmax(bad))
-            k = c * chunk + i
-            result = _result(prep, outs, min(k, n_samples), engine, robot, plant, observer, controller, h_s, seed)
-            speed = float(np.sqrt(vv[i] @ vv[i]))
-            if np.isfinite(speed) and speed >= velocity_bound:
-                reason = f"|v| = {speed:.3g} rad/s exceeds the bound {velocity_bound:g} rad/s"
-            else:
-                reason = "the state or the torque became non-finite"
-            raise SimulationDivergedError(float(prep.t[min(k, K)]), reason, result)
-        done += chunk
-        if progress is not None:
-            progress(min(1.0, done / n_samples))
-    return _result(prep, outs, n_samples, engine, robot, plant, observer, controller, h_s, seed)
+        rows = slice(c * chunk, min((c + 1) * chunk, total))
+        x, Y = engine.rollout(x, np.stack([u[rows] for u in inputs], axis=2))
+        for i in range(B):
+            lane = outs[i][rows]
+            lane[...] = Y[:, :, i]
+            valid = min(lane.shape[0], n_samples[i] - c * chunk)  # a shorter run's extra samples are never checked
+            if i in stopped or valid <= 0:
+                continue
+            vv = lane[:valid, nq : nq + nv]
+            bad = ~(np.einsum("ij,ij->i", vv, vv) < vb2) | ~np.isfinite(lane[:valid]).all(axis=1)
+            if np.any(bad):
+                j = int(np.argmax(bad))
+                speed = float(np.sqrt(vv[j] @ vv[j]))
+                if np.isfinite(speed) and speed >= velocity_bound:
+                    reason = f"|v| = {speed:.3g} rad/s exceeds the bound {velocity_bound:g} rad/s"
+                else:
+                    reason = "the state or the torque became non-finite"
+                stopped[i] = (c * chunk + j, reason)
+        report(min(1.0, (c + 1) * chunk / total))
+    results: list[SimulationResult | SimulationDivergedError] = []
+    for i, (run, prep) in enumerate(zip(runs, preps)):
+        k, reason = stopped.get(i, (n_samples[i], ""))
+        res = _result(prep, outs[i], min(k, n_samples[i]), engine, run, h_s)
+        results.append(SimulationDivergedError(float(prep.t[min(k, prep.K)]), reason, res) if reason else res)
+    return results
 
 
-def _result(prep, outs, k, engine, robot, plant, observer, controller, h_s, seed):
+def _result(prep, outs, k, engine, run, h_s):
     L = engine.layout
 
     def part(name: str) -> np.ndarray:
         a, b = L[name]
         return outs[:k, a:b]
 
-    meta = {**prep.meta(plant, observer, controller, h_s, seed, "compiled"), "compile_s": engine.compile_s}
+    plant = run.plant
+    meta = {
+        **prep.meta(plant, run.observer, run.controller, h_s, run.seed, "compiled"),
+        "compile_s": engine.compile_s,
+        "lanes": engine.lanes,
+    }
     Q, V, TAU, Y, QH, VH = (part(n) for n in ("y.q", "y.v", "y.tau", "y.y", "y.q_hat", "y.v_hat"))
     CS = part("y.c")
     PAY = prep.payload_at_samples(plant.payload.masses_kg[0])
-    return _assemble(k, prep.t, Q, V, TAU, Y, QH, VH, prep.ref, prep.tau_d_half, prep.m, PAY, CS, robot, meta)
+    return _assemble(k, prep.t, Q, V, TAU, Y, QH, VH, prep.ref, prep.tau_d_half, prep.m, PAY, CS, plant.robot, meta)
