@@ -290,7 +290,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         return 2
     start = time.perf_counter()
     summary = run_sweep(
-        scenarios, args.out, args.n, variations, args.seed, args.workers, args.scheduler, show_progress=not args.quiet
+        scenarios,
+        args.out,
+        args.n,
+        variations,
+        args.seed,
+        args.workers,
+        args.scheduler,
+        show_progress=not args.quiet,
+        lanes=args.lanes,
     )
     for key, entry in summary["scenarios"].items():
         print(
@@ -444,6 +452,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the sampling and of the runs' noise")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
     p.add_argument("--scheduler", default=None, help="address of a Dask scheduler, e.g. tcp://host:8786")
+    p.add_argument(
+        "--lanes",
+        type=int,
+        choices=[1, 2, 4, 8],
+        default=8,
+        help="compiled runs advanced together per core, SIMD across runs (default 8; results do not depend on it)",
+    )
     p.add_argument("--duration", type=_positive_float, help="override every scenario's duration [s]")
     p.add_argument("--engine", choices=ENGINES, help="override every scenario's engine (auto: compiled if it compiles)")
     p.add_argument("--out", required=True, help="output folder (an existing one of the same sweep is resumed)")

@@ -399,7 +399,7 @@ class Plant:
         Returns:
             (q, v) after the step.
         """
-        hh = 0.5 * h_s
+        h, hh, h6, h3 = self._steps(h_s)
         u1, u2, u4 = tau - d0, tau - d1, tau - d2
         aba = ops.forward_dynamics(payload_kg)
         friction = self.friction
@@ -415,10 +415,22 @@ class Plant:
         a2 = aba(integrate(q, hh * v), v2, u2)
         v3 = v + hh * a2
         a3 = aba(integrate(q, hh * v2), v3, u2)
-        v4 = v + h_s * a3
-        a4 = aba(integrate(q, h_s * v3), v4, u4)
-        h6 = h_s / 6.0
-        return integrate(q, h6 * (v + 2.0 * (v2 + v3) + v4)), v + h6 * (a1 + 2.0 * (a2 + a3) + a4)
+        v4 = v + h * a3
+        a4 = aba(integrate(q, h * v3), v4, u4)
+        return integrate(q, h6 * (v + v4) + h3 * (v2 + v3)), v + (h6 * (a1 + a4) + h3 * (a2 + a3))
+
+    def _steps(self, h_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """h, h/2, h/6 and h/3 as per-joint arrays (numpy multiplies array × array faster than scalar × array)."""
+        steps = self._step_arrays.get(h_s)
+        if steps is None:
+            nv = self.robot.nv
+            steps = tuple(np.full(nv, x) for x in (h_s, 0.5 * h_s, h_s / 6.0, h_s / 3.0))
+            self._step_arrays[h_s] = steps
+        return steps
+
+    @cached_property
+    def _step_arrays(self) -> dict[float, tuple[np.ndarray, ...]]:
+        return {}
 
     @cached_property
     def _neutral(self) -> np.ndarray:

@@ -7,11 +7,14 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from sensorless_ctrl.errors import InvalidParameterError, ScenarioError
+from sensorless_ctrl.metrics import compute_metrics
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
 from sensorless_ctrl.sweep import parse_vary, plan_sweep, run_sweep
+from sensorless_ctrl.symbolic import c_compiler
 
 STA = PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml"
 VARY = ["plant.payload.masses_kg[0]=0:1", "plant.mass_factors[1]=0.9:1.1"]
@@ -142,3 +145,52 @@ def test_out_folder_of_another_sweep_is_refused(serial_summary, tmp_path):
     sweep(tmp_path / "x", workers=1)
     with pytest.raises(InvalidParameterError, match="holding this very sweep"):
         run_sweep([short()], tmp_path / "x", 4, [], seed=3, show_progress=False)
+
+
+@pytest.mark.skipif(c_compiler() is None, reason="the compiled engine needs a C compiler")
+def test_compiled_sweep_records_do_not_depend_on_workers_or_lanes(tmp_path, monkeypatch):
+    """Each run's metrics equal those of the case run alone (same seed), for 1 or 2 workers and 1, 4 or 8 lanes."""
+    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path / "cache"))
+    scenario = load_scenario(STA).with_overrides({"duration_s": 0.1, "engine": "compiled"})
+    variations = [parse_vary(v) for v in VARY]
+
+    def records(out):
+        return {p.name: json.loads(p.read_text())["metrics"] for p in sorted((out / "runs").rglob("run_*.json"))}
+
+    seen = []
+    for workers, lanes in ((1, 1), (2, 4), (1, 8)):
+        out = tmp_path / f"w{workers}l{lanes}"
+        run_sweep([scenario], out, 6, variations, seed=3, workers=workers, show_progress=False, lanes=lanes)
+        seen.append(records(out))
+    assert seen[0] == seen[1] == seen[2]
+    plan = plan_sweep([scenario], 6, variations, seed=3)
+    for case in plan:
+        alone = scenario.with_overrides(case["overrides"])
+        result = alone.run()
+        m = alone.data["metrics"]
+        expected = json.loads(json.dumps(compute_metrics(result, m["band_rad"], m["t_settle_s"]).to_dict()))
+        assert seen[0][f"run_{case['index']:05d}.json"] == expected
+
+
+@pytest.mark.skipif(c_compiler() is None, reason="the compiled engine needs a C compiler")
+def test_a_batch_keeps_each_run_apart(tmp_path, monkeypatch):
+    """Runs of different durations and a diverging run in one batch: each lane equals its run alone."""
+    from sensorless_ctrl.engine.compiled import CompiledRun, simulate_compiled, simulate_compiled_batch
+    from sensorless_ctrl.errors import SimulationDivergedError
+
+    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path / "cache"))
+    b = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml").build()
+    runs = [
+        CompiledRun(b.plant, b.observer, b.controller, b.reference, 0.05, b.q0, None, 1),
+        CompiledRun(b.plant, b.observer, b.controller, b.reference, 0.02, b.q0, None, 2),
+        CompiledRun(b.plant, b.observer, b.controller, b.reference, 0.05, b.q0, np.full(5, 2e3), 3),  # diverges
+    ]
+    outs = simulate_compiled_batch(runs, chunk=150, lanes=4)
+    assert isinstance(outs[2], SimulationDivergedError) and outs[2].time_s == 0.0
+    for run, out in zip(runs[:2], outs[:2]):
+        alone = simulate_compiled(
+            run.plant, run.observer, run.controller, run.reference, run.duration_s, q0=run.q0, seed=run.seed
+        )
+        np.testing.assert_array_equal(out.q, alone.q)
+        np.testing.assert_array_equal(out.tau, alone.tau)
+    assert len(outs[1].t_s) == 201 and len(outs[0].t_s) == 501

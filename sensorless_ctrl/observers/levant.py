@@ -21,6 +21,10 @@ Two discretizations at the sample time h:
       otherwise:    s = (−h k1 + √(h² k1² + 4(|b| − h² k2))) / 2,  σ = sign(b) s²,  ζ = sign(b)
       z1⁺ = z1 − h k2 ζ,   z0⁺ = α⁺ + σ
 
+  The two cases are one formula, which is how it is computed (no branch, the same on every
+  backend): s = √((h k1 / 2)² + max(|b|, h² k2) − h² k2) − h k1 / 2 is exactly 0 inside
+  (√(x²) = x in floating point), so σ = sign(b) s², and ζ = clip(b / (h² k2), −1, 1).
+
 The arbitrary-order differentiator (Levant 2003, recursive form) of order n
 estimates the first n derivatives; its default gains are Levant's
 λ = 1.1, 1.5, 2, 3, 5, 8 (λ0 on the innermost, sign, term).
@@ -117,9 +121,12 @@ class LevantDifferentiator(Observer):
         self.k1 = self.lambda1 * np.sqrt(self.L)
         self.k2 = self.lambda0 * self.L
         self._h2k2 = h * h * self.k2
+        self._half_hk1 = 0.5 * h * self.k1
+        self._half_hk1_sq = self._half_hk1**2
         self._hk1 = h * self.k1
-        self._hk1sq = self._hk1**2
         self._hk2 = h * self.k2
+        self._h = np.full(self.n, h)  # per-joint arrays: numpy is faster on array × array than on scalar × array
+        self._one = np.ones(self.n)
 
     def start(self, ops, meas):
         z0 = meas.position
@@ -129,21 +136,18 @@ class LevantDifferentiator(Observer):
     def update(self, ops, state, meas):
         z0, z1 = state
         y = meas.position
-        h = self.dt_s
+        h = self._h
         if self.scheme == "implicit":
             b = ops.difference(y, ops.integrate(z0, h * z1))
-            ab = ops.abs(b)
-            inside = ab <= self._h2k2
-            s = 0.5 * (-self._hk1 + ops.sqrt(self._hk1sq + 4.0 * ops.maximum(ab - self._h2k2, 0.0)))
-            sgn = ops.sign(b)
-            sigma = ops.where(inside, 0.0, sgn * s * s)
-            zeta = ops.where(inside, b / self._h2k2, sgn)
+            s = ops.sqrt(self._half_hk1_sq + (ops.maximum(ops.abs(b), self._h2k2) - self._h2k2)) - self._half_hk1
+            sigma = ops.sign(b) * s * s
+            zeta = ops.clip(b / self._h2k2, -self._one, self._one)
             z1n = z1 - self._hk2 * zeta
             z0n = ops.integrate(y, sigma)
         else:
             e = ops.difference(y, z0)
             sgn = ops.sign(e)
-            dz0 = -self.k1 * ops.sqrt(ops.abs(e)) * sgn + z1
+            dz0 = z1 - self.k1 * ops.sqrt(ops.abs(e)) * sgn
             z1n = z1 - self._hk2 * sgn
             z0n = ops.integrate(z0, h * dz0)
         return (z0n, z1n), z0n, z1n
