@@ -21,8 +21,8 @@ the units of its Table 4. The study treats them as unknowns:
    the divergence, and the stable region over noise amplitude × differentiator L.
 
 Every number the report states is computed here and stored in the output folder. The link-mass
-factors are drawn from a pool of Latin-hypercube vectors rather than per run, because the compiled
-engine builds one library per plant model (about 2 s each); the pool's size is in the output.
+factors are drawn per condition (one compiled library serves every plant mass: the inertias are
+an input of the engine).
 """
 
 from __future__ import annotations
@@ -81,7 +81,6 @@ class StudyConfig:
         quick: The reduced study (fewer runs; failure runs shortened).
         n_monte_carlo: Runs per path and controller in the Monte Carlo.
         n_sensitivity: Runs per level in each sensitivity scan.
-        n_mass_pool: Link-mass factor vectors in the pool.
         duration_s: Duration of the calibration, prediction and Monte Carlo runs [s].
         failure_duration_s: Duration of the failure-analysis runs [s].
         noise_levels: Position-noise bounds of the sensitivity scan [rad].
@@ -94,7 +93,6 @@ class StudyConfig:
     quick: bool = False
     n_monte_carlo: int = 200
     n_sensitivity: int = 25
-    n_mass_pool: int = 6
     duration_s: float = 10.0
     failure_duration_s: float = 6.0
     noise_levels: tuple[float, ...] = (1e-5, 3e-5, 1e-4, 3e-4)
@@ -110,7 +108,6 @@ class StudyConfig:
             quick=True,
             n_monte_carlo=24,
             n_sensitivity=6,
-            n_mass_pool=3,
             failure_duration_s=4.0,
             noise_levels=(1e-5, 1e-4),
             offset_scales=(0.5, 2.0),
@@ -388,40 +385,33 @@ def predict(runner: _Runner, calibration: dict[str, Any], config: StudyConfig) -
 
 
 # ------------------------------------------------------------ Monte Carlo
-def _mass_pool(config: StudyConfig) -> np.ndarray:
-    from scipy.stats import qmc
-
-    unit = qmc.LatinHypercube(d=5, seed=np.random.default_rng(config.seed + 1)).random(config.n_mass_pool)
-    return 0.9 + 0.2 * unit
-
-
 def _conditions(config: StudyConfig, n: int, salt: int) -> list[dict[str, float]]:
-    """N draws of (seed, mass vector index, offset scale, disturbance scale, payload time), seeded."""
+    """N draws of (seed, link-mass factors, offset scale, disturbance scale, payload time), seeded."""
     from scipy.stats import qmc
 
-    unit = qmc.LatinHypercube(d=4, seed=np.random.default_rng(config.seed + salt)).random(n)
+    unit = qmc.LatinHypercube(d=8, seed=np.random.default_rng(config.seed + salt)).random(n)
     seeds = np.random.SeedSequence(config.seed + salt).generate_state(n, dtype=np.uint32)
     return [
         {
             "seed": int(seeds[i]),
-            "mass_index": int(min(config.n_mass_pool - 1, unit[i, 0] * config.n_mass_pool)),
-            "offset_scale": float(0.5 + unit[i, 1]),
-            "disturbance_scale": float(2.0 * unit[i, 2]),
-            "payload_time_s": float(1.0 + 2.0 * unit[i, 3]),
+            "mass_factors": (0.9 + 0.2 * unit[i, :5]).tolist(),
+            "offset_scale": float(0.5 + unit[i, 5]),
+            "disturbance_scale": float(2.0 * unit[i, 6]),
+            "payload_time_s": float(1.0 + 2.0 * unit[i, 7]),
         }
         for i in range(n)
     ]
 
 
 def _overrides(
-    path: str, label: str, cond: dict[str, float], calibration: dict[str, Any], pool: np.ndarray, duration_s: float
+    path: str, label: str, cond: dict[str, Any], calibration: dict[str, Any], duration_s: float
 ) -> dict[str, Any]:
     base = base_scenario(path, label)
     t1 = cond["payload_time_s"]
     out: dict[str, Any] = {
         "duration_s": duration_s,
         "seed": int(cond["seed"]),
-        "plant.mass_factors": pool[int(cond["mass_index"])].tolist(),
+        "plant.mass_factors": list(cond["mass_factors"]),
         "initial.offset_rad": (np.asarray(calibration["offsets_rad"]) * cond["offset_scale"]).tolist(),
         "plant.payload.times_s": [0.0, t1, t1 + 4.0],
         "plant.disturbance": [
@@ -446,12 +436,12 @@ def _overrides(
     return out
 
 
-def _pairs(group: str, conds: list[dict[str, float]], calibration, pool, duration_s) -> list[dict[str, Any]]:
+def _pairs(group: str, conds: list[dict[str, Any]], calibration, duration_s) -> list[dict[str, Any]]:
     cases = []
     for path in PATHS:
         for i, cond in enumerate(conds):
             for label in (STA, DO):
-                over = _overrides(path, label, cond, calibration, pool, duration_s)
+                over = _overrides(path, label, cond, calibration, duration_s)
                 cases.append(_case(group, path, label, over, index=i, **cond))
     return cases
 
@@ -617,16 +607,14 @@ def run_study(
         i = stages.index(stage)
         bar.update((i + fraction) / len(stages), stage)
 
-    pool = _mass_pool(config)
     base_noise = float(base_scenario("rose", STA).data["plant"]["noise"]["amplitude"])
     with _sigterm_as_interrupt(), _Runner(work, workers, progress) as runner:
         calibration = calibrate(runner, config)
-        calibration["mass_pool"] = pool.tolist()
         prediction = predict(runner, calibration, config)
         band = float(calibration["band_rad"])
         mc = runner.run(
             "monte carlo",
-            _pairs("montecarlo", _conditions(config, config.n_monte_carlo, 11), calibration, pool, config.duration_s),
+            _pairs("montecarlo", _conditions(config, config.n_monte_carlo, 11), calibration, config.duration_s),
         )
         verdict_list = verdicts(mc, band, _noise_of(base_noise))
         sens_cases = []
@@ -634,11 +622,11 @@ def run_study(
         for factor, levels in (("noise_amplitude", config.noise_levels), ("offset_scale", config.offset_scales)):
             for level in levels:
                 cs = [{**c, factor: float(level)} for c in conds]
-                for case in _pairs(f"sensitivity:{factor}={level:g}", cs, calibration, pool, config.duration_s):
+                for case in _pairs(f"sensitivity:{factor}={level:g}", cs, calibration, config.duration_s):
                     sens_cases.append(case)
         sens_records = runner.run("sensitivity", sens_cases)
         sensitivity = _sensitivity(mc, sens_records, band, base_noise, config)
-        failures = _failures(runner, calibration, pool, config)
+        failures = _failures(runner, calibration, config)
     result = StudyResult(out_dir, calibration, prediction, verdict_list, sensitivity, failures, 0.0)
     result.counts = {"monte_carlo_runs": len(mc), "sensitivity_runs": len(sens_records)}
     from sensorless_ctrl.reproduction_report import write_outputs
@@ -691,11 +679,11 @@ def _short(v: dict[str, Any]) -> dict[str, Any]:
     return {k: v[k] for k in ("claim", "path", "fraction", "ci_low", "ci_high", "n")}
 
 
-def _failures(runner: _Runner, calibration, pool, config: StudyConfig) -> dict[str, Any]:
+def _failures(runner: _Runner, calibration, config: StudyConfig) -> dict[str, Any]:
     """DO-CTC on the differentiator: divergence, the variants that remove it, and a stability map."""
     nominal = {
         "seed": config.seed,
-        "mass_index": 0,
+        "mass_factors": np.broadcast_to(base_scenario("rose", DO_LEVANT).data["plant"]["mass_factors"], (5,)).tolist(),
         "offset_scale": 1.0,
         "disturbance_scale": 1.0,
         "payload_time_s": 2.0,
@@ -712,13 +700,13 @@ def _failures(runner: _Runner, calibration, pool, config: StudyConfig) -> dict[s
     for path in PATHS:
         for name, change in variants.items():
             cond = {**nominal, **change}
-            over = _overrides(path, DO_LEVANT, cond, calibration, pool, config.failure_duration_s)
+            over = _overrides(path, DO_LEVANT, cond, calibration, config.failure_duration_s)
             cases.append(_case("failure", path, DO_LEVANT, over, variant=name, **cond))
     grid = []
     for noise in config.map_noise:
         for lf in config.map_L_factors:
             cond = {**nominal, "noise_amplitude": float(noise), "L_factor": float(lf)}
-            over = _overrides("rose", DO_LEVANT, cond, calibration, pool, config.failure_duration_s)
+            over = _overrides("rose", DO_LEVANT, cond, calibration, config.failure_duration_s)
             grid.append(_case("failure-map", "rose", DO_LEVANT, over, **cond))
     records = runner.run("failures", cases + grid)
     rows = [

@@ -346,7 +346,7 @@ def report_text(result: StudyResult, figures: dict[str, str], config: StudyConfi
     lines += [
         f"Each verdict is the fraction of Monte Carlo conditions in which the claim holds, with a Wilson 95 % "
         f"interval: {config.n_monte_carlo} conditions per path, each run by both controllers (noise seed; link-mass "
-        f"factors from a pool of {config.n_mass_pool} Latin-hypercube vectors within ±10 %; offsets 0.5-1.5 × the "
+        "factors within ±10 %, drawn per condition; offsets 0.5-1.5 × the "
         "calibrated ones; disturbances 0-2 × the scenario's; payload step at 1-3 s). Convergence: inside "
         f"{band * 1e3:.3g} mrad.",
         "",

@@ -101,7 +101,6 @@ TINY = StudyConfig(
     quick=True,
     n_monte_carlo=3,
     n_sensitivity=2,
-    n_mass_pool=1,
     duration_s=3.0,
     failure_duration_s=1.0,
     noise_levels=(1e-4,),
