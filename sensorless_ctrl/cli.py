@@ -299,6 +299,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         args.scheduler,
         show_progress=not args.quiet,
         lanes=args.lanes,
+        histories_every=args.histories,
     )
     for key, entry in summary["scenarios"].items():
         print(
@@ -458,6 +459,13 @@ def build_parser() -> argparse.ArgumentParser:
         choices=[1, 2, 4, 8],
         default=8,
         help="compiled runs advanced together per core, SIMD across runs (default 8; results do not depend on it)",
+    )
+    p.add_argument(
+        "--histories",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also store each run's histories, every N samples, beside its record (default 0: metrics only)",
     )
     p.add_argument("--duration", type=_positive_float, help="override every scenario's duration [s]")
     p.add_argument("--engine", choices=ENGINES, help="override every scenario's engine (auto: compiled if it compiles)")

@@ -133,7 +133,7 @@ def plan_sweep(
 _BUILD_CACHE: dict[str, Any] = {}
 
 
-def _run_batch(cases: list[tuple[dict[str, Any], dict[str, Any]]], lanes: int = 8) -> list[dict[str, Any]]:
+def _run_batch(cases: list[tuple[Any, ...]], lanes: int = 8) -> list[dict[str, Any]]:
     """Run several cases in one task.
 
     The cases on the compiled engine that share a library advance ``lanes`` at a time
@@ -142,7 +142,7 @@ def _run_batch(cases: list[tuple[dict[str, Any], dict[str, Any]]], lanes: int = 
     """
     records: list[dict[str, Any] | None] = [None] * len(cases)
     groups: dict[str, list[tuple[int, Scenario, Any, float]]] = {}
-    for i, (data, overrides) in enumerate(cases):
+    for i, (data, overrides, *_) in enumerate(cases):
         start = time.perf_counter()
         try:
             scenario = Scenario.from_dict(data).with_overrides(overrides)
@@ -154,7 +154,7 @@ def _run_batch(cases: list[tuple[dict[str, Any], dict[str, Any]]], lanes: int = 
                     continue
         except SensorlessCtrlError:
             pass  # _run_one records the error in the usual way
-        records[i] = _run_one(data, overrides)
+        records[i] = _run_one(*cases[i])
     for members in groups.values():
         _run_compiled_group(members, cases, records, lanes)
     return [r for r in records if r is not None]
@@ -199,6 +199,7 @@ def _run_compiled_group(members, cases, records, lanes) -> None:
             record.update(
                 metrics=compute_metrics(out, m["band_rad"], m["t_settle_s"]).to_dict(), error="", diverged=False
             )
+            _save_history(out, cases[i])
         record["wall_s"] = build_s + share
         records[i] = record
 
@@ -209,8 +210,19 @@ def _lanes_for(n: int) -> int:
     return next(b for b in LANES if b >= min(n, LANES[-1]))
 
 
-def _run_one(scenario_data: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
-    """Run one case (in a worker): the metrics, or the error."""
+def _save_history(result: Any, case: tuple[Any, ...]) -> None:
+    """Store a run's histories when the sweep asks for them: ``case`` ends with (file, every)."""
+    history = case[2] if len(case) > 2 else None
+    if history:
+        path, every = history
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        result.decimated(every).save(path, compress=False)
+
+
+def _run_one(
+    scenario_data: dict[str, Any], overrides: dict[str, Any], history: tuple[str, int] | None = None
+) -> dict[str, Any]:
+    """Run one case (in a worker): the metrics, or the error (and its histories if ``history``)."""
     start = time.perf_counter()
     record: dict[str, Any] = {"token": uuid.uuid4().hex, "pid": os.getpid()}
     try:
@@ -220,6 +232,7 @@ def _run_one(scenario_data: dict[str, Any], overrides: dict[str, Any]) -> dict[s
         result = scenario.run(cache=_BUILD_CACHE)
         m = scenario.data["metrics"]
         record["metrics"] = compute_metrics(result, m["band_rad"], m["t_settle_s"]).to_dict()
+        _save_history(result, (scenario_data, overrides, history))
         record["error"] = ""
         record["diverged"] = False
     except SensorlessCtrlError as exc:
@@ -260,13 +273,16 @@ def run_sweep(
     show_progress: bool = True,
     on_record: Callable[[dict[str, Any]], None] | None = None,
     lanes: int = 8,
+    histories_every: int = 0,
 ) -> dict[str, Any]:
     """Run (or resume) a sweep into ``out_dir`` and write its summary and figures.
 
     Runs on the compiled engine (``engine = "compiled"`` or ``"auto"``) that share a library are
     advanced ``lanes`` at a time on each core (1, 2, 4 or 8; see
     :func:`~sensorless_ctrl.engine.compiled.simulate_compiled_batch`); every run's record is
-    the same whatever ``lanes`` and ``workers``.
+    the same whatever ``lanes`` and ``workers``. Records hold the metrics; with
+    ``histories_every`` = N > 0 each run's histories are stored too, every N samples, beside its
+    record (``run_XXXXX.npz``).
 
     Returns:
         The summary (also written to ``summary.json``).
@@ -304,10 +320,19 @@ def run_sweep(
     if todo:
         if lanes not in (1, 2, 4, 8):
             raise InvalidParameterError("--lanes", lanes, "1, 2, 4 or 8")
+        if not isinstance(histories_every, int) or histories_every < 0:
+            raise InvalidParameterError("--histories", histories_every, "a whole number of samples >= 0 (0: none)")
+
+        def task(case: dict[str, Any]) -> tuple[Any, ...]:
+            history = None
+            if histories_every:
+                history = (str(_record_path(out, case).with_suffix(".npz")), histories_every)
+            return (scenarios[case["scenario"]].data, case["overrides"], history)
+
         if scheduler:
-            _run_dask(scheduler, scenarios, todo, store, lanes)
+            _run_dask(scheduler, todo, store, lanes, task, scenarios)
         else:
-            _run_local(scenarios, todo, store, workers, lanes)
+            _run_local(scenarios, todo, store, workers, lanes, task)
     bar.close()
     summary = summarize(out, plan, variations)
     _write_json(out / "summary.json", summary)
@@ -328,7 +353,7 @@ def _batches(scenarios, todo: list[dict[str, Any]], workers: int, lanes: int) ->
     return [batched[i : i + size] for i in range(0, len(batched), size)] + [[c] for c in python]
 
 
-def _run_local(scenarios, todo, store, workers, lanes):
+def _run_local(scenarios, todo, store, workers, lanes, task):
     import multiprocessing as mp
 
     workers = workers or os.cpu_count() or 1
@@ -337,14 +362,14 @@ def _run_local(scenarios, todo, store, workers, lanes):
     workers = min(workers, len(todo))
     if workers == 1:
         for batch in _batches(scenarios, todo, 1, lanes):
-            records = _run_batch([(scenarios[c["scenario"]].data, c["overrides"]) for c in batch], lanes)
+            records = _run_batch([task(c) for c in batch], lanes)
             for case, record in zip(batch, records):
                 store(case, record)
         return
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
     with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
         futures = {
-            pool.submit(_run_batch, [(scenarios[c["scenario"]].data, c["overrides"]) for c in batch], lanes): batch
+            pool.submit(_run_batch, [task(c) for c in batch], lanes): batch
             for batch in _batches(scenarios, todo, workers, lanes)
         }
         pending = set(futures)
@@ -355,7 +380,7 @@ def _run_local(scenarios, todo, store, workers, lanes):
                     store(case, record)
 
 
-def _run_dask(address, scenarios, todo, store, lanes):
+def _run_dask(address, todo, store, lanes, task, scenarios):
     try:
         from distributed import Client, as_completed
     except ImportError as exc:
@@ -365,12 +390,7 @@ def _run_dask(address, scenarios, todo, store, lanes):
     with Client(address, timeout="20s") as client:
         n_workers = max(1, len(client.scheduler_info().get("workers", {})))
         batches = _batches(scenarios, todo, n_workers, lanes)
-        futures = {
-            client.submit(
-                _run_batch, [(scenarios[c["scenario"]].data, c["overrides"]) for c in batch], lanes, pure=False
-            ): batch
-            for batch in batches
-        }
+        futures = {client.submit(_run_batch, [task(c) for c in batch], lanes, pure=False): batch for batch in batches}
         for fut in as_completed(list(futures)):
             for case, record in zip(futures[fut], fut.result()):
                 store(case, record)

@@ -194,3 +194,23 @@ def test_a_batch_keeps_each_run_apart(tmp_path, monkeypatch):
         np.testing.assert_array_equal(out.q, alone.q)
         np.testing.assert_array_equal(out.tau, alone.tau)
     assert len(outs[1].t_s) == 201 and len(outs[0].t_s) == 501
+
+
+def test_histories_on_request(tmp_path, monkeypatch):
+    """Records hold metrics only; --histories N stores each run's histories every N samples beside it."""
+    from sensorless_ctrl.simulate import SimulationResult
+
+    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path / "cache"))
+    scenario = load_scenario(STA).with_overrides({"duration_s": 0.1})
+    run_sweep([scenario], tmp_path / "plain", 2, [], seed=1, workers=1, show_progress=False)
+    assert not list((tmp_path / "plain").rglob("*.npz"))
+    run_sweep([scenario], tmp_path / "kept", 2, [], seed=1, workers=1, show_progress=False, histories_every=10)
+    files = sorted((tmp_path / "kept").rglob("run_*.npz"))
+    assert len(files) == 2
+    for f in files:
+        data = SimulationResult.load(f)
+        record = json.loads(f.with_suffix(".json").read_text())
+        assert data.meta["decimated_every"] == 10 and len(data.t_s) == 101
+        np.testing.assert_allclose(record["metrics"]["iae"], np.trapezoid(np.abs(data.e), data.t_s, axis=0), rtol=0.05)
+    with pytest.raises(InvalidParameterError, match="histories"):
+        run_sweep([scenario], tmp_path / "bad", 2, [], workers=1, show_progress=False, histories_every=-1)

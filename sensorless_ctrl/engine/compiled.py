@@ -23,6 +23,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +33,13 @@ import casadi as ca
 import numpy as np
 
 from sensorless_ctrl.controllers.base import Controller
-from sensorless_ctrl.errors import InvalidParameterError, SimulationDivergedError
+from sensorless_ctrl.errors import (
+    InvalidParameterError,
+    MissingDependencyError,
+    NotCompilableError,
+    SensorlessCtrlError,
+    SimulationDivergedError,
+)
 from sensorless_ctrl.observers.base import Observer
 from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.references.base import JointReference
@@ -325,11 +332,22 @@ def get_engine(
         return engine
     start = time.perf_counter()
     fn, layout = build_sample_function(plant, observer, controller, h_s, m)
+    source = generate(fn, lanes)
     folder.mkdir(parents=True, exist_ok=True)
     tmp = folder.with_name(folder.name + f".part-{os.getpid()}")
     tmp.mkdir(parents=True, exist_ok=True)
-    (tmp / "rollout.c").write_text(generate(fn, lanes), encoding="utf-8")
-    compile_c(tmp / "rollout.c", tmp / "librollout.so", optimize=COMPILE_FLAGS)
+    try:
+        (tmp / "rollout.c").write_text(source, encoding="utf-8")
+        compile_c(tmp / "rollout.c", tmp / "librollout.so", optimize=COMPILE_FLAGS)
+    except MissingDependencyError:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    except (SensorlessCtrlError, OSError) as exc:  # e.g. a compiler without GCC's vector extensions
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise NotCompilableError(controller, f"the generated C does not compile here ({exc})") from exc
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     (tmp / "librollout.so").replace(library)
     meta = {"n_state": fn.size1_in(0), "n_u": fn.size1_in(1), "n_out": fn.size1_out(1), "layout": layout}
     (tmp / "meta.json").write_text(json.dumps(meta))
