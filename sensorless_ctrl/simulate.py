@@ -31,7 +31,15 @@ from sensorless_ctrl.observers.base import Observer
 from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.references.base import JointReference
 
-__all__ = ["PreparedRun", "SimulationResult", "prepare_run", "sample_function", "simulate", "steps_per_sample"]
+__all__ = [
+    "PreparedRun",
+    "SimulationResult",
+    "assemble_result",
+    "prepare_run",
+    "sample_function",
+    "simulate",
+    "steps_per_sample",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -198,20 +206,18 @@ class PreparedRun:
         }
 
     def payload_per_step(self, initial_kg: float) -> np.ndarray:
-        """Payload [kg] during each integration step, (K m,)."""
-        out = np.full(self.K * self.m, float(initial_kg))
+        """Payload [kg] during each integration step, ((K + 1) m,): the last sample's m steps included.
+
+        The run records K + 1 samples; both engines also integrate after the last one (and discard it).
+        """
+        out = np.full((self.K + 1) * self.m, float(initial_kg))
         for step, mass in self.switches:
             out[step:] = mass
         return out
 
     def payload_at_samples(self, initial_kg: float) -> np.ndarray:
-        """Payload [kg] at each sample, (K + 1,): a switch due exactly at a sample applies to it."""
-        steps = self.payload_per_step(initial_kg)
-        out = np.append(steps[:: self.m], steps[-1] if steps.size else float(initial_kg))
-        for step, mass in self.switches:
-            if step % self.m == 0 and step // self.m < out.size:
-                out[step // self.m :] = mass
-        return out
+        """Payload [kg] at each sample, (K + 1,): that of the sample's first integration step."""
+        return self.payload_per_step(initial_kg)[:: self.m].copy()
 
 
 def prepare_run(
@@ -363,7 +369,7 @@ def simulate(
     meta = prep.meta(plant, observer, controller, h_s, seed, "python")
 
     def diverged(k: int, reason: str) -> SimulationDivergedError:
-        partial = _assemble(k, t, Q, V, TAU, Y, QH, VH, ref, prep.tau_d_half, prep.m, PAY, CS, robot, meta)
+        partial = assemble_result(k, t, Q, V, TAU, Y, QH, VH, ref, prep.tau_d_half, prep.m, PAY, CS, robot, meta)
         return SimulationDivergedError(float(t[k]), reason, partial)
 
     for k in range(K + 1):
@@ -391,7 +397,7 @@ def simulate(
             progress(k / K)
     if progress is not None:
         progress(1.0)
-    return _assemble(K + 1, t, Q, V, TAU, Y, QH, VH, ref, prep.tau_d_half, prep.m, PAY, CS, robot, meta)
+    return assemble_result(K + 1, t, Q, V, TAU, Y, QH, VH, ref, prep.tau_d_half, prep.m, PAY, CS, robot, meta)
 
 
 def sample_function(plant: Plant, observer: Observer, controller: Controller, prep: PreparedRun, h_s: float):
@@ -412,7 +418,6 @@ def sample_function(plant: Plant, observer: Observer, controller: Controller, pr
     noise_q, noise_v = prep.noise_q, prep.noise_v
     qd, dqd, ddqd, t = prep.ref.q, prep.ref.v, prep.ref.a, prep.t.tolist()
     pay = prep.payload_per_step(plant.payload.masses_kg[0])
-    pay = np.append(pay, np.full(m, pay[-1] if pay.size else plant.payload.masses_kg[0]))
     tau_d = prep.tau_d_half
     last = len(tau_d) - 3
     measure, applied, rk4 = plant.measure, plant.applied_torque, plant.rk4
@@ -440,8 +445,8 @@ def sample_function(plant: Plant, observer: Observer, controller: Controller, pr
     return sample
 
 
-def _assemble(k, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, CS, robot, meta):
-    """Build the result from the first ``k`` recorded samples."""
+def assemble_result(k, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, CS, robot, meta):
+    """The :class:`SimulationResult` of the first ``k`` recorded samples (both engines build theirs with it)."""
     qd = ref.q[:k]
     q = Q[:k]
     if robot.is_vector_space:

@@ -44,7 +44,7 @@ from sensorless_ctrl.observers.base import Observer
 from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.references.base import JointReference
 from sensorless_ctrl.robot import Robot
-from sensorless_ctrl.simulate import PreparedRun, SimulationResult, _assemble, prepare_run
+from sensorless_ctrl.simulate import PreparedRun, SimulationResult, assemble_result, prepare_run
 from sensorless_ctrl.symbolic.dynamics import model_inertias
 
 __all__ = [
@@ -371,8 +371,7 @@ def sample_inputs(prep: PreparedRun, plant: Plant, rows: int | None = None) -> n
     m, nv = prep.m, plant.robot.nv
     rows = n_samples if rows is None else rows
     noise_v = prep.noise_v if prep.noise_v is not None else np.zeros((n_samples, nv))
-    pay = prep.payload_per_step(plant.payload.masses_kg[0])
-    pay = np.concatenate([pay, np.full(m, pay[-1] if pay.size else plant.payload.masses_kg[0])]).reshape(-1, m)
+    pay = prep.payload_per_step(plant.payload.masses_kg[0]).reshape(-1, m)
     idx = 2 * m * np.arange(n_samples)[:, None] + np.arange(2 * m + 1)[None, :]
     td = prep.tau_d_half[np.minimum(idx, len(prep.tau_d_half) - 1)].reshape(n_samples, -1)
     first = np.zeros((n_samples, 1))
@@ -564,4 +563,6 @@ def _result(prep, outs, k, engine, run, h_s):
     Q, V, TAU, Y, QH, VH = (part(n) for n in ("y.q", "y.v", "y.tau", "y.y", "y.q_hat", "y.v_hat"))
     CS = part("y.c")
     PAY = prep.payload_at_samples(plant.payload.masses_kg[0])
-    return _assemble(k, prep.t, Q, V, TAU, Y, QH, VH, prep.ref, prep.tau_d_half, prep.m, PAY, CS, plant.robot, meta)
+    return assemble_result(
+        k, prep.t, Q, V, TAU, Y, QH, VH, prep.ref, prep.tau_d_half, prep.m, PAY, CS, plant.robot, meta
+    )
