@@ -156,3 +156,7 @@ class NotCompilableError(SensorlessCtrlError):
             "(ops.sqrt, ops.where, ops.rnea, ops.difference, ...) instead of numpy or Pinocchio calls; "
             "the Python engine runs it as it is"
         )
+
+
+class WorkspaceError(SensorlessCtrlError):
+    """No default path fits a robot's workspace (the message says what was tried)."""

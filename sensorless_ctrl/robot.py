@@ -158,11 +158,15 @@ class Robot:
 
     def _limits(self, values: np.ndarray, unbounded: float) -> np.ndarray:
         out = np.full(self.nv, unbounded)
+        lo, hi = self.model.lowerPositionLimit, self.model.upperPositionLimit
         for k, j in enumerate(range(1, self.model.njoints)):
             joint = self.model.joints[j]
             if joint.nq == 1:
-                value = float(values[joint.idx_q])
-                out[k] = value if np.isfinite(value) and abs(value) < 1e10 else unbounded
+                i = joint.idx_q
+                value = float(values[i])
+                # A URDF without a <limit> gives lower = upper (0, 0): that joint is unbounded.
+                bounded = np.isfinite(value) and abs(value) < 1e10 and float(hi[i]) > float(lo[i])
+                out[k] = value if bounded else unbounded
         return out
 
     @cached_property
@@ -332,6 +336,40 @@ def _default_tool_frame(model: pin.Model) -> str:
     return candidates[-1].name
 
 
+def _moving_tool_frame(model: pin.Model, frame_name: str) -> str:
+    """The tool frame, or a frame at its body's centre of mass when the frame sits on the last joint's axis.
+
+    A URDF whose last link has no frame at its tip (a double pendulum's ``link2`` is the frame
+    of joint 2 itself) would give a tool that the last joint does not move; the centre of mass of
+    that link, when off the axis, is the point the joint does move (added as ``tool_com``).
+    """
+    frame = model.frames[model.getFrameId(frame_name)]
+    joint = frame.parentJoint
+    if joint == 0:
+        return frame_name
+    axis_point = frame.placement.translation
+    com = model.inertias[joint].lever
+    jm = model.joints[joint]
+    if jm.shortname() in ("JointModelRX", "JointModelRUBX"):
+        axis = np.array([1.0, 0.0, 0.0])
+    elif jm.shortname() in ("JointModelRY", "JointModelRUBY"):
+        axis = np.array([0.0, 1.0, 0.0])
+    elif jm.shortname() in ("JointModelRZ", "JointModelRUBZ"):
+        axis = np.array([0.0, 0.0, 1.0])
+    else:
+        return frame_name
+    off_axis = np.linalg.norm(np.cross(axis, axis_point))
+    com_off_axis = np.linalg.norm(np.cross(axis, com))
+    if off_axis > 1e-9 or com_off_axis < 1e-6:
+        return frame_name
+    name = "tool_com"
+    if not model.existFrame(name):
+        model.addFrame(
+            pin.Frame(name, joint, frame.parentFrame, pin.SE3(np.eye(3), com.copy()), pin.FrameType.OP_FRAME)
+        )
+    return name
+
+
 def _reduce_to_chain(model: pin.Model, tool_frame: str, q_ref: np.ndarray) -> tuple[pin.Model, np.ndarray]:
     """Lock every joint that is not on the chain from the base to ``tool_frame``."""
     if not model.existFrame(tool_frame):
@@ -399,10 +437,38 @@ def load_robot(name_or_path: str | Path = "catalyst5", tool_frame: str | None = 
             tool_frame = _ERD_TOOL_FRAMES[key]
         else:
             tool_frame = _default_tool_frame(model)
+        tool_frame = _moving_tool_frame(model, tool_frame)
     model, q_ref = _reduce_to_chain(model, tool_frame, q_ref)
     if model.nv == 0:
         raise RobotLoadError(f"robot {name!r} has no joint between its base and frame {tool_frame!r}")
-    return Robot(name=name, model=model, tool_frame=tool_frame, q_rest=q_ref, source=source)
+    return Robot(name=name, model=model, tool_frame=tool_frame, q_rest=_inside_limits(model, q_ref), source=source)
+
+
+def _inside_limits(model: pin.Model, q: np.ndarray) -> np.ndarray:
+    """The rest posture with each revolute angle moved by whole turns into its limits, if that helps.
+
+    Some descriptions give a rest angle outside the joint's range but equal to one inside it
+    modulo 2π (the Kinova's joint 3: −π/2 for a range of 0.33 to 5.95 rad); an angle that no
+    turn brings inside is clipped.
+    """
+    q = np.asarray(q, dtype=float).copy()
+    for j in range(1, model.njoints):
+        joint = model.joints[j]
+        if joint.nq != 1:
+            continue
+        i = joint.idx_q
+        lo, hi = float(model.lowerPositionLimit[i]), float(model.upperPositionLimit[i])
+        if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo and abs(hi - lo) < 1e10) or lo <= q[i] <= hi:
+            continue
+        revolute = joint.shortname().startswith(("JointModelR", "JointModelRevolute"))
+        if revolute:
+            turns = np.ceil((lo - q[i]) / (2 * np.pi))
+            wrapped = q[i] + 2 * np.pi * turns
+            if lo <= wrapped <= hi:
+                q[i] = wrapped
+                continue
+        q[i] = min(max(q[i], lo), hi)
+    return q
 
 
 def _build_urdf(path: Path) -> pin.Model:

@@ -384,10 +384,60 @@ class Scenario:
                 cache[key] = self._build_reference(robot)
             reference = cache[key]
         Ts = d["Ts_s"]
-        observer = self._build_part("observer", OBSERVERS, robot, Ts)
-        controller = self._build_part("controller", CONTROLLERS, robot, Ts)
+        scaled = self._scaled_defaults(robot, plant, reference, cache)
+        observer = self._build_part("observer", OBSERVERS, robot, Ts, scaled)
+        controller = self._build_part("controller", CONTROLLERS, robot, Ts, scaled)
         q0 = self._initial_configuration(robot, reference)
         return BuiltScenario(robot, plant, reference, observer, controller, q0)
+
+    def _scaled_defaults(
+        self, robot: Robot, plant: Plant, reference: TaskSpaceReference, cache: dict[str, Any] | None
+    ) -> dict[str, dict[str, Any]]:
+        """Gains scaled from the model (:mod:`sensorless_ctrl.gains`) for the parameters the file leaves out.
+
+        Off the Catalyst, which keeps the paper's Tables 2 and 3: super-twisting's a and b and
+        the differentiator's L, from the payload, the disturbance bound and the reference.
+        """
+        d = self.data
+        wants = {
+            "controller": d["controller"]["name"] == "super_twisting"
+            and not {"a", "b"} & set(d["controller"]["params"]),
+            "observer": d["observer"]["name"] == "levant" and "L" not in d["observer"]["params"],
+        }
+        if not any(wants.values()) or (robot.name == "catalyst5" and robot.nv == 5):
+            return {}
+        from sensorless_ctrl.gains import scaled_gains
+
+        key = "gains:" + repr(
+            (
+                sorted(d["robot"].items()),
+                sorted(d["reference"].items()),
+                d["duration_s"],
+                plant.payload.max_kg,
+                plant.disturbance_bound_nm.tolist(),
+                d["initial"]["offset_rad"],
+            )
+        )
+        gains = None if cache is None else cache.get(key)
+        if gains is None:
+            t = np.linspace(0.0, d["duration_s"], 201)
+            samples = reference.sample(t)
+            gains = scaled_gains(
+                robot,
+                samples.q[::8],
+                plant.payload.max_kg,
+                plant.disturbance_bound_nm,
+                np.abs(samples.a).max(axis=0),
+                np.max(np.abs(d["initial"]["offset_rad"])),
+            )
+            if cache is not None:
+                cache[key] = gains
+        out: dict[str, dict[str, Any]] = {}
+        if wants["controller"]:
+            out["controller"] = {"a": tuple(gains.a.tolist()), "b": tuple(gains.b.tolist())}
+        if wants["observer"]:
+            out["observer"] = {"L": tuple(gains.L.tolist())}
+        return out
 
     def _wrap(self, where: str, fn: Callable[[], Any]) -> Any:
         try:
@@ -463,7 +513,7 @@ class Scenario:
                     task = Rose(**planar, amplitude=pick("amplitude", base.amplitude))
             time_law = TimeLaw(pick("period_s", law.period_s), pick("ramp_s", law.ramp_s), r["laps"])
             axis = None if r["free_tool_axis"] else (tuple(r["tool_axis"]) if r["tool_axis"] else ik.tool_axis)
-            posture = None if r["posture"] is None else tuple(r["posture"])
+            posture = ik.posture if r["posture"] is None else tuple(r["posture"])
             options = IKOptions(margin_rad=r["margin_rad"], tool_axis=axis, posture=posture)
             unwind = None
             if r["unwind_joints"]:
@@ -475,10 +525,12 @@ class Scenario:
 
         return self._wrap("reference", make)
 
-    def _build_part(self, section: str, registry: Any, robot: Robot, Ts: float) -> Any:
+    def _build_part(
+        self, section: str, registry: Any, robot: Robot, Ts: float, defaults: dict[str, dict[str, Any]] | None = None
+    ) -> Any:
         spec = self.data[section]
         cls = registry.get(spec["name"])
-        params = dict(spec["params"])
+        params = {**(defaults or {}).get(section, {}), **spec["params"]}
         for key, value in params.items():
             if isinstance(value, list):
                 params[key] = tuple(value)

@@ -15,6 +15,9 @@ below 0.7 rad/s and accelerations below 2 rad/s², far below the A255's
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any
+
 import numpy as np
 
 from sensorless_ctrl.errors import UnknownNameError
@@ -23,7 +26,7 @@ from sensorless_ctrl.references.paths import Circle, Path, Rose, Segment, TimeLa
 from sensorless_ctrl.references.task import TaskSpaceReference
 from sensorless_ctrl.robot import Robot
 
-__all__ = ["PAPER_PATHS", "default_path", "make_reference"]
+__all__ = ["PAPER_PATHS", "SIZES_M", "WorkspaceChoice", "choose_workspace", "default_path", "make_reference"]
 
 #: The Catalyst's paper paths: (path, time law, tool axis).
 PAPER_PATHS = {
@@ -37,26 +40,134 @@ _KINDS = ("circle", "rose", "segment")
 def default_path(robot: Robot, kind: str) -> tuple[Path, TimeLaw, IKOptions]:
     """The default path of a kind for a robot, with its time law and IK options.
 
-    On the Catalyst: the paper's paths with the tool pointing down. Elsewhere:
-    the same shape, 0.05 m in size, horizontal, centred on the tool's position
-    at the rest posture, with the tool axis free.
+    On the Catalyst: the paper's paths with the tool pointing down. Elsewhere: the same shape,
+    0.05 m in size (smaller if that does not fit), horizontal (or in the plane of a planar arm),
+    with the tool axis free, where a search of the workspace finds it feasible
+    (:func:`choose_workspace`).
     """
     if kind not in _KINDS:
         raise UnknownNameError("path", kind, _KINDS)
     if robot.name == "catalyst5" and robot.nv == 5 and kind in PAPER_PATHS:
         path, law = PAPER_PATHS[kind]
         return path, law, IKOptions(tool_axis=(0.0, 0.0, -1.0))
-    center = tuple(float(x) for x in robot.tool_position(robot.q_rest))
+    choice = choose_workspace(robot, kind)
+    return choice.path, choice.time_law, choice.ik
+
+
+@dataclass(frozen=True)
+class WorkspaceChoice:
+    """The default path chosen for an arm by :func:`choose_workspace`, and why.
+
+    Attributes:
+        path: The path.
+        time_law: Its time law.
+        ik: IK options (the posture the search found the path from).
+        size_m: Radius (circle), petal length (rose) or length (segment) [m].
+        manipulability: The tool's positional manipulability at the centre's posture.
+        margin_rad: The smallest distance of that posture to a joint limit [rad] (inf if none).
+        candidates: Postures tried.
+        note: What was chosen, in one line.
+    """
+
+    path: Path
+    time_law: TimeLaw
+    ik: IKOptions
+    size_m: float
+    manipulability: float
+    margin_rad: float
+    candidates: int
+    note: str
+
+
+#: Path sizes tried, largest first [m]: an arm that cannot trace one gets the next.
+SIZES_M = (0.05, 0.035, 0.025, 0.015, 0.01)
+
+
+def choose_workspace(robot: Robot, kind: str, n_candidates: int = 24, seed: int = 0) -> WorkspaceChoice:
+    """A feasible default path for any arm, found by a seeded search of its workspace.
+
+    Candidate postures (the rest posture and ``n_candidates`` seeded random ones inside the limits)
+    are ranked by the tool's positional manipulability times their distance to the joint limits
+    (normalised by each joint's range); the path is centred on the tool's position at the best
+    postures in turn, in the horizontal plane (in the arm's own plane for a planar arm), and the
+    largest size of :data:`SIZES_M` whose IK succeeds inside the limits, from that posture, on a
+    coarse grid of the path, is kept. Deterministic for a given seed.
+
+    Raises:
+        WorkspaceError: No candidate posture carries any of the sizes.
+    """
+    import pinocchio as pin
+
+    from sensorless_ctrl.errors import SensorlessCtrlError, WorkspaceError
+    from sensorless_ctrl.references.ik import solve_path_ik
+    from sensorless_ctrl.references.paths import timed
+
     normal = _least_mobile_direction(robot)
+    planar = normal != (0.0, 0.0, 1.0)
     plane = {"plane_normal": normal, "plane_x": (1.0, 0.0, 0.0) if abs(normal[0]) < 0.9 else (0.0, 1.0, 0.0)}
-    if kind == "circle":
-        path: Path = Circle(center=center, radius=0.05, **plane)
-    elif kind == "rose":
-        path = Rose(center=center, amplitude=0.05, **plane)
-    else:
-        path = Segment(start=center, end=tuple(np.add(center, (0.05, 0.05, 0.0))))
     period = 8.0 if kind == "rose" else 4.0
-    return path, TimeLaw(period_s=period, ramp_s=1.0), IKOptions()
+    law = TimeLaw(period_s=period, ramp_s=1.0)
+    lo = np.where(np.isfinite(robot.lower), robot.lower, -np.pi)
+    hi = np.where(np.isfinite(robot.upper), robot.upper, np.pi)
+    span = np.maximum(hi - lo, 1e-9)
+    rng = np.random.default_rng(seed)
+    postures = [robot.to_coordinates(robot.q_rest)] + [
+        lo + span * (0.15 + 0.7 * rng.random(robot.nv)) for _ in range(n_candidates)
+    ]
+    data = robot.model.createData()
+    rank = 2 if planar else 3
+    scored = []
+    for theta in postures:
+        q = robot.from_coordinates(theta)
+        jac = pin.computeFrameJacobian(
+            robot.model, data, q, robot.tool_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )
+        sv = np.linalg.svd(jac[:3], compute_uv=False)
+        manip = float(np.prod(sv[:rank])) if sv.size >= rank else 0.0
+        bounded = np.isfinite(robot.lower) & np.isfinite(robot.upper)
+        dist = np.minimum(theta - lo, hi - theta) / span
+        margin = float(np.min(dist[bounded])) if bounded.any() else 0.5
+        scored.append((manip * max(margin, 0.0), manip, theta))
+    scored.sort(key=lambda item: -item[0])
+    t = np.linspace(0.0, law.ramp_s + period, 48)
+    last_error = ""
+    for size in SIZES_M:
+        for _, manip, theta in scored[:6]:
+            center = tuple(float(x) for x in robot.tool_position(robot.from_coordinates(theta)))
+            path = _shaped(kind, center, size, plane)
+            ik = IKOptions(posture=tuple(float(x) for x in theta), max_jump_rad=0.5)
+            try:
+                p, _, _ = timed(path, law, t)
+                solve_path_ik(robot, t, p, ik)
+            except SensorlessCtrlError as exc:
+                last_error = str(exc)
+                continue
+            bounded = np.isfinite(robot.lower) & np.isfinite(robot.upper)
+            margin = (
+                float(np.min(np.minimum(theta - robot.lower, robot.upper - theta)[bounded]))
+                if bounded.any()
+                else np.inf
+            )
+            where = "in the arm's plane" if planar else "horizontal"
+            note = (
+                f"{kind} of size {size:g} m {where}, centred at ({center[0]:.3f}, {center[1]:.3f}, {center[2]:.3f}) m, "
+                f"from a posture with manipulability {manip:.3g} and {margin:.2f} rad to the nearest limit"
+                + ("" if size == SIZES_M[0] else f" (the {SIZES_M[0]:g} m default does not fit)")
+            )
+            return WorkspaceChoice(path, law, IKOptions(posture=ik.posture), size, manip, margin, len(postures), note)
+    raise WorkspaceError(
+        f"no default {kind} fits the workspace of {robot.name!r}: none of the sizes {', '.join(map(str, SIZES_M))} m "
+        f"could be followed from the {min(6, len(scored))} best of {len(postures)} postures ({last_error})"
+    )
+
+
+def _shaped(kind: str, center: tuple[float, float, float], size: float, plane: dict[str, Any]) -> Path:
+    if kind == "circle":
+        return Circle(center=center, radius=size, **plane)
+    if kind == "rose":
+        return Rose(center=center, amplitude=size, **plane)
+    x = np.asarray(plane["plane_x"], dtype=float)
+    return Segment(start=center, end=tuple(float(c) for c in np.add(center, size * x)))
 
 
 def _least_mobile_direction(robot: Robot) -> tuple[float, float, float]:

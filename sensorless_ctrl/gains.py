@@ -1,0 +1,116 @@
+"""Default gains scaled from the model, so that the default sensorless loop works on any arm.
+
+The super-twisting loop on the controller's nominal model gives, per joint (SPEC §4),
+
+    σ̇ = −a |σ|^(1/2) sign σ − w + ρ,    ẇ = b sign σ,
+
+where ρ [rad/s²] is what the nominal model does not know, seen through the inverse inertia:
+ρ = M(q)⁻¹ (g_payload(q) − g(q) + τd + …). The integral w has to travel to ρ: after a step
+of ρ (the payload is picked up) that takes |Δρ| / b, during which the error grows. The paper's
+Table 3 (b = 150 rad/s³ on the Catalyst, whose 1 kg payload step gives |Δρ| ≤ 14 rad/s²) does
+it in about 0.1 s. On another arm the same recovery time asks for
+
+    b_j = max(150, max_q ρ_j(q) / T_r),    T_r = 0.1 s,
+    a_j = 40 √(b_j / 150)      (Table 3's ratio a / √b, which keeps the algorithm's damping),
+    c = 5 1/s                  (Table 3),
+
+with ρ_j bounded over the reference's configurations by |M⁻¹ Δg| + |M⁻¹| |τd|max (the payload's
+gravity torque and the disturbance bound). A wrist joint of a long arm (UR10 joint 4: ρ ≈ 42 rad/s²
+with 0.5 kg) gets b ≈ 415.
+
+The differentiator's L must dominate |α̈| of the joint it differentiates: the reference's
+acceleration, plus the reaching phase's, at most a √(c e0) + ρ for an initial error e0; it is
+L_j = max(300, 2 (max |q̈d| + a_j √(c e0) + ρ_j)), 300 rad/s² being the floor that covers the
+default loop's transient (a larger L costs accuracy under noise, as √(L ε)).
+
+The Catalyst keeps the paper's Tables 2 and 3.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from sensorless_ctrl.robot import Robot, add_point_mass
+
+__all__ = ["RECOVERY_S", "ScaledGains", "perturbation_bound", "scaled_gains"]
+
+#: The paper's Table 3, the floor of the scaled gains.
+_A, _B, _C = 40.0, 150.0, 5.0
+#: The recovery time of the integral term after a perturbation step [s] (Table 3 on the Catalyst).
+RECOVERY_S = 0.1
+#: The differentiator's floor [rad/s²].
+_L_FLOOR = 300.0
+
+
+@dataclass(frozen=True)
+class ScaledGains:
+    """Gains of the default sensorless loop for one arm, and what they were derived from.
+
+    Attributes:
+        a: Super-twisting a per joint.
+        b: Super-twisting b per joint [rad/s³].
+        c: Sliding-surface slope per joint [1/s].
+        L: Differentiator L per joint [rad/s²].
+        rho: The perturbation bound per joint [rad/s²].
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    L: np.ndarray
+    rho: np.ndarray
+
+
+def perturbation_bound(
+    robot: Robot,
+    configurations: Sequence[np.ndarray],
+    payload_kg: float,
+    disturbance_nm: np.ndarray | None = None,
+) -> np.ndarray:
+    """The maximum over the configurations of |M⁻¹ (g with the payload − g)| + |M⁻¹| |τd| per joint [rad/s²]."""
+    model = robot.model
+    data = model.createData()
+    heavy = pin.Model(model)
+    if payload_kg > 0:
+        add_point_mass(heavy, robot.tool_frame_id, payload_kg)
+    heavy_data = heavy.createData()
+    tau_d = np.zeros(robot.nv) if disturbance_nm is None else np.abs(np.asarray(disturbance_nm, dtype=float))
+    out = np.zeros(robot.nv)
+    for q in configurations:
+        dg = pin.computeGeneralizedGravity(heavy, heavy_data, q) - pin.computeGeneralizedGravity(model, data, q)
+        M = pin.crba(model, data, q)
+        M_inv = np.linalg.inv(np.triu(M) + np.triu(M, 1).T)
+        out = np.maximum(out, np.abs(M_inv @ dg) + np.abs(M_inv) @ tau_d)
+    return out
+
+
+def scaled_gains(
+    robot: Robot,
+    configurations: Sequence[np.ndarray],
+    payload_kg: float,
+    disturbance_nm: np.ndarray | None = None,
+    reference_acceleration: np.ndarray | None = None,
+    initial_error_rad: float | np.ndarray = 0.1,
+) -> ScaledGains:
+    """The default super-twisting and differentiator gains for an arm (see the module's derivation).
+
+    Args:
+        robot: The controller's model.
+        configurations: Configurations the reference passes through.
+        payload_kg: The largest payload the loop must carry [kg].
+        disturbance_nm: Bound of the joint torque disturbance per joint [N·m].
+        reference_acceleration: max |q̈d| per joint [rad/s²].
+        initial_error_rad: The initial tracking error the loop must remove [rad].
+    """
+    rho = perturbation_bound(robot, configurations, payload_kg, disturbance_nm)
+    b = np.maximum(_B, rho / RECOVERY_S)
+    a = _A * np.sqrt(b / _B)
+    c = np.full(robot.nv, _C)
+    acc = np.zeros(robot.nv) if reference_acceleration is None else np.abs(np.asarray(reference_acceleration))
+    e0 = np.broadcast_to(np.abs(np.asarray(initial_error_rad, dtype=float)), (robot.nv,))
+    L = np.maximum(_L_FLOOR, 2.0 * (acc + a * np.sqrt(c * e0) + rho))
+    return ScaledGains(a, b, c, L, rho)
