@@ -8,15 +8,16 @@ where ρ [rad/s²] is what the nominal model does not know, seen through the inv
 ρ = M(q)⁻¹ (g_payload(q) − g(q) + τd + …). The integral w has to travel to ρ: after a step
 of ρ (the payload is picked up) that takes |Δρ| / b, during which the error grows. The paper's
 Table 3 (b = 150 rad/s³ on the Catalyst, whose 1 kg payload step gives |Δρ| ≤ 14 rad/s²) does
-it in about 0.1 s. On another arm the same recovery time asks for
+it in about 0.1 s. On another arm, with half that recovery time as a margin (on an arm as light as
+its payload, a double pendulum with 0.5 kg, 0.1 s leaves 6 mrad after 1.5 s and 0.05 s 1.6 mrad):
 
-    b_j = max(150, max_q ρ_j(q) / T_r),    T_r = 0.1 s,
+    b_j = max(150, max_q ρ_j(q) / T_r),    T_r = 0.05 s,
     a_j = 40 √(b_j / 150)      (Table 3's ratio a / √b, which keeps the algorithm's damping),
     c = 5 1/s                  (Table 3),
 
 with ρ_j bounded over the reference's configurations by |M⁻¹ Δg| + |M⁻¹| |τd|max (the payload's
 gravity torque and the disturbance bound). A wrist joint of a long arm (UR10 joint 4: ρ ≈ 42 rad/s²
-with 0.5 kg) gets b ≈ 415.
+with 0.5 kg) gets b ≈ 830.
 
 The differentiator's L must dominate |α̈| of the joint it differentiates: the reference's
 acceleration, plus the reaching phase's, at most a √(c e0) + ρ for an initial error e0; it is
@@ -40,8 +41,8 @@ __all__ = ["RECOVERY_S", "ScaledGains", "perturbation_bound", "scaled_gains"]
 
 #: The paper's Table 3, the floor of the scaled gains.
 _A, _B, _C = 40.0, 150.0, 5.0
-#: The recovery time of the integral term after a perturbation step [s] (Table 3 on the Catalyst).
-RECOVERY_S = 0.1
+#: The recovery time of the integral term after a perturbation step [s] (half of Table 3's on the Catalyst).
+RECOVERY_S = 0.05
 #: The differentiator's floor [rad/s²].
 _L_FLOOR = 300.0
 

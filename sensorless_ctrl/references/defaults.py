@@ -182,17 +182,20 @@ def _least_mobile_direction(robot: Robot) -> tuple[float, float, float]:
     rng = np.random.default_rng(0)
     lo = np.where(np.isfinite(robot.lower), robot.lower, -np.pi)
     hi = np.where(np.isfinite(robot.upper), robot.upper, np.pi)
-    normals = []
+    columns = []
     for k in range(6):
         q = robot.q_rest if k == 0 else robot.from_coordinates(rng.uniform(lo, hi))
         jac = pin.computeFrameJacobian(
             robot.model, data, q, robot.tool_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )
-        u, s, _ = np.linalg.svd(jac[:3])
-        if s.size == 3 and s[-1] >= 1e-6 * max(s[0], 1e-12):
-            return (0.0, 0.0, 1.0)
-        normals.append(u[:, -1])
-    return tuple(float(x) for x in normals[0])
+        columns.append(jac[:3])
+    # The directions the tool moves along, over all the configurations together: a planar arm's
+    # never leave its plane, whose normal is then the one direction they do not span.
+    u, s, _ = np.linalg.svd(np.hstack(columns))
+    if s.size == 3 and s[-1] >= 1e-6 * max(s[0], 1e-12):
+        return (0.0, 0.0, 1.0)
+    normal = u[:, -1] if s.size == 3 else np.cross(u[:, 0], u[:, 1])
+    return tuple(float(x) for x in normal)
 
 
 def make_reference(robot: Robot, kind: str = "circle", duration_s: float = 10.0) -> TaskSpaceReference:
