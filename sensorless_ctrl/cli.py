@@ -192,11 +192,19 @@ def _cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_check(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.check import check_robot
+
+    report = check_robot(args.robot, args.tool, args.duration)
+    print(report.table())
+    return 0 if report.served else 1
+
+
 def _cmd_reference(args: argparse.Namespace) -> int:
     from sensorless_ctrl.references.defaults import make_reference
     from sensorless_ctrl.robot import load_robot
 
-    robot = load_robot(args.robot)
+    robot = load_robot(args.robot, args.tool)
     ref = make_reference(robot, args.path, args.duration)
     t = np.arange(0.0, args.duration + 0.5 * args.dt, args.dt)
     samples = ref.sample(t)
@@ -429,11 +437,23 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--path", choices=["circle", "rose", "segment"], required=True)
     p.add_argument("--robot", default="catalyst5", help="robot name or URDF path (default: catalyst5)")
+    p.add_argument("--tool", default=None, help="tool frame (default: an end-effector frame of the model)")
     p.add_argument("--duration", type=_positive_float, default=10.0, help="duration [s] (default 10)")
     p.add_argument("--dt", type=_positive_float, default=1e-3, help="sample step of the CSV [s] (default 1e-3)")
     p.add_argument("--out", required=True, help="CSV file to write")
     p.add_argument("--plot", action="store_true", help="also write figures of the path and joint references")
     p.set_defaults(func=_cmd_reference)
+
+    p = sub.add_parser(
+        "check",
+        help="can the defaults serve this arm?",
+        description="Tool frame, locked joints, default path, scaled gains and a short closed-loop run per "
+        "controller for one arm; exits 1 when the default sensorless loop does not hold its error below 5 mrad.",
+    )
+    p.add_argument("robot", help="robot name or URDF path")
+    p.add_argument("--tool", default=None, help="tool frame (default: an end-effector frame of the model)")
+    p.add_argument("--duration", type=_positive_float, default=2.0, help="length of each run [s] (default 2)")
+    p.set_defaults(func=_cmd_check)
 
     p = sub.add_parser(
         "sweep",

@@ -13,6 +13,7 @@ never mutate the original.
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -27,6 +28,7 @@ __all__ = [
     "Robot",
     "known_robots",
     "load_robot",
+    "positional_rank",
 ]
 
 #: Folder of the robot descriptions shipped with the package.
@@ -90,6 +92,8 @@ class Robot:
         payload_kg: Point mass already added at the tool frame [kg].
         mass_factors: Factors applied to the link masses of the nominal model.
         source: Where the description came from (path or "example-robot-data:NAME").
+        locked_joints: Joints of the description locked at their rest value because they are off
+            the base-to-tool chain (a gripper's fingers, a second arm).
     """
 
     name: str
@@ -99,6 +103,7 @@ class Robot:
     payload_kg: float = 0.0
     mass_factors: tuple[float, ...] | None = None
     source: str = ""
+    locked_joints: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.model.existFrame(self.tool_frame):
@@ -326,48 +331,84 @@ def add_point_mass(model: pin.Model, frame_id: int, mass_kg: float) -> None:
     model.inertias[joint] = total
 
 
+#: Frame names that say "end effector" (matched on the name, case-insensitive).
+_TOOL_NAME = re.compile(r"(^|[_\-])(tool0|tool|tcp|ee|ee_link|end_effector|endeffector|eef)([_\-]|$)", re.IGNORECASE)
+#: Names of gripper parts, never the default tool (their joints are locked).
+_GRIPPER_NAME = re.compile(
+    r"finger|gripper|knuckle|thumb|jaw|palm|index|middle|pinky|anchor|(^|_)(ring|little)(_|$)", re.IGNORECASE
+)
+
+
 def _default_tool_frame(model: pin.Model) -> str:
-    """The last frame attached to the deepest joint (the tip of the chain)."""
-    deepest = max(range(1, model.njoints), key=lambda j: len(model.supports[j]))
+    """An end-effector frame: the deepest one named like ``tool0``, ``ee``, ``end_effector`` or ``*_ee``.
+
+    Without one, the last frame of the deepest joint whose name is no gripper part (the tip of
+    the arm, so that finger joints are locked), else of the deepest joint.
+    """
+    depth = {j: len(model.supports[j]) for j in range(model.njoints)}
+    kinds = (pin.FrameType.OP_FRAME, pin.FrameType.BODY)
+    named = [
+        (depth[f.parentJoint], i)
+        for i, f in enumerate(model.frames)
+        if f.type in kinds and f.parentJoint > 0 and _TOOL_NAME.search(f.name) and not _GRIPPER_NAME.search(f.name)
+    ]
+    if named:
+        return model.frames[max(named)[1]].name
+    arm = [j for j in range(1, model.njoints) if not _GRIPPER_NAME.search(model.names[j])] or list(
+        range(1, model.njoints)
+    )
+    deepest = max(arm, key=lambda j: depth[j])
     candidates = [f for f in model.frames if f.parentJoint == deepest]
     for frame in reversed(candidates):
-        if frame.type in (pin.FrameType.OP_FRAME, pin.FrameType.BODY):
+        if frame.type in kinds and not _GRIPPER_NAME.search(frame.name):
             return frame.name
     return candidates[-1].name
 
 
-def _moving_tool_frame(model: pin.Model, frame_name: str) -> str:
-    """The tool frame, or a frame at its body's centre of mass when the frame sits on the last joint's axis.
+def positional_rank(model: pin.Model, frame_id: int, seed: int = 0) -> int:
+    """The largest rank of the frame's positional Jacobian over a few seeded configurations."""
+    rng = np.random.default_rng(seed)
+    data = model.createData()
+    rank = 0
+    for _ in range(6):
+        q = pin.neutral(model)
+        for j in range(1, model.njoints):
+            joint = model.joints[j]
+            angle = rng.uniform(-np.pi, np.pi)
+            if joint.nq == 1:
+                lo, hi = model.lowerPositionLimit[joint.idx_q], model.upperPositionLimit[joint.idx_q]
+                if np.isfinite(lo) and np.isfinite(hi) and hi > lo and hi - lo < 1e9:
+                    angle = rng.uniform(lo, hi)
+                q[joint.idx_q] = angle
+            elif joint.nq == 2:
+                q[joint.idx_q : joint.idx_q + 2] = [np.cos(angle), np.sin(angle)]
+        jac = pin.computeFrameJacobian(model, data, q, frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
+        sv = np.linalg.svd(jac, compute_uv=False)
+        rank = max(rank, int(np.sum(sv > 1e-9 * max(sv[0], 1e-12))) if sv.size else 0)
+    return rank
 
-    A URDF whose last link has no frame at its tip (a double pendulum's ``link2`` is the frame
-    of joint 2 itself) would give a tool that the last joint does not move; the centre of mass of
-    that link, when off the axis, is the point the joint does move (added as ``tool_com``).
+
+def _moving_tool_frame(model: pin.Model, frame_name: str) -> str:
+    """The tool frame, or a frame at its body's centre of mass when that one moves in more directions.
+
+    A URDF whose last link has no frame at its tip (a double pendulum's ``link2`` is the frame of
+    joint 2 itself) gives a tool point that the last joint does not move; the link's centre of
+    mass, when it reaches more directions of space, is used instead (added as ``tool_com``).
     """
-    frame = model.frames[model.getFrameId(frame_name)]
+    fid = model.getFrameId(frame_name)
+    frame = model.frames[fid]
     joint = frame.parentJoint
     if joint == 0:
         return frame_name
-    axis_point = frame.placement.translation
-    com = model.inertias[joint].lever
-    jm = model.joints[joint]
-    if jm.shortname() in ("JointModelRX", "JointModelRUBX"):
-        axis = np.array([1.0, 0.0, 0.0])
-    elif jm.shortname() in ("JointModelRY", "JointModelRUBY"):
-        axis = np.array([0.0, 1.0, 0.0])
-    elif jm.shortname() in ("JointModelRZ", "JointModelRUBZ"):
-        axis = np.array([0.0, 0.0, 1.0])
-    else:
-        return frame_name
-    off_axis = np.linalg.norm(np.cross(axis, axis_point))
-    com_off_axis = np.linalg.norm(np.cross(axis, com))
-    if off_axis > 1e-9 or com_off_axis < 1e-6:
+    rank = positional_rank(model, fid)
+    if rank >= min(3, len(model.supports[joint]) - 1):
         return frame_name
     name = "tool_com"
     if not model.existFrame(name):
-        model.addFrame(
-            pin.Frame(name, joint, frame.parentFrame, pin.SE3(np.eye(3), com.copy()), pin.FrameType.OP_FRAME)
-        )
-    return name
+        placement = pin.SE3(np.eye(3), model.inertias[joint].lever.copy())
+        model.addFrame(pin.Frame(name, joint, frame.parentFrame, placement, pin.FrameType.OP_FRAME))
+    com_id = model.getFrameId(name)
+    return name if positional_rank(model, com_id) > rank else frame_name
 
 
 def _reduce_to_chain(model: pin.Model, tool_frame: str, q_ref: np.ndarray) -> tuple[pin.Model, np.ndarray]:
@@ -438,10 +479,14 @@ def load_robot(name_or_path: str | Path = "catalyst5", tool_frame: str | None = 
         else:
             tool_frame = _default_tool_frame(model)
         tool_frame = _moving_tool_frame(model, tool_frame)
+    full_names = [model.names[j] for j in range(1, model.njoints)]
     model, q_ref = _reduce_to_chain(model, tool_frame, q_ref)
     if model.nv == 0:
         raise RobotLoadError(f"robot {name!r} has no joint between its base and frame {tool_frame!r}")
-    return Robot(name=name, model=model, tool_frame=tool_frame, q_rest=_inside_limits(model, q_ref), source=source)
+    kept = {model.names[j] for j in range(1, model.njoints)}
+    locked = tuple(n for n in full_names if n not in kept)
+    q_rest = _inside_limits(model, q_ref)
+    return Robot(name=name, model=model, tool_frame=tool_frame, q_rest=q_rest, source=source, locked_joints=locked)
 
 
 def _inside_limits(model: pin.Model, q: np.ndarray) -> np.ndarray:

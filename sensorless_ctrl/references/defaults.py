@@ -104,6 +104,15 @@ def choose_workspace(robot: Robot, kind: str, n_candidates: int = 24, seed: int 
 
     normal = _least_mobile_direction(robot)
     planar = normal != (0.0, 0.0, 1.0)
+    from sensorless_ctrl.robot import positional_rank
+
+    rank = positional_rank(robot.model, robot.tool_frame_id)
+    if rank < 2 or (rank == 2 and not planar):
+        raise WorkspaceError(
+            f"the tool of {robot.name!r} (frame {robot.tool_frame!r}) moves in {rank} direction(s) at a time"
+            + ("" if rank < 2 else ", on a curved surface rather than in a plane")
+            + f": no {kind} in a plane can be traced (choose another tool frame, or give the path in a scenario)"
+        )
     plane = {"plane_normal": normal, "plane_x": (1.0, 0.0, 0.0) if abs(normal[0]) < 0.9 else (0.0, 1.0, 0.0)}
     period = 8.0 if kind == "rose" else 4.0
     law = TimeLaw(period_s=period, ramp_s=1.0)
@@ -115,7 +124,6 @@ def choose_workspace(robot: Robot, kind: str, n_candidates: int = 24, seed: int 
         lo + span * (0.15 + 0.7 * rng.random(robot.nv)) for _ in range(n_candidates)
     ]
     data = robot.model.createData()
-    rank = 2 if planar else 3
     scored = []
     for theta in postures:
         q = robot.from_coordinates(theta)
