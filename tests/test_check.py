@@ -208,3 +208,16 @@ def test_scenario_tool_frame_key(tmp_path):
         {"robot": {"name": "tiago", "tool_frame": "arm_7_link"}, "duration_s": 0.05, "reference": {"path": "circle"}}
     )
     assert scenario.build().robot.tool_frame == "arm_7_link"
+
+
+def test_an_arm_too_weak_for_a_posture_gets_another_or_is_rejected_with_the_torque():
+    import re
+
+    def arm(effort):
+        return load_robot_text(re.sub(r'effort="[0-9.]+"', f'effort="{effort}"', random_arm_urdf(2)))
+
+    strong = choose_workspace(arm(200.0), "circle")
+    weaker = choose_workspace(arm(6.0), "circle")  # holds the path only hanging down
+    assert weaker.path.center != strong.path.center
+    with pytest.raises(sc.SensorlessCtrlError, match=r"would need .* N·m, beyond 50 % of its 3 N·m|beyond 50%"):
+        choose_workspace(arm(3.0), "circle")

@@ -140,15 +140,19 @@ def choose_workspace(robot: Robot, kind: str, n_candidates: int = 24, seed: int 
     t = np.linspace(0.0, law.ramp_s + period, 48)
     last_error = ""
     for size in SIZES_M:
-        for _, manip, theta in scored[:6]:
+        for _, manip, theta in scored:
             center = tuple(float(x) for x in robot.tool_position(robot.from_coordinates(theta)))
             path = _shaped(kind, center, size, plane)
             ik = IKOptions(posture=tuple(float(x) for x in theta), max_jump_rad=0.5)
             try:
                 p, _, _ = timed(path, law, t)
-                solve_path_ik(robot, t, p, ik)
+                solution = solve_path_ik(robot, t, p, ik)
             except SensorlessCtrlError as exc:
                 last_error = str(exc)
+                continue
+            too_much = _beyond_limits(robot, t, solution.theta)
+            if too_much:
+                last_error = too_much
                 continue
             bounded = np.isfinite(robot.lower) & np.isfinite(robot.upper)
             margin = (
@@ -165,8 +169,43 @@ def choose_workspace(robot: Robot, kind: str, n_candidates: int = 24, seed: int 
             return WorkspaceChoice(path, law, IKOptions(posture=ik.posture), size, manip, margin, len(postures), note)
     raise WorkspaceError(
         f"no default {kind} fits the workspace of {robot.name!r}: none of the sizes {', '.join(map(str, SIZES_M))} m "
-        f"could be followed from the {min(6, len(scored))} best of {len(postures)} postures ({last_error})"
+        f"could be followed from any of {len(postures)} postures (the last reason: {last_error})"
     )
+
+
+#: Share of the effort limits the default path may use (the rest is for the payload and the loop).
+EFFORT_SHARE = 0.5
+
+
+def _beyond_limits(robot: Robot, t: np.ndarray, theta: np.ndarray) -> str:
+    """Why the joint trajectory asks too much of the arm ("" if it does not).
+
+    Speeds and accelerations (finite differences on the coarse grid) must stay inside the model's
+    limits, and the inverse-dynamics torque inside :data:`EFFORT_SHARE` of the effort limits: an
+    arm too weak for a path gets a smaller one (or another posture).
+    """
+    import pinocchio as pin
+
+    v = np.gradient(theta, t, axis=0)
+    a = np.gradient(v, t, axis=0)
+    speed, acc = np.abs(v).max(axis=0), np.abs(a).max(axis=0)
+    if np.any(speed > robot.velocity_limit):
+        j = int(np.argmax(speed / robot.velocity_limit))
+        return f"joint {j + 1} would need {speed[j]:.3g} rad/s, beyond its {robot.velocity_limit[j]:.3g} rad/s"
+    if np.any(acc > robot.acceleration_limit):
+        j = int(np.argmax(acc / robot.acceleration_limit))
+        return f"joint {j + 1} would need {acc[j]:.3g} rad/s², beyond its {robot.acceleration_limit[j]:.3g} rad/s²"
+    data = robot.model.createData()
+    effort = np.zeros(robot.nv)
+    for k in range(len(t)):
+        tau = pin.rnea(robot.model, data, robot.from_coordinates(theta[k]), v[k], a[k])
+        effort = np.maximum(effort, np.abs(tau))
+    limit = EFFORT_SHARE * robot.effort_limit
+    if np.any(effort > limit):
+        j = int(np.argmax(effort / limit))
+        share = f"{EFFORT_SHARE:.0%} of its {robot.effort_limit[j]:.3g} N·m"
+        return f"joint {j + 1} would need {effort[j]:.3g} N·m, beyond {share}"
+    return ""
 
 
 def _shaped(kind: str, center: tuple[float, float, float], size: float, plane: dict[str, Any]) -> Path:
