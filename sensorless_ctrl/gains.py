@@ -24,6 +24,13 @@ acceleration, plus the reaching phase's, at most a √(c e0) + ρ for an initial
 L_j = max(300, 2 (max |q̈d| + a_j √(c e0) + ρ_j)), 300 rad/s² being the floor that covers the
 default loop's transient (a larger L costs accuracy under noise, as √(L ε)).
 
+Computed torque with PD has no integral action: a perturbation ρ leaves the error ρ / Kp. Its
+gains are raised so that this stays below 1 mrad, critically damped:
+
+    Kp_j = max(100, ρ_j / 1e-3 rad),    Kd_j = max(20, 2 √Kp_j).
+
+(DO-CTC's disturbance observer removes ρ itself; its gain is already scaled by the inertia.)
+
 The Catalyst keeps the paper's Tables 2 and 3.
 """
 
@@ -45,6 +52,8 @@ _A, _B, _C = 40.0, 150.0, 5.0
 RECOVERY_S = 0.05
 #: The differentiator's floor [rad/s²].
 _L_FLOOR = 300.0
+#: The steady error computed torque may leave under the perturbation bound [rad].
+_CT_ERROR_RAD = 1e-3
 
 
 @dataclass(frozen=True)
@@ -56,6 +65,8 @@ class ScaledGains:
         b: Super-twisting b per joint [rad/s³].
         c: Sliding-surface slope per joint [1/s].
         L: Differentiator L per joint [rad/s²].
+        kp: Computed torque's Kp per joint [1/s²].
+        kd: Computed torque's Kd per joint [1/s].
         rho: The perturbation bound per joint [rad/s²].
     """
 
@@ -63,6 +74,8 @@ class ScaledGains:
     b: np.ndarray
     c: np.ndarray
     L: np.ndarray
+    kp: np.ndarray
+    kd: np.ndarray
     rho: np.ndarray
 
 
@@ -114,4 +127,6 @@ def scaled_gains(
     acc = np.zeros(robot.nv) if reference_acceleration is None else np.abs(np.asarray(reference_acceleration))
     e0 = np.broadcast_to(np.abs(np.asarray(initial_error_rad, dtype=float)), (robot.nv,))
     L = np.maximum(_L_FLOOR, 2.0 * (acc + a * np.sqrt(c * e0) + rho))
-    return ScaledGains(a, b, c, L, rho)
+    kp = np.maximum(100.0, rho / _CT_ERROR_RAD)
+    kd = np.maximum(20.0, 2.0 * np.sqrt(kp))
+    return ScaledGains(a, b, c, L, kp, kd, rho)

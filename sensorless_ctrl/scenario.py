@@ -395,13 +395,15 @@ class Scenario:
     ) -> dict[str, dict[str, Any]]:
         """Gains scaled from the model (:mod:`sensorless_ctrl.gains`) for the parameters the file leaves out.
 
-        Off the Catalyst, which keeps the paper's Tables 2 and 3: super-twisting's a and b and
-        the differentiator's L, from the payload, the disturbance bound and the reference.
+        Off the Catalyst, which keeps the paper's Tables 2 and 3: super-twisting's a and b,
+        computed torque's Kp and Kd, and the differentiator's L, from the payload, the
+        disturbance bound and the reference.
         """
         d = self.data
+        name = d["controller"]["name"]
         wants = {
-            "controller": d["controller"]["name"] == "super_twisting"
-            and not {"a", "b"} & set(d["controller"]["params"]),
+            "controller": (name == "super_twisting" and not {"a", "b"} & set(d["controller"]["params"]))
+            or (name == "computed_torque" and not {"kp", "kd"} & set(d["controller"]["params"])),
             "observer": d["observer"]["name"] == "levant" and "L" not in d["observer"]["params"],
         }
         if not any(wants.values()) or (robot.name == "catalyst5" and robot.nv == 5):
@@ -433,8 +435,10 @@ class Scenario:
             if cache is not None:
                 cache[key] = gains
         out: dict[str, dict[str, Any]] = {}
-        if wants["controller"]:
+        if wants["controller"] and name == "super_twisting":
             out["controller"] = {"a": tuple(gains.a.tolist()), "b": tuple(gains.b.tolist())}
+        elif wants["controller"]:
+            out["controller"] = {"kp": tuple(gains.kp.tolist()), "kd": tuple(gains.kd.tolist())}
         if wants["observer"]:
             out["observer"] = {"L": tuple(gains.L.tolist())}
         return out

@@ -177,6 +177,14 @@ def test_scaled_gains_floor_at_table_3_and_grow_where_the_perturbation_is_large(
     np.testing.assert_allclose(gains.b, np.maximum(150.0, rho / RECOVERY_S))
     np.testing.assert_allclose(gains.a, 40.0 * np.sqrt(gains.b / 150.0))
     assert np.all(gains.L >= 300.0) and np.all(gains.c == 5.0)
+    np.testing.assert_allclose(gains.kp, np.maximum(100.0, rho / 1e-3))
+    np.testing.assert_allclose(gains.kd, np.maximum(20.0, 2.0 * np.sqrt(gains.kp)))
+
+
+def test_computed_torque_defaults_hold_the_payload_on_a_long_arm():
+    """Without integral action the error is ρ / Kp: the scaled Kp keeps it near 1 mrad (0.6 rad with Kp = 100)."""
+    report = check_robot("ur10", loops=(("computed_torque+velocity_sensor", "velocity_sensor", "computed_torque"),))
+    assert max(report.errors_rad["computed_torque+velocity_sensor"]) < SERVED_RAD, report.table()
 
 
 def test_the_catalyst_keeps_the_paper_gains():

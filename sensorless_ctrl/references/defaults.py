@@ -150,7 +150,7 @@ def choose_workspace(robot: Robot, kind: str, n_candidates: int = 24, seed: int 
             except SensorlessCtrlError as exc:
                 last_error = str(exc)
                 continue
-            too_much = _beyond_limits(robot, t, solution.theta)
+            too_much = _beyond_limits(robot, t, solution.theta) or _near_singularity(robot, solution.theta, rank, manip)
             if too_much:
                 last_error = too_much
                 continue
@@ -164,13 +164,32 @@ def choose_workspace(robot: Robot, kind: str, n_candidates: int = 24, seed: int 
             note = (
                 f"{kind} of size {size:g} m {where}, centred at ({center[0]:.3f}, {center[1]:.3f}, {center[2]:.3f}) m, "
                 f"from a posture with manipulability {manip:.3g} and {margin:.2f} rad to the nearest limit"
-                + ("" if size == SIZES_M[0] else f" (the {SIZES_M[0]:g} m default does not fit)")
+                + ("" if size == SIZES_M[0] else f" (larger ones do not fit: {last_error})")
             )
             return WorkspaceChoice(path, law, IKOptions(posture=ik.posture), size, manip, margin, len(postures), note)
     raise WorkspaceError(
         f"no default {kind} fits the workspace of {robot.name!r}: none of the sizes {', '.join(map(str, SIZES_M))} m "
         f"could be followed from any of {len(postures)} postures (the last reason: {last_error})"
     )
+
+
+#: The smallest manipulability along the path, as a share of that at the centre's posture.
+SINGULARITY_SHARE = 0.2
+
+
+def _near_singularity(robot: Robot, theta: np.ndarray, rank: int, centre: float) -> str:
+    """Why the path is too close to a singularity ("" when its manipulability stays a share of the centre's)."""
+    import pinocchio as pin
+
+    data = robot.model.createData()
+    frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    worst = np.inf
+    for row in theta:
+        jac = pin.computeFrameJacobian(robot.model, data, robot.from_coordinates(row), robot.tool_frame_id, frame)
+        worst = min(worst, float(np.prod(np.linalg.svd(jac[:3], compute_uv=False)[:rank])))
+    if worst < SINGULARITY_SHARE * centre:
+        return f"the path comes close to a singularity (manipulability {worst:.3g} against {centre:.3g} at its centre)"
+    return ""
 
 
 #: Share of the effort limits the default path may use (the rest is for the payload and the loop).
