@@ -169,8 +169,8 @@ def _describe_reference(report: CheckReport, built: Any, duration_s: float) -> N
             f"{acc.max():.3g} rad/s² (joint {int(acc.argmax()) + 1}"
             + (f"; largest share of its limit {np.max(acc / alim):.0%})" if np.isfinite(alim).any() else ")"),
         ),
-        ("super-twisting a", " ".join(f"{x:.4g}" for x in built.controller.a)),
-        ("super-twisting b", " ".join(f"{x:.4g}" for x in built.controller.b)),
-        ("super-twisting c", " ".join(f"{x:.4g}" for x in built.controller.c)),
-        ("differentiator L", " ".join(f"{x:.4g}" for x in built.observer.L)),
     ]
+    for part in (built.controller, built.observer):
+        for key, value in part.describe().items():
+            if key != "name" and isinstance(value, list):
+                report.rows.append((f"{part.registered_name} {key}", " ".join(f"{x:.4g}" for x in value)))

@@ -202,8 +202,8 @@ def test_check_prints_the_report(capsys):
         "default circle",
         "limit margin",
         "peak joint speed",
-        "super-twisting b",
-        "differentiator L",
+        "super_twisting b",
+        "levant L",
         "do_ctc+velocity_sensor",
         "verdict",
     ):
