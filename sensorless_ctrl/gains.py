@@ -29,7 +29,8 @@ gains are raised so that this stays below 1 mrad, critically damped:
 
     Kp_j = max(100, ρ_j / 1e-3 rad),    Kd_j = max(20, 2 √Kp_j).
 
-(DO-CTC's disturbance observer removes ρ itself; its gain is already scaled by the inertia.)
+DO-CTC gets the same Kp and Kv: its disturbance observer removes ρ, but while it converges the
+error is again (ρ − d̂ ...) / Kp; its observer gain is already scaled by the inertia.
 
 The Catalyst keeps the paper's Tables 2 and 3.
 """

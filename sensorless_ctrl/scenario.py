@@ -403,7 +403,8 @@ class Scenario:
         name = d["controller"]["name"]
         wants = {
             "controller": (name == "super_twisting" and not {"a", "b"} & set(d["controller"]["params"]))
-            or (name == "computed_torque" and not {"kp", "kd"} & set(d["controller"]["params"])),
+            or (name == "computed_torque" and not {"kp", "kd"} & set(d["controller"]["params"]))
+            or (name == "do_ctc" and not {"kp", "kv"} & set(d["controller"]["params"])),
             "observer": d["observer"]["name"] == "levant" and "L" not in d["observer"]["params"],
         }
         if not any(wants.values()) or (robot.name == "catalyst5" and robot.nv == 5):
@@ -438,7 +439,8 @@ class Scenario:
         if wants["controller"] and name == "super_twisting":
             out["controller"] = {"a": tuple(gains.a.tolist()), "b": tuple(gains.b.tolist())}
         elif wants["controller"]:
-            out["controller"] = {"kp": tuple(gains.kp.tolist()), "kd": tuple(gains.kd.tolist())}
+            damping = "kv" if name == "do_ctc" else "kd"
+            out["controller"] = {"kp": tuple(gains.kp.tolist()), damping: tuple(gains.kd.tolist())}
         if wants["observer"]:
             out["observer"] = {"L": tuple(gains.L.tolist())}
         return out

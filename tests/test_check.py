@@ -183,8 +183,9 @@ def test_scaled_gains_floor_at_table_3_and_grow_where_the_perturbation_is_large(
 
 def test_computed_torque_defaults_hold_the_payload_on_a_long_arm():
     """Without integral action the error is ρ / Kp: the scaled Kp keeps it near 1 mrad (0.6 rad with Kp = 100)."""
-    report = check_robot("ur10", loops=(("computed_torque+velocity_sensor", "velocity_sensor", "computed_torque"),))
+    report = check_robot("ur10", loops=LOOPS[2:] + LOOPS[1:2])
     assert max(report.errors_rad["computed_torque+velocity_sensor"]) < SERVED_RAD, report.table()
+    assert max(report.errors_rad["do_ctc+velocity_sensor"]) < SERVED_RAD, report.table()
 
 
 def test_the_catalyst_keeps_the_paper_gains():
