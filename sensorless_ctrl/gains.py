@@ -45,7 +45,7 @@ import pinocchio as pin
 
 from sensorless_ctrl.robot import Robot, add_point_mass
 
-__all__ = ["RECOVERY_S", "ScaledGains", "perturbation_bound", "scaled_gains"]
+__all__ = ["RECOVERY_S", "ScaledGains", "payload_allowance", "perturbation_bound", "scaled_gains"]
 
 #: The paper's Table 3, the floor of the scaled gains.
 _A, _B, _C = 40.0, 150.0, 5.0
@@ -55,6 +55,28 @@ RECOVERY_S = 0.05
 _L_FLOOR = 300.0
 #: The steady error computed torque may leave under the perturbation bound [rad].
 _CT_ERROR_RAD = 1e-3
+
+
+#: The payload the default gains are sized for, in steps of this [kg] (at least one step).
+PAYLOAD_STEP_KG = 0.5
+
+
+def payload_allowance(payload_kg: float) -> float:
+    """The payload the gains are sized for: ``payload_kg`` rounded up to a step of 0.5 kg, at least 0.5 kg.
+
+    Rounding up keeps the gains, and so the compiled library, the same across a sweep over the
+    payload (one set per step rather than one per run), and sizing for at least 0.5 kg keeps a
+    payload-free scenario's loop ready for one.
+    """
+    steps = max(1, int(np.ceil(float(payload_kg) / PAYLOAD_STEP_KG - 1e-9)))
+    return steps * PAYLOAD_STEP_KG
+
+
+def _round_up(x: np.ndarray) -> np.ndarray:
+    """Up to two significant digits (so that nearby conditions share gains, and a library)."""
+    x = np.asarray(x, dtype=float)
+    scale = 10.0 ** (np.floor(np.log10(np.maximum(x, 1e-300))) - 1)
+    return np.ceil(x / scale - 1e-9) * scale
 
 
 @dataclass(frozen=True)
@@ -122,12 +144,12 @@ def scaled_gains(
         initial_error_rad: The initial tracking error the loop must remove [rad].
     """
     rho = perturbation_bound(robot, configurations, payload_kg, disturbance_nm)
-    b = np.maximum(_B, rho / RECOVERY_S)
+    b = np.maximum(_B, _round_up(rho / RECOVERY_S))
     a = _A * np.sqrt(b / _B)
     c = np.full(robot.nv, _C)
     acc = np.zeros(robot.nv) if reference_acceleration is None else np.abs(np.asarray(reference_acceleration))
     e0 = np.broadcast_to(np.abs(np.asarray(initial_error_rad, dtype=float)), (robot.nv,))
-    L = np.maximum(_L_FLOOR, 2.0 * (acc + a * np.sqrt(c * e0) + rho))
-    kp = np.maximum(100.0, rho / _CT_ERROR_RAD)
+    L = np.maximum(_L_FLOOR, _round_up(2.0 * (acc + a * np.sqrt(c * e0) + rho)))
+    kp = np.maximum(100.0, _round_up(rho / _CT_ERROR_RAD))
     kd = np.maximum(20.0, 2.0 * np.sqrt(kp))
     return ScaledGains(a, b, c, L, kp, kd, rho)

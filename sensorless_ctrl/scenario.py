@@ -409,14 +409,15 @@ class Scenario:
         }
         if not any(wants.values()) or (robot.name == "catalyst5" and robot.nv == 5):
             return {}
-        from sensorless_ctrl.gains import scaled_gains
+        from sensorless_ctrl.gains import payload_allowance, scaled_gains
 
+        payload = payload_allowance(plant.payload.max_kg)
         key = "gains:" + repr(
             (
                 sorted(d["robot"].items()),
                 sorted(d["reference"].items()),
                 d["duration_s"],
-                plant.payload.max_kg,
+                payload,
                 plant.disturbance_bound_nm.tolist(),
                 d["initial"]["offset_rad"],
             )
@@ -428,7 +429,7 @@ class Scenario:
             gains = scaled_gains(
                 robot,
                 samples.q[::8],
-                plant.payload.max_kg,
+                payload,
                 plant.disturbance_bound_nm,
                 np.abs(samples.a).max(axis=0),
                 np.max(np.abs(d["initial"]["offset_rad"])),

@@ -174,10 +174,11 @@ def test_scaled_gains_floor_at_table_3_and_grow_where_the_perturbation_is_large(
     q = [ur10.q_rest]
     gains = scaled_gains(ur10, q, 0.5)
     rho = perturbation_bound(ur10, q, 0.5)
-    np.testing.assert_allclose(gains.b, np.maximum(150.0, rho / RECOVERY_S))
+    assert np.all(gains.b >= np.maximum(150.0, rho / RECOVERY_S))  # rounded up to two significant digits
+    assert np.all(gains.b <= np.maximum(150.0, 1.1 * rho / RECOVERY_S))
     np.testing.assert_allclose(gains.a, 40.0 * np.sqrt(gains.b / 150.0))
     assert np.all(gains.L >= 300.0) and np.all(gains.c == 5.0)
-    np.testing.assert_allclose(gains.kp, np.maximum(100.0, rho / 1e-3))
+    assert np.all(gains.kp >= np.maximum(100.0, rho / 1e-3)) and np.all(gains.kp <= np.maximum(100.0, 1.1 * rho / 1e-3))
     np.testing.assert_allclose(gains.kd, np.maximum(20.0, 2.0 * np.sqrt(gains.kp)))
 
 
@@ -230,3 +231,17 @@ def test_an_arm_too_weak_for_a_posture_gets_another_or_is_rejected_with_the_torq
     assert weaker.path.center != strong.path.center
     with pytest.raises(sc.SensorlessCtrlError, match=r"would need .* N·m, beyond 50 % of its 3 N·m|beyond 50%"):
         choose_workspace(arm(3.0), "circle")
+
+
+def test_nearby_payloads_share_gains_and_so_one_library():
+    def controller(payload):
+        raw = {
+            "robot": {"name": "ur10"},
+            "duration_s": 1.0,
+            "plant": {"payload": {"times_s": [0.0, 0.5], "masses_kg": [0.0, payload]}},
+            "reference": {"path": "circle"},
+        }
+        return sc.Scenario.from_dict(raw).build().controller.describe()
+
+    assert controller(0.6) == controller(0.9) != controller(1.2)
+    assert controller(0.0) == controller(0.5)
