@@ -17,7 +17,6 @@ import time
 import warnings
 from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -25,41 +24,13 @@ from sensorless_ctrl.engine.select import EngineFallbackWarning
 from sensorless_ctrl.errors import InvalidParameterError, SensorlessCtrlError
 from sensorless_ctrl.metrics import compute_metrics
 from sensorless_ctrl.progress import ProgressBar
+from sensorless_ctrl.runs import BenchCase, BenchRun
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
-from sensorless_ctrl.simulate import _json_default as json_default
+from sensorless_ctrl.simulate import json_default
 
 __all__ = ["BenchCase", "BenchRun", "bench_cases", "prepare_output", "run_bench", "run_cases"]
 
 MAIN_LABELS = ("super_twisting+levant", "do_ctc+velocity_sensor")
-
-
-@dataclass(frozen=True)
-class BenchCase:
-    """One run of the benchmark.
-
-    Attributes:
-        path: "circle" or "rose".
-        label: Controller and velocity source, e.g. "super_twisting+levant".
-        scenario: The scenario to run.
-    """
-
-    path: str
-    label: str
-    scenario: Scenario
-
-
-@dataclass
-class BenchRun:
-    """What a finished run returns to the benchmark."""
-
-    case: BenchCase
-    metrics: dict[str, Any]
-    wall_s: float
-    data_file: str
-    error: str = ""
-    extra: dict[str, Any] = field(default_factory=dict)
-    engine: str = ""
-    engine_note: str = ""
 
 
 def _variant(base: Scenario, observer: str | None = None, controller: str | None = None, **overrides: Any) -> Scenario:
@@ -241,20 +212,6 @@ def _write_atomic(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".part")
     tmp.write_text(text, encoding="utf-8")
     tmp.replace(path)
-
-
-def iae_table(runs: Sequence[BenchRun]) -> str:
-    """The per-joint IAE table as plain text, like the paper's Table 4."""
-    n = max((len(r.metrics.get("iae", [])) for r in runs), default=5)
-    width = max(len(r.case.label) for r in runs) + 2
-    head = f"{'path':<7}{'controller':<{width}}" + "".join(f"{'j' + str(j + 1):>9}" for j in range(n))
-    lines = [head, "-" * len(head)]
-    for r in runs:
-        if r.error:
-            lines.append(f"{r.case.path:<7}{r.case.label:<{width}}  failed: {r.error[:60]}")
-            continue
-        lines.append(f"{r.case.path:<7}{r.case.label:<{width}}" + "".join(f"{x:9.4f}" for x in r.metrics["iae"]))
-    return "\n".join(lines)
 
 
 def run_bench(

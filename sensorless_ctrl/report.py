@@ -13,7 +13,7 @@ from sensorless_ctrl.robot import Robot, load_robot
 from sensorless_ctrl.simulate import SimulationResult
 
 if TYPE_CHECKING:  # pragma: no cover
-    from sensorless_ctrl.bench import BenchRun
+    from sensorless_ctrl.runs import BenchRun
 
 __all__ = ["PAPER_TABLE4", "claims", "write_figures", "write_report"]
 
@@ -228,7 +228,7 @@ def _constant_references(runs: Sequence[BenchRun]) -> dict[str, list[int]]:
 
 def write_report(runs: Sequence[BenchRun], out: Path, figures: dict[str, str], wall_s: float) -> Path:
     """Write ``out/report.md``: Table 4 beside ours, the claims with verdicts, the figures."""
-    from sensorless_ctrl.bench import iae_table
+    from sensorless_ctrl.runs import iae_table
 
     lines = ["# Reproduction report: speed-sensorless super-twisting control of the Catalyst-5", ""]
     lines += [

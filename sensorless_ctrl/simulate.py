@@ -35,6 +35,7 @@ __all__ = [
     "PreparedRun",
     "SimulationResult",
     "assemble_result",
+    "json_default",
     "prepare_run",
     "sample_function",
     "simulate",
@@ -122,7 +123,7 @@ class SimulationResult:
         tmp = path.with_name(path.name + ".part")
         write = np.savez_compressed if compress else np.savez
         with open(tmp, "wb") as fh:
-            write(fh, meta=np.array(json.dumps(self.meta, default=_json_default)), **arrays)
+            write(fh, meta=np.array(json.dumps(self.meta, default=json_default)), **arrays)
         tmp.replace(path)
         return path
 
@@ -135,7 +136,8 @@ class SimulationResult:
         return cls(**arrays, meta=meta)
 
 
-def _json_default(obj: Any) -> Any:
+def json_default(obj: Any) -> Any:
+    """JSON for what ``json.dumps`` does not know: arrays as lists, numpy scalars as numbers, the rest as text."""
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     if isinstance(obj, np.generic):

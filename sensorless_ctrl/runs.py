@@ -1,0 +1,59 @@
+"""The records of a benchmark's runs, shared by the benchmark and its report.
+
+:class:`BenchCase` is one run to do, :class:`BenchRun` what it gave; :func:`iae_table` prints
+a list of them like the paper's Table 4.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # pragma: no cover
+    from sensorless_ctrl.scenario import Scenario
+
+__all__ = ["BenchCase", "BenchRun", "iae_table"]
+
+
+@dataclass(frozen=True)
+class BenchCase:
+    """One run of the benchmark.
+
+    Attributes:
+        path: "circle" or "rose".
+        label: Controller and velocity source, e.g. "super_twisting+levant".
+        scenario: The scenario to run.
+    """
+
+    path: str
+    label: str
+    scenario: Scenario
+
+
+@dataclass
+class BenchRun:
+    """What a finished run returns to the benchmark."""
+
+    case: BenchCase
+    metrics: dict[str, Any]
+    wall_s: float
+    data_file: str
+    error: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+    engine: str = ""
+    engine_note: str = ""
+
+
+def iae_table(runs: Sequence[BenchRun]) -> str:
+    """The per-joint IAE table as plain text, like the paper's Table 4."""
+    n = max((len(r.metrics.get("iae", [])) for r in runs), default=5)
+    width = max(len(r.case.label) for r in runs) + 2
+    head = f"{'path':<7}{'controller':<{width}}" + "".join(f"{'j' + str(j + 1):>9}" for j in range(n))
+    lines = [head, "-" * len(head)]
+    for r in runs:
+        if r.error:
+            lines.append(f"{r.case.path:<7}{r.case.label:<{width}}  failed: {r.error[:60]}")
+            continue
+        lines.append(f"{r.case.path:<7}{r.case.label:<{width}}" + "".join(f"{x:9.4f}" for x in r.metrics["iae"]))
+    return "\n".join(lines)
