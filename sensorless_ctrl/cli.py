@@ -95,7 +95,8 @@ def _metrics_table(joint_names: Sequence[str], metrics: object) -> str:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from sensorless_ctrl.bench import iae_table, run_bench
+    from sensorless_ctrl.bench import run_bench
+    from sensorless_ctrl.runs import iae_table
 
     start = time.perf_counter()
     runs = run_bench(
