@@ -333,7 +333,6 @@ def get_engine(
     start = time.perf_counter()
     fn, layout = build_sample_function(plant, observer, controller, h_s, m)
     source = generate(fn, lanes)
-    folder.mkdir(parents=True, exist_ok=True)
     tmp = folder.with_name(folder.name + f".part-{os.getpid()}")
     tmp.mkdir(parents=True, exist_ok=True)
     try:
@@ -348,6 +347,7 @@ def get_engine(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    folder.mkdir(parents=True, exist_ok=True)  # only once there is a library to put in it
     (tmp / "librollout.so").replace(library)
     meta = {"n_state": fn.size1_in(0), "n_u": fn.size1_in(1), "n_out": fn.size1_out(1), "layout": layout}
     (tmp / "meta.json").write_text(json.dumps(meta))
