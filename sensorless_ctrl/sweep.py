@@ -175,7 +175,6 @@ def _library_key(scenario: Scenario, built: Any) -> str | None:
 
 def _run_compiled_group(members, cases, records, lanes) -> None:
     from sensorless_ctrl.engine.compiled import CompiledRun, simulate_compiled_batch
-    from sensorless_ctrl.errors import NotCompilableError
 
     d0 = members[0][1].data
     runs = [
@@ -185,8 +184,10 @@ def _run_compiled_group(members, cases, records, lanes) -> None:
     start = time.perf_counter()
     try:
         outs = simulate_compiled_batch(runs, h_s=d0["h_s"], Ts_s=d0["Ts_s"], lanes=min(lanes, _lanes_for(len(runs))))
-    except (NotCompilableError, MissingDependencyError):
-        for i, *_ in members:  # "auto" falls back to Python, "compiled" records the reason: as alone
+    except SensorlessCtrlError:
+        # Not compilable, no compiler, or a case the batch cannot take: each case then runs alone,
+        # where "auto" falls back to Python and any other error is recorded against its own case.
+        for i, *_ in members:
             records[i] = _run_one(*cases[i])
         return
     share = (time.perf_counter() - start) / len(members)
