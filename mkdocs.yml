@@ -8,6 +8,7 @@ nav:
   - Concepts: concepts.md
   - Writing a controller: custom_controller.md
   - Mathematics: mathematics.md
+  - Choosing a velocity estimator: velocity_estimators.md
   - Modelling choices: modelling.md
   - Command line: cli.md
   - Tuning: tuning.md
@@ -36,3 +37,4 @@ exclude_docs: |
   gen_cli.py
   make_reproduction.py
   study/report.md
+  velocity_estimators.md.in

@@ -8,7 +8,7 @@ import numpy as np
 
 from sensorless_ctrl.errors import InvalidParameterError
 
-__all__ = ["per_joint", "positive_scalar"]
+__all__ = ["integer_in", "per_joint", "positive_scalar"]
 
 
 def per_joint(
@@ -48,3 +48,10 @@ def positive_scalar(name: str, value: float) -> float:
     if not np.isfinite(x) or x <= 0:
         raise InvalidParameterError(name, value, "a finite number > 0")
     return x
+
+
+def integer_in(name: str, value: int, low: int, high: int) -> int:
+    """An integer (not a boolean) from ``low`` to ``high``."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or not low <= value <= high:
+        raise InvalidParameterError(name, value, f"an integer from {low} to {high}")
+    return int(value)

@@ -55,7 +55,7 @@ class Backend:
     """The operations a law may call, bound to one robot model.
 
     Array operations (elementwise on vectors): :meth:`sqrt`, :meth:`abs`, :meth:`sign`,
-    :meth:`tanh`, :meth:`floor`, :meth:`sin`, :meth:`cos`, :meth:`where`, :meth:`maximum`,
+    :meth:`tanh`, :meth:`exp`, :meth:`floor`, :meth:`sin`, :meth:`cos`, :meth:`where`, :meth:`maximum`,
     :meth:`minimum`, :meth:`clip`; linear algebra: :meth:`solve`; construction:
     :meth:`zeros`, :meth:`concat`.
 
@@ -94,6 +94,10 @@ class Backend:
 
     def tanh(self, x: Any) -> Any:
         """Tanh x."""
+        raise NotImplementedError
+
+    def exp(self, x: Any) -> Any:
+        """Exp x."""
         raise NotImplementedError
 
     def floor(self, x: Any) -> Any:
@@ -183,6 +187,7 @@ class NumpyBackend(Backend):
     abs = staticmethod(np.abs)
     sign = staticmethod(np.sign)
     tanh = staticmethod(np.tanh)
+    exp = staticmethod(np.exp)
     floor = staticmethod(np.floor)
     sin = staticmethod(np.sin)
     cos = staticmethod(np.cos)

@@ -48,6 +48,13 @@ OBSERVER_CASES = {
     "high_gain": lambda r, h: sc.HighGainObserver(r, h),
     "velocity_sensor": lambda r, h: sc.VelocitySensor(r, h),
     "true_state": lambda r, h: sc.TrueState(r, h),
+    "filtering_levant": lambda r, h: sc.FilteringDifferentiator(r, h),
+    "filtering_levant (explicit, n=2)": lambda r, h: sc.FilteringDifferentiator(r, h, order=2, scheme="explicit"),
+    "filtering_levant (n=2, nf=2)": lambda r, h: sc.FilteringDifferentiator(r, h, order=2, filter_order=2),
+    "ore": lambda r, h: sc.OptimalRobustExactDifferentiator(r, h),
+    "ore (raw)": lambda r, h: sc.OptimalRobustExactDifferentiator(r, h, output_filter=False),
+    "discrete_homogeneous": lambda r, h: sc.DiscreteHomogeneousDifferentiator(r, h, filter_order=1),
+    "discrete_homogeneous (n=2)": lambda r, h: sc.DiscreteHomogeneousDifferentiator(r, h, order=2),
 }
 CONTROLLER_CASES = {
     "super_twisting": lambda r, h: sc.SuperTwisting(r, h, saturate=True),
@@ -171,8 +178,8 @@ def test_traced_observer_matches_the_numeric_update(name, robot_name):
         # A random state of the right structure (configurations where the state holds one).
         state_flat = rng.normal(0, 1, law.n_state)
         state = unflatten_state(state_flat, law.state_structure)
-        if isinstance(state, tuple) and state and state[0].size == robot.nq:
-            state = (random_configuration(robot, rng),) + tuple(state[1:])
+        if isinstance(state, tuple):  # every configuration-sized part is a configuration
+            state = tuple(random_configuration(robot, rng) if np.size(x) == robot.nq else x for x in state)
         elif state is not None and np.size(state) == robot.nq:
             state = random_configuration(robot, rng)
         s1, qh1, vh1 = observer.update(ops, state, meas)

@@ -8,16 +8,22 @@ from sensorless_ctrl.observers.estimators import (
     TrueState,
     VelocitySensor,
 )
+from sensorless_ctrl.observers.filtering import FilteringDifferentiator
+from sensorless_ctrl.observers.homogeneous import DiscreteHomogeneousDifferentiator
 from sensorless_ctrl.observers.levant import ArbitraryOrderDifferentiator, LevantDifferentiator
+from sensorless_ctrl.observers.ore import OptimalRobustExactDifferentiator
 
 __all__ = [
     "OBSERVERS",
     "ArbitraryOrderDifferentiator",
     "DirtyDerivative",
+    "DiscreteHomogeneousDifferentiator",
+    "FilteringDifferentiator",
     "FiniteDifference",
     "HighGainObserver",
     "LevantDifferentiator",
     "Observer",
+    "OptimalRobustExactDifferentiator",
     "TrueState",
     "VelocitySensor",
     "observer_label",

@@ -46,9 +46,11 @@ from sensorless_ctrl.robot import Robot
 
 __all__ = [
     "LEVANT_RECURSIVE_GAINS",
+    "NONRECURSIVE_GAINS",
     "PAPER_TABLE2",
     "ArbitraryOrderDifferentiator",
     "LevantDifferentiator",
+    "default_acceleration_bound",
 ]
 
 #: Table 2 of the paper: per-joint λ0, λ1, L of the Catalyst-5.
@@ -63,6 +65,30 @@ DEFAULT_L = 300.0
 
 #: Levant (2003): λ0 … λ5 of the recursive form, suitable for orders n ≤ 5.
 LEVANT_RECURSIVE_GAINS = (1.1, 1.5, 2.0, 3.0, 5.0, 8.0)
+
+
+#: Levant's gains λ0 … λm of the non-recursive form of order m (Levant 2018; Levant & Livne 2020,
+#: who use them for the filtering differentiator of differentiation order n and filtering order
+#: nf, with m = n + nf).
+NONRECURSIVE_GAINS = {
+    1: (1.1, 1.5),
+    2: (1.1, 2.12, 2.0),
+    3: (1.1, 3.06, 4.16, 3.0),
+    4: (1.1, 4.57, 9.30, 10.03, 5.0),
+    5: (1.1, 6.75, 20.26, 32.24, 23.72, 7.0),
+}
+
+
+def default_acceleration_bound(robot: Robot) -> float | tuple[float, ...]:
+    """The bound L of |q̈| [rad/s²] per joint that the default Levant gains imply.
+
+    On the Catalyst, Table 2's sign-term gain λ0 L divided by Levant's standard λ0 = 1.1
+    (273, 91, 91, 91, 273 rad/s²); elsewhere :data:`DEFAULT_L`. The other estimators use it by
+    default, so that they are compared at the same assumed bound.
+    """
+    if robot.name == "catalyst5" and robot.nv == 5:
+        return tuple(a * b / 1.1 for a, b in zip(PAPER_TABLE2["lambda0"], PAPER_TABLE2["L"], strict=True))
+    return DEFAULT_L
 
 
 def _check_lambda0(lambda0: np.ndarray, raw: Any) -> None:

@@ -73,6 +73,7 @@ class CasadiBackend(Backend):
     abs = staticmethod(ca.fabs)
     sign = staticmethod(ca.sign)
     tanh = staticmethod(ca.tanh)
+    exp = staticmethod(ca.exp)
     floor = staticmethod(ca.floor)
     sin = staticmethod(ca.sin)
     cos = staticmethod(ca.cos)
