@@ -223,6 +223,8 @@ def run_bench(
     show_progress: bool = True,
     engine: str | None = None,
     full_histories: bool = False,
+    animations: bool = True,
+    timings: dict[str, float] | None = None,
 ) -> list[BenchRun]:
     """Run the benchmark and write iae.csv, metrics.json, figures/, runs/ and report.md into ``out_dir``.
 
@@ -230,8 +232,10 @@ def run_bench(
     Python engine (with the reason in the run's record and the report) for the others.
     ``runs/`` holds each run's histories every :data:`STORED_SAMPLE_S` (every sample with
     ``full_histories``); the metrics are computed on every sample either way.
+    ``animations`` adds one GIF per path to ``figures/`` (both main controllers side by side);
+    ``timings``, if given, receives the wall time of parts of the work ("animations_s").
     """
-    from sensorless_ctrl.report import write_figures, write_report
+    from sensorless_ctrl.report import write_animations, write_figures, write_report
 
     out_dir = Path(out_dir)
     start = time.perf_counter()
@@ -265,6 +269,11 @@ def run_bench(
     }
     _write_atomic(tmp / "metrics.json", json.dumps(metrics, indent=1, default=json_default))
     figures = write_figures(runs, tmp)
+    if animations:
+        started = time.perf_counter()
+        figures = {**write_animations(runs, tmp, 2 if workers is None else max(1, workers)), **figures}
+        if timings is not None:
+            timings["animations_s"] = time.perf_counter() - started
     wall = time.perf_counter() - start
     write_report(runs, tmp, figures, wall)
     commit_output(tmp, out_dir)

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from sensorless_ctrl.engine.select import ENGINES
-from sensorless_ctrl.errors import SensorlessCtrlError
+from sensorless_ctrl.errors import InvalidParameterError, SensorlessCtrlError
 
 __all__ = ["main"]
 
@@ -99,6 +99,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from sensorless_ctrl.runs import iae_table
 
     start = time.perf_counter()
+    timings: dict[str, float] = {}
     runs = run_bench(
         args.out,
         args.duration,
@@ -108,11 +109,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         show_progress=not args.quiet,
         engine=args.engine,
         full_histories=args.full_histories,
+        animations=not args.no_animation,
+        timings=timings,
     )
     print(iae_table(runs))
     for r in runs:
         if r.engine_note:
             print(f"note: {r.case.path}, {r.case.label} {r.engine_note}")
+    if "animations_s" in timings:
+        print(f"animations: {timings['animations_s']:.1f} s (skip them with --no-animation)")
     print(f"\nreport: {Path(args.out) / 'report.md'}")
     print(f"bench wall time: {time.perf_counter() - start:.1f} s")
     return 1 if any(r.error for r in runs) else 0
@@ -199,6 +204,28 @@ def _cmd_check(args: argparse.Namespace) -> int:
     report = check_robot(args.robot, args.tool, args.duration)
     print(report.table())
     return 0 if report.served else 1
+
+
+def _cmd_animate(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.animation import animate
+    from sensorless_ctrl.robot import load_robot
+    from sensorless_ctrl.simulate import SimulationResult
+
+    out = Path(args.out)
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        raise InvalidParameterError("--out", str(out), "a file name ending in .gif or .mp4")
+    if out.is_dir():
+        raise InvalidParameterError("--out", str(out), "a file, not a folder")
+    if out.exists() and not args.force:
+        raise InvalidParameterError("--out", str(out), "a file that does not exist yet", "pass --force to replace it")
+    results = [SimulationResult.load(path) for path in args.results]
+    robot = load_robot(args.robot, args.tool) if args.robot else None
+    info = animate(results, out, robot=robot, fps=args.fps, max_frames=args.max_frames)
+    print(
+        f"wrote {info.path}: {info.frames} frames at {info.fps:g} fps, {info.bytes / 1e6:.2f} MB, "
+        f"{info.geometry} geometry, in {info.seconds:.1f} s"
+    )
+    return 0
 
 
 def _cmd_reference(args: argparse.Namespace) -> int:
@@ -407,6 +434,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=_positive_float, help="override the duration of every run [s]")
     p.add_argument("--all", action="store_true", help="add every other controller, velocity estimator and Ts = 1 ms")
     p.add_argument("--full-histories", action="store_true", help="store every sample in runs/ (default: every 1 ms)")
+    p.add_argument("--no-animation", action="store_true", help="skip the animations (one GIF per path)")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
     p.add_argument(
         "--engine",
@@ -444,6 +472,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="CSV file to write")
     p.add_argument("--plot", action="store_true", help="also write figures of the path and joint references")
     p.set_defaults(func=_cmd_reference)
+
+    p = sub.add_parser(
+        "animate",
+        help="animate saved runs (GIF or MP4)",
+        description="Animate one saved run (result.npz of `run`), or several side by side: the arm, the reference "
+        "path, the traced tool path and a time and error readout.",
+    )
+    p.add_argument("results", nargs="+", help="result .npz files (several: side by side, same robot and times)")
+    p.add_argument("--out", required=True, help="the animation: .gif (pillow) or .mp4 (needs ffmpeg)")
+    p.add_argument("--fps", type=_positive_float, default=10.0, help="frames per second (default 10, real time)")
+    p.add_argument("--max-frames", type=int, default=150, help="at most this many frames (default 150)")
+    p.add_argument("--robot", default=None, help="robot name or URDF (default: the one the result names)")
+    p.add_argument("--tool", default=None, help="tool frame, with --robot")
+    p.add_argument("--force", action="store_true", help="replace an existing file")
+    p.set_defaults(func=_cmd_animate)
 
     p = sub.add_parser(
         "check",

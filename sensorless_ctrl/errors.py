@@ -117,6 +117,10 @@ class SimulationDivergedError(SensorlessCtrlError):
         super().__init__(f"the simulation diverged at t = {time_s:.6g} s: {reason}")
 
 
+class ResultFileError(SensorlessCtrlError, ValueError):
+    """A result file is unreadable (missing, truncated, not a result) or does not fit the robot."""
+
+
 class MissingDependencyError(SensorlessCtrlError, ImportError):
     """An optional dependency or tool is not installed; the message names the fix."""
 

@@ -226,6 +226,50 @@ def _constant_references(runs: Sequence[BenchRun]) -> dict[str, list[int]]:
     return out
 
 
+#: Frames per second of the benchmark's animations (half of the default: the GIFs render in a few seconds).
+ANIMATION_FPS = 5.0
+
+
+def _animate_path(files: list[str], robot_name: str, tool_frame: str | None, labels: list[str], out: str) -> str:
+    from sensorless_ctrl.animation import animate
+
+    robot = load_robot(robot_name, tool_frame)
+    results = [SimulationResult.load(f) for f in files]
+    animate(results, out, robot=robot, titles=labels, fps=ANIMATION_FPS)
+    return out
+
+
+def write_animations(runs: Sequence[BenchRun], out: Path, workers: int = 2) -> dict[str, str]:
+    """One GIF per path in ``out/figures``: the arm under both main controllers, side by side.
+
+    The paths are rendered in parallel on up to ``workers`` processes.
+    """
+    from concurrent.futures import ProcessPoolExecutor
+
+    fig_dir = out / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    jobs = {}
+    for path in ("circle", "rose"):
+        main = _main_runs(runs, path)
+        labels = [label for label in (_STA, _DO) if label in main]
+        if not labels:
+            continue
+        robot = main[labels[0]].case.scenario.data["robot"]
+        files = [main[label].data_file for label in labels]
+        name = f"{path}_animation"
+        jobs[name] = (files, robot["name"], robot["tool_frame"] or None, labels, str(fig_dir / f"{name}.gif"))
+    if not jobs:
+        return {}
+    if workers <= 1 or len(jobs) == 1:
+        for args in jobs.values():
+            _animate_path(*args)
+    else:
+        with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
+            for future in [pool.submit(_animate_path, *args) for args in jobs.values()]:
+                future.result()
+    return {name: f"figures/{name}.gif" for name in jobs}
+
+
 def write_report(runs: Sequence[BenchRun], out: Path, figures: dict[str, str], wall_s: float) -> Path:
     """Write ``out/report.md``: Table 4 beside ours, the claims with verdicts, the figures."""
     from sensorless_ctrl.runs import iae_table

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 import weakref
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -26,10 +27,11 @@ import numpy as np
 from sensorless_ctrl._validate import positive_scalar
 from sensorless_ctrl.backend import Measurement, NumpyBackend, flatten_state
 from sensorless_ctrl.controllers.base import Controller
-from sensorless_ctrl.errors import InvalidParameterError, SimulationDivergedError
+from sensorless_ctrl.errors import InvalidParameterError, ResultFileError, SimulationDivergedError
 from sensorless_ctrl.observers.base import Observer
 from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.references.base import JointReference
+from sensorless_ctrl.robot import Robot
 
 __all__ = [
     "PreparedRun",
@@ -129,11 +131,33 @@ class SimulationResult:
 
     @classmethod
     def load(cls, path: str | Path) -> SimulationResult:
-        """Read a result written by :meth:`save`."""
-        with np.load(Path(path), allow_pickle=False) as data:
-            arrays = {f.name: data[f.name] for f in fields(cls) if f.name != "meta"}
-            meta = json.loads(str(data["meta"]))
+        """Read a result written by :meth:`save`.
+
+        Raises:
+            ResultFileError: The file is missing, truncated, or not a result.
+        """
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                missing = [f.name for f in fields(cls) if f.name not in data.files]
+                if missing:
+                    raise ResultFileError(f"{str(path)!r} is not a simulation result: it has no {', '.join(missing)}")
+                arrays = {f.name: data[f.name] for f in fields(cls) if f.name != "meta"}
+                meta = json.loads(str(data["meta"]))
+        except FileNotFoundError:
+            raise ResultFileError(f"result file {str(path)!r} does not exist") from None
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            if isinstance(exc, ResultFileError):
+                raise
+            message = f"{str(path)!r} is not a readable result file (truncated or not .npz): {exc}"
+            raise ResultFileError(message) from exc
         return cls(**arrays, meta=meta)
+
+    def animate(self, out: str | Path, robot: Robot | None = None, **options: Any) -> Any:
+        """Write an animation of the run (GIF or MP4): see :func:`sensorless_ctrl.animation.animate`."""
+        from sensorless_ctrl.animation import animate
+
+        return animate(self, out, robot=robot, **options)
 
 
 def json_default(obj: Any) -> Any:
@@ -196,6 +220,8 @@ class PreparedRun:
         robot = plant.robot
         return {
             "robot": robot.name,
+            "robot_source": robot.source,
+            "tool_frame": robot.tool_frame,
             "joint_names": list(robot.joint_names),
             "observer": observer.describe(),
             "controller": controller.describe(),

@@ -33,7 +33,7 @@ FIGURES = {
 def bench_dirs(tmp_path_factory):
     base = tmp_path_factory.mktemp("bench")
     outs = []
-    for name, extra in (("a", []), ("b", ["--full-histories"])):
+    for name, extra in (("a", []), ("b", ["--full-histories", "--no-animation"])):
         out = base / name
         assert main(["bench", "--out", str(out), "--duration", "1", "--quiet", *extra]) == 0
         outs.append(out)
@@ -45,6 +45,8 @@ def test_bench_writes_every_file(bench_dirs, capsys):
     out = bench_dirs[0]
     assert (out / "iae.csv").is_file() and (out / "metrics.json").is_file() and (out / "report.md").is_file()
     assert {p.stem for p in (out / "figures").glob("*.png")} == FIGURES
+    assert {p.stem for p in (out / "figures").glob("*.gif")} == {"circle_animation", "rose_animation"}
+    assert not list((bench_dirs[1] / "figures").glob("*.gif"))  # --no-animation
     rows = list(csv.reader(open(out / "iae.csv")))
     assert rows[0] == ["path", "controller", "j1", "j2", "j3", "j4", "j5"]
     assert {(r[0], r[1]) for r in rows[1:]} == {
@@ -81,6 +83,7 @@ def test_bench_writes_every_file(bench_dirs, capsys):
         np.testing.assert_allclose(run["metrics"]["iae"], np.trapezoid(np.abs(data.e), data.t_s, axis=0))
     report = (out / "report.md").read_text()
     assert "0.1673" in report and "figures/circle_errors.png" in report and "verdict" in report
+    assert "figures/rose_animation.gif" in report
     assert not any(p.name.startswith(".") for p in out.parent.iterdir())  # no partial folder left
 
 

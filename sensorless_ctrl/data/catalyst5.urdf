@@ -7,7 +7,14 @@
   Joint frames are the DH frames: joint i turns about z of frame i-1.
 -->
 <robot name="catalyst5">
-  <link name="base_link"/>
+  <link name="base_link">
+    <!-- Visual geometry (primitives sized from the DH table) is for viewers only: no inertial effect. -->
+    <visual>
+      <origin xyz="0 0 -0.02" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.09" length="0.04"/></geometry>
+      <material name="dark"><color rgba="0.25 0.25 0.28 1"/></material>
+    </visual>
+  </link>
 
   <!-- Joint 1, waist: DH row (q1, d=0.254, a=0, alpha=+pi/2). -->
   <joint name="joint1" type="revolute">
@@ -18,6 +25,11 @@
     <limit lower="-3.141592653589793" upper="3.141592653589793" effort="40" velocity="3.67"/>
   </joint>
   <link name="link1">
+    <visual>
+      <origin xyz="0 0 0.117" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.05" length="0.234"/></geometry>
+      <material name="grey"><color rgba="0.55 0.57 0.6 1"/></material>
+    </visual>
     <inertial>
       <origin xyz="0 0 0.127" rpy="0 0 0"/>
       <mass value="5.47"/>
@@ -34,6 +46,16 @@
     <limit lower="0" upper="1.9198621771937625" effort="60" velocity="3.67"/>
   </joint>
   <link name="link2">
+    <visual>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.055" length="0.1"/></geometry>
+      <material name="blue"><color rgba="0.2 0.35 0.65 1"/></material>
+    </visual>
+    <visual>
+      <origin xyz="0.127 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.03" length="0.254"/></geometry>
+      <material name="grey"><color rgba="0.55 0.57 0.6 1"/></material>
+    </visual>
     <inertial>
       <origin xyz="0.127 0 0" rpy="0 0 0"/>
       <mass value="2.09"/>
@@ -50,6 +72,16 @@
     <limit lower="-0.6108652381980153" upper="1.5707963267948966" effort="30" velocity="3.67"/>
   </joint>
   <link name="link3">
+    <visual>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.045" length="0.08"/></geometry>
+      <material name="blue"><color rgba="0.2 0.35 0.65 1"/></material>
+    </visual>
+    <visual>
+      <origin xyz="0.127 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.025" length="0.254"/></geometry>
+      <material name="grey"><color rgba="0.55 0.57 0.6 1"/></material>
+    </visual>
     <inertial>
       <origin xyz="0.127 0 0" rpy="0 0 0"/>
       <mass value="1.36"/>
@@ -67,6 +99,16 @@
     <limit lower="-1.9198621771937625" upper="1.9198621771937625" effort="15" velocity="3.67"/>
   </joint>
   <link name="link4">
+    <visual>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.03" length="0.06"/></geometry>
+      <material name="blue"><color rgba="0.2 0.35 0.65 1"/></material>
+    </visual>
+    <visual>
+      <origin xyz="0 -0.0254 0" rpy="1.5707963267948966 0 0"/>
+      <geometry><box size="0.04 0.04 0.0508"/></geometry>
+      <material name="grey"><color rgba="0.55 0.57 0.6 1"/></material>
+    </visual>
     <inertial>
       <origin xyz="0 -0.0254 0" rpy="0 0 0"/>
       <mass value="0.006"/>
@@ -84,6 +126,11 @@
     <limit lower="-3.141592653589793" upper="3.141592653589793" effort="5" velocity="3.67"/>
   </joint>
   <link name="link5">
+    <visual>
+      <origin xyz="0 0 0.005" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.022" length="0.01"/></geometry>
+      <material name="orange"><color rgba="0.9 0.5 0.1 1"/></material>
+    </visual>
     <inertial>
       <origin xyz="0 0 0.005" rpy="0 0 0"/>
       <mass value="0.6"/>
