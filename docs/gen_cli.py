@@ -7,7 +7,7 @@ from pathlib import Path
 
 from sensorless_ctrl.cli import build_parser
 
-COMMANDS = ["run", "bench", "reproduce", "check", "list", "reference", "animate", "sweep", "tune", "export"]
+COMMANDS = ["run", "bench", "reproduce", "check", "list", "reference", "animate", "view", "sweep", "tune", "export"]
 
 
 def help_text(args: list[str]) -> str:

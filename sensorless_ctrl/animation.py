@@ -32,6 +32,9 @@ __all__ = [
     "AnimationInfo",
     "Animator",
     "animate",
+    "chain_points",
+    "check_robot",
+    "cylinder_mesh",
     "robot_for",
     "robot_shapes",
     "tool_positions",
@@ -87,7 +90,8 @@ def robot_for(result: SimulationResult) -> Robot:
     return load_robot(where, meta.get("tool_frame") or None)
 
 
-def _check_robot(result: SimulationResult, robot: Robot) -> None:
+def check_robot(result: SimulationResult, robot: Robot) -> None:
+    """Raise :class:`ResultFileError` unless ``result`` was recorded on ``robot`` (size and joint names)."""
     if result.q.ndim != 2 or result.q.shape[1] != robot.nq:
         raise ResultFileError(
             f"the result has configurations of size {result.q.shape[-1]}, robot {robot.name!r} has nq = {robot.nq}: "
@@ -112,7 +116,7 @@ def tool_positions(robot: Robot, q: np.ndarray) -> np.ndarray:
     return out
 
 
-def _chain_points(robot: Robot, data: pin.Data) -> np.ndarray:
+def chain_points(robot: Robot, data: pin.Data) -> np.ndarray:
     """Joint origins from the base to the tool frame (after forward kinematics)."""
     model = robot.model
     fid = model.getFrameId(robot.tool_frame)
@@ -124,7 +128,8 @@ def _chain_points(robot: Robot, data: pin.Data) -> np.ndarray:
     return np.array(points)
 
 
-def _cylinder(radius: float, half: float) -> tuple[np.ndarray, np.ndarray]:
+def cylinder_mesh(radius: float, half: float) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices and triangles of a closed cylinder along z, centred, of half length ``half``."""
     a = np.linspace(0, 2 * np.pi, _SIDES, endpoint=False)
     ring = np.c_[radius * np.cos(a), radius * np.sin(a)]
     bottom, top = np.c_[ring, np.full(_SIDES, -half)], np.c_[ring, np.full(_SIDES, half)]
@@ -166,9 +171,9 @@ def _sphere(radius: float) -> tuple[np.ndarray, np.ndarray]:
 def _triangulate(geometry: Any, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     kind = type(geometry).__name__
     if kind == "Cylinder":
-        return _cylinder(geometry.radius, geometry.halfLength)
+        return cylinder_mesh(geometry.radius, geometry.halfLength)
     if kind == "Capsule":
-        v, f = _cylinder(geometry.radius, geometry.halfLength + geometry.radius)
+        v, f = cylinder_mesh(geometry.radius, geometry.halfLength + geometry.radius)
         return v, f
     if kind == "Box":
         return _box(np.asarray(geometry.halfSide, dtype=float))
@@ -280,7 +285,7 @@ class Animator:
             raise InvalidParameterError("results", [len(r.t_s) for r in runs], "runs of the same length")
         self.robot = robot = robot or robot_for(runs[0])
         for r in runs:
-            _check_robot(r, robot)
+            check_robot(r, robot)
         self.fps = float(fps)
         t = runs[0].t_s
         self.t = t
@@ -326,7 +331,7 @@ class Animator:
         for p in self.panels:
             data = p["data"]
             pin.framesForwardKinematics(model, data, p["run"].q[k])
-            chain = _chain_points(self.robot, data)
+            chain = chain_points(self.robot, data)
             p["stick"].set_data_3d(chain[:, 0], chain[:, 1], chain[:, 2])
             here = data.oMf[self._tool].translation
             p["tip"].set_data_3d([here[0]], [here[1]], [here[2]])

@@ -228,6 +228,25 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_view(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.robot import load_robot
+    from sensorless_ctrl.simulate import SimulationResult
+    from sensorless_ctrl.viewer import replay_html, serve, write_html
+
+    results = [SimulationResult.load(path) for path in args.results]
+    robot = load_robot(args.robot, args.tool) if args.robot else None
+    if args.html:
+        out = Path(args.html)
+        if out.exists() and not args.force:
+            hint = "pass --force to replace it"
+            raise InvalidParameterError("--html", str(out), "a file that does not exist yet", hint)
+        path = write_html(results, out, robot=robot, fps=args.fps)
+        print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB): open it in any browser, offline")
+        return 0
+    serve(replay_html(results, robot=robot, fps=args.fps), port=args.port, open_browser=not args.no_browser)
+    return 0
+
+
 def _cmd_reference(args: argparse.Namespace) -> int:
     from sensorless_ctrl.references.defaults import make_reference
     from sensorless_ctrl.robot import load_robot
@@ -489,6 +508,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_animate)
 
     p = sub.add_parser(
+        "view",
+        help="replay saved runs in the browser (3D, needs .[viz])",
+        description="Replay saved runs in a 3D viewer in the browser (MeshCat's): served from this process on "
+        "localhost until Ctrl-C, or written with --html as one self-contained page. Needs pip install -e '.[viz]'.",
+    )
+    p.add_argument("results", nargs="+", help="result .npz files (several: side by side)")
+    p.add_argument("--html", default=None, help="write the replay to this .html file instead of serving it")
+    p.add_argument("--fps", type=_positive_float, default=30.0, help="frames per second of the replay (default 30)")
+    p.add_argument("--port", type=int, default=0, help="port to serve on (default: any free one)")
+    p.add_argument("--no-browser", action="store_true", help="do not open a browser, only print the address")
+    p.add_argument("--robot", default=None, help="robot name or URDF (default: the one the result names)")
+    p.add_argument("--tool", default=None, help="tool frame, with --robot")
+    p.add_argument("--force", action="store_true", help="replace an existing --html file")
+    p.set_defaults(func=_cmd_view)
+
+    p = sub.add_parser(
         "check",
         help="can the defaults serve this arm?",
         description="Tool frame, locked joints, default path, scaled gains and a short closed-loop run per "
@@ -587,6 +622,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sensorless-ctrl: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        if getattr(args, "func", None) is _cmd_view and not args.html:
+            return 0  # the viewer runs until Ctrl-C
         print("sensorless-ctrl: interrupted; no output folder was completed", file=sys.stderr)
         return 130
 
