@@ -1,10 +1,10 @@
 """Animations of runs: the arm moving, the reference path, the traced tool path, a readout.
 
 Drawn with matplotlib (3D axes) and written by its pillow writer (GIF) or ffmpeg (MP4). The
-arm is drawn from its description's visual geometry where Pinocchio can load it (primitives:
-cylinders, boxes, spheres, capsules; meshes, thinned to at most :data:`MAX_TRIANGLES` triangles
-each), over a stick figure of the kinematic chain (the joint origins and the tool frame), which
-is all that is drawn for a robot without visual geometry.
+arm is drawn from its description's visual geometry (else its collision geometry) where Pinocchio
+can load it (primitives: cylinders, boxes, spheres, capsules; meshes, thinned to at most
+:data:`MAX_TRIANGLES` triangles each), over a stick figure of the kinematic chain (the joint
+origins and the tool frame), which is all that is drawn for a robot without any geometry.
 
 Every pose comes from Pinocchio's forward kinematics of the recorded configurations: the tool
 tip drawn at a frame is the tool frame's position for that sample (a test reads it back).
@@ -198,14 +198,16 @@ def _visual_model(robot: Robot) -> tuple[pin.Model, pin.GeometryModel] | None:
             import example_robot_data as erd
 
             wrapper = erd.load(source.split(":", 1)[1])
-            return wrapper.model, wrapper.visual_model
-        path = Path(source)
-        if path.suffix.lower() == ".urdf" and path.exists():
-            model, _, visual = pin.buildModelsFromUrdf(str(path), package_dirs=[str(path.parent)])
-            return model, visual
+            model, visual, collision = wrapper.model, wrapper.visual_model, wrapper.collision_model
+        else:
+            path = Path(source)
+            if path.suffix.lower() != ".urdf" or not path.exists():
+                return None
+            model, collision, visual = pin.buildModelsFromUrdf(str(path), package_dirs=[str(path.parent)])
+        # The visual geometry, else the collision geometry.
+        return model, visual if len(visual.geometryObjects) else collision
     except Exception:  # a description whose meshes cannot be found is drawn as a stick figure
         return None
-    return None
 
 
 def robot_shapes(robot: Robot) -> list[_Shape]:

@@ -174,3 +174,11 @@ def test_animate_command(short_run, tmp_path, capsys):
     assert main(["animate", str(path), "--out", str(out), "--force"]) == 0
     assert main(["animate", str(tmp_path / "none.npz"), "--out", str(tmp_path / "b.gif")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_collision_geometry_serves_when_there_is_no_visual_one(tmp_path):
+    text = URDF.read_text().replace("<visual>", "<collision>").replace("</visual>", "</collision>")
+    text = re.sub(r"<material name=\"\w+\"><color rgba=\"[^\"]+\"/></material>", "", text)
+    path = tmp_path / "collision_only.urdf"
+    path.write_text(text)
+    assert len(robot_shapes(load_robot(path))) == 9
