@@ -269,12 +269,14 @@ def run_bench(
     }
     _write_atomic(tmp / "metrics.json", json.dumps(metrics, indent=1, default=json_default))
     figures = write_figures(runs, tmp)
+    notes: list[str] = []
     if animations:
         started = time.perf_counter()
-        figures = {**write_animations(runs, tmp, 2 if workers is None else max(1, workers)), **figures}
+        gifs, notes = write_animations(runs, tmp, 2 if workers is None else max(1, workers))
+        figures = {**gifs, **figures}
         if timings is not None:
             timings["animations_s"] = time.perf_counter() - started
     wall = time.perf_counter() - start
-    write_report(runs, tmp, figures, wall)
+    write_report(runs, tmp, figures, wall, notes)
     commit_output(tmp, out_dir)
     return runs

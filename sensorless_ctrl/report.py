@@ -239,10 +239,11 @@ def _animate_path(files: list[str], robot_name: str, tool_frame: str | None, lab
     return out
 
 
-def write_animations(runs: Sequence[BenchRun], out: Path, workers: int = 2) -> dict[str, str]:
+def write_animations(runs: Sequence[BenchRun], out: Path, workers: int = 2) -> tuple[dict[str, str], list[str]]:
     """One GIF per path in ``out/figures``: the arm under both main controllers, side by side.
 
-    The paths are rendered in parallel on up to ``workers`` processes.
+    The paths are rendered in parallel on up to ``workers`` processes. Returns the GIFs written
+    (name → relative path) and, for any that failed, why (the benchmark's results stand without it).
     """
     from concurrent.futures import ProcessPoolExecutor
 
@@ -258,19 +259,24 @@ def write_animations(runs: Sequence[BenchRun], out: Path, workers: int = 2) -> d
         files = [main[label].data_file for label in labels]
         name = f"{path}_animation"
         jobs[name] = (files, robot["name"], robot["tool_frame"] or None, labels, str(fig_dir / f"{name}.gif"))
+    written: dict[str, str] = {}
+    failed: list[str] = []
     if not jobs:
-        return {}
-    if workers <= 1 or len(jobs) == 1:
-        for args in jobs.values():
-            _animate_path(*args)
-    else:
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
-            for future in [pool.submit(_animate_path, *args) for args in jobs.values()]:
+        return written, failed
+    with ProcessPoolExecutor(max_workers=max(1, min(workers, len(jobs)))) as pool:
+        futures = {name: pool.submit(_animate_path, *args) for name, args in jobs.items()}
+        for name, future in futures.items():
+            try:
                 future.result()
-    return {name: f"figures/{name}.gif" for name in jobs}
+                written[name] = f"figures/{name}.gif"
+            except Exception as exc:  # an animation that cannot be drawn leaves the benchmark's results intact
+                failed.append(f"{name}.gif was not written: {type(exc).__name__}: {exc}")
+    return written, failed
 
 
-def write_report(runs: Sequence[BenchRun], out: Path, figures: dict[str, str], wall_s: float) -> Path:
+def write_report(
+    runs: Sequence[BenchRun], out: Path, figures: dict[str, str], wall_s: float, notes: Sequence[str] = ()
+) -> Path:
     """Write ``out/report.md``: Table 4 beside ours, the claims with verdicts, the figures."""
     from sensorless_ctrl.runs import iae_table
 
@@ -316,6 +322,8 @@ def write_report(runs: Sequence[BenchRun], out: Path, figures: dict[str, str], w
             f"{r.engine or '-'} |"
         )
     lines += _notes(runs)
+    if notes:
+        lines += ["", *[f"- {note}" for note in notes]]
     lines += ["", f"Total wall time of the benchmark: {wall_s:.1f} s.", "", "## Figures", ""]
     for name, rel in figures.items():
         lines += [f"### {name.replace('_', ' ')}", "", f"![{name}]({rel})", ""]

@@ -156,3 +156,18 @@ def test_help_everywhere(command, capsys):
         main([*command, "--help"])
     assert info.value.code == 0
     assert "usage: sensorless-ctrl" in capsys.readouterr().out
+
+
+def _broken_animation(*args):
+    raise RuntimeError("no display of that kind")
+
+
+def test_a_failed_animation_leaves_the_benchmark_intact(tmp_path, monkeypatch):
+    import sensorless_ctrl.report as report
+
+    monkeypatch.setattr(report, "_animate_path", _broken_animation)  # the forked workers inherit it
+    out = tmp_path / "b"
+    assert main(["bench", "--out", str(out), "--duration", "0.2", "--quiet", "--workers", "1"]) == 0
+    text = (out / "report.md").read_text()
+    assert "circle_animation.gif was not written: RuntimeError: no display of that kind" in text
+    assert not list((out / "figures").glob("*.gif")) and (out / "iae.csv").is_file()
