@@ -8,7 +8,7 @@ import numpy as np
 
 from sensorless_ctrl.errors import InvalidParameterError
 
-__all__ = ["integer_in", "per_joint", "positive_scalar"]
+__all__ = ["boolean", "integer_in", "per_joint", "positive_scalar"]
 
 
 def per_joint(
@@ -55,3 +55,10 @@ def integer_in(name: str, value: int, low: int, high: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or not low <= value <= high:
         raise InvalidParameterError(name, value, f"an integer from {low} to {high}")
     return int(value)
+
+
+def boolean(name: str, value: bool) -> bool:
+    """A boolean: ``True`` or ``False`` only (not "false", 0, 1 or a list, which Python would take as one)."""
+    if not isinstance(value, bool | np.bool_):
+        raise InvalidParameterError(name, value, "true or false")
+    return bool(value)

@@ -152,6 +152,8 @@ def run_cases(
     full_histories: bool = False,
 ) -> list[BenchRun]:
     """Run cases on worker processes, with a progress bar; results in the order of ``cases``."""
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise InvalidParameterError("workers", workers, "an integer >= 1, or None for every core")
     workers = workers or os.cpu_count() or 1
     if workers < 1:
         raise InvalidParameterError("workers", workers, "an integer >= 1")

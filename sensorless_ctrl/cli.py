@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import inspect
 import json
+import os
 import sys
 import time
 import warnings
@@ -425,6 +426,20 @@ def _float_arg(minimum: float, strict: bool):
     return parse
 
 
+def _workers(text: str) -> int | None:
+    """An argparse type: ``auto`` (every core, and never more workers than runs) or 1 to the core count."""
+    cores = os.cpu_count() or 1
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or not 1 <= value <= cores:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected 'auto' or a whole number from 1 to {cores} (the cores)")
+    return value
+
+
 _positive_float = _float_arg(0.0, strict=True)
 _nonnegative_float = _float_arg(0.0, strict=False)
 
@@ -454,7 +469,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--all", action="store_true", help="add every other controller, velocity estimator and Ts = 1 ms")
     p.add_argument("--full-histories", action="store_true", help="store every sample in runs/ (default: every 1 ms)")
     p.add_argument("--no-animation", action="store_true", help="skip the animations (one GIF per path)")
-    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--workers", type=_workers, default=None, help="worker processes: 1 to the cores, or auto (default)")
     p.add_argument(
         "--engine",
         choices=ENGINES,
@@ -472,7 +487,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", default="reproduce-out", help="output folder (default: reproduce-out)")
     p.add_argument("--quick", action="store_true", help="the reduced study (fewer runs), about 2 minutes")
-    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--workers", type=_workers, default=None, help="worker processes: 1 to the cores, or auto (default)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_reproduce)
@@ -550,7 +565,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="a scenario key to vary, e.g. plant.payload.masses_kg[1]=0:1 (repeatable)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the sampling and of the runs' noise")
-    p.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
+    p.add_argument("--workers", type=_workers, default=None, help="local processes: 1 to the cores, or auto (default)")
     p.add_argument("--scheduler", default=None, help="address of a Dask scheduler, e.g. tcp://host:8786")
     p.add_argument(
         "--lanes",

@@ -23,6 +23,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from sensorless_ctrl._validate import boolean
 from sensorless_ctrl.backend import Backend
 from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.robot import Robot
@@ -338,6 +339,7 @@ class Plant:
 
     def __post_init__(self) -> None:
         nv = self.robot.nv
+        object.__setattr__(self, "saturate", boolean("saturate", self.saturate))
         self.disturbance.bound(nv)  # validates joint numbers against this robot
         if self.friction is not None:
             self.friction.coefficients(nv)

@@ -277,6 +277,14 @@ def prepare_run(
     K = max(1, round(duration_s / Ts_s))
     n_steps = K * m
     t = np.arange(K + 1) * Ts_s
+    span = getattr(reference, "duration_s", None)
+    if span is not None and t[-1] > span + 0.5 * Ts_s + 1e-12:
+        raise InvalidParameterError(
+            "duration_s",
+            duration_s,
+            f"at most the reference's duration, {span:g} s",
+            "build the reference for the run's duration; past it, its spline would only extrapolate",
+        )
     ref = _reference_samples(reference, t)
     if ref.q.shape != (K + 1, nq) or ref.v.shape != (K + 1, nv):
         raise InvalidParameterError("reference", type(reference).__name__, f"samples of size nq = {nq}, nv = {nv}")

@@ -357,6 +357,8 @@ def _batches(scenarios, todo: list[dict[str, Any]], workers: int, lanes: int) ->
 def _run_local(scenarios, todo, store, workers, lanes, task):
     import multiprocessing as mp
 
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise InvalidParameterError("workers", workers, "an integer >= 1, or None for every core")
     workers = workers or os.cpu_count() or 1
     if workers < 1:
         raise InvalidParameterError("--workers", workers, "an integer >= 1")

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import os
 
 import numpy as np
 import pytest
@@ -171,3 +172,20 @@ def test_a_failed_animation_leaves_the_benchmark_intact(tmp_path, monkeypatch):
     text = (out / "report.md").read_text()
     assert "circle_animation.gif was not written: RuntimeError: no display of that kind" in text
     assert not list((out / "figures").glob("*.gif")) and (out / "iae.csv").is_file()
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "x", "1.5", str((os.cpu_count() or 1) + 1)])
+@pytest.mark.parametrize("command", [["bench"], ["reproduce", "--out", "never"], ["sweep", "s.toml", "--n", "1"]])
+def test_workers_are_one_to_the_cores_or_auto(command, value, capsys):
+    """--workers 0 once meant every core while -1 was refused; 24 on 2 cores forked 24 processes."""
+    with pytest.raises(SystemExit) as info:
+        main([*command, "--workers", value])
+    assert info.value.code == 2
+    assert "expected 'auto' or a whole number from 1 to" in capsys.readouterr().err
+
+
+def test_workers_auto_is_every_core():
+    from sensorless_ctrl.cli import build_parser
+
+    args = build_parser().parse_args(["bench", "--workers", "auto"])
+    assert args.workers is None  # every core, never more workers than runs (run_cases caps it)

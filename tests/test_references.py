@@ -183,3 +183,19 @@ def test_continuous_joint_robot_reference(arm_continuous):
     got = np.array([arm_continuous.tool_position(q) for q in s.q])
     np.testing.assert_allclose(got, ref.tool_position(t), atol=1e-6)
     assert ref.coordinates(t)[0][-1, 0] > 2 * np.pi  # unwrapped waist angle
+
+
+def test_the_reference_knows_its_duration():
+    """simulate() past the reference once extrapolated its spline silently (q1 = −1322 rad at 5 s)."""
+    import sensorless_ctrl as sc
+
+    scenario = sc.load_scenario(sc.paper_scenarios()[0]).with_overrides({"duration_s": 0.5})
+    built = scenario.build()
+    message = r"duration_s = 5\.0 .* at most the reference's duration, 0\.5 s"
+    with pytest.raises(sc.InvalidParameterError, match=message):
+        sc.simulate(built.plant, built.observer, built.controller, built.reference, 5.0, q0=built.q0)
+    for t in (0.6, -0.1, float("nan")):
+        with pytest.raises(sc.InvalidParameterError, match="times from 0 to the reference's duration"):
+            built.reference.sample(np.array([0.0, t]))
+    samples = built.reference.sample(np.array([0.0, 0.25, 0.5]))  # the whole span is served
+    assert np.all(np.isfinite(samples.q))

@@ -7,6 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import sensorless_ctrl as sc
 from sensorless_ctrl.errors import ScenarioError
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario, paper_scenarios
 
@@ -188,3 +189,21 @@ def test_random_text_files(tmp_path_factory, text):
         load_scenario(path)
     except ScenarioError as exc:
         assert str(exc)
+
+
+@pytest.mark.parametrize("value", ["false", "true", 0, 1, 7, float("inf"), [True], None])
+def test_a_boolean_is_a_boolean(value):
+    """saturate = "false" once switched saturation on: every boolean of a law or the plant is checked."""
+    robot = sc.load_robot("catalyst5")
+    for make in (
+        lambda: sc.SuperTwisting(robot, 1e-4, saturate=value),
+        lambda: sc.DisturbanceObserverCTC(robot, 1e-4, saturate=value),
+        lambda: sc.Plant(robot, saturate=value),
+        lambda: sc.OptimalRobustExactDifferentiator(robot, 1e-4, output_filter=value),
+    ):
+        with pytest.raises(sc.InvalidParameterError, match="true or false"):
+            make()
+    if value is not None:  # TOML has no null
+        scenario = sc.load_scenario(sc.paper_scenarios()[0])
+        with pytest.raises(sc.ScenarioError, match=r"controller\.params\.saturate = .* true or false"):
+            scenario.with_overrides({"controller.params": {"saturate": value}}).build()

@@ -14,7 +14,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from sensorless_ctrl._validate import positive_scalar
+from sensorless_ctrl._validate import boolean, positive_scalar
 from sensorless_ctrl.backend import Backend, NumpyBackend
 from sensorless_ctrl.registry import Registry
 from sensorless_ctrl.robot import Robot
@@ -43,7 +43,7 @@ class Controller(ABC):
         self.model = model
         self.dt_s = positive_scalar("dt_s", dt_s)
         self.n = model.nv
-        self.saturate = bool(saturate)
+        self.saturate = boolean("saturate", saturate)
         limit = model.effort_limit
         self._limit = np.where(np.isfinite(limit), limit, 1e300)
         self.ops = NumpyBackend(model)

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from sensorless_ctrl._validate import per_joint, positive_scalar
+from sensorless_ctrl._validate import boolean, per_joint, positive_scalar
 from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.observers.base import OBSERVERS, Observer
 from sensorless_ctrl.observers.levant import default_acceleration_bound
@@ -79,9 +79,7 @@ class OptimalRobustExactDifferentiator(Observer):
         self.L = per_joint("L", default_acceleration_bound(robot) if L is None else L, self.n, positive=True)
         self.noise_bound = positive_scalar("noise_bound", noise_bound)
         self.gamma = per_joint("gamma", 2.0 * self.L if gamma is None else gamma, self.n, positive=True)
-        if not isinstance(output_filter, bool):
-            raise InvalidParameterError("output_filter", output_filter, "true or false")
-        self.output_filter = output_filter
+        self.output_filter = boolean("output_filter", output_filter)
         delta, n = self.dt_s, self.n
         memory = np.ceil(np.sqrt(2.0 * self.noise_bound / (self.L * delta**2)) + 1.0)
         if memory.max() > MAX_MEMORY:

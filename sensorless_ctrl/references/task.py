@@ -106,6 +106,7 @@ class TaskSpaceReference:
     solution: IKSolution = field(init=False, repr=False)
     unwindings: tuple[dict[str, float], ...] = field(init=False, repr=False, default=())
     _splines: tuple[BSpline, BSpline, BSpline] = field(init=False, repr=False)
+    covered_s: float = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         for name in ("duration_s", "dt_ik_s"):
@@ -115,6 +116,8 @@ class TaskSpaceReference:
         pad = 8
         n = int(np.ceil(self.duration_s / self.dt_ik_s)) + 1 + pad
         t = np.arange(n) * self.dt_ik_s
+        # The span that may be sampled: the duration, and half of the IK samples solved past it.
+        object.__setattr__(self, "covered_s", float(self.duration_s + 0.5 * pad * self.dt_ik_s))
         p, _, _ = timed(self.path, self.time_law, t)
         ik = self.ik
         if self.unwind is not None:
@@ -168,8 +171,22 @@ class TaskSpaceReference:
         return dataclasses.replace(solution, theta=theta)
 
     def coordinates(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """θd, θ̇d, θ̈d at the times ``t_s``, each (N, nv)."""
-        t = np.clip(np.asarray(t_s, dtype=float), 0.0, None)
+        """θd, θ̇d, θ̈d at the times ``t_s``, each (N, nv).
+
+        Raises:
+            InvalidParameterError: A time outside the span the reference was built for, 0 to
+                ``duration_s`` (up to the few IK samples solved past it); the spline would extrapolate.
+        """
+        t = np.asarray(t_s, dtype=float)
+        if t.size and (not np.all(np.isfinite(t)) or t.min() < -1e-12 or t.max() > self.covered_s):
+            bad = t[~np.isfinite(t) | (t < -1e-12) | (t > self.covered_s)][0]
+            raise InvalidParameterError(
+                "t_s",
+                float(bad),
+                f"times from 0 to the reference's duration, {self.duration_s:g} s",
+                "build the reference for the run's duration (duration_s)",
+            )
+        t = np.clip(t, 0.0, None)
         s, ds, dds = self._splines
         return s(t), ds(t), dds(t)
 
