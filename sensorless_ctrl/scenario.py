@@ -48,6 +48,9 @@ __all__ = ["PAPER_SCENARIO_DIR", "BuiltScenario", "Scenario", "load_scenario", "
 #: Folder of the paper's scenario files, shipped with the package.
 PAPER_SCENARIO_DIR = Path(__file__).resolve().parent / "data" / "scenarios"
 
+#: The tables a scenario file must state, each with its ``name``.
+EXPLICIT_SECTIONS = ("robot", "observer", "controller")
+
 
 # ------------------------------------------------------------------ schema
 @dataclass(frozen=True)
@@ -603,7 +606,18 @@ def load_scenario(path: str | Path) -> Scenario:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{str(path)!r} is not valid TOML: {exc}") from None
-    return Scenario.from_dict(raw, source=str(path))
+    scenario = Scenario.from_dict(raw, source=str(path))
+    # A file states what it runs: an empty file, or one cut short before a table, is refused
+    # rather than run with the defaults (defaults apply only inside a stated table).
+    for section in EXPLICIT_SECTIONS:
+        table = raw.get(section)
+        if not isinstance(table, dict) or "name" not in table:
+            raise ScenarioError(
+                f"{str(path)!r} does not state {section}.name: a scenario file names its "
+                f"{', '.join(EXPLICIT_SECTIONS)} explicitly ([{section}] name = \"...\"); "
+                "is the file empty or cut short?"
+            )
+    return scenario
 
 
 def paper_scenarios() -> list[Path]:

@@ -207,3 +207,22 @@ def test_a_boolean_is_a_boolean(value):
         scenario = sc.load_scenario(sc.paper_scenarios()[0])
         with pytest.raises(sc.ScenarioError, match=r"controller\.params\.saturate = .* true or false"):
             scenario.with_overrides({"controller.params": {"saturate": value}}).build()
+
+
+def test_a_file_states_its_robot_observer_and_controller(tmp_path):
+    """An empty file once ran the default scenario; a DO-CTC file cut before [controller] ran super-twisting."""
+    empty = tmp_path / "empty.toml"
+    empty.write_text("")
+    with pytest.raises(ScenarioError, match=r"does not state robot\.name.*empty or cut short"):
+        load_scenario(empty)
+    text = (PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml").read_text()
+    for section in ("robot", "observer", "controller"):
+        cut = tmp_path / f"cut_{section}.toml"
+        cut.write_text(text[: text.index(f"[{section}]")])
+        with pytest.raises(ScenarioError, match=r"does not state (robot|observer|controller)\.name"):
+            load_scenario(cut)
+    nameless = tmp_path / "nameless.toml"
+    nameless.write_text(text.replace('name = "do_ctc"', ""))
+    with pytest.raises(ScenarioError, match=r"does not state controller\.name"):
+        load_scenario(nameless)
+    assert load_scenario(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml").data["controller"]["name"] == "do_ctc"
