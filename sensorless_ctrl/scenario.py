@@ -614,7 +614,7 @@ def load_scenario(path: str | Path) -> Scenario:
         if not isinstance(table, dict) or "name" not in table:
             raise ScenarioError(
                 f"{str(path)!r} does not state {section}.name: a scenario file names its "
-                f"{', '.join(EXPLICIT_SECTIONS)} explicitly ([{section}] name = \"...\"); "
+                f'{", ".join(EXPLICIT_SECTIONS)} explicitly ([{section}] name = "..."); '
                 "is the file empty or cut short?"
             )
     return scenario
