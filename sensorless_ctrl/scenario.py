@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from sensorless_ctrl._resources import check_memory
 from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
 from sensorless_ctrl.engine.select import ENGINES, run_on_engine
 from sensorless_ctrl.errors import InvalidParameterError, ScenarioError, SensorlessCtrlError
@@ -41,7 +42,7 @@ from sensorless_ctrl.references.paths import Path as TaskPath
 from sensorless_ctrl.references.task import TaskSpaceReference
 from sensorless_ctrl.references.unwind import Unwinding
 from sensorless_ctrl.robot import Robot, load_robot
-from sensorless_ctrl.simulate import SimulationResult, steps_per_sample
+from sensorless_ctrl.simulate import SimulationResult, run_bytes, steps_per_sample
 
 __all__ = ["PAPER_SCENARIO_DIR", "BuiltScenario", "Scenario", "load_scenario", "paper_scenarios"]
 
@@ -378,6 +379,13 @@ class Scenario:
                 raise ScenarioError(f"robot.name = {d['robot']['name']!r}: {exc}") from None
             if cache is not None:
                 cache[robot_key] = robot
+        # The run's arrays must fit in memory: checked before the reference's IK, the long part.
+        K = max(1, round(d["duration_s"] / d["Ts_s"]))
+        m = max(1, round(d["Ts_s"] / d["h_s"]))
+        try:
+            check_memory("duration_s", d["duration_s"], run_bytes(K, m, robot.nq, robot.nv), "a run", "or shorten it")
+        except InvalidParameterError as exc:
+            raise ScenarioError(str(exc)) from None
         plant = self._build_plant(robot)
         if cache is None:
             reference = self._build_reference(robot)

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from sensorless_ctrl._resources import check_memory
 from sensorless_ctrl._validate import positive_scalar
 from sensorless_ctrl.backend import Measurement, NumpyBackend, flatten_state
 from sensorless_ctrl.controllers.base import Controller
@@ -276,6 +277,7 @@ def prepare_run(
     duration_s = positive_scalar("duration_s", duration_s)
     K = max(1, round(duration_s / Ts_s))
     n_steps = K * m
+    _check_memory(duration_s, K, m, nq, nv)
     t = np.arange(K + 1) * Ts_s
     span = getattr(reference, "duration_s", None)
     if span is not None and t[-1] > span + 0.5 * Ts_s + 1e-12:
@@ -302,6 +304,17 @@ def prepare_run(
     payload = plant.payload
     switches = tuple((math.ceil(ts / h_s - 1e-9), mk) for ts, mk in zip(payload.times_s[1:], payload.masses_kg[1:]))
     return PreparedRun(K, m, float(Ts_s), t, ref, q, v, tau_d_half, noise_q, noise_v, switches)
+
+
+def run_bytes(K: int, m: int, nq: int, nv: int) -> int:
+    """The memory a run of K samples and m plant steps per sample holds [bytes] (histories and inputs)."""
+    floats = (2 * K * m + 1) * nv + (K + 1) * (4 * nq + 12 * nv)
+    return 8 * floats
+
+
+def _check_memory(duration_s: float, K: int, m: int, nq: int, nv: int) -> None:
+    """Refuse a run whose histories cannot fit in the memory available now, before allocating them."""
+    check_memory("duration_s", duration_s, run_bytes(K, m, nq, nv), "a run", "or shorten it")
 
 
 #: Reference samples already computed, per reference object and time grid (a sweep samples one

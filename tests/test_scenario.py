@@ -226,3 +226,17 @@ def test_a_file_states_its_robot_observer_and_controller(tmp_path):
     with pytest.raises(ScenarioError, match=r"does not state controller\.name"):
         load_scenario(nameless)
     assert load_scenario(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml").data["controller"]["name"] == "do_ctc"
+
+
+def test_a_run_too_large_for_memory_is_refused_before_anything_is_allocated(monkeypatch):
+    """--duration 1e9 once tried to allocate 1.46 TiB and died with a traceback."""
+    scenario = load_scenario(paper_scenarios()[0])
+    with pytest.raises(ScenarioError, match=r"duration_s = 1e\+?0?9|duration_s = 1000000000\.0 .* fits in memory"):
+        scenario.with_overrides({"duration_s": 1e9}).build()
+    import sensorless_ctrl._resources as resources
+
+    monkeypatch.setattr(resources, "available_bytes", lambda: 2**20)  # 1 MiB left: even 0.5 s does not fit
+    with pytest.raises(ScenarioError, match=r"GiB needed"):
+        scenario.with_overrides({"duration_s": 0.5}).build()
+    monkeypatch.setattr(resources, "available_bytes", lambda: None)  # a system that does not say: no check
+    assert scenario.with_overrides({"duration_s": 0.05}).build().robot.nv == 5

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.interpolate import BSpline, make_interp_spline
 
+from sensorless_ctrl._resources import check_memory
 from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.references.base import JointSamples
 from sensorless_ctrl.references.ik import IKOptions, IKSolution, solve_path_ik
@@ -115,6 +116,9 @@ class TaskSpaceReference:
                 raise InvalidParameterError(name, value, "a finite number > 0 [s]")
         pad = 8
         n = int(np.ceil(self.duration_s / self.dt_ik_s)) + 1 + pad
+        # The IK grid and its solution: positions, configurations and their derivatives per sample.
+        need = 8.0 * n * (16 + 8 * self.robot.nq)
+        check_memory("duration_s", self.duration_s, need, "a reference", "shorten it or lengthen dt_ik_s")
         t = np.arange(n) * self.dt_ik_s
         # The span that may be sampled: the duration, and half of the IK samples solved past it.
         object.__setattr__(self, "covered_s", float(self.duration_s + 0.5 * pad * self.dt_ik_s))
