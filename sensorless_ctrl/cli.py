@@ -636,6 +636,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SensorlessCtrlError as exc:
         print(f"sensorless-ctrl: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a path that cannot be read or written: one line, not a traceback
+        where = f" {exc.filename!r}" if exc.filename else ""
+        print(f"sensorless-ctrl: error: cannot use{where}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         if getattr(args, "func", None) is _cmd_view and not args.html:
             return 0  # the viewer runs until Ctrl-C

@@ -518,9 +518,12 @@ def _inside_limits(model: pin.Model, q: np.ndarray) -> np.ndarray:
 
 def _build_urdf(path: Path) -> pin.Model:
     try:
-        return pin.buildModelFromUrdf(str(path))
+        model = pin.buildModelFromUrdf(str(path))
     except (RuntimeError, ValueError) as exc:
         raise RobotLoadError(f"cannot parse URDF {str(path)!r}: {exc}") from exc
+    if model.njoints <= 1:
+        raise RobotLoadError(f"URDF {str(path)!r} has no movable joint: an arm needs at least one")
+    return model
 
 
 def _load_erd(name: str) -> tuple[pin.Model, np.ndarray]:

@@ -189,3 +189,23 @@ def test_workers_auto_is_every_core():
 
     args = build_parser().parse_args(["bench", "--workers", "auto"])
     assert args.workers is None  # every core, never more workers than runs (run_cases caps it)
+
+
+def test_paths_that_cannot_be_used_give_one_line(tmp_path, capsys):
+    """--out /proc/x gave FileNotFoundError, sweep --out onto a file FileExistsError, reference --out onto a
+    folder IsADirectoryError, and a URDF without joints 'max() arg is an empty sequence'."""
+    scenario = str(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml")
+    afile, adir = tmp_path / "afile", tmp_path / "adir"
+    afile.write_text("")
+    adir.mkdir()
+    nojoint = tmp_path / "nojoint.urdf"
+    nojoint.write_text('<robot name="none"><link name="base"/></robot>')
+    for argv, words in (
+        (["run", scenario, "--duration", "0.05", "--out", "/proc/x", "--quiet"], "cannot use"),
+        (["sweep", scenario, "--n", "1", "--duration", "0.05", "--out", str(afile)], "cannot use"),
+        (["reference", "--path", "circle", "--duration", "0.1", "--out", str(adir)], "cannot use"),
+        (["reference", "--robot", str(nojoint), "--path", "circle", "--out", str(tmp_path / "r.csv")], "no movable"),
+    ):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert words in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, (argv, err)
