@@ -6,6 +6,7 @@ import argparse
 import inspect
 import json
 import os
+import shutil
 import sys
 import time
 import warnings
@@ -38,9 +39,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     tmp = prepare_output(out, args.force)
     bar = ProgressBar(f"run {scenario.name}", enabled=not args.quiet)
     start = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", EngineFallbackWarning)  # said below, from the result
-        result = scenario.run(bar.update)
+    try:  # one run: nothing of it is worth keeping if it fails, so no staging folder is left behind
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", EngineFallbackWarning)  # said below, from the result
+            result = scenario.run(bar.update)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     bar.close()
     wall = time.perf_counter() - start
     if result.meta.get("engine_note"):

@@ -209,3 +209,10 @@ def test_paths_that_cannot_be_used_give_one_line(tmp_path, capsys):
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
         assert words in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, (argv, err)
+
+
+def test_a_failed_run_leaves_no_staging_folder(tmp_path, capsys):
+    scenario = str(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml")
+    assert main(["run", scenario, "--duration", "1e9", "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    assert "fits in memory" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []  # neither r nor .r.partial-PID
