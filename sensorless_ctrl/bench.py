@@ -1,34 +1,43 @@
 """The paper benchmark: both paths × {super-twisting + differentiator, DO-CTC}, and more with ``--all``.
 
 Runs go to worker processes (all cores by default). Every run's data is saved
-as it completes; the output folder is written under a temporary name and
-renamed into place only when complete, so an interrupted benchmark never
-leaves a folder that looks finished.
+as it completes, in ``.NAME.partial`` beside the output folder, which is renamed
+into place only when complete: an interrupted benchmark never leaves a folder
+that looks finished, keeps its finished runs, and the same command resumes.
 """
 
 from __future__ import annotations
 
 import csv
 import json
-import multiprocessing as mp
 import os
-import shutil
 import time
 import warnings
 from collections.abc import Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from pathlib import Path
 from typing import Any
 
+from sensorless_ctrl._workers import WorkerPool, context, interruptible, signal_of, worker_count
 from sensorless_ctrl.engine.select import EngineFallbackWarning
-from sensorless_ctrl.errors import InvalidParameterError, SensorlessCtrlError
+from sensorless_ctrl.errors import Interrupted, SensorlessCtrlError
 from sensorless_ctrl.metrics import compute_metrics
+from sensorless_ctrl.outputs import ResumableFolder, atomic_file, commit_output, prepare_output, write_text_atomic
 from sensorless_ctrl.progress import ProgressBar
 from sensorless_ctrl.runs import BenchCase, BenchRun
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
 from sensorless_ctrl.simulate import json_default
 
-__all__ = ["BenchCase", "BenchRun", "bench_cases", "prepare_output", "run_bench", "run_cases"]
+__all__ = [
+    "BenchCase",
+    "BenchRun",
+    "bench_cases",
+    "commit_output",
+    "finished_runs",
+    "prepare_output",
+    "run_bench",
+    "run_cases",
+]
 
 MAIN_LABELS = ("super_twisting+levant", "do_ctc+velocity_sensor")
 
@@ -144,6 +153,66 @@ def _slug(label: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in label)
 
 
+def _identity(case: BenchCase, full_histories: bool) -> dict[str, Any]:
+    """What makes a stored run this case's run (compared as JSON)."""
+    every = 1 if full_histories else max(1, round(STORED_SAMPLE_S / case.scenario.data["Ts_s"]))
+    ident = {"path": case.path, "label": case.label, "scenario": case.scenario.data, "stored_every": every}
+    return json.loads(json.dumps(ident, default=json_default))
+
+
+def _record_file(runs_dir: Path, case: BenchCase) -> Path:
+    return runs_dir / f"{case.path}__{_slug(case.label)}.json"
+
+
+def _store_run(run: BenchRun, runs_dir: Path, full_histories: bool) -> None:
+    """Keep a finished run: its record beside its histories, written atomically."""
+    record = {
+        "case": _identity(run.case, full_histories),
+        "metrics": run.metrics,
+        "wall_s": run.wall_s,
+        "data": Path(run.data_file).name if run.data_file else "",
+        "error": run.error,
+        "engine": run.engine,
+        "engine_note": run.engine_note,
+    }
+    write_text_atomic(_record_file(runs_dir, run.case), json.dumps(record, default=json_default))
+
+
+def _load_run(case: BenchCase, runs_dir: Path, full_histories: bool) -> BenchRun | None:
+    """The stored run of ``case``, or None if there is none, it is damaged, or it is another case's."""
+    try:
+        record = json.loads(_record_file(runs_dir, case).read_text(encoding="utf-8"))
+        if record["case"] != _identity(case, full_histories):
+            return None
+        data = runs_dir / record["data"] if record["data"] else None
+        if data is not None and not data.is_file():
+            return None
+        return BenchRun(
+            case,
+            dict(record["metrics"]),
+            float(record["wall_s"]),
+            str(data) if data is not None else "",
+            error=str(record["error"]),
+            engine=str(record["engine"]),
+            engine_note=str(record["engine_note"]),
+        )
+    except (OSError, ValueError, KeyError, TypeError):  # missing, truncated or foreign: run it again
+        return None
+
+
+def finished_runs(runs_dir: Path, cases: Sequence[BenchCase], full_histories: bool = False) -> int:
+    """How many of ``cases`` have a stored run in ``runs_dir``."""
+    return sum(_load_run(c, Path(runs_dir), full_histories) is not None for c in cases)
+
+
+def _remove_foreign(runs_dir: Path, cases: Sequence[BenchCase]) -> None:
+    """Delete the files of runs that are not among ``cases`` (left by a benchmark with other options)."""
+    keep = {f"{c.path}__{_slug(c.label)}" for c in cases}
+    for f in runs_dir.iterdir():
+        if f.is_file() and f.suffix in (".json", ".npz") and f.stem not in keep:
+            f.unlink()
+
+
 def run_cases(
     cases: Sequence[BenchCase],
     runs_dir: Path,
@@ -151,69 +220,42 @@ def run_cases(
     show_progress: bool = True,
     full_histories: bool = False,
 ) -> list[BenchRun]:
-    """Run cases on worker processes, with a progress bar; results in the order of ``cases``."""
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise InvalidParameterError("workers", workers, "an integer >= 1, or None for every core")
-    workers = workers or os.cpu_count() or 1
-    if workers < 1:
-        raise InvalidParameterError("workers", workers, "an integer >= 1")
+    """Run cases on worker processes, with a progress bar; results in the order of ``cases``.
+
+    Each finished run is stored in ``runs_dir`` at once (histories and a JSON record). A case
+    whose stored run is already there (same scenario and storage) is not run again, so a
+    benchmark that was interrupted resumes where it stopped; a damaged record is run again.
+    """
+    worker_count(workers, 1)  # validates before any work
     runs_dir.mkdir(parents=True, exist_ok=True)
-    bar = ProgressBar(f"{len(cases)} runs on {min(workers, len(cases))} worker(s)", enabled=show_progress)
-    fractions = [0.0] * len(cases)
-    out: list[BenchRun | None] = [None] * len(cases)
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-    queue = ctx.Queue()
-    with ProcessPoolExecutor(
-        min(workers, len(cases)), mp_context=ctx, initializer=_init_worker, initargs=(queue,)
-    ) as pool:
-        futures = {pool.submit(_execute, i, c, str(runs_dir), full_histories): i for i, c in enumerate(cases)}
-        pending = set(futures)
-        while pending:
-            done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            while not queue.empty():
-                i, f = queue.get_nowait()
-                fractions[i] = max(fractions[i], f)
-            for fut in done:
-                i = futures[fut]
-                out[i] = fut.result()
-                fractions[i] = 1.0
-            finished = sum(r is not None for r in out)
-            bar.update(sum(fractions) / len(cases), f"{finished}/{len(cases)} done")
+    out: list[BenchRun | None] = [_load_run(c, runs_dir, full_histories) for c in cases]
+    _remove_foreign(runs_dir, cases)
+    todo = [i for i, r in enumerate(out) if r is None]
+    n_workers = worker_count(workers, len(todo))
+    already = len(cases) - len(todo)
+    title = f"{len(cases)} runs on {n_workers} worker(s)" + (f", {already} already done" if already else "")
+    bar = ProgressBar(title, enabled=show_progress)
+    fractions = [0.0 if r is None else 1.0 for r in out]
+    if todo:
+        queue = context().Queue()
+        with WorkerPool(n_workers, _init_worker, (queue,)) as pool:
+            futures = {pool.submit(_execute, i, cases[i], str(runs_dir), full_histories): i for i in todo}
+            pending = set(futures)
+            while pending:
+                done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                while not queue.empty():
+                    i, f = queue.get_nowait()
+                    fractions[i] = max(fractions[i], f)
+                for fut in done:
+                    i = futures[fut]
+                    run = fut.result()
+                    _store_run(run, runs_dir, full_histories)
+                    out[i] = run
+                    fractions[i] = 1.0
+                finished = sum(r is not None for r in out)
+                bar.update(sum(fractions) / len(cases), f"{finished}/{len(cases)} done")
     bar.close()
     return [r for r in out if r is not None]
-
-
-def prepare_output(out_dir: Path, force: bool) -> Path:
-    """A fresh temporary folder beside ``out_dir``; refuses an existing ``out_dir`` without ``force``."""
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not force:
-        raise InvalidParameterError(
-            "--out", str(out_dir), "a folder that does not exist yet", "pass --force to replace it"
-        )
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_dir.with_name(f".{out_dir.name}.partial-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    return tmp
-
-
-def commit_output(tmp: Path, out_dir: Path) -> None:
-    """Move a completed temporary folder into place (replacing ``out_dir`` if it exists)."""
-    out_dir = Path(out_dir)
-    if out_dir.exists():
-        old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
-        out_dir.replace(old)
-        tmp.replace(out_dir)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        tmp.replace(out_dir)
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
 
 
 def run_bench(
@@ -236,23 +278,61 @@ def run_bench(
     ``full_histories``); the metrics are computed on every sample either way.
     ``animations`` adds one GIF per path to ``figures/`` (both main controllers side by side);
     ``timings``, if given, receives the wall time of parts of the work ("animations_s").
-    """
-    from sensorless_ctrl.report import write_animations, write_figures, write_report
 
+    The runs are kept in ``.NAME.partial`` beside ``out_dir`` as they finish. A benchmark that is
+    interrupted (Ctrl-C, SIGTERM, a crash, or SIGKILL) leaves that folder, and the same call
+    again resumes from it; the folder becomes ``out_dir`` once the report is written.
+
+    Raises:
+        Interrupted: Ctrl-C or SIGTERM; its ``kept`` says what was kept and how to resume.
+        InvalidParameterError: ``out_dir`` exists (without ``force``) or is a file, another
+            benchmark is writing to it, or ``workers`` is not an integer >= 1.
+    """
     out_dir = Path(out_dir)
     start = time.perf_counter()
+    worker_count(workers, 1)
     cases = bench_cases(duration_s, include_all, "auto" if engine is None else engine)
-    tmp = prepare_output(out_dir, force)
-    # An interrupted or failed benchmark leaves only the folder ".NAME.partial-PID", named as such.
-    runs = run_cases(cases, tmp / "runs", workers, show_progress, full_histories)
+    with interruptible(), ResumableFolder(out_dir, force) as folder:
+        try:
+            runs = run_cases(cases, folder.path / "runs", workers, show_progress, full_histories)
+            _write_outputs(runs, folder.path, workers, animations, timings, start)
+        except BaseException as exc:
+            done = finished_runs(folder.path / "runs", cases, full_histories)
+            if done == 0:
+                folder.discard()
+                kept = "no run had finished, so nothing was kept"
+            else:
+                kept = (
+                    f"kept {done} of {len(cases)} finished runs in {folder.path}; "
+                    "the same command again resumes from them"
+                )
+            if isinstance(exc, KeyboardInterrupt):
+                raise Interrupted(signal_of(exc), kept) from None
+            exc.add_note(kept)
+            raise
+        folder.commit()
+    return runs
+
+
+def _write_outputs(
+    runs: list[BenchRun],
+    folder: Path,
+    workers: int | None,
+    animations: bool,
+    timings: dict[str, float] | None,
+    start: float,
+) -> None:
+    """iae.csv, metrics.json, the figures, the animations and report.md of finished runs."""
+    from sensorless_ctrl.report import write_animations, write_figures, write_report
+
     n = max((len(r.metrics.get("iae", [])) for r in runs), default=5)
-    with open(tmp / "iae.csv.part", "w", newline="", encoding="utf-8") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(["path", "controller", *[f"j{j + 1}" for j in range(n)]])
-        for r in runs:
-            if not r.error:
-                writer.writerow([r.case.path, r.case.label, *[f"{x:.6g}" for x in r.metrics["iae"]]])
-    (tmp / "iae.csv.part").replace(tmp / "iae.csv")
+    with atomic_file(folder / "iae.csv") as tmp:
+        with open(tmp, "w", newline="", encoding="utf-8") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(["path", "controller", *[f"j{j + 1}" for j in range(n)]])
+            for r in runs:
+                if not r.error:
+                    writer.writerow([r.case.path, r.case.label, *[f"{x:.6g}" for x in r.metrics["iae"]]])
     metrics = {
         "runs": [
             {
@@ -263,22 +343,19 @@ def run_bench(
                 "engine": r.engine,
                 "engine_note": r.engine_note,
                 "error": r.error,
-                "data": str(Path(r.data_file).relative_to(tmp)) if r.data_file else "",
+                "data": str(Path(r.data_file).relative_to(folder)) if r.data_file else "",
                 "metrics": r.metrics,
             }
             for r in runs
         ]
     }
-    _write_atomic(tmp / "metrics.json", json.dumps(metrics, indent=1, default=json_default))
-    figures = write_figures(runs, tmp)
+    write_text_atomic(folder / "metrics.json", json.dumps(metrics, indent=1, default=json_default))
+    figures = write_figures(runs, folder)
     notes: list[str] = []
     if animations:
         started = time.perf_counter()
-        gifs, notes = write_animations(runs, tmp, 2 if workers is None else max(1, workers))
+        gifs, notes = write_animations(runs, folder, 2 if workers is None else max(1, workers))
         figures = {**gifs, **figures}
         if timings is not None:
             timings["animations_s"] = time.perf_counter() - started
-    wall = time.perf_counter() - start
-    write_report(runs, tmp, figures, wall, notes)
-    commit_output(tmp, out_dir)
-    return runs
+    write_report(runs, folder, figures, time.perf_counter() - start, notes)

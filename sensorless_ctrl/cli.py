@@ -6,7 +6,7 @@ import argparse
 import inspect
 import json
 import os
-import shutil
+import signal
 import sys
 import time
 import warnings
@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sensorless_ctrl._workers import interruptible, signal_of
 from sensorless_ctrl.engine.select import ENGINES
 from sensorless_ctrl.errors import InvalidParameterError, SensorlessCtrlError
 
@@ -23,10 +24,10 @@ __all__ = ["main"]
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from sensorless_ctrl import plots
-    from sensorless_ctrl.bench import commit_output, prepare_output
     from sensorless_ctrl.engine.select import EngineFallbackWarning
     from sensorless_ctrl.metrics import compute_metrics
     from sensorless_ctrl.observers import observer_label
+    from sensorless_ctrl.outputs import staged_output, write_text_atomic
     from sensorless_ctrl.progress import ProgressBar
     from sensorless_ctrl.scenario import load_scenario
 
@@ -36,38 +37,35 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.engine is not None:
         scenario = scenario.with_overrides({"engine": args.engine})
     out = Path(args.out)
-    tmp = prepare_output(out, args.force)
     bar = ProgressBar(f"run {scenario.name}", enabled=not args.quiet)
     start = time.perf_counter()
-    try:  # one run: nothing of it is worth keeping if it fails, so no staging folder is left behind
+    # One run: nothing of it is worth keeping if it fails, so no staging folder is left behind.
+    with staged_output(out, args.force) as tmp:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", EngineFallbackWarning)  # said below, from the result
             result = scenario.run(bar.update)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    bar.close()
-    wall = time.perf_counter() - start
-    if result.meta.get("engine_note"):
-        print(f"note: {scenario.name} {result.meta['engine_note']}", file=sys.stderr)
-    result.meta["label"] = f"{scenario.data['controller']['name']}+{observer_label(scenario.data['observer']['name'])}"
-    result.save(tmp / "result.npz")
-    _write_result_csv(result, tmp / "result.csv")
-    m = scenario.data["metrics"]
-    metrics = compute_metrics(result, m["band_rad"], m["t_settle_s"])
-    (tmp / "metrics.json").write_text(
-        json.dumps({"scenario": scenario.data, "wall_s": wall, "metrics": metrics.to_dict()}, indent=1),
-        encoding="utf-8",
-    )
-    fig_dir = tmp / "figures"
-    fig_dir.mkdir()
-    plots.save_figure(plots.plot_joints([result]), fig_dir / "joints.png")
-    plots.save_figure(plots.plot_joint_errors([result]), fig_dir / "errors.png")
-    plots.save_figure(plots.plot_torques([result]), fig_dir / "torques.png")
-    plots.save_figure(plots.plot_estimation_errors(result, "Estimation errors"), fig_dir / "estimation.png")
-    plots.save_figure(plots.plot_payload(result), fig_dir / "payload.png")
-    plots.save_figure(plots.plot_disturbance(result), fig_dir / "disturbance.png")
-    commit_output(tmp, out)
+        bar.close()
+        wall = time.perf_counter() - start
+        if result.meta.get("engine_note"):
+            print(f"note: {scenario.name} {result.meta['engine_note']}", file=sys.stderr)
+        label = f"{scenario.data['controller']['name']}+{observer_label(scenario.data['observer']['name'])}"
+        result.meta["label"] = label
+        result.save(tmp / "result.npz")
+        _write_result_csv(result, tmp / "result.csv")
+        m = scenario.data["metrics"]
+        metrics = compute_metrics(result, m["band_rad"], m["t_settle_s"])
+        write_text_atomic(
+            tmp / "metrics.json",
+            json.dumps({"scenario": scenario.data, "wall_s": wall, "metrics": metrics.to_dict()}, indent=1),
+        )
+        fig_dir = tmp / "figures"
+        fig_dir.mkdir()
+        plots.save_figure(plots.plot_joints([result]), fig_dir / "joints.png")
+        plots.save_figure(plots.plot_joint_errors([result]), fig_dir / "errors.png")
+        plots.save_figure(plots.plot_torques([result]), fig_dir / "torques.png")
+        plots.save_figure(plots.plot_estimation_errors(result, "Estimation errors"), fig_dir / "estimation.png")
+        plots.save_figure(plots.plot_payload(result), fig_dir / "payload.png")
+        plots.save_figure(plots.plot_disturbance(result), fig_dir / "disturbance.png")
     print(_metrics_table(result.joint_names, metrics))
     print(f"wall time {wall:.2f} s for {result.t_s[-1]:.2f} s simulated; results in {out}")
     return 0
@@ -87,9 +85,10 @@ def _write_result_csv(result: object, path: Path) -> None:
     del n
     table = np.hstack([cols["t"], *(cols[k] for k in cols if k != "t"), result.payload_kg[:, None]])
     names.append("payload_kg")
-    tmp = path.with_name(path.name + ".part")
-    np.savetxt(tmp, table, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
-    tmp.replace(path)
+    from sensorless_ctrl.outputs import atomic_file
+
+    with atomic_file(path) as tmp:
+        np.savetxt(tmp, table, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
 
 
 def _metrics_table(joint_names: Sequence[str], metrics: object) -> str:
@@ -138,19 +137,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     try:
         result = run_study(args.out, config, args.workers, args.force, show_progress=not args.quiet)
     except InvalidParameterError as exc:
-        if exc.name == "out_dir":
-            raise InvalidParameterError("--out", exc.value, exc.allowed, "pass --force to replace it") from None
-        if exc.name == "workers":
-            raise InvalidParameterError("--workers", exc.value, exc.allowed) from None
+        if exc.name in ("out_dir", "workers"):
+            raise InvalidParameterError(f"--{exc.name.split('_')[0]}", exc.value, exc.allowed, exc.hint) from None
         raise
-    except KeyboardInterrupt:
-        partial = Path(args.out).with_name(f".{Path(args.out).name}.partial")
-        print(
-            f"sensorless-ctrl: interrupted; the finished runs are kept in {partial}: "
-            "run the same command again to resume",
-            file=sys.stderr,
-        )
-        return 130
     cal = result.calibration
     print(
         f"calibration: best reading {cal['best']}, offsets [rad] "
@@ -254,6 +243,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 
 def _cmd_reference(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.outputs import atomic_file
     from sensorless_ctrl.references.defaults import make_reference
     from sensorless_ctrl.robot import load_robot
 
@@ -268,16 +258,15 @@ def _cmd_reference(args: argparse.Namespace) -> int:
     header += [f"ddq{j + 1}" for j in range(n)]
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".part")
-    np.savetxt(
-        tmp,
-        np.hstack([t[:, None], xyz, theta, dtheta, ddtheta]),
-        delimiter=",",
-        header=",".join(header),
-        comments="",
-        fmt="%.12g",
-    )
-    tmp.replace(out)
+    with atomic_file(out) as tmp:
+        np.savetxt(
+            tmp,
+            np.hstack([t[:, None], xyz, theta, dtheta, ddtheta]),
+            delimiter=",",
+            header=",".join(header),
+            comments="",
+            fmt="%.12g",
+        )
     print(ref.feasibility().table())
     print(f"wrote {len(t)} samples to {out}")
     if args.plot:
@@ -314,7 +303,7 @@ def _cmd_reference(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from sensorless_ctrl.bench import commit_output, prepare_output
+    from sensorless_ctrl.outputs import staged_output
     from sensorless_ctrl.robot import load_robot
     from sensorless_ctrl.symbolic import export_robot
 
@@ -323,9 +312,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
         robot = robot.with_payload(args.payload)
     formats = ("casadi", "c") if args.format == "both" else (args.format,)
     out = Path(args.out)
-    tmp = prepare_output(out, args.force)
-    exported = export_robot(robot, tmp, [w.strip() for w in args.what.split(",") if w.strip()], formats, args.dt)
-    commit_output(tmp, out)
+    with staged_output(out, args.force) as tmp:
+        exported = export_robot(robot, tmp, [w.strip() for w in args.what.split(",") if w.strip()], formats, args.dt)
     for e in exported:
         files = [p.name for p in (e.casadi_file, e.c_file, e.library) if p is not None]
         print(f"{e.name:<22} {' '.join(files)}")
@@ -374,7 +362,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from sensorless_ctrl.bench import commit_output, prepare_output
+    from sensorless_ctrl.outputs import staged_output
     from sensorless_ctrl.progress import ProgressBar
     from sensorless_ctrl.scenario import load_scenario
     from sensorless_ctrl.tuning import default_cases, table_text, tune, write_tuning
@@ -394,21 +382,20 @@ def _cmd_tune(args: argparse.Namespace) -> int:
             return 2
     cases = [scenario] if args.single_case else default_cases(scenario)
     out = Path(args.out)
-    tmp = prepare_output(out, args.force)
     bar = ProgressBar(f"tune {','.join(params)}", enabled=not args.quiet)
-    result = tune(
-        scenario,
-        params,
-        args.budget,
-        cases,
-        bounds,
-        args.effort_weight,
-        args.seed,
-        progress=lambda i, v: bar.update(i / args.budget, f"objective {v:.5g}"),
-    )
-    bar.close()
-    write_tuning(result, tmp)
-    commit_output(tmp, out)
+    with staged_output(out, args.force) as tmp:
+        result = tune(
+            scenario,
+            params,
+            args.budget,
+            cases,
+            bounds,
+            args.effort_weight,
+            args.seed,
+            progress=lambda i, v: bar.update(i / args.budget, f"objective {v:.5g}"),
+        )
+        bar.close()
+        write_tuning(result, tmp)
     print(f"start gains {result.start}: objective {result.start_objective:.6g}")
     print(f"best gains  {result.best}: objective {result.best_objective:.6g}")
     print(table_text(result))
@@ -637,19 +624,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args))
+        with interruptible():  # SIGTERM unwinds like Ctrl-C: finished work is kept, workers stopped
+            return int(args.func(args))
     except SensorlessCtrlError as exc:
         print(f"sensorless-ctrl: error: {exc}", file=sys.stderr)
+        _print_notes(exc)
         return 2
     except OSError as exc:  # a path that cannot be read or written: one line, not a traceback
         where = f" {exc.filename!r}" if exc.filename else ""
         print(f"sensorless-ctrl: error: cannot use{where}: {exc.strerror or exc}", file=sys.stderr)
+        _print_notes(exc)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         if getattr(args, "func", None) is _cmd_view and not args.html:
             return 0  # the viewer runs until Ctrl-C
-        print("sensorless-ctrl: interrupted; no output folder was completed", file=sys.stderr)
-        return 130
+        signum = signal_of(exc)
+        kept = getattr(exc, "kept", "") or "no output folder was completed"
+        print(f"sensorless-ctrl: interrupted by {signal.Signals(signum).name}; {kept}", file=sys.stderr)
+        return 128 + signum
+
+
+def _print_notes(exc: BaseException) -> None:
+    for note in getattr(exc, "__notes__", ()):
+        print(f"sensorless-ctrl: {note}", file=sys.stderr)
 
 
 if __name__ == "__main__":  # pragma: no cover

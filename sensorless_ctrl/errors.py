@@ -28,6 +28,7 @@ class InvalidParameterError(SensorlessCtrlError, ValueError):
         self.name = name
         self.value = value
         self.allowed = allowed
+        self.hint = hint
         message = f"{name} = {value!r} is not allowed: {allowed}"
         if hint:
             message += f" ({hint})"
@@ -164,3 +165,19 @@ class NotCompilableError(SensorlessCtrlError):
 
 class WorkspaceError(SensorlessCtrlError):
     """No default path fits a robot's workspace (the message says what was tried)."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """A long command was stopped by a signal (Ctrl-C or SIGTERM) after keeping its finished work.
+
+    A subclass of :class:`KeyboardInterrupt`, so code that already handles Ctrl-C handles it.
+
+    Attributes:
+        signum: The signal (``signal.SIGINT`` or ``signal.SIGTERM``).
+        kept: What was kept and how to resume, e.g. "kept 3 of 4 finished runs in X; ...".
+    """
+
+    def __init__(self, signum: int, kept: str = "") -> None:
+        self.signum = int(signum)
+        self.kept = kept
+        super().__init__(kept or f"interrupted by signal {self.signum}")

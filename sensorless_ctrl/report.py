@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from sensorless_ctrl.outputs import write_text_atomic
 from sensorless_ctrl.paper import PAPER_TABLE4
 from sensorless_ctrl.robot import Robot, load_robot
 from sensorless_ctrl.simulate import SimulationResult
@@ -245,7 +246,7 @@ def write_animations(runs: Sequence[BenchRun], out: Path, workers: int = 2) -> t
     The paths are rendered in parallel on up to ``workers`` processes. Returns the GIFs written
     (name → relative path) and, for any that failed, why (the benchmark's results stand without it).
     """
-    from concurrent.futures import ProcessPoolExecutor
+    from sensorless_ctrl._workers import WorkerPool
 
     fig_dir = out / "figures"
     fig_dir.mkdir(exist_ok=True)
@@ -263,7 +264,7 @@ def write_animations(runs: Sequence[BenchRun], out: Path, workers: int = 2) -> t
     failed: list[str] = []
     if not jobs:
         return written, failed
-    with ProcessPoolExecutor(max_workers=max(1, min(workers, len(jobs)))) as pool:
+    with WorkerPool(max(1, min(workers, len(jobs)))) as pool:
         futures = {name: pool.submit(_animate_path, *args) for name, args in jobs.items()}
         for name, future in futures.items():
             try:
@@ -327,8 +328,4 @@ def write_report(
     lines += ["", f"Total wall time of the benchmark: {wall_s:.1f} s.", "", "## Figures", ""]
     for name, rel in figures.items():
         lines += [f"### {name.replace('_', ' ')}", "", f"![{name}]({rel})", ""]
-    path = out / "report.md"
-    tmp = path.with_name("report.md.part")
-    tmp.write_text("\n".join(lines), encoding="utf-8")
-    tmp.replace(path)
-    return path
+    return write_text_atomic(out / "report.md", "\n".join(lines))

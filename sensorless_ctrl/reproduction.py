@@ -27,23 +27,22 @@ an input of the engine).
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
-import multiprocessing as mp
 import os
 import shutil
-import signal
 import time
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from sensorless_ctrl.errors import InvalidParameterError, SensorlessCtrlError
+from sensorless_ctrl._workers import WorkerPool, interruptible, signal_of, worker_count
+from sensorless_ctrl.errors import Interrupted, SensorlessCtrlError
+from sensorless_ctrl.outputs import ResumableFolder, write_text_atomic
 from sensorless_ctrl.paper import CLAIMS, DO, DO_LEVANT, PAPER_TABLE4, PATHS, STA
 from sensorless_ctrl.progress import ProgressBar
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
@@ -169,11 +168,6 @@ def _run_case(case: dict[str, Any], cache: dict[str, Any]) -> dict[str, Any]:
 _CACHE: dict[str, Any] = {}
 
 
-def _worker_init() -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides; it terminates the workers
-
-
 def _worker(case: dict[str, Any]) -> dict[str, Any]:
     return _run_case(case, _CACHE)
 
@@ -187,42 +181,41 @@ class _Runner:
         self.progress = progress
         self.records_dir = folder / "runs"
         self.records_dir.mkdir(parents=True, exist_ok=True)
-        self.pool: ProcessPoolExecutor | None = None
+        self.pool: WorkerPool | None = None
 
     def _file(self, key: str) -> Path:
         return self.records_dir / f"{key}.json"
 
+    def _stored(self, key: str) -> dict[str, Any] | None:
+        """The finished record of ``key``; None if there is none or it is damaged (it is run again)."""
+        try:
+            record = json.loads(self._file(key).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+        return record if isinstance(record, dict) and record.get("key") == key else None
+
     def __enter__(self) -> _Runner:
         if self.workers > 1:
-            ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-            self.pool = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_worker_init)
+            self.pool = WorkerPool(self.workers)
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if self.pool is not None:
-            if exc[0] is not None:  # interrupted or failed: stop the workers now, keep what is on disk
-                for proc in list(getattr(self.pool, "_processes", {}).values()):
-                    proc.terminate()
-                self.pool.shutdown(wait=True, cancel_futures=True)
-            else:
-                self.pool.shutdown(wait=True)
+        if self.pool is not None:  # on an exception the workers are killed; what is on disk stays
+            self.pool.__exit__(*exc)
 
     def run(self, stage: str, cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         out: dict[str, dict[str, Any]] = {}
         todo = []
         for c in cases:
-            f = self._file(c["key"])
-            if f.is_file():
-                out[c["key"]] = json.loads(f.read_text())
+            record = self._stored(c["key"])
+            if record is not None:
+                out[c["key"]] = record
             else:
                 todo.append(c)
         total = len(cases)
 
         def store(record: dict[str, Any]) -> None:
-            f = self._file(record["key"])
-            tmp = f.with_name(f.name + ".part")
-            tmp.write_text(json.dumps(record), encoding="utf-8")
-            tmp.replace(f)
+            write_text_atomic(self._file(record["key"]), json.dumps(record))
             out[record["key"]] = record
             if self.progress is not None:
                 self.progress(stage, len(out) / total)
@@ -233,7 +226,7 @@ class _Runner:
         else:
             futures = {self.pool.submit(_worker, c) for c in todo}
             while futures:
-                done, futures = wait(futures, return_when=FIRST_COMPLETED)
+                done, futures = wait(futures, timeout=0.2, return_when=FIRST_COMPLETED)
                 for fut in done:
                     store(fut.result())
         if self.progress is not None:
@@ -536,22 +529,6 @@ def verdicts(
 
 
 # ------------------------------------------------------------ the study
-@contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    def handler(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    try:
-        old = signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
-
-
 @dataclass
 class StudyResult:
     """What the study computed (also written to the output folder)."""
@@ -588,18 +565,29 @@ def run_study(
     """
     config = config or StudyConfig()
     out_dir = Path(out_dir)
+    worker_count(workers, 1)
     workers = (os.cpu_count() or 1) if workers is None else workers
-    if not isinstance(workers, int) or workers < 1:
-        raise InvalidParameterError("workers", workers, "an integer >= 1")
-    if out_dir.exists() and not force:
-        raise InvalidParameterError("out_dir", str(out_dir), "a folder that does not exist yet (or force=True)")
     start = time.perf_counter()
-    work = out_dir.with_name(f".{out_dir.name}.partial")
-    stamp = json.dumps(asdict(config), sort_keys=True)
-    if work.exists() and (not (work / "config.json").is_file() or (work / "config.json").read_text() != stamp):
-        shutil.rmtree(work)
-    work.mkdir(parents=True, exist_ok=True)
-    (work / "config.json").write_text(stamp)
+    folder = ResumableFolder(out_dir, force, name="out_dir")
+    with interruptible(), folder:
+        work = folder.path
+        stamp = json.dumps(asdict(config), sort_keys=True)
+        if not (work / "config.json").is_file() or (work / "config.json").read_text() != stamp:
+            shutil.rmtree(work / "runs", ignore_errors=True)  # another configuration's runs
+        write_text_atomic(work / "config.json", stamp)
+        try:
+            result = _study(work, out_dir, config, workers, show_progress, start)
+        except KeyboardInterrupt as exc:
+            n = len(list((work / "runs").glob("*.json")))
+            kept = f"kept {n} finished runs in {work}; the same command again resumes from them"
+            raise Interrupted(signal_of(exc), kept) from None
+        folder.commit()
+    return result
+
+
+def _study(
+    work: Path, out_dir: Path, config: StudyConfig, workers: int, show_progress: bool, start: float
+) -> StudyResult:
     bar = ProgressBar("reproduction study", enabled=show_progress)
     stages = ["calibration", "prediction", "monte carlo", "sensitivity", "failures"]
 
@@ -608,7 +596,7 @@ def run_study(
         bar.update((i + fraction) / len(stages), stage)
 
     base_noise = float(base_scenario("rose", STA).data["plant"]["noise"]["amplitude"])
-    with _sigterm_as_interrupt(), _Runner(work, workers, progress) as runner:
+    with _Runner(work, workers, progress) as runner:
         calibration = calibrate(runner, config)
         prediction = predict(runner, calibration, config)
         band = float(calibration["band_rad"])
@@ -634,9 +622,6 @@ def run_study(
     result.wall_s = time.perf_counter() - start
     write_outputs(result, work, mc, sens_records, config)
     bar.close()
-    from sensorless_ctrl.bench import commit_output
-
-    commit_output(work, out_dir)
     return result
 
 

@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from sensorless_ctrl.outputs import atomic_file, write_text_atomic
+
 # The study's StudyResult and StudyConfig (sensorless_ctrl.reproduction) are passed in; they are
 # typed Any here so that this module does not import the study that calls it.
 StudyResult = Any
@@ -26,9 +28,7 @@ PREDICTION_COLUMNS = ("joint", "paper_do_ctc", "fitted_do_ctc", "paper_sta", "pr
 
 
 def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
+    write_text_atomic(path, text)
 
 
 def _json(obj: Any) -> str:
@@ -51,14 +51,13 @@ def write_outputs(
 ) -> None:
     """Write calibration.json, prediction.csv, verdicts.json, sensitivity.csv, failures.json, figures/, report.md."""
     _write_text(folder / "calibration.json", _json(result.calibration))
-    with open(folder / "prediction.csv.part", "w", newline="", encoding="utf-8") as fh:
+    with atomic_file(folder / "prediction.csv") as tmp, open(tmp, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(PREDICTION_COLUMNS)
         for row in result.prediction:
             w.writerow([row["joint"], *(f"{row[c]:.6g}" for c in PREDICTION_COLUMNS[1:])])
-    (folder / "prediction.csv.part").replace(folder / "prediction.csv")
     _write_text(folder / "verdicts.json", _json(result.verdicts))
-    with open(folder / "sensitivity.csv.part", "w", newline="", encoding="utf-8") as fh:
+    with atomic_file(folder / "sensitivity.csv") as tmp, open(tmp, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(["factor", "level", "path", "claim", "fraction", "ci_low", "ci_high", "n"])
         for r in result.sensitivity:
@@ -74,7 +73,6 @@ def write_outputs(
                     r["n"],
                 ]
             )
-    (folder / "sensitivity.csv.part").replace(folder / "sensitivity.csv")
     _write_text(folder / "failures.json", _json(result.failures))
     _write_text(
         folder / "montecarlo.json", _json([{k: v for k, v in r.items() if not k.startswith("envelope")} for r in mc])

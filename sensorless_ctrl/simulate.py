@@ -121,13 +121,13 @@ class SimulationResult:
             compress: Deflate the arrays (about 25 % smaller for noisy histories, and some 30 times
                 slower to write).
         """
+        from sensorless_ctrl.outputs import atomic_file
+
         path = Path(path)
         arrays = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "meta"}
-        tmp = path.with_name(path.name + ".part")
         write = np.savez_compressed if compress else np.savez
-        with open(tmp, "wb") as fh:
+        with atomic_file(path) as tmp, open(tmp, "wb") as fh:
             write(fh, meta=np.array(json.dumps(self.meta, default=json_default)), **arrays)
-        tmp.replace(path)
         return path
 
     @classmethod

@@ -13,25 +13,35 @@ existing Dask distributed cluster (``pip install 'sensorless-ctrl[cluster]'``).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
+import socket
 import time
 import uuid
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from sensorless_ctrl.errors import InvalidParameterError, MissingDependencyError, ScenarioError, SensorlessCtrlError
+from sensorless_ctrl._workers import WorkerPool, interruptible, signal_of, worker_count
+from sensorless_ctrl.errors import (
+    Interrupted,
+    InvalidParameterError,
+    MissingDependencyError,
+    ScenarioError,
+    SensorlessCtrlError,
+)
 from sensorless_ctrl.metrics import compute_metrics
+from sensorless_ctrl.outputs import LOCK_FILE, lock_folder, remove_partial_files
 from sensorless_ctrl.progress import ProgressBar
 from sensorless_ctrl.scenario import Scenario
 
-__all__ = ["Variation", "parse_vary", "plan_sweep", "run_sweep", "summarize"]
+__all__ = ["Variation", "check_scheduler", "parse_vary", "plan_sweep", "run_sweep", "summarize"]
 
 _KEY = re.compile(r"^([A-Za-z_][A-Za-z0-9_.]*?)(?:\[(\d+)\])?$")
 
@@ -289,23 +299,60 @@ def run_sweep(
         The summary (also written to ``summary.json``).
     """
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InvalidParameterError("--out", str(out), "a folder (new, or holding this very sweep); this is a file")
     plan = plan_sweep(scenarios, n, variations, seed)
+    if lanes not in (1, 2, 4, 8):
+        raise InvalidParameterError("--lanes", lanes, "1, 2, 4 or 8")
+    if not isinstance(histories_every, int) or isinstance(histories_every, bool) or histories_every < 0:
+        raise InvalidParameterError("--histories", histories_every, "a whole number of samples >= 0 (0: none)")
+    worker_count(workers, 1, "--workers")
+    if scheduler:
+        check_scheduler(scheduler)
     request = {
         "scenarios": [s.data for s in scenarios],
         "n": n,
         "vary": [v.__dict__ for v in variations],
         "seed": seed,
     }
-    plan_file = out / "plan.json"
-    if plan_file.exists():
-        previous = json.loads(plan_file.read_text())
-        if previous.get("request") != json.loads(json.dumps(request, default=float)):
-            raise InvalidParameterError(
-                "--out", str(out), "a new folder, or one holding this very sweep (same scenarios, --n, --vary, --seed)"
+    out.mkdir(parents=True, exist_ok=True)
+    lock = lock_folder(out)
+    try:
+        with interruptible():
+            return _sweep_locked(
+                out,
+                plan,
+                request,
+                scenarios,
+                variations,
+                workers,
+                scheduler,
+                show_progress,
+                on_record,
+                lanes,
+                histories_every,
             )
-    else:
+    finally:
+        os.close(lock)
+        with contextlib.suppress(FileNotFoundError):
+            (out / LOCK_FILE).unlink()
+
+
+def _sweep_locked(
+    out, plan, request, scenarios, variations, workers, scheduler, show_progress, on_record, lanes, histories_every
+) -> dict[str, Any]:
+    plan_file = out / "plan.json"
+    previous = _read_json(plan_file)
+    if not isinstance(previous, dict) or "request" not in previous:
+        previous = None
+    if previous is not None and previous["request"] != json.loads(json.dumps(request, default=float)):
+        raise InvalidParameterError(
+            "--out", str(out), "a new folder, or one holding this very sweep (same scenarios, --n, --vary, --seed)"
+        )
+    if previous is None:  # new, or damaged (the records say for themselves which runs they are)
         _write_json(plan_file, {"request": request, "plan": plan})
-    todo = [c for c in plan if not _record_path(out, c).is_file()]
+    remove_partial_files(out)
+    todo = [c for c in plan if _read_record(out, c) is None]
     bar = ProgressBar(f"sweep: {len(plan)} runs, {len(plan) - len(todo)} already done", enabled=show_progress)
     done = len(plan) - len(todo)
 
@@ -319,10 +366,6 @@ def run_sweep(
             on_record(record)
 
     if todo:
-        if lanes not in (1, 2, 4, 8):
-            raise InvalidParameterError("--lanes", lanes, "1, 2, 4 or 8")
-        if not isinstance(histories_every, int) or histories_every < 0:
-            raise InvalidParameterError("--histories", histories_every, "a whole number of samples >= 0 (0: none)")
 
         def task(case: dict[str, Any]) -> tuple[Any, ...]:
             history = None
@@ -330,16 +373,45 @@ def run_sweep(
                 history = (str(_record_path(out, case).with_suffix(".npz")), histories_every)
             return (scenarios[case["scenario"]].data, case["overrides"], history)
 
-        if scheduler:
-            _run_dask(scheduler, todo, store, lanes, task, scenarios)
-        else:
-            _run_local(scenarios, todo, store, workers, lanes, task)
+        try:
+            if scheduler:
+                _run_dask(scheduler, todo, store, lanes, task, scenarios)
+            else:
+                _run_local(scenarios, todo, store, workers, lanes, task)
+        except KeyboardInterrupt as exc:
+            bar.close()
+            remove_partial_files(out)
+            kept = f"kept {done} of {len(plan)} finished runs in {out}; the same command again resumes from them"
+            raise Interrupted(signal_of(exc), kept) from None
     bar.close()
     summary = summarize(out, plan, variations)
     _write_json(out / "summary.json", summary)
     _write_summary_csv(out / "summary.csv", summary)
     _plots(out, plan, variations)
     return summary
+
+
+def check_scheduler(address: str, timeout_s: float = 3.0) -> None:
+    """Refuse, within ``timeout_s``, a Dask scheduler address where nothing answers.
+
+    Raises:
+        InvalidParameterError: The address does not parse, or nothing accepts a connection there.
+    """
+    m = re.match(r"^(?:(?:tcp|tls)://)?\[?([^\]/]+?)\]?:(\d+)/?$", address.strip())
+    if m is None:
+        raise InvalidParameterError("--scheduler", address, "a Dask scheduler address, e.g. tcp://host:8786")
+    host, port = m.group(1), int(m.group(2))
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise InvalidParameterError(
+            "--scheduler",
+            address,
+            "the address of a running Dask scheduler",
+            f"no answer within {timeout_s:g} s: {why}",
+        ) from None
 
 
 def _batches(scenarios, todo: list[dict[str, Any]], workers: int, lanes: int) -> list[list[dict[str, Any]]]:
@@ -355,29 +427,20 @@ def _batches(scenarios, todo: list[dict[str, Any]], workers: int, lanes: int) ->
 
 
 def _run_local(scenarios, todo, store, workers, lanes, task):
-    import multiprocessing as mp
-
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise InvalidParameterError("workers", workers, "an integer >= 1, or None for every core")
-    workers = workers or os.cpu_count() or 1
-    if workers < 1:
-        raise InvalidParameterError("--workers", workers, "an integer >= 1")
-    workers = min(workers, len(todo))
+    workers = worker_count(workers, len(todo), "--workers")
+    batches = _batches(scenarios, todo, workers, lanes)
+    workers = min(workers, len(batches))
     if workers == 1:
-        for batch in _batches(scenarios, todo, 1, lanes):
+        for batch in batches:
             records = _run_batch([task(c) for c in batch], lanes)
             for case, record in zip(batch, records):
                 store(case, record)
         return
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-    with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-        futures = {
-            pool.submit(_run_batch, [task(c) for c in batch], lanes): batch
-            for batch in _batches(scenarios, todo, workers, lanes)
-        }
+    with WorkerPool(workers) as pool:
+        futures = {pool.submit(_run_batch, [task(c) for c in batch], lanes): batch for batch in batches}
         pending = set(futures)
         while pending:
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
             for fut in finished:
                 for case, record in zip(futures[fut], fut.result()):
                     store(case, record)
@@ -390,17 +453,46 @@ def _run_dask(address, todo, store, lanes, task, scenarios):
         raise MissingDependencyError(
             "running on a Dask cluster needs dask.distributed: pip install 'sensorless-ctrl[cluster]'"
         ) from exc
-    with Client(address, timeout="20s") as client:
+    try:
+        client = Client(address, timeout="5s")
+    except (OSError, TimeoutError) as exc:
+        raise InvalidParameterError(
+            "--scheduler", address, "the address of a running Dask scheduler", f"{type(exc).__name__}: {exc}"
+        ) from None
+    with client:
         n_workers = max(1, len(client.scheduler_info().get("workers", {})))
         batches = _batches(scenarios, todo, n_workers, lanes)
         futures = {client.submit(_run_batch, [task(c) for c in batch], lanes, pure=False): batch for batch in batches}
-        for fut in as_completed(list(futures)):
-            for case, record in zip(futures[fut], fut.result()):
-                store(case, record)
+        try:
+            for fut in as_completed(list(futures)):
+                for case, record in zip(futures[fut], fut.result()):
+                    store(case, record)
+        except BaseException:
+            client.cancel(list(futures))  # the cluster's workers are not ours to kill: their queued work is
+            raise
+
+
+def _read_json(path: Path) -> Any:
+    """The JSON in ``path``, or None if it is missing, truncated or not JSON."""
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def _read_record(out: Path, case: dict[str, Any]) -> dict[str, Any] | None:
+    """The stored record of ``case``; None if there is none or it is damaged or another case's (run it again)."""
+    record = _read_json(_record_path(out, case))
+    if not isinstance(record, dict) or not {"metrics", "error", "overrides", "index"} <= record.keys():
+        return None
+    same = json.loads(json.dumps({k: case[k] for k in ("scenario", "index", "overrides")}, default=float))
+    if any(record.get(k) != v for k, v in same.items()):
+        return None
+    return record
 
 
 def _load_records(out: Path, plan: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    return [json.loads(_record_path(out, c).read_text()) for c in plan if _record_path(out, c).is_file()]
+    return [r for r in (_read_record(out, c) for c in plan) if r is not None]
 
 
 def summarize(out: Path, plan: Sequence[dict[str, Any]], variations: Sequence[Variation]) -> dict[str, Any]:

@@ -36,6 +36,7 @@ from sensorless_ctrl.animation import (
     tool_positions,
 )
 from sensorless_ctrl.errors import InvalidParameterError, MissingDependencyError
+from sensorless_ctrl.outputs import write_text_atomic
 from sensorless_ctrl.robot import Robot
 
 __all__ = ["replay_html", "serve", "write_html"]
@@ -190,12 +191,7 @@ def write_html(
         raise InvalidParameterError("out", str(out), "a file name ending in .html")
     page = replay_html(results, robot, fps, arm)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.part")
-    try:
-        tmp.write_text(page, encoding="utf-8")
-        tmp.replace(out)
-    finally:
-        tmp.unlink(missing_ok=True)
+    write_text_atomic(out, page)
     return out
 
 

@@ -202,8 +202,8 @@ def test_paths_that_cannot_be_used_give_one_line(tmp_path, capsys):
     nojoint.write_text('<robot name="none"><link name="base"/></robot>')
     for argv, words in (
         (["run", scenario, "--duration", "0.05", "--out", "/proc/x", "--quiet"], "cannot use"),
-        (["sweep", scenario, "--n", "1", "--duration", "0.05", "--out", str(afile)], "cannot use"),
-        (["reference", "--path", "circle", "--duration", "0.1", "--out", str(adir)], "cannot use"),
+        (["sweep", scenario, "--n", "1", "--duration", "0.05", "--out", str(afile)], "this is a file"),
+        (["reference", "--path", "circle", "--duration", "0.1", "--out", str(adir)], "this is a folder"),
         (["reference", "--robot", str(nojoint), "--path", "circle", "--out", str(tmp_path / "r.csv")], "no movable"),
     ):
         assert main(argv) == 2, argv
