@@ -319,19 +319,25 @@ def run_sweep(
     lock = lock_folder(out)
     try:
         with interruptible():
-            return _sweep_locked(
-                out,
-                plan,
-                request,
-                scenarios,
-                variations,
-                workers,
-                scheduler,
-                show_progress,
-                on_record,
-                lanes,
-                histories_every,
-            )
+            try:
+                return _sweep_locked(
+                    out,
+                    plan,
+                    request,
+                    scenarios,
+                    variations,
+                    workers,
+                    scheduler,
+                    show_progress,
+                    on_record,
+                    lanes,
+                    histories_every,
+                )
+            except KeyboardInterrupt as exc:  # wherever it stopped, the finished runs are on disk
+                remove_partial_files(out)
+                done = len(_load_records(out, plan))
+                kept = f"kept {done} of {len(plan)} finished runs in {out}; the same command again resumes from them"
+                raise Interrupted(signal_of(exc), kept) from None
     finally:
         os.close(lock)
         with contextlib.suppress(FileNotFoundError):
@@ -378,11 +384,8 @@ def _sweep_locked(
                 _run_dask(scheduler, todo, store, lanes, task, scenarios)
             else:
                 _run_local(scenarios, todo, store, workers, lanes, task)
-        except KeyboardInterrupt as exc:
+        finally:
             bar.close()
-            remove_partial_files(out)
-            kept = f"kept {done} of {len(plan)} finished runs in {out}; the same command again resumes from them"
-            raise Interrupted(signal_of(exc), kept) from None
     bar.close()
     summary = summarize(out, plan, variations)
     _write_json(out / "summary.json", summary)

@@ -1,0 +1,188 @@
+"""Interrupted ``bench`` and ``sweep``: no process survives, a resume completes, outputs match.
+
+Each test starts the command in its own session, signals the parent alone (SIGINT, SIGTERM or
+SIGKILL) at a seeded random moment while its workers run, then checks by process group and by
+PID that nothing of the run is left, starts the same command again, and compares its outputs
+with those of an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads processes from /proc")
+
+CLI = [sys.executable, "-m", "sensorless_ctrl.cli"]
+BENCH = ["bench", "--duration", "1.0", "--engine", "python", "--no-animation", "--quiet", "--workers", "2"]
+SWEEP = [
+    "sweep",
+    str(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml"),
+    "--n",
+    "6",
+    "--seed",
+    "5",
+    "--duration",
+    "0.4",
+    "--engine",
+    "python",
+    "--workers",
+    "2",
+    "--quiet",
+    "--vary",
+    "plant.payload.masses_kg[0]=0:1",
+]
+EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGKILL: -signal.SIGKILL}
+#: How long a stopped command may take to exit; the target is 1 s, the rest is slack for a loaded machine.
+STOP_S = 2.5
+
+
+def _stat(pid: int) -> list[str] | None:
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return text.rsplit(")", 1)[1].split()  # state, ppid, pgrp, ...
+
+
+def alive(pid: int) -> bool:
+    fields = _stat(pid)
+    return fields is not None and fields[0] not in ("Z", "X")
+
+
+def group(pgid: int) -> set[int]:
+    """The live processes of a process group."""
+    out = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            fields = _stat(int(entry.name))
+            if fields is not None and fields[0] not in ("Z", "X") and int(fields[2]) == pgid:
+                out.add(int(entry.name))
+    return out
+
+
+def children(pid: int) -> set[int]:
+    try:
+        return {int(x) for x in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()}
+    except OSError:
+        return set()
+
+
+def interrupt(argv: list[str], sig: int, rng: random.Random) -> tuple[subprocess.CompletedProcess, set[int]]:
+    """Run ``argv``, signal its parent at a random moment once its workers run; return it and every PID seen."""
+    proc = subprocess.Popen(
+        [*CLI, *argv], start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    seen = {proc.pid}
+    deadline = time.monotonic() + 60
+    while not children(proc.pid) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert proc.poll() is None, "the command ended before its workers started"
+    moment = time.monotonic() + rng.uniform(0.0, 1.2)
+    while time.monotonic() < moment and proc.poll() is None:
+        seen |= group(proc.pid)
+        time.sleep(0.02)
+    assert len(seen) > 1, "no worker was seen"
+    sent = time.monotonic()
+    proc.send_signal(sig)
+    try:
+        out, err = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        pytest.fail(f"{argv[0]} did not stop within 30 s of {signal.Signals(sig).name}")
+    stopped = time.monotonic() - sent
+    done = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    if proc.returncode == 0:
+        return done, seen  # it finished before the signal arrived: nothing to check but orphans
+    assert proc.returncode == EXIT[sig], (proc.returncode, err)
+    if sig != signal.SIGKILL:
+        assert stopped < STOP_S, f"{argv[0]} took {stopped:.2f} s to stop after {signal.Signals(sig).name}"
+        assert "Traceback" not in err and "interrupted by" in err, err
+        assert "resume" in err or "nothing was kept" in err, err
+    deadline = time.monotonic() + 5
+    while (group(proc.pid) or any(alive(p) for p in seen)) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not group(proc.pid), f"processes of the group survive: {group(proc.pid)}"
+    assert not [p for p in seen if alive(p)], "a process of the run survives"
+    return done, seen
+
+
+def debris(root: Path) -> list[Path]:
+    return [p for p in root.rglob("*") if ".part" in p.name]
+
+
+def run_cli(argv: list[str]) -> None:
+    done = subprocess.run([*CLI, *argv], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+
+
+@pytest.fixture(scope="module")
+def bench_reference(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("bench_ref") / "out"
+    run_cli([*BENCH, "--out", str(out)])
+    return out
+
+
+@pytest.fixture(scope="module")
+def sweep_reference(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("sweep_ref") / "out"
+    run_cli([*SWEEP, "--out", str(out)])
+    return out
+
+
+def _without_wall(data):
+    if isinstance(data, dict):
+        return {k: _without_wall(v) for k, v in data.items() if k != "wall_s"}
+    if isinstance(data, list):
+        return [_without_wall(v) for v in data]
+    return data
+
+
+def assert_same_bench(a: Path, b: Path) -> None:
+    assert (a / "iae.csv").read_bytes() == (b / "iae.csv").read_bytes()
+    ma, mb = (json.loads((x / "metrics.json").read_text()) for x in (a, b))
+    assert _without_wall(ma) == _without_wall(mb)
+    files = sorted(p.name for p in (a / "runs").iterdir())
+    assert files == sorted(p.name for p in (b / "runs").iterdir())
+    for name in files:
+        if name.endswith(".npz"):
+            with np.load(a / "runs" / name) as x, np.load(b / "runs" / name) as y:
+                assert x.files == y.files
+                for key in x.files:
+                    assert np.array_equal(x[key], y[key]), (name, key)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)
+def test_interrupted_bench_leaves_no_process_and_resumes_to_the_same_outputs(sig, bench_reference, tmp_path):
+    rng = random.Random(int(sig))
+    out = tmp_path / "bench"
+    first, _ = interrupt([*BENCH, "--out", str(out)], sig, rng)
+    partial = tmp_path / ".bench.partial"
+    if first.returncode != 0 and "kept" in first.stderr:
+        assert partial.is_dir() and str(partial) in first.stderr
+    run_cli([*BENCH, "--out", str(out)])
+    assert not partial.exists()
+    assert_same_bench(out, bench_reference)
+    assert debris(tmp_path) == []
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)
+def test_interrupted_sweep_leaves_no_process_and_resumes_to_the_same_outputs(sig, sweep_reference, tmp_path):
+    rng = random.Random(100 + int(sig))
+    out = tmp_path / "sweep"
+    interrupt([*SWEEP, "--out", str(out)], sig, rng)
+    run_cli([*SWEEP, "--out", str(out)])
+    for name in ("summary.json", "summary.csv"):
+        assert (out / name).read_bytes() == (sweep_reference / name).read_bytes(), name
+    assert debris(tmp_path) == []
