@@ -68,20 +68,37 @@ class InverseKinematicsError(SensorlessCtrlError):
     Attributes:
         time_s: Time along the reference [s] at which it failed.
         joint: Name of the joint that hit its limit (or "" for a pure reach failure).
+        reach: For a point beyond the arm's reach: its distance from the first joint [m], the
+            arm's longest reach from there [m], and that joint's name; else None.
         value: The joint value that was needed [rad or m].
         limit: The limit it would cross [rad or m].
         residual_m: Position residual left at that sample [m].
     """
 
     def __init__(
-        self, time_s: float, joint: str, value: float, limit: float, residual_m: float, detail: str = ""
+        self,
+        time_s: float,
+        joint: str,
+        value: float,
+        limit: float,
+        residual_m: float,
+        detail: str = "",
+        reach: tuple[float, float, str] | None = None,
     ) -> None:
         self.time_s = time_s
         self.joint = joint
         self.value = value
         self.limit = limit
         self.residual_m = residual_m
-        if joint and detail.startswith("jump"):
+        self.reach = reach
+        if reach is not None:
+            distance, longest, origin = reach
+            message = (
+                f"the path is out of the arm's reach at t = {time_s:.4f} s: the point is {distance:.3g} m from "
+                f"joint {origin!r}, and the arm reaches at most {longest:.3g} m from it "
+                "(move the path's center closer or make it smaller)"
+            )
+        elif joint and detail.startswith("jump"):
             message = (
                 f"the IK solution jumps at t = {time_s:.4f} s: joint {joint!r} goes from {limit:.6g} to {value:.6g} "
                 f"in one sample{detail[4:]}"

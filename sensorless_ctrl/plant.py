@@ -213,8 +213,12 @@ class Disturbance:
     def bound(self, nv: int) -> np.ndarray:
         """Per-joint bound of |τd| [N·m]: the sum of the terms' amplitudes (conservative)."""
         out = np.zeros(nv)
-        for term in self.terms:
-            out += term.bound(nv)
+        for i, term in enumerate(self.terms):
+            try:
+                out += term.bound(nv)
+            except InvalidParameterError as exc:  # say which term: "disturbance[1].joints"
+                key = exc.name.rsplit(".", 1)[-1]
+                raise InvalidParameterError(f"disturbance[{i}].{key}", exc.value, exc.allowed, exc.hint) from None
         return out
 
 

@@ -79,6 +79,21 @@ def known_robots() -> list[str]:
     return sorted(set(_BUNDLED) | set(_ERD_TOOL_FRAMES))
 
 
+def fixed_base_robots() -> list[str]:
+    """The bundled robots and example-robot-data's fixed-base ones: the names that load as arms.
+
+    example-robot-data's loaders say whether a robot has a floating base (``free_flyer``);
+    legged robots, humanoids and drones do, and are not arms. A fixed-base tree (two arms, a
+    hand) loads as the chain from its base to the tool frame.
+    """
+    try:
+        from example_robot_data.robots_loader import ROBOTS
+    except ImportError:  # pragma: no cover - a dependency of the package
+        ROBOTS = {}
+    fixed = {name for name, loader in ROBOTS.items() if not getattr(loader, "free_flyer", True)}
+    return sorted(set(_BUNDLED) | fixed)
+
+
 @dataclass(frozen=True, eq=False)
 class Robot:
     """A serial arm: a Pinocchio model, its tool frame and its limits.
@@ -533,7 +548,7 @@ def _load_erd(name: str) -> tuple[pin.Model, np.ndarray]:
     except ImportError as exc:  # pragma: no cover - a dependency of the package
         raise RobotLoadError("example-robot-data is not installed: pip install example-robot-data-loaders") from exc
     if name not in ROBOTS:
-        raise UnknownNameError("robot", name, sorted(set(_BUNDLED) | set(ROBOTS)))
+        raise UnknownNameError("robot", name, fixed_base_robots())
     try:
         wrapper = erd.load(name)
     except Exception as exc:

@@ -22,7 +22,7 @@ import numpy as np
 from sensorless_ctrl._resources import check_memory
 from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
 from sensorless_ctrl.engine.select import ENGINES, run_on_engine
-from sensorless_ctrl.errors import InvalidParameterError, ScenarioError, SensorlessCtrlError
+from sensorless_ctrl.errors import InvalidParameterError, ScenarioError, SensorlessCtrlError, UnknownNameError
 from sensorless_ctrl.observers.base import OBSERVERS, Observer
 from sensorless_ctrl.plant import (
     Disturbance,
@@ -357,13 +357,16 @@ class Scenario:
                     )
 
     # ------------------------------------------------------------ building
-    def build(self, cache: dict[str, Any] | None = None) -> BuiltScenario:
+    def build(
+        self, cache: dict[str, Any] | None = None, progress: Callable[[float], None] | None = None
+    ) -> BuiltScenario:
         """Construct the robot, plant, reference, observer, controller and initial state.
 
         Args:
             cache: A dictionary kept between calls (by one process): the robot and the reference,
                 whose IK is the costly part, are then built once per robot, reference section and
                 duration (robots are never modified, so sharing them is safe).
+            progress: Called with the fraction of the reference's IK solved (0 to 1).
 
         Raises:
             ScenarioError: A value is valid in form but not for this robot (e.g. a list
@@ -375,6 +378,9 @@ class Scenario:
         if robot is None:
             try:
                 robot = load_robot(d["robot"]["name"], d["robot"]["tool_frame"] or None)
+            except UnknownNameError as exc:
+                key = "tool_frame" if exc.kind == "frame" else "name"
+                raise ScenarioError(f"robot.{key} = {d['robot'][key]!r}: {exc}") from None
             except SensorlessCtrlError as exc:
                 raise ScenarioError(f"robot.name = {d['robot']['name']!r}: {exc}") from None
             if cache is not None:
@@ -388,11 +394,11 @@ class Scenario:
             raise ScenarioError(str(exc)) from None
         plant = self._build_plant(robot)
         if cache is None:
-            reference = self._build_reference(robot)
+            reference = self._build_reference(robot, progress)
         else:
             key = repr((d["robot"], sorted(d["reference"].items()), d["duration_s"]))
             if key not in cache:
-                cache[key] = self._build_reference(robot)
+                cache[key] = self._build_reference(robot, progress)
             reference = cache[key]
         Ts = d["Ts_s"]
         scaled = self._scaled_defaults(robot, plant, reference, cache)
@@ -469,6 +475,15 @@ class Scenario:
         p = self.data["plant"]
 
         def term(i: int, t: dict[str, Any]) -> DisturbanceTerm:
+            try:
+                return make_term(i, t)
+            except InvalidParameterError as exc:  # named after the term's class: say where it is in the file
+                key = exc.name.rsplit(".", 1)[-1]
+                raise ScenarioError(
+                    f"plant.disturbance[{i}].{key} = {exc.value!r} is not allowed: {exc.allowed}"
+                ) from None
+
+        def make_term(i: int, t: dict[str, Any]) -> DisturbanceTerm:
             common = {"joints": tuple(t["joints"]), "amplitude_nm": t["amplitude_nm"]}
             if isinstance(common["amplitude_nm"], list):
                 if len(common["amplitude_nm"]) != len(t["joints"]):
@@ -506,7 +521,7 @@ class Scenario:
         except InvalidParameterError as exc:  # pragma: no cover - wrapped above
             raise ScenarioError(str(exc)) from None
 
-    def _build_reference(self, robot: Robot) -> TaskSpaceReference:
+    def _build_reference(self, robot: Robot, progress: Callable[[float], None] | None = None) -> TaskSpaceReference:
         r = self.data["reference"]
         path, law, ik = default_path(robot, r["path"])
 
@@ -538,7 +553,7 @@ class Scenario:
                 unwind = Unwinding(tuple(j - 1 for j in r["unwind_joints"]), r["unwind_limit_fraction"])
             amplitude = None if r["posture_amplitude"] is None else tuple(r["posture_amplitude"])
             return TaskSpaceReference(
-                robot, task, time_law, self.data["duration_s"], options, r["dt_ik_s"], unwind, amplitude
+                robot, task, time_law, self.data["duration_s"], options, r["dt_ik_s"], unwind, amplitude, progress
             )
 
         return self._wrap("reference", make)
@@ -576,9 +591,18 @@ class Scenario:
     def run(
         self, progress: Callable[[float], None] | None = None, cache: dict[str, Any] | None = None
     ) -> SimulationResult:
-        """Build (see :meth:`build` for ``cache``) and simulate on the scenario's engine (see :func:`run_on_engine`)."""
-        built = self.build(cache)
+        """Build (see :meth:`build` for ``cache``) and simulate on the scenario's engine (see :func:`run_on_engine`).
+
+        ``progress`` receives the fraction done: the reference's IK first, then the simulation,
+        each weighted by its expected cost.
+        """
         d = self.data
+        build_progress = sim_progress = progress
+        if progress is not None:
+            share = _ik_share(d)
+            build_progress = lambda f: progress(share * f)  # noqa: E731
+            sim_progress = lambda f: progress(share + (1.0 - share) * f)  # noqa: E731
+        built = self.build(cache, build_progress)
         result = run_on_engine(
             d["engine"],
             built.plant,
@@ -590,11 +614,23 @@ class Scenario:
             Ts_s=d["Ts_s"],
             q0=built.q0,
             seed=d["seed"],
-            progress=progress,
+            progress=sim_progress,
         )
         result.meta["scenario"] = self.name
         result.meta["path"] = d["reference"]["path"]
         return result
+
+
+#: Rough costs for the progress bar's split between IK and simulation [s per sample or step].
+_IK_S_PER_SAMPLE = 2e-4
+_STEP_S = {"python": 4e-5, "compiled": 3e-6}
+
+
+def _ik_share(d: dict[str, Any]) -> float:
+    """The expected share of a run's wall time spent on its reference's IK (for progress only)."""
+    ik = d["duration_s"] / (d["reference"]["dt_ik_s"] or 0.005) * _IK_S_PER_SAMPLE
+    sim = d["duration_s"] / d["h_s"] * _STEP_S.get(d["engine"], _STEP_S["compiled"])
+    return float(ik / (ik + sim)) if ik + sim > 0 else 0.0
 
 
 def load_scenario(path: str | Path) -> Scenario:

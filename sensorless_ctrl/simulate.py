@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 
 from sensorless_ctrl._resources import check_memory
 from sensorless_ctrl._validate import positive_scalar
@@ -297,6 +298,17 @@ def prepare_run(
         v = np.array(v0, dtype=float)
     if q.shape != (nq,) or v.shape != (nv,):
         raise InvalidParameterError("q0/v0", (q.shape, v.shape), f"shapes ({nq},) and ({nv},)")
+    if not np.all(np.isfinite(q)):
+        raise InvalidParameterError("q0", q.tolist(), "finite joint coordinates")
+    if not np.all(np.isfinite(v)):
+        raise InvalidParameterError("v0", v.tolist(), "finite joint velocities")
+    if nq != nv and not pin.isNormalized(plant.robot.model, q, 1e-6):
+        raise InvalidParameterError(
+            "q0",
+            q.tolist(),
+            "a configuration of the model: each continuous joint's (cos, sin) pair of unit norm",
+            "pinocchio.normalize(model, q) gives the nearest one",
+        )
     tau_d_half = _disturbance_grid(plant, n_steps, h_s)
     rng_q, rng_v = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
     noise_q = plant.position_noise.sample(rng_q, (K + 1, nv))

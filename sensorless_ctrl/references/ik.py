@@ -25,6 +25,7 @@ so that θ̇ is the joint velocity v.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -95,6 +96,31 @@ class IKSolution:
     locked: np.ndarray
 
 
+def _reach(robot: Robot, target: np.ndarray) -> tuple[float, float, str]:
+    """How far ``target`` is from the first joint's origin, and the longest the arm reaches from there [m].
+
+    The distance between consecutive joint origins (and from the last to the tool frame) does not
+    depend on a revolute joint's angle, so their sum bounds the reach; a prismatic joint adds its
+    largest travel.
+    """
+    model = robot.model
+    data = model.createData()
+    q = robot.q_rest
+    pin.forwardKinematics(model, data, q)
+    pin.updateFramePlacements(model, data)
+    points = [data.oMi[j].translation.copy() for j in range(1, model.njoints)]
+    points.append(data.oMf[robot.tool_frame_id].translation.copy())
+    longest = float(sum(np.linalg.norm(b - a) for a, b in zip(points[:-1], points[1:])))
+    for j in range(1, model.njoints):
+        joint = model.joints[j]
+        if joint.shortname().startswith(("JointModelP", "JointModelPrismatic")):
+            i = joint.idx_q
+            travel = max(abs(model.lowerPositionLimit[i]), abs(model.upperPositionLimit[i]))
+            longest += float(travel) if np.isfinite(travel) and travel < 1e10 else np.inf
+    distance = float(np.linalg.norm(np.asarray(target, float) - points[0]))
+    return distance, longest, model.names[1]
+
+
 def _pinv(a: np.ndarray) -> np.ndarray:
     return np.linalg.pinv(a, rcond=1e-6)
 
@@ -111,6 +137,7 @@ def solve_path_ik(
     options: IKOptions | None = None,
     theta_init: np.ndarray | None = None,
     postures: np.ndarray | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> IKSolution:
     """Solve the IK at every sample of a path, warm-started from the previous sample.
 
@@ -122,6 +149,7 @@ def solve_path_ik(
         theta_init: Initial guess for the first sample in joint coordinates (default: the posture).
         postures: A posture target per sample in joint coordinates, (N, nv), replacing the fixed posture
             (it moves the joints that the position and axis tasks leave free, e.g. a wrist roll).
+        progress: Called with the fraction of samples solved, about every 1 %.
 
     Returns:
         The :class:`IKSolution`.
@@ -167,7 +195,10 @@ def solve_path_ik(
     locked_all = np.zeros((n, nv), dtype=bool)
     eye = np.eye(nv)
 
+    every = max(1, n // 100)
     for k in range(n):
+        if progress is not None and k % every == 0:
+            progress(k / n)
         target = positions[k]
         if postures is not None:
             posture = postures[k]
@@ -214,6 +245,9 @@ def solve_path_ik(
         err_norm = float(np.linalg.norm(target - placement.translation))
         iterations[k] = it + 1
         if err_norm > options.fail_m:
+            distance, longest, origin = _reach(robot, target)
+            if distance > longest + options.fail_m:
+                raise InverseKinematicsError(float(t_s[k]), "", 0.0, 0.0, err_norm, reach=(distance, longest, origin))
             if np.any(locked):
                 j = int(np.flatnonzero(locked)[0])
                 limit = lo[j] if wanted[j] < lo[j] else hi[j]

@@ -11,6 +11,7 @@ is evaluated once on the simulation's sample times.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -92,6 +93,8 @@ class TaskSpaceReference:
             (see :mod:`sensorless_ctrl.references.unwind`); None: none.
         posture_amplitude: Per joint [rad], the IK posture target moves as posture + A sin φ(t), which
             moves the joints the tool position and axis leave free (e.g. a wrist roll); None: fixed posture.
+        progress: Called with the fraction of the IK solved while it is built (a long reference
+            takes about 0.2 ms per sample); None: silent.
         unwindings: The unwindings made, one record per turn removed (``joint``, ``center_s``, ``duration_s``,
             ``direction``).
     """
@@ -104,6 +107,7 @@ class TaskSpaceReference:
     dt_ik_s: float = 0.005
     unwind: Unwinding | None = None
     posture_amplitude: tuple[float, ...] | None = None
+    progress: Callable[[float], None] | None = field(default=None, repr=False, compare=False)
     solution: IKSolution = field(init=False, repr=False)
     unwindings: tuple[dict[str, float], ...] = field(init=False, repr=False, default=())
     _splines: tuple[BSpline, BSpline, BSpline] = field(init=False, repr=False)
@@ -128,7 +132,7 @@ class TaskSpaceReference:
             ik = dataclasses.replace(
                 ik, unbounded_joints=tuple(sorted(set(ik.unbounded_joints) | set(self.unwind.joints)))
             )
-        solution = solve_path_ik(self.robot, t, p, ik, postures=self._postures(t))
+        solution = solve_path_ik(self.robot, t, p, ik, postures=self._postures(t), progress=self.progress)
         if self.unwind is not None:
             solution = self._unwound(solution)
         left = [(1, np.zeros(self.robot.nv)), (2, np.zeros(self.robot.nv))]
@@ -139,6 +143,7 @@ class TaskSpaceReference:
         spline = make_interp_spline(t, solution.theta, k=5, bc_type=(left, right))
         object.__setattr__(self, "solution", solution)
         object.__setattr__(self, "_splines", (spline, spline.derivative(1), spline.derivative(2)))
+        object.__setattr__(self, "progress", None)  # used while built only: a kept reference holds no callback
 
     def _postures(self, t: np.ndarray) -> np.ndarray | None:
         if self.posture_amplitude is None:
