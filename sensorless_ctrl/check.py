@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from sensorless_ctrl.errors import SensorlessCtrlError
+from sensorless_ctrl.errors import SensorlessCtrlError, UnknownNameError
 
 __all__ = ["LOOPS", "SERVED_RAD", "CheckReport", "check_robot"]
 
@@ -83,6 +83,9 @@ def check_robot(
         tool: The tool frame (default: the loader's choice).
         duration_s: Length of each run [s].
         loops: (label, observer, controller) of the runs; the first one decides.
+
+    Raises:
+        UnknownNameError: ``robot`` is no known robot name (nor a file), or ``tool`` no frame of it.
     """
     from sensorless_ctrl.references.defaults import choose_workspace
     from sensorless_ctrl.robot import load_robot
@@ -91,6 +94,8 @@ def check_robot(
     report = CheckReport(robot)
     try:
         model = load_robot(robot, tool or None)
+    except UnknownNameError:  # a name that exists nowhere (a typo) is a mistake, not a verdict
+        raise
     except SensorlessCtrlError as exc:
         report.reason = str(exc)
         return report

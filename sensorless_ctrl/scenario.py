@@ -661,6 +661,13 @@ def load_scenario(path: str | Path) -> Scenario:
                 f'{", ".join(EXPLICIT_SECTIONS)} explicitly ([{section}] name = "..."); '
                 "is the file empty or cut short?"
             )
+    if not text.endswith(("\n", "\r")):
+        # Nearly every cut at a random byte ends inside a line; a complete text file ends with a
+        # line break (editors and TOML writers add it).
+        raise ScenarioError(
+            f"{str(path)!r} does not end with a line break, as a complete file does: it looks cut short "
+            "(if it is complete, end it with a newline)"
+        )
     return scenario
 
 

@@ -47,8 +47,8 @@ def test_an_arm_that_cannot_trace_a_plane_path_is_rejected_with_the_reason(capsy
     assert main(["check", "asr_twodof"]) == 1
     out = capsys.readouterr().out
     assert "not served" in out and "curved surface" in out and "Traceback" not in out
-    assert main(["check", "no_such_robot"]) == 1
-    assert "unknown robot 'no_such_robot'" in capsys.readouterr().out
+    assert main(["check", "no_such_robot"]) == 2  # a typo is a usage error, not a verdict on an arm
+    assert "unknown robot 'no_such_robot'" in capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,389 @@
+"""A catalogue of bad invocations, on the command line and through the API.
+
+Each entry gives the exit code (or the exception class) and a fragment of the message it must
+produce; no output may hold a traceback, and no entry may leave a ``.part`` or ``.partial``
+file behind.
+"""
+
+from __future__ import annotations
+
+import re
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sensorless_ctrl import errors
+from sensorless_ctrl.cli import main
+from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
+
+DO = PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml"
+STA = PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml"
+DO_TEXT = DO.read_text(encoding="utf-8")
+STA_TEXT = STA.read_text(encoding="utf-8")
+
+
+def _edit(text: str, old: str, new: str) -> str:
+    assert old in text, old
+    return text.replace(old, new, 1)
+
+
+#: Scenario files: name -> text (written to the test's folder).
+FILES = {
+    "not_toml": "duration_s = = 3\n",
+    "empty": "",
+    "cut_before_controller": DO_TEXT[: DO_TEXT.index("[controller]")],
+    "cut_mid_line": DO_TEXT[: DO_TEXT.index("t_settle_s = 2.0") + len("t_settle_s = 2")],
+    "unknown_key": _edit(DO_TEXT, "seed = 2025", "seed = 2025\nsed = 1"),
+    "unknown_robot": _edit(DO_TEXT, 'name = "catalyst5"', 'name = "nosuch"'),
+    "floating_base": _edit(DO_TEXT, 'name = "catalyst5"', 'name = "talos"'),
+    "robot_name_type": _edit(DO_TEXT, 'name = "catalyst5"', "name = 5"),
+    "tool_frame": _edit(DO_TEXT, 'name = "catalyst5"', 'name = "catalyst5"\ntool_frame = "nosuchframe"'),
+    "plant_saturate_string": _edit(DO_TEXT, "saturate = false", 'saturate = "false"'),
+    "plant_saturate_number": _edit(DO_TEXT, "saturate = false", "saturate = 7"),
+    "controller_saturate": _edit(DO_TEXT, 'name = "do_ctc"', 'name = "do_ctc"\nparams = { saturate = "no" }'),
+    "disturbance_joint": _edit(STA_TEXT, "joints = [1, 2, 3, 4]", "joints = [1, 2, 9, 4]"),
+    "disturbance_amplitudes": _edit(STA_TEXT, "amplitude_nm = [0.5, 1.0, 0.5, 0.15]", "amplitude_nm = [0.5, 1.0]"),
+    "disturbance_kind": _edit(STA_TEXT, 'kind = "sinusoid"', 'kind = "chirp"'),
+    "out_of_reach": _edit(DO_TEXT, 'path = "circle"', 'path = "circle"\ncenter = [2.0, 0.0, 0.5]'),
+    "negative_duration": _edit(DO_TEXT, "duration_s = 10.0", "duration_s = -1.0"),
+    "string_duration": _edit(DO_TEXT, "duration_s = 10.0", 'duration_s = "10"'),
+    "huge_duration": _edit(DO_TEXT, "duration_s = 10.0", "duration_s = 1e9"),
+    "zero_step": _edit(DO_TEXT, "h_s = 1e-4", "h_s = 0.0"),
+    "nan_step": _edit(DO_TEXT, "h_s = 1e-4", "h_s = nan"),
+    "unknown_observer": _edit(DO_TEXT, 'name = "velocity_sensor"', 'name = "kalman9"'),
+    "unknown_controller": _edit(DO_TEXT, 'name = "do_ctc"', 'name = "mpc9"'),
+    "unknown_controller_param": _edit(DO_TEXT, 'name = "do_ctc"', 'name = "do_ctc"\nparams = { kq = 1.0 }'),
+    "noise_kind": _edit(DO_TEXT, 'kind = "uniform"', 'kind = "pink"'),
+    "offset_string": _edit(DO_TEXT, "offset_rad = 0.1", 'offset_rad = "a"'),
+    "offset_length": _edit(DO_TEXT, "offset_rad = 0.1", "offset_rad = [0.1, 0.2]"),
+    "offset_nan": _edit(DO_TEXT, "offset_rad = 0.1", "offset_rad = nan"),
+    "engine": _edit(DO_TEXT, "seed = 2025", 'seed = 2025\nengine = "gpu"'),
+    "path_name": _edit(DO_TEXT, 'path = "circle"', 'path = "square"'),
+    "mass_factors_length": _edit(DO_TEXT, "mass_factors = [1.08, 0.92, 1.06, 0.95, 1.04]", "mass_factors = [1.0, 1.0]"),
+    "mass_factors_negative": _edit(
+        DO_TEXT, "mass_factors = [1.08, 0.92, 1.06, 0.95, 1.04]", "mass_factors = [1.0, -1.0, 1.0, 1.0, 1.0]"
+    ),
+    "payload_times": _edit(DO_TEXT, "times_s = [0.0, 2.0, 6.0]", "times_s = [0.0, 6.0, 2.0]"),
+    "levant_gain": _edit(STA_TEXT, 'name = "levant"', 'name = "levant"\nparams = { L = -1.0 }'),
+    "observer_param": _edit(STA_TEXT, 'name = "levant"', 'name = "levant"\nparams = { order = "two" }'),
+    "seed_string": _edit(DO_TEXT, "seed = 2025", 'seed = "x"'),
+    "band_zero": _edit(DO_TEXT, "band_rad = 5e-3", "band_rad = 0.0"),
+    "sample_time_below_step": _edit(DO_TEXT, "Ts_s = 1e-4", "Ts_s = 1e-5"),
+    "section_is_value": _edit(DO_TEXT, "[initial]\noffset_rad = 0.1", "initial = 3"),
+}
+
+NO_JOINT_URDF = '<robot name="none"><link name="base"/></robot>\n'
+
+
+@pytest.fixture
+def files(tmp_path: Path) -> dict[str, str]:
+    out = {}
+    for name, text in FILES.items():
+        path = tmp_path / f"{name}.toml"
+        path.write_text(text, encoding="utf-8")
+        out[name] = str(path)
+    (tmp_path / "nojoint.urdf").write_text(NO_JOINT_URDF)
+    (tmp_path / "broken.urdf").write_text("<robot name='x'><link")
+    (tmp_path / "afile").write_text("")
+    (tmp_path / "adir").mkdir()
+    (tmp_path / "taken").mkdir()
+    np.savez(tmp_path / "notresult.npz", x=np.zeros(3))
+    with zipfile.ZipFile(tmp_path / "truncated.npz", "w") as z:
+        z.writestr("t_s.npy", b"\x93NUMPY")
+    (tmp_path / "truncated.npz").write_bytes((tmp_path / "truncated.npz").read_bytes()[:30])
+    out["dir"] = str(tmp_path)
+    return out
+
+
+def at(f: dict[str, str], name: str) -> str:  # a path in the test's folder
+    return str(Path(f["dir"]) / name)
+
+
+# (id, argv builder, exit code, fragment of stderr)
+CLI_CASES = [
+    ("missing-file", lambda f: ["run", at(f, "nosuch.toml"), "--out", at(f, "o")], 2, "does not exist"),
+    ("not-toml", lambda f: ["run", f["not_toml"], "--out", at(f, "o")], 2, "is not valid TOML"),
+    ("empty-file", lambda f: ["run", f["empty"], "--out", at(f, "o")], 2, "does not state robot.name"),
+    ("cut-before-table", lambda f: ["run", f["cut_before_controller"], "--out", at(f, "o")], 2, "controller.name"),
+    ("cut-mid-line", lambda f: ["run", f["cut_mid_line"], "--out", at(f, "o")], 2, "looks cut short"),
+    ("unknown-key", lambda f: ["run", f["unknown_key"], "--out", at(f, "o")], 2, "unknown key 'sed'"),
+    ("unknown-robot", lambda f: ["run", f["unknown_robot"], "--out", at(f, "o")], 2, "unknown robot 'nosuch'"),
+    ("floating-base", lambda f: ["run", f["floating_base"], "--out", at(f, "o")], 2, "floating-base"),
+    ("robot-name-type", lambda f: ["run", f["robot_name_type"], "--out", at(f, "o")], 2, "robot.name"),
+    ("tool-frame", lambda f: ["run", f["tool_frame"], "--out", at(f, "o")], 2, "robot.tool_frame = 'nosuchframe'"),
+    ("saturate-string", lambda f: ["run", f["plant_saturate_string"], "--out", at(f, "o")], 2, "plant.saturate"),
+    ("saturate-number", lambda f: ["run", f["plant_saturate_number"], "--out", at(f, "o")], 2, "plant.saturate"),
+    ("controller-saturate", lambda f: ["run", f["controller_saturate"], "--out", at(f, "o")], 2, "saturate = 'no'"),
+    (
+        "disturbance-joint",
+        lambda f: ["run", f["disturbance_joint"], "--out", at(f, "o")],
+        2,
+        "plant.disturbance[0].joints",
+    ),
+    (
+        "disturbance-amplitudes",
+        lambda f: ["run", f["disturbance_amplitudes"], "--out", at(f, "o")],
+        2,
+        "plant.disturbance[0].amplitude_nm",
+    ),
+    ("disturbance-kind", lambda f: ["run", f["disturbance_kind"], "--out", at(f, "o")], 2, "chirp"),
+    ("out-of-reach", lambda f: ["run", f["out_of_reach"], "--out", at(f, "o")], 2, "out of the arm's reach"),
+    ("negative-duration", lambda f: ["run", f["negative_duration"], "--out", at(f, "o")], 2, "duration_s"),
+    ("string-duration", lambda f: ["run", f["string_duration"], "--out", at(f, "o")], 2, "duration_s"),
+    ("huge-duration", lambda f: ["run", f["huge_duration"], "--out", at(f, "o")], 2, "memory"),
+    ("zero-step", lambda f: ["run", f["zero_step"], "--out", at(f, "o")], 2, "h_s"),
+    ("nan-step", lambda f: ["run", f["nan_step"], "--out", at(f, "o")], 2, "h_s"),
+    ("unknown-observer", lambda f: ["run", f["unknown_observer"], "--out", at(f, "o")], 2, "kalman9"),
+    ("unknown-controller", lambda f: ["run", f["unknown_controller"], "--out", at(f, "o")], 2, "mpc9"),
+    ("controller-param", lambda f: ["run", f["unknown_controller_param"], "--out", at(f, "o")], 2, "kq"),
+    ("noise-kind", lambda f: ["run", f["noise_kind"], "--out", at(f, "o")], 2, "pink"),
+    ("offset-string", lambda f: ["run", f["offset_string"], "--out", at(f, "o")], 2, "initial.offset_rad"),
+    ("offset-length", lambda f: ["run", f["offset_length"], "--out", at(f, "o")], 2, "initial.offset_rad"),
+    ("offset-nan", lambda f: ["run", f["offset_nan"], "--out", at(f, "o")], 2, "initial.offset_rad"),
+    ("engine-in-file", lambda f: ["run", f["engine"], "--out", at(f, "o")], 2, "gpu"),
+    ("path-name", lambda f: ["run", f["path_name"], "--out", at(f, "o")], 2, "square"),
+    ("mass-factors-length", lambda f: ["run", f["mass_factors_length"], "--out", at(f, "o")], 2, "mass_factors"),
+    ("mass-factors-negative", lambda f: ["run", f["mass_factors_negative"], "--out", at(f, "o")], 2, "mass_factors"),
+    ("payload-times", lambda f: ["run", f["payload_times"], "--out", at(f, "o")], 2, "times_s"),
+    ("levant-gain", lambda f: ["run", f["levant_gain"], "--out", at(f, "o")], 2, "L"),
+    ("observer-param", lambda f: ["run", f["observer_param"], "--out", at(f, "o")], 2, "order"),
+    ("seed-string", lambda f: ["run", f["seed_string"], "--out", at(f, "o")], 2, "seed"),
+    ("band-zero", lambda f: ["run", f["band_zero"], "--out", at(f, "o")], 2, "band_rad"),
+    ("Ts-below-h", lambda f: ["run", f["sample_time_below_step"], "--out", at(f, "o")], 2, "Ts_s"),
+    ("section-is-value", lambda f: ["run", f["section_is_value"], "--out", at(f, "o")], 2, "initial"),
+    ("run-duration-negative", lambda f: ["run", str(DO), "--duration", "-1", "--out", at(f, "o")], 2, "--duration"),
+    ("run-duration-text", lambda f: ["run", str(DO), "--duration", "abc", "--out", at(f, "o")], 2, "--duration"),
+    ("run-engine", lambda f: ["run", str(DO), "--engine", "gpu", "--out", at(f, "o")], 2, "--engine"),
+    ("run-out-taken", lambda f: ["run", str(DO), "--duration", "0.05", "--out", at(f, "taken")], 2, "--force"),
+    ("run-out-file", lambda f: ["run", str(DO), "--duration", "0.05", "--out", at(f, "afile")], 2, "this is a file"),
+    ("run-out-proc", lambda f: ["run", str(DO), "--duration", "0.05", "--out", "/proc/x/y", "--quiet"], 2, "cannot"),
+    ("bench-workers-0", lambda f: ["bench", "--workers", "0", "--out", at(f, "b")], 2, "--workers"),
+    ("bench-workers-neg", lambda f: ["bench", "--workers", "-1", "--out", at(f, "b")], 2, "--workers"),
+    ("bench-workers-float", lambda f: ["bench", "--workers", "1.5", "--out", at(f, "b")], 2, "--workers"),
+    ("bench-workers-many", lambda f: ["bench", "--workers", "100000", "--out", at(f, "b")], 2, "--workers"),
+    ("bench-out-taken", lambda f: ["bench", "--out", at(f, "taken"), "--duration", "0.05"], 2, "--force"),
+    ("bench-out-file", lambda f: ["bench", "--out", at(f, "afile"), "--duration", "0.05"], 2, "this is a file"),
+    ("bench-duration-zero", lambda f: ["bench", "--duration", "0", "--out", at(f, "b")], 2, "--duration"),
+    ("sweep-n-0", lambda f: ["sweep", str(DO), "--n", "0", "--out", at(f, "s")], 2, "--n"),
+    ("sweep-vary-form", lambda f: ["sweep", str(DO), "--n", "2", "--vary", "x", "--out", at(f, "s")], 2, "--vary"),
+    (
+        "sweep-vary-range",
+        lambda f: ["sweep", str(DO), "--n", "2", "--vary", "seed=1:0", "--out", at(f, "s")],
+        2,
+        "LOW < HIGH",
+    ),
+    (
+        "sweep-vary-key",
+        lambda f: ["sweep", str(DO), "--n", "2", "--vary", "plant.nosuch=0:1", "--out", at(f, "s")],
+        2,
+        "has no key",
+    ),
+    (
+        "sweep-vary-index",
+        lambda f: ["sweep", str(DO), "--n", "2", "--vary", "plant.mass_factors[9]=0:1", "--out", at(f, "s")],
+        2,
+        "element 9",
+    ),
+    ("sweep-lanes", lambda f: ["sweep", str(DO), "--n", "2", "--lanes", "3", "--out", at(f, "s")], 2, "--lanes"),
+    ("sweep-histories", lambda f: ["sweep", str(DO), "--n", "2", "--histories", "-1", "--out", at(f, "s")], 2, "hist"),
+    (
+        "sweep-scheduler-down",
+        lambda f: ["sweep", str(DO), "--n", "2", "--scheduler", "tcp://127.0.0.1:9", "--out", at(f, "s")],
+        2,
+        "no answer",
+    ),
+    (
+        "sweep-scheduler-form",
+        lambda f: ["sweep", str(DO), "--n", "2", "--scheduler", "nonsense", "--out", at(f, "s")],
+        2,
+        "Dask scheduler address",
+    ),
+    (
+        "sweep-workers-and-scheduler",
+        lambda f: ["sweep", str(DO), "--n", "2", "--workers", "1", "--scheduler", "tcp://h:1", "--out", at(f, "s")],
+        2,
+        "not both",
+    ),
+    ("sweep-out-file", lambda f: ["sweep", str(DO), "--n", "1", "--out", at(f, "afile")], 2, "this is a file"),
+    ("sweep-bad-file", lambda f: ["sweep", f["empty"], "--n", "1", "--out", at(f, "s")], 2, "robot.name"),
+    ("reference-out-dir", lambda f: ["reference", "--path", "circle", "--out", at(f, "adir")], 2, "this is a folder"),
+    (
+        "reference-no-joint",
+        lambda f: ["reference", "--robot", at(f, "nojoint.urdf"), "--path", "circle", "--out", at(f, "r.csv")],
+        2,
+        "no movable joint",
+    ),
+    (
+        "reference-missing-urdf",
+        lambda f: ["reference", "--robot", at(f, "none.urdf"), "--path", "circle", "--out", at(f, "r.csv")],
+        2,
+        "does not exist",
+    ),
+    (
+        "reference-broken-urdf",
+        lambda f: ["reference", "--robot", at(f, "broken.urdf"), "--path", "circle", "--out", at(f, "r.csv")],
+        2,
+        "cannot parse",
+    ),
+    ("reference-path", lambda f: ["reference", "--path", "square", "--out", at(f, "r.csv")], 2, "--path"),
+    (
+        "reference-robot",
+        lambda f: ["reference", "--robot", "nosuch", "--path", "circle", "--out", at(f, "r.csv")],
+        2,
+        "unknown robot",
+    ),
+    (
+        "reference-tool",
+        lambda f: ["reference", "--tool", "nosuchframe", "--path", "circle", "--out", at(f, "r.csv")],
+        2,
+        "unknown frame",
+    ),
+    ("reference-dt", lambda f: ["reference", "--path", "circle", "--dt", "0", "--out", at(f, "r.csv")], 2, "--dt"),
+    ("animate-missing", lambda f: ["animate", at(f, "none.npz"), "--out", at(f, "a.gif")], 2, "none.npz"),
+    (
+        "animate-not-result",
+        lambda f: ["animate", at(f, "notresult.npz"), "--out", at(f, "a.gif")],
+        2,
+        "not a simulation",
+    ),
+    ("animate-truncated", lambda f: ["animate", at(f, "truncated.npz"), "--out", at(f, "a.gif")], 2, "truncated.npz"),
+    ("view-missing", lambda f: ["view", at(f, "none.npz"), "--html", at(f, "v.html")], 2, "none.npz"),
+    (
+        "tune-bounds",
+        lambda f: ["tune", str(DO), "--params", "kp", "--budget", "2", "--bounds", "kp", "--out", at(f, "t")],
+        2,
+        "NAME=LOW:HIGH",
+    ),
+    (
+        "tune-bad-file",
+        lambda f: ["tune", f["empty"], "--params", "kp", "--budget", "2", "--out", at(f, "t")],
+        2,
+        "robot.name",
+    ),
+    ("export-robot", lambda f: ["export", "--robot", "nosuch", "--out", at(f, "e")], 2, "unknown robot"),
+    ("reproduce-workers", lambda f: ["reproduce", "--workers", "0", "--out", at(f, "p")], 2, "--workers"),
+    ("check-robot", lambda f: ["check", "nosuch"], 2, "unknown robot"),
+    ("no-command", lambda f: [], 2, "usage"),
+    ("unknown-command", lambda f: ["fly"], 2, "invalid choice"),
+]
+
+
+def _cli(argv: list[str], capsys) -> tuple[int, str]:
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse
+        code = int(exc.code or 0)
+    captured = capsys.readouterr()
+    return code, captured.out + captured.err
+
+
+def test_the_catalogue_is_large_enough():
+    assert len(CLI_CASES) + len(API_CASES) >= 60
+    assert len({c[0] for c in CLI_CASES}) == len(CLI_CASES)
+
+
+@pytest.mark.parametrize("case", CLI_CASES, ids=[c[0] for c in CLI_CASES])
+def test_bad_invocation(case, files, capsys, tmp_path):
+    _, build, code, fragment = case
+    got, output = _cli(build(files), capsys)
+    assert got == code, output
+    assert fragment in output, output
+    assert "Traceback" not in output
+    assert not [p for p in tmp_path.rglob("*") if re.search(r"\.part", p.name)]
+
+
+def _scenario(**overrides):
+    return load_scenario(DO).with_overrides({"duration_s": 0.05, **overrides})
+
+
+def _built():
+    return _scenario().build()
+
+
+def _simulate(**kw):
+    from sensorless_ctrl import simulate
+
+    b = _built()
+    args = {"duration_s": 0.05, **kw}
+    return simulate(b.plant, b.observer, b.controller, b.reference, **args)
+
+
+def _nan_q0():
+    b = _built()
+    q0 = b.q0.copy()
+    q0[0] = np.nan
+    return _simulate(q0=q0)
+
+
+def _load_result(tmp):
+    from sensorless_ctrl.simulate import SimulationResult
+
+    return SimulationResult.load(tmp / "nothing.npz")
+
+
+def _sweep(**kw):
+    from sensorless_ctrl.sweep import run_sweep
+
+    return run_sweep([_scenario()], kw.pop("out"), show_progress=False, **kw)
+
+
+def _controller(**kw):
+    from sensorless_ctrl.controllers import SuperTwisting
+    from sensorless_ctrl.robot import load_robot
+
+    return SuperTwisting(load_robot("catalyst5"), 1e-4, **kw)
+
+
+def _levant(**kw):
+    from sensorless_ctrl.observers import LevantDifferentiator
+    from sensorless_ctrl.robot import load_robot
+
+    return LevantDifferentiator(load_robot("catalyst5"), 1e-4, **kw)
+
+
+API_CASES = [
+    (
+        "load_robot-unknown",
+        lambda t: __import__("sensorless_ctrl").load_robot("nosuch"),
+        errors.UnknownNameError,
+        "unknown robot",
+    ),
+    ("simulate-nan-q0", lambda t: _nan_q0(), errors.InvalidParameterError, "q0"),
+    ("simulate-past-reference", lambda t: _simulate(duration_s=5.0), errors.InvalidParameterError, "duration_s"),
+    ("simulate-bad-step", lambda t: _simulate(h_s=-1.0), errors.InvalidParameterError, "h_s"),
+    (
+        "reference-outside-span",
+        lambda t: _built().reference.coordinates(np.array([100.0])),
+        errors.InvalidParameterError,
+        "t_s",
+    ),
+    ("controller-saturate", lambda t: _controller(saturate="false"), errors.InvalidParameterError, "saturate"),
+    ("levant-negative-L", lambda t: _levant(L=-1.0), errors.InvalidParameterError, "L"),
+    ("result-load-missing", _load_result, errors.ResultFileError, "nothing.npz"),
+    ("override-unknown-key", lambda t: _scenario(**{"plant.nosuch": 1}), errors.ScenarioError, "nosuch"),
+    ("sweep-n-zero", lambda t: _sweep(out=t / "s", n=0), errors.InvalidParameterError, "--n"),
+    ("sweep-workers-zero", lambda t: _sweep(out=t / "s", n=1, workers=0), errors.InvalidParameterError, "workers"),
+    (
+        "bench-workers-zero",
+        lambda t: __import__("sensorless_ctrl.bench").bench.run_bench(t / "b", workers=0),
+        errors.InvalidParameterError,
+        "workers",
+    ),
+    (
+        "check-scheduler",
+        lambda t: __import__("sensorless_ctrl.sweep").sweep.check_scheduler("tcp://127.0.0.1:9"),
+        errors.InvalidParameterError,
+        "no answer",
+    ),
+]
+
+
+@pytest.mark.parametrize("case", API_CASES, ids=[c[0] for c in API_CASES])
+def test_bad_call(case, tmp_path):
+    _, call, exc_type, fragment = case
+    with pytest.raises(exc_type) as info:
+        call(tmp_path)
+    assert fragment in str(info.value)
+    assert not [p for p in tmp_path.rglob("*") if re.search(r"\.part", p.name)]
