@@ -10,6 +10,36 @@ from sensorless_ctrl.cli import build_parser
 COMMANDS = ["run", "bench", "reproduce", "check", "list", "reference", "animate", "view", "sweep", "tune", "export"]
 
 
+INTERRUPTIONS = [
+    "## Exit codes, interruptions and resuming",
+    "",
+    "| exit code | meaning |",
+    "|---|---|",
+    "| 0 | done |",
+    "| 1 | done, but a run failed (`bench`), or the arm is not served (`check`) |",
+    "| 2 | a bad argument, scenario file or path: one line says which key or path and what is allowed |",
+    "| 130 | stopped by Ctrl-C (SIGINT) |",
+    "| 143 | stopped by SIGTERM |",
+    "",
+    "Ctrl-C and SIGTERM stop a command within a second: its worker processes are killed, not",
+    "left to run the queue, and a worker never outlives its parent, even one killed by SIGKILL",
+    "(`prctl(PR_SET_PDEATHSIG)` on Linux; elsewhere the workers poll their parent). What was",
+    "finished is kept, and the last line says where and how to resume:",
+    "",
+    "- `bench` and `reproduce` keep each finished run in `.OUT.partial` beside `--out`; the same",
+    "  command resumes from it and renames it to `OUT` when the report is written. A record that",
+    "  is damaged, or that belongs to other options, is run again.",
+    "- `sweep` keeps each finished run in `OUT/runs/`; the same command resumes, and a damaged",
+    "  record or `plan.json` is recomputed.",
+    "- `run`, `tune` and `export` build their folder as `.OUT.partial-PID` and remove it on any",
+    "  failure: a single run is not worth resuming.",
+    "",
+    "No command leaves a `.part` file: every file is written under a temporary name and renamed,",
+    "and the temporary is removed on failure.",
+    "",
+]
+
+
 def help_text(args: list[str]) -> str:
     out = io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.suppress(SystemExit):
@@ -21,6 +51,7 @@ def main() -> None:
     os.environ["COLUMNS"] = "100"
     parts = ["# Command line", "", "Every command prints its help with `--help`; this page is generated from it.", ""]
     parts += ["```", help_text([]), "```", ""]
+    parts += INTERRUPTIONS
     for cmd in COMMANDS:
         parts += [f"## `sensorless-ctrl {cmd}`", "", "```", help_text([cmd]), "```", ""]
     path = Path(__file__).parent / "cli.md"

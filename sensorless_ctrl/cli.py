@@ -247,6 +247,10 @@ def _cmd_reference(args: argparse.Namespace) -> int:
     from sensorless_ctrl.references.defaults import make_reference
     from sensorless_ctrl.robot import load_robot
 
+    out = Path(args.out)
+    if out.is_dir():  # checked before the IK, not after it
+        raise InvalidParameterError("--out", str(out), "a file name; this is a folder")
+    out.parent.mkdir(parents=True, exist_ok=True)
     robot = load_robot(args.robot, args.tool)
     ref = make_reference(robot, args.path, args.duration)
     t = np.arange(0.0, args.duration + 0.5 * args.dt, args.dt)
@@ -256,8 +260,6 @@ def _cmd_reference(args: argparse.Namespace) -> int:
     n = robot.nv
     header = ["t", "x_d", "y_d", "z_d"] + [f"q{j + 1}" for j in range(n)] + [f"dq{j + 1}" for j in range(n)]
     header += [f"ddq{j + 1}" for j in range(n)]
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_file(out) as tmp:
         np.savetxt(
             tmp,
@@ -454,7 +456,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser(
-        "bench", help="the paper's comparison", description="Both paths × {super-twisting + differentiator, DO-CTC}."
+        "bench",
+        help="the paper's comparison",
+        description="Both paths × {super-twisting + differentiator, DO-CTC}. Finished runs are kept in "
+        ".OUT.partial as they end; interrupted (Ctrl-C, SIGTERM, a crash), the same command resumes from them.",
     )
     p.add_argument("--out", default="bench-out", help="output folder (default: bench-out)")
     p.add_argument("--duration", type=_positive_float, help="override the duration of every run [s]")
