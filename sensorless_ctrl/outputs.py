@@ -28,6 +28,7 @@ __all__ = [
     "commit_output",
     "lock_folder",
     "prepare_output",
+    "remove_dead_staging",
     "remove_partial_files",
     "staged_output",
     "write_text_atomic",
@@ -85,9 +86,27 @@ def check_output_folder(out_dir: str | Path, force: bool, name: str = "--out") -
     return out_dir
 
 
+def remove_dead_staging(out_dir: Path) -> int:
+    """Remove the staging folders ``.NAME.partial-PID`` of commands that died (SIGKILL, a crash).
+
+    Returns how many were removed.
+    """
+    n = 0
+    for stale in Path(out_dir).parent.glob(f".{Path(out_dir).name}.partial-*"):
+        try:
+            os.kill(int(stale.name.rsplit("-", 1)[1]), 0)
+        except ProcessLookupError:  # its process is gone
+            shutil.rmtree(stale, ignore_errors=True)
+            n += 1
+        except (ValueError, PermissionError, OSError):  # not a PID, or another user's live process
+            continue
+    return n
+
+
 def prepare_output(out_dir: Path, force: bool) -> Path:
     """A fresh temporary folder beside ``out_dir``; refuses an existing ``out_dir`` without ``force``."""
     out_dir = check_output_folder(out_dir, force)
+    remove_dead_staging(out_dir)
     tmp = out_dir.with_name(f".{out_dir.name}.partial-{os.getpid()}")
     if tmp.exists():
         shutil.rmtree(tmp)

@@ -186,3 +186,18 @@ def test_interrupted_sweep_leaves_no_process_and_resumes_to_the_same_outputs(sig
     for name in ("summary.json", "summary.csv"):
         assert (out / name).read_bytes() == (sweep_reference / name).read_bytes(), name
     assert debris(tmp_path) == []
+
+
+def test_a_killed_run_leaves_a_staging_folder_that_the_next_run_removes(tmp_path):
+    out = tmp_path / "run"
+    argv = [*CLI, "run", str(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml"), "--engine", "python", "--quiet"]
+    proc = subprocess.Popen([*argv, "--duration", "5", "--out", str(out)], start_new_session=True)
+    deadline = time.monotonic() + 60
+    while not list(tmp_path.glob(".run.partial-*")) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    proc.kill()
+    proc.wait()
+    assert list(tmp_path.glob(".run.partial-*")), "the run should be killed while it works"
+    run_cli([*argv[len(CLI) :], "--duration", "0.05", "--out", str(out)])
+    assert (out / "result.npz").is_file()
+    assert not list(tmp_path.glob(".run.partial-*"))
