@@ -26,3 +26,15 @@ def arm_revolute():
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(autouse=True)
+def _no_debris(request):
+    """No test may leave a ``.part`` file or a ``.partial`` folder in its temporary folder."""
+    if "tmp_path" not in request.fixturenames:
+        yield
+        return
+    root = request.getfixturevalue("tmp_path")
+    yield
+    left = [str(p.relative_to(root)) for p in root.rglob("*") if ".part" in p.name]
+    assert not left, f"left behind: {left}"
