@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import time
 import warnings
 from collections.abc import Sequence
@@ -113,7 +112,6 @@ _BUILD_CACHE: dict[str, Any] = {}
 def _init_worker(queue: Any) -> None:
     global _QUEUE
     _QUEUE = queue
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def _execute(index: int, case: BenchCase, runs_dir: str, full_histories: bool = False) -> BenchRun:

@@ -28,6 +28,7 @@ __all__ = [
     "commit_output",
     "lock_folder",
     "prepare_output",
+    "remove_dead_folders",
     "remove_dead_staging",
     "remove_partial_files",
     "staged_output",
@@ -86,21 +87,23 @@ def check_output_folder(out_dir: str | Path, force: bool, name: str = "--out") -
     return out_dir
 
 
-def remove_dead_staging(out_dir: Path) -> int:
-    """Remove the staging folders ``.NAME.partial-PID`` of commands that died (SIGKILL, a crash).
-
-    Returns how many were removed.
-    """
+def remove_dead_folders(parent: Path, prefix: str) -> int:
+    """Remove the folders ``parent/PREFIX<PID>`` whose process has died (SIGKILL, a crash); returns how many."""
     n = 0
-    for stale in Path(out_dir).parent.glob(f".{Path(out_dir).name}.partial-*"):
+    for stale in Path(parent).glob(f"{prefix}*"):
         try:
-            os.kill(int(stale.name.rsplit("-", 1)[1]), 0)
+            os.kill(int(stale.name[len(prefix) :]), 0)
         except ProcessLookupError:  # its process is gone
             shutil.rmtree(stale, ignore_errors=True)
             n += 1
-        except (ValueError, PermissionError, OSError):  # not a PID, or another user's live process
+        except (ValueError, OSError):  # not a PID, or another user's live process
             continue
     return n
+
+
+def remove_dead_staging(out_dir: Path) -> int:
+    """Remove the staging folders ``.NAME.partial-PID`` of commands that died; returns how many."""
+    return remove_dead_folders(Path(out_dir).parent, f".{Path(out_dir).name}.partial-")
 
 
 def prepare_output(out_dir: Path, force: bool) -> Path:

@@ -41,6 +41,7 @@ from sensorless_ctrl.errors import (
     SimulationDivergedError,
 )
 from sensorless_ctrl.observers.base import Observer
+from sensorless_ctrl.outputs import remove_dead_folders
 from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.references.base import JointReference
 from sensorless_ctrl.robot import Robot
@@ -302,18 +303,6 @@ _LOADED: dict[str, CompiledEngine] = {}
 LANES = (1, 2, 4, 8)
 
 
-def _remove_dead_builds(folder: Path) -> None:
-    """Remove the build folders (``KEY.part-PID``) of processes that died while compiling."""
-    for stale in folder.parent.glob(f"{folder.name}.part-*"):
-        try:
-            pid = int(stale.name.rsplit("-", 1)[1])
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            shutil.rmtree(stale, ignore_errors=True)
-        except (ValueError, PermissionError):  # not ours, or another user's live process
-            continue
-
-
 def get_engine(
     plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int, lanes: int = 1
 ) -> CompiledEngine:
@@ -345,7 +334,7 @@ def get_engine(
     start = time.perf_counter()
     fn, layout = build_sample_function(plant, observer, controller, h_s, m)
     source = generate(fn, lanes)
-    _remove_dead_builds(folder)
+    remove_dead_folders(folder.parent, f"{folder.name}.part-")  # builds of processes killed while compiling
     tmp = folder.with_name(folder.name + f".part-{os.getpid()}")
     tmp.mkdir(parents=True, exist_ok=True)
     try:
