@@ -129,17 +129,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from sensorless_ctrl.errors import InvalidParameterError
     from sensorless_ctrl.reproduction import StudyConfig, run_study
 
     start = time.perf_counter()
     config = StudyConfig.reduced() if args.quick else StudyConfig()
-    try:
-        result = run_study(args.out, config, args.workers, args.force, show_progress=not args.quiet)
-    except InvalidParameterError as exc:
-        if exc.name in ("out_dir", "workers"):
-            raise InvalidParameterError(f"--{exc.name.split('_')[0]}", exc.value, exc.allowed, exc.hint) from None
-        raise
+    result = run_study(args.out, config, args.workers, args.force, show_progress=not args.quiet)
     cal = result.calibration
     print(
         f"calibration: best reading {cal['best']}, offsets [rad] "
@@ -632,7 +626,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         with interruptible():  # SIGTERM unwinds like Ctrl-C: finished work is kept, workers stopped
             return int(args.func(args))
     except SensorlessCtrlError as exc:
-        print(f"sensorless-ctrl: error: {exc}", file=sys.stderr)
+        print(f"sensorless-ctrl: error: {_in_flags(exc)}", file=sys.stderr)
         _print_notes(exc)
         return 2
     except OSError as exc:  # a path that cannot be read or written: one line, not a traceback
@@ -647,6 +641,34 @@ def main(argv: Sequence[str] | None = None) -> int:
         kept = getattr(exc, "kept", "") or "no output folder was completed"
         print(f"sensorless-ctrl: interrupted by {signal.Signals(signum).name}; {kept}", file=sys.stderr)
         return 128 + signum
+
+
+#: The library's parameter names that the command line sets through a flag.
+FLAGS = {
+    "out_dir": "--out",
+    "path": "--out",
+    "variation": "--vary",
+    "n": "--n",
+    "lanes": "--lanes",
+    "histories_every": "--histories",
+    "workers": "--workers",
+    "scheduler": "--scheduler",
+    "params": "--params",
+    "budget": "--budget",
+    "bounds": "--bounds",
+}
+
+
+def _in_flags(exc: SensorlessCtrlError) -> str:
+    """The error's message, with a library parameter named by the flag that sets it."""
+    if not isinstance(exc, InvalidParameterError):
+        return str(exc)
+    base, bracket, rest = exc.name.partition("[")
+    if base not in FLAGS:
+        return str(exc)
+    name = FLAGS[base] + (" " + rest.rstrip("]").strip("'\"") if bracket else "")
+    hint = exc.hint.replace("force=True replaces it", "pass --force to replace it")
+    return str(InvalidParameterError(name, exc.value, exc.allowed, hint))
 
 
 def _print_notes(exc: BaseException) -> None:

@@ -44,7 +44,7 @@ def atomic_file(path: str | Path) -> Iterator[Path]:
     """
     path = Path(path)
     if path.is_dir():
-        raise InvalidParameterError("--out", str(path), "a file name; this is a folder")
+        raise InvalidParameterError("path", str(path), "a file name; this is a folder")
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.part{path.suffix}")
     try:
         yield tmp
@@ -74,15 +74,13 @@ def remove_partial_files(folder: Path) -> int:
     return n
 
 
-def check_output_folder(out_dir: str | Path, force: bool, name: str = "--out") -> Path:
+def check_output_folder(out_dir: str | Path, force: bool, name: str = "out_dir") -> Path:
     """Refuse an ``out_dir`` that exists (unless ``force``) or that is a file; create its parent."""
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise InvalidParameterError(name, str(out_dir), "a folder; this is a file")
     if out_dir.exists() and not force:
-        raise InvalidParameterError(
-            name, str(out_dir), "a folder that does not exist yet", "pass --force to replace it"
-        )
+        raise InvalidParameterError(name, str(out_dir), "a folder that does not exist yet", "force=True replaces it")
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     return out_dir
 
@@ -145,7 +143,7 @@ def staged_output(out_dir: str | Path, force: bool) -> Iterator[Path]:
 LOCK_FILE = ".lock"
 
 
-def lock_folder(folder: Path, name: str = "--out", shown: Path | None = None) -> int:
+def lock_folder(folder: Path, name: str = "out_dir", shown: Path | None = None) -> int:
     """Lock ``folder`` for this process through ``folder/.lock``; returns the descriptor that holds it.
 
     The lock is released when the descriptor is closed or the process dies, however it dies.
@@ -180,7 +178,7 @@ class ResumableFolder:
             command is working in the folder.
     """
 
-    def __init__(self, out_dir: str | Path, force: bool = False, name: str = "--out") -> None:
+    def __init__(self, out_dir: str | Path, force: bool = False, name: str = "out_dir") -> None:
         self.out_dir = check_output_folder(out_dir, force, name)
         self.path = self.out_dir.with_name(f".{self.out_dir.name}.partial")
         self.name = name

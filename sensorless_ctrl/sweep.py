@@ -64,17 +64,17 @@ class Variation:
 def parse_vary(text: str) -> Variation:
     """Parse ``KEY=LOW:HIGH``."""
     if "=" not in text or ":" not in text.split("=", 1)[1]:
-        raise InvalidParameterError("--vary", text, "KEY=LOW:HIGH, e.g. plant.payload.masses_kg[1]=0:1")
+        raise InvalidParameterError("variation", text, "KEY=LOW:HIGH, e.g. plant.payload.masses_kg[1]=0:1")
     key, rng = text.split("=", 1)
     lo_text, hi_text = rng.split(":", 1)
     try:
         low, high = float(lo_text), float(hi_text)
     except ValueError:
-        raise InvalidParameterError("--vary", text, "numbers LOW and HIGH in KEY=LOW:HIGH") from None
+        raise InvalidParameterError("variation", text, "numbers LOW and HIGH in KEY=LOW:HIGH") from None
     if not (np.isfinite(low) and np.isfinite(high)) or not high > low:
-        raise InvalidParameterError("--vary", text, "a non-empty range LOW:HIGH with LOW < HIGH")
+        raise InvalidParameterError("variation", text, "a non-empty range LOW:HIGH with LOW < HIGH")
     if not _KEY.match(key.strip()):
-        raise InvalidParameterError("--vary", text, "a dotted scenario key, optionally with [index]")
+        raise InvalidParameterError("variation", text, "a dotted scenario key, optionally with [index]")
     return Variation(key.strip(), low, high)
 
 
@@ -86,15 +86,15 @@ def _override(scenario: Scenario, key: str, value: float) -> dict[str, Any]:
     node: Any = scenario.data
     for part in dotted.split("."):
         if not isinstance(node, dict) or part not in node:
-            raise ScenarioError(f"--vary {key}: the scenario has no key {dotted!r}")
+            raise ScenarioError(f"variation {key}: the scenario has no key {dotted!r}")
         node = node[part]
     if index is None:
         if isinstance(node, list | dict) or isinstance(node, bool) or node is None:
-            raise ScenarioError(f"--vary {key}: {dotted!r} is not a number (it is {node!r}); index a list with [i]")
+            raise ScenarioError(f"variation {key}: {dotted!r} is not a number (it is {node!r}); index a list with [i]")
         return {dotted: value}
     i = int(index)
     if not isinstance(node, list) or i >= len(node):
-        raise ScenarioError(f"--vary {key}: {dotted!r} is not a list with an element {i} (it is {node!r})")
+        raise ScenarioError(f"variation {key}: {dotted!r} is not a list with an element {i} (it is {node!r})")
     new = list(node)
     new[i] = value
     return {dotted: new}
@@ -109,7 +109,7 @@ def plan_sweep(
         ScenarioError: A varied key does not exist, or a sampled scenario is invalid.
     """
     if not isinstance(n, int) or n < 1:
-        raise InvalidParameterError("--n", n, "an integer >= 1")
+        raise InvalidParameterError("n", n, "an integer >= 1")
     if variations:
         from scipy.stats import qmc
 
@@ -300,13 +300,13 @@ def run_sweep(
     """
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
-        raise InvalidParameterError("--out", str(out), "a folder (new, or holding this very sweep); this is a file")
+        raise InvalidParameterError("out_dir", str(out), "a folder (new, or holding this very sweep); this is a file")
     plan = plan_sweep(scenarios, n, variations, seed)
     if lanes not in (1, 2, 4, 8):
-        raise InvalidParameterError("--lanes", lanes, "1, 2, 4 or 8")
+        raise InvalidParameterError("lanes", lanes, "1, 2, 4 or 8")
     if not isinstance(histories_every, int) or isinstance(histories_every, bool) or histories_every < 0:
-        raise InvalidParameterError("--histories", histories_every, "a whole number of samples >= 0 (0: none)")
-    worker_count(workers, 1, "--workers")
+        raise InvalidParameterError("histories_every", histories_every, "a whole number of samples >= 0 (0: none)")
+    worker_count(workers, 1)
     if scheduler:
         check_scheduler(scheduler)
     request = {
@@ -353,7 +353,7 @@ def _sweep_locked(
         previous = None
     if previous is not None and previous["request"] != json.loads(json.dumps(request, default=float)):
         raise InvalidParameterError(
-            "--out", str(out), "a new folder, or one holding this very sweep (same scenarios, --n, --vary, --seed)"
+            "out_dir", str(out), "a new folder, or one holding this very sweep (same scenarios, n, variations and seed)"
         )
     if previous is None:  # new, or damaged (the records say for themselves which runs they are)
         _write_json(plan_file, {"request": request, "plan": plan})
@@ -402,7 +402,7 @@ def check_scheduler(address: str, timeout_s: float = 3.0) -> None:
     """
     m = re.match(r"^(?:(?:tcp|tls)://)?\[?([^\]/]+?)\]?:(\d+)/?$", address.strip())
     if m is None:
-        raise InvalidParameterError("--scheduler", address, "a Dask scheduler address, e.g. tcp://host:8786")
+        raise InvalidParameterError("scheduler", address, "a Dask scheduler address, e.g. tcp://host:8786")
     host, port = m.group(1), int(m.group(2))
     try:
         with socket.create_connection((host, port), timeout=timeout_s):
@@ -410,7 +410,7 @@ def check_scheduler(address: str, timeout_s: float = 3.0) -> None:
     except OSError as exc:
         why = exc.strerror or type(exc).__name__
         raise InvalidParameterError(
-            "--scheduler",
+            "scheduler",
             address,
             "the address of a running Dask scheduler",
             f"no answer within {timeout_s:g} s: {why}",
@@ -430,7 +430,7 @@ def _batches(scenarios, todo: list[dict[str, Any]], workers: int, lanes: int) ->
 
 
 def _run_local(scenarios, todo, store, workers, lanes, task):
-    workers = worker_count(workers, len(todo), "--workers")
+    workers = worker_count(workers, len(todo))
     batches = _batches(scenarios, todo, workers, lanes)
     workers = min(workers, len(batches))
     if workers == 1:
@@ -460,7 +460,7 @@ def _run_dask(address, todo, store, lanes, task, scenarios):
         client = Client(address, timeout="5s")
     except (OSError, TimeoutError) as exc:
         raise InvalidParameterError(
-            "--scheduler", address, "the address of a running Dask scheduler", f"{type(exc).__name__}: {exc}"
+            "scheduler", address, "the address of a running Dask scheduler", f"{type(exc).__name__}: {exc}"
         ) from None
     with client:
         n_workers = max(1, len(client.scheduler_info().get("workers", {})))

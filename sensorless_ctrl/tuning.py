@@ -88,14 +88,14 @@ def _defaults(scenario: Scenario, name: str) -> Any:
         return float(params[key].default)
     if key not in params:
         allowed = [p for p in params if p not in ("self", "robot", "model", "dt_s", "saturate", "scheme")]
-        raise InvalidParameterError(f"--params {name}", name, f"a parameter of the {section}: {', '.join(allowed)}")
+        raise InvalidParameterError("params", name, f"a parameter of the {section}: {', '.join(allowed)}")
     value = getattr(part, key, None)
     if value is None and key == "observer_gain":
         value = part.K
     if isinstance(value, np.ndarray):
         return value.tolist()
     if not isinstance(value, int | float):
-        raise InvalidParameterError(f"--params {name}", value, "a numeric gain")
+        raise InvalidParameterError(f"params[{name!r}]", value, "a numeric gain")
     return float(value)
 
 
@@ -162,25 +162,25 @@ def tune(
     from scipy.optimize import minimize
 
     if not params:
-        raise InvalidParameterError("--params", params, "at least one gain name")
+        raise InvalidParameterError("params", params, "at least one gain name")
     if not isinstance(budget, int) or budget < 2:
-        raise InvalidParameterError("--budget", budget, "an integer >= 2")
+        raise InvalidParameterError("budget", budget, "an integer >= 2")
     base = scenario.with_overrides({"seed": seed})
     cases = [c.with_overrides({"seed": seed}) for c in (cases or default_cases(scenario))]
     start = {p: _defaults(base, p) for p in params}
     scale = {p: (float(np.mean(v)) if isinstance(v, list) else float(v)) for p, v in start.items()}
     for p, s in scale.items():
         if not s > 0:
-            raise InvalidParameterError(f"--params {p}", start[p], "a positive starting gain")
+            raise InvalidParameterError(f"params[{p!r}]", start[p], "a positive starting gain")
     bounds = dict(bounds or {})
     for p in params:
         lo, hi = bounds.get(p, (scale[p] / 10.0, scale[p] * 10.0))
         if not 0 < lo < hi:
-            raise InvalidParameterError(f"--bounds {p}", (lo, hi), "0 < low < high")
+            raise InvalidParameterError(f"bounds[{p!r}]", (lo, hi), "0 < low < high")
         bounds[p] = (float(lo), float(hi))
     unknown = set(bounds) - set(params)
     if unknown:
-        raise InvalidParameterError("--bounds", sorted(unknown), f"names among --params ({', '.join(params)})")
+        raise InvalidParameterError("bounds", sorted(unknown), f"names among params ({', '.join(params)})")
 
     def values_of(x: np.ndarray) -> dict[str, Any]:
         out = {}

@@ -262,6 +262,18 @@ CLI_CASES = [
         2,
         "robot.name",
     ),
+    (
+        "tune-bounds-name",
+        lambda f: ["tune", str(DO), "--params", "kp", "--budget", "2", "--bounds", "kq=1:2", "--out", at(f, "t")],
+        2,
+        "--bounds = ['kq']",
+    ),
+    (
+        "tune-budget",
+        lambda f: ["tune", str(DO), "--params", "kp", "--budget", "1", "--out", at(f, "t")],
+        2,
+        "--budget = 1",
+    ),
     ("export-robot", lambda f: ["export", "--robot", "nosuch", "--out", at(f, "e")], 2, "unknown robot"),
     ("reproduce-workers", lambda f: ["reproduce", "--workers", "0", "--out", at(f, "p")], 2, "--workers"),
     ("check-robot", lambda f: ["check", "nosuch"], 2, "unknown robot"),
@@ -363,7 +375,7 @@ API_CASES = [
     ("levant-negative-L", lambda t: _levant(L=-1.0), errors.InvalidParameterError, "L"),
     ("result-load-missing", _load_result, errors.ResultFileError, "nothing.npz"),
     ("override-unknown-key", lambda t: _scenario(**{"plant.nosuch": 1}), errors.ScenarioError, "nosuch"),
-    ("sweep-n-zero", lambda t: _sweep(out=t / "s", n=0), errors.InvalidParameterError, "--n"),
+    ("sweep-n-zero", lambda t: _sweep(out=t / "s", n=0), errors.InvalidParameterError, "n = 0"),
     ("sweep-workers-zero", lambda t: _sweep(out=t / "s", n=1, workers=0), errors.InvalidParameterError, "workers"),
     (
         "bench-workers-zero",

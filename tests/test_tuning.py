@@ -63,7 +63,7 @@ def test_bad_tuning_inputs(short):
         tune(short, ["a"], 1, cases=[short])
     with pytest.raises(InvalidParameterError, match="0 < low < high"):
         tune(short, ["a"], 3, cases=[short], bounds={"a": (5.0, 1.0)})
-    with pytest.raises(InvalidParameterError, match="names among --params"):
+    with pytest.raises(InvalidParameterError, match="names among params"):
         tune(short, ["a"], 3, cases=[short], bounds={"b": (1.0, 5.0)})
 
 
