@@ -22,6 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from sensorless_ctrl.errors import InvalidParameterError, RobotLoadError, UnknownNameError
+from sensorless_ctrl.presets import model_hash, preset, register_model, register_preset
 
 __all__ = [
     "BUNDLED_URDF_DIR",
@@ -39,7 +40,8 @@ _BUNDLED = {"catalyst5": "catalyst5.urdf"}
 _BUNDLED_REST = {"catalyst5": np.array([0.0, 0.25, 1.10, -1.35, 0.0])}
 
 #: Joint acceleration limits [rad/s²] (a URDF has none): the A255 family's 8.7 rad/s².
-_ACCELERATION_LIMITS = {"catalyst5": np.full(5, 8.7)}
+register_preset("catalyst5", "acceleration_limit", np.full(5, 8.7))
+register_preset("catalyst5", "rest", _BUNDLED_REST["catalyst5"])
 
 #: Tool frames for the example-robot-data arms that are known to work.
 _ERD_TOOL_FRAMES = {
@@ -199,7 +201,15 @@ class Robot:
     @cached_property
     def acceleration_limit(self) -> np.ndarray:
         """Joint acceleration limits [rad/s²] (inf where none is known)."""
-        return np.asarray(_ACCELERATION_LIMITS.get(self.name, np.full(self.nv, np.inf)), dtype=float)[: self.nv]
+        return np.asarray(preset(self, "acceleration_limit", np.full(self.nv, np.inf)), dtype=float)[: self.nv]
+
+    @cached_property
+    def content_hash(self) -> str:
+        """A hash of the model's kinematics, inertias, limits and tool frame, without names.
+
+        Presets are found by it (:mod:`~sensorless_ctrl.presets`).
+        """
+        return model_hash(self)
 
     @cached_property
     def effort_limit(self) -> np.ndarray:
@@ -501,7 +511,15 @@ def load_robot(name_or_path: str | Path = "catalyst5", tool_frame: str | None = 
     kept = {model.names[j] for j in range(1, model.njoints)}
     locked = tuple(n for n in full_names if n not in kept)
     q_rest = _inside_limits(model, q_ref)
-    return Robot(name=name, model=model, tool_frame=tool_frame, q_rest=q_rest, source=source, locked_joints=locked)
+    robot = Robot(name=name, model=model, tool_frame=tool_frame, q_rest=q_rest, source=source, locked_joints=locked)
+    if key not in _BUNDLED:  # a copy of a known arm (another file, other names) gets its rest posture
+        rest = preset(robot, "rest")
+        if rest is not None:
+            robot = dataclasses.replace(robot, q_rest=np.asarray(rest, dtype=float).copy())
+    return robot
+
+
+register_model("catalyst5", lambda: load_robot("catalyst5"))
 
 
 def _inside_limits(model: pin.Model, q: np.ndarray) -> np.ndarray:

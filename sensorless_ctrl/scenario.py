@@ -35,6 +35,7 @@ from sensorless_ctrl.plant import (
     Sinusoid,
     Step,
 )
+from sensorless_ctrl.presets import model_key
 from sensorless_ctrl.references.defaults import default_path
 from sensorless_ctrl.references.ik import IKOptions
 from sensorless_ctrl.references.paths import Circle, Rose, Segment, TimeLaw
@@ -424,7 +425,7 @@ class Scenario:
             or (name == "do_ctc" and not {"kp", "kv"} & set(d["controller"]["params"])),
             "observer": d["observer"]["name"] == "levant" and "L" not in d["observer"]["params"],
         }
-        if not any(wants.values()) or (robot.name == "catalyst5" and robot.nv == 5):
+        if not any(wants.values()) or model_key(robot) == "catalyst5":  # the paper's tables stand
             return {}
         from sensorless_ctrl.gains import payload_allowance, scaled_gains
 

@@ -29,12 +29,14 @@ import numpy as np
 
 from sensorless_ctrl._validate import per_joint, positive_scalar
 from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
+from sensorless_ctrl.presets import preset, register_preset
 from sensorless_ctrl.robot import Robot
 
 __all__ = ["PAPER_DOCTC_GAINS", "DisturbanceObserverCTC"]
 
 #: The paper's DO-CTC gains (Section 4B).
 PAPER_DOCTC_GAINS = {"kp": (375.0, 2375.0, 2375.0, 1375.0, 1125.0), "kv": (300.0, 700.0, 900.0, 300.0, 400.0)}
+register_preset("catalyst5", "do_ctc", PAPER_DOCTC_GAINS)
 
 
 @CONTROLLERS.register("do_ctc")
@@ -62,9 +64,9 @@ class DisturbanceObserverCTC(Controller):
         saturate: bool = False,
     ) -> None:
         super().__init__(model, dt_s, saturate)
-        paper = model.name == "catalyst5" and model.nv == 5
-        self.kp = per_joint("kp", (PAPER_DOCTC_GAINS["kp"] if paper else 100.0) if kp is None else kp, self.n)
-        self.kv = per_joint("kv", (PAPER_DOCTC_GAINS["kv"] if paper else 20.0) if kv is None else kv, self.n)
+        gains = preset(model, "do_ctc", {"kp": 100.0, "kv": 20.0})  # the paper's on the Catalyst
+        self.kp = per_joint("kp", gains["kp"] if kp is None else kp, self.n)
+        self.kv = per_joint("kv", gains["kv"] if kv is None else kv, self.n)
         self.observer_bandwidth_rad_s = positive_scalar("observer_bandwidth_rad_s", observer_bandwidth_rad_s)
         if observer_gain is None:
             diag = np.diag(self.ops.mass(model.q_rest)).copy()

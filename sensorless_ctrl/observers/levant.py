@@ -42,6 +42,7 @@ import numpy as np
 from sensorless_ctrl._validate import per_joint
 from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.observers.base import OBSERVERS, Observer
+from sensorless_ctrl.presets import preset, register_preset
 from sensorless_ctrl.robot import Robot
 
 __all__ = [
@@ -59,6 +60,7 @@ PAPER_TABLE2 = {
     "lambda1": (5.0, 15.0, 5.0, 2.5, 5.0),
     "L": (15.0, 5.0, 5.0, 5.0, 15.0),
 }
+register_preset("catalyst5", "levant", PAPER_TABLE2)
 
 #: Default L [rad/s²] off the Catalyst: λ0 L = 330 rad/s², the same order as Table 2's 100 to 300.
 DEFAULT_L = 300.0
@@ -86,8 +88,9 @@ def default_acceleration_bound(robot: Robot) -> float | tuple[float, ...]:
     (273, 91, 91, 91, 273 rad/s²); elsewhere :data:`DEFAULT_L`. The other estimators use it by
     default, so that they are compared at the same assumed bound.
     """
-    if robot.name == "catalyst5" and robot.nv == 5:
-        return tuple(a * b / 1.1 for a, b in zip(PAPER_TABLE2["lambda0"], PAPER_TABLE2["L"], strict=True))
+    table = preset(robot, "levant")
+    if table is not None:
+        return tuple(a * b / 1.1 for a, b in zip(table["lambda0"], table["L"], strict=True))
     return DEFAULT_L
 
 
@@ -102,10 +105,9 @@ def _check_lambda0(lambda0: np.ndarray, raw: Any) -> None:
 
 
 def _default_table(robot: Robot, key: str, fallback: float) -> float | tuple[float, ...]:
-    """Table 2 for the 5-joint Catalyst, Levant's standard gain elsewhere."""
-    if robot.name == "catalyst5" and robot.nv == 5:
-        return PAPER_TABLE2[key]
-    return fallback
+    """Table 2 for the Catalyst (found by its model's content), Levant's standard gain elsewhere."""
+    table = preset(robot, "levant")
+    return fallback if table is None else table[key]
 
 
 @OBSERVERS.register("levant")

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from sensorless_ctrl.errors import UnknownNameError
+from sensorless_ctrl.presets import preset, register_preset
 from sensorless_ctrl.references.ik import IKOptions
 from sensorless_ctrl.references.paths import Circle, Path, Rose, Segment, TimeLaw
 from sensorless_ctrl.references.task import TaskSpaceReference
@@ -33,6 +34,7 @@ PAPER_PATHS = {
     "circle": (Circle(center=(0.30, 0.0, 0.50), radius=0.06), TimeLaw(period_s=4.0, ramp_s=1.0)),
     "rose": (Rose(center=(0.30, 0.0, 0.50), amplitude=0.07), TimeLaw(period_s=8.0, ramp_s=1.0)),
 }
+register_preset("catalyst5", "paths", PAPER_PATHS)
 
 _KINDS = ("circle", "rose", "segment")
 
@@ -47,8 +49,9 @@ def default_path(robot: Robot, kind: str) -> tuple[Path, TimeLaw, IKOptions]:
     """
     if kind not in _KINDS:
         raise UnknownNameError("path", kind, _KINDS)
-    if robot.name == "catalyst5" and robot.nv == 5 and kind in PAPER_PATHS:
-        path, law = PAPER_PATHS[kind]
+    paths = preset(robot, "paths", {})
+    if kind in paths:
+        path, law = paths[kind]
         return path, law, IKOptions(tool_axis=(0.0, 0.0, -1.0))
     choice = choose_workspace(robot, kind)
     return choice.path, choice.time_law, choice.ik
