@@ -51,7 +51,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         label = f"{scenario.data['controller']['name']}+{observer_label(scenario.data['observer']['name'])}"
         result.meta["label"] = label
         result.save(tmp / "result.npz")
-        _write_result_csv(result, tmp / "result.csv")
+        result.save_csv(tmp / "result.csv")
         m = scenario.data["metrics"]
         metrics = compute_metrics(result, m["band_rad"], m["t_settle_s"])
         write_text_atomic(
@@ -69,26 +69,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(_metrics_table(result.joint_names, metrics))
     print(f"wall time {wall:.2f} s for {result.t_s[-1]:.2f} s simulated; results in {out}")
     return 0
-
-
-def _write_result_csv(result: object, path: Path) -> None:
-    from sensorless_ctrl.simulate import SimulationResult
-
-    assert isinstance(result, SimulationResult)
-    n = result.v.shape[1]
-    cols = {"t": result.t_s[:, None]}
-    names = ["t"]
-    for key in ("q", "v", "qd", "dqd", "q_hat", "v_hat", "tau", "tau_d", "e"):
-        arr = getattr(result, key)
-        cols[key] = arr
-        names += [f"{key}{j + 1}" for j in range(arr.shape[1])]
-    del n
-    table = np.hstack([cols["t"], *(cols[k] for k in cols if k != "t"), result.payload_kg[:, None]])
-    names.append("payload_kg")
-    from sensorless_ctrl.outputs import atomic_file
-
-    with atomic_file(path) as tmp:
-        np.savetxt(tmp, table, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
 
 
 def _metrics_table(joint_names: Sequence[str], metrics: object) -> str:

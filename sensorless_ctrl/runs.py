@@ -7,7 +7,7 @@ a list of them like the paper's Table 4.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -40,7 +40,6 @@ class BenchRun:
     wall_s: float
     data_file: str
     error: str = ""
-    extra: dict[str, Any] = field(default_factory=dict)
     engine: str = ""
     engine_note: str = ""
 

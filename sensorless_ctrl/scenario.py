@@ -517,10 +517,7 @@ class Scenario:
                 velocity_noise=MeasurementNoise(vs["kind"], vs["amplitude"], vs["quantization"]),
             )
 
-        try:
-            return self._wrap("plant", make)
-        except InvalidParameterError as exc:  # pragma: no cover - wrapped above
-            raise ScenarioError(str(exc)) from None
+        return self._wrap("plant", make)
 
     def _build_reference(self, robot: Robot, progress: Callable[[float], None] | None = None) -> TaskSpaceReference:
         r = self.data["reference"]

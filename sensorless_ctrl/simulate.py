@@ -98,10 +98,20 @@ class SimulationResult:
         """Names of the joints."""
         return list(self.meta.get("joint_names", [f"j{i + 1}" for i in range(self.v.shape[1])]))
 
-    def truncated(self, k: int) -> SimulationResult:
-        """The first ``k`` samples."""
-        arrays = {f.name: getattr(self, f.name)[:k] for f in fields(self) if f.name != "meta"}
-        return SimulationResult(**arrays, meta=dict(self.meta))
+    def save_csv(self, path: str | Path) -> Path:
+        """Write the histories as CSV (written to a temporary name, then renamed).
+
+        Columns: ``t``, then per joint ``q``, ``v``, ``qd``, ``dqd``, ``q_hat``, ``v_hat``, ``tau``,
+        ``tau_d`` and ``e`` (``q1`` … ``qN``; ``q`` has nq columns, the others nv), then ``payload_kg``.
+        """
+        from sensorless_ctrl.outputs import atomic_file
+
+        keys = ("q", "v", "qd", "dqd", "q_hat", "v_hat", "tau", "tau_d", "e")
+        names = ["t"] + [f"{key}{j + 1}" for key in keys for j in range(getattr(self, key).shape[1])] + ["payload_kg"]
+        table = np.hstack([self.t_s[:, None], *(getattr(self, key) for key in keys), self.payload_kg[:, None]])
+        with atomic_file(path) as tmp:
+            np.savetxt(tmp, table, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
+        return Path(path)
 
     def decimated(self, every: int) -> SimulationResult:
         """Every ``every``-th sample (the first one included); ``meta["decimated_every"]`` says so."""

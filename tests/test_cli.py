@@ -6,8 +6,10 @@ import os
 
 import numpy as np
 import pytest
+from scipy.integrate import simpson
 
 from sensorless_ctrl.cli import main
+from sensorless_ctrl.paper import PAPER_TABLE4
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR
 from sensorless_ctrl.simulate import SimulationResult
 from sensorless_ctrl.symbolic import c_compiler
@@ -77,13 +79,18 @@ def test_bench_writes_every_file(bench_dirs, capsys):
         data = SimulationResult.load(out / run["data"])
         assert data.meta["decimated_every"] == 10 and np.allclose(np.diff(data.t_s), 1e-3)
         np.testing.assert_allclose(run["metrics"]["iae"], np.trapezoid(np.abs(data.e), data.t_s, axis=0), rtol=0.02)
-    # With --full-histories every sample is kept, and the IAE is recomputed exactly from them.
+    # With --full-histories every sample is kept: Simpson's rule on them (a second method) agrees.
     for run in json.loads((bench_dirs[1] / "metrics.json").read_text())["runs"]:
         data = SimulationResult.load(bench_dirs[1] / run["data"])
         assert "decimated_every" not in data.meta
-        np.testing.assert_allclose(run["metrics"]["iae"], np.trapezoid(np.abs(data.e), data.t_s, axis=0))
+        np.testing.assert_allclose(run["metrics"]["iae"], simpson(np.abs(data.e), x=data.t_s, axis=0), rtol=1e-3)
     report = (out / "report.md").read_text()
-    assert "0.1673" in report and "figures/circle_errors.png" in report and "verdict" in report
+    for label, values in PAPER_TABLE4.items():  # the paper's Table 4 beside ours, every number of both
+        assert f"| paper | rose | {label} | " + " | ".join(f"{v:.4f}" for v in values) + " |" in report
+    for run in metrics["runs"]:
+        row = f"| ours | {run['path']} | {run['controller']} | " + " | ".join(f"{v:.4f}" for v in run["metrics"]["iae"])
+        assert row in report
+    assert "figures/circle_errors.png" in report and "verdict" in report
     assert "figures/rose_animation.gif" in report
     assert not any(p.name.startswith(".") for p in out.parent.iterdir())  # no partial folder left
 

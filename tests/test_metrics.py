@@ -33,3 +33,72 @@ def test_total_variation():
 def test_bad_shapes():
     with pytest.raises(InvalidParameterError):
         iae(np.zeros(3), np.zeros((4, 1)))
+
+
+def _synthetic(t, e, tau, v_err):
+    """A result whose errors and torques are given closed forms."""
+    from sensorless_ctrl.simulate import SimulationResult
+
+    zeros = np.zeros_like(e)
+    v = np.ones_like(e)
+    return SimulationResult(
+        t_s=t,
+        q=zeros,
+        v=v,
+        tau=tau,
+        y=zeros,
+        q_hat=zeros,
+        v_hat=v - v_err,
+        qd=e,
+        dqd=zeros,
+        ddqd=zeros,
+        tau_d=zeros,
+        payload_kg=np.zeros(t.size),
+        e=e,
+        e_hat_q=0.5 * e,
+        controller_state=np.zeros((t.size, 0)),
+    )
+
+
+def test_compute_metrics_against_closed_forms():
+    """Every metric of a run with e_j = a_j exp(-t/τ_j) and τ_j = A_j sin(ω t), from calculus."""
+    from sensorless_ctrl.metrics import compute_metrics
+
+    T, n = 6.0, 600001
+    t = np.linspace(0.0, T, n)
+    a, time_const = np.array([0.1, -0.2]), np.array([0.5, 1.0])
+    amp, w = np.array([2.0, 3.0]), 2 * np.pi  # a whole number of periods in T
+    e = a * np.exp(-t[:, None] / time_const)
+    tau = amp * np.sin(w * t[:, None])
+    v_err = np.cos(t)[:, None] * np.array([1.0, 2.0])
+    m = compute_metrics(_synthetic(t, e, tau, v_err), band_rad=1e-3, t_settle_s=2.0)
+    decay = 1 - np.exp(-T / time_const)
+    np.testing.assert_allclose(m.iae, np.abs(a) * time_const * decay, rtol=1e-8)
+    np.testing.assert_allclose(m.ise, a**2 * time_const / 2 * (1 - np.exp(-2 * T / time_const)), rtol=1e-8)
+    itae = np.abs(a) * time_const**2 * (1 - np.exp(-T / time_const) * (1 + T / time_const))
+    np.testing.assert_allclose(m.itae, itae, rtol=1e-8)
+    np.testing.assert_allclose(m.peak_after, np.abs(a) * np.exp(-2.0 / time_const), rtol=1e-8)
+    window = T - 2.0  # the mean over the window's samples tends to the integral's mean
+    rms = np.sqrt(a**2 * time_const / 2 * (np.exp(-4.0 / time_const) - np.exp(-2 * T / time_const)) / window)
+    np.testing.assert_allclose(m.rms_after, rms, rtol=1e-4)
+    np.testing.assert_allclose(m.convergence_time_s, time_const * np.log(np.abs(a) / 1e-3), atol=2e-5)
+    np.testing.assert_allclose(m.effort, amp**2 * T / 2, rtol=1e-8)
+    np.testing.assert_allclose(m.tv_tau, 4 * amp * T, rtol=1e-6)  # 4 A per period
+    np.testing.assert_allclose(m.peak_tau, amp, rtol=1e-8)
+    np.testing.assert_allclose(m.rms_est_q_after, 0.5 * rms, rtol=1e-4)
+    rms_v = np.sqrt((window / 2 + (np.sin(2 * T) - np.sin(4.0)) / 4) / window) * np.array([1.0, 2.0])
+    np.testing.assert_allclose(m.rms_est_v_after, rms_v, rtol=1e-4)
+    np.testing.assert_allclose(
+        m.peak_est_v_after, np.abs(np.cos(np.linspace(2.0, T, 10**6))).max() * np.array([1.0, 2.0]), rtol=1e-6
+    )
+    assert m.band_rad == 1e-3 and m.t_settle_s == 2.0
+    assert compute_metrics(_synthetic(t, e, tau, v_err), t_settle_s=100.0).t_settle_s == T  # clipped to the run
+
+
+def test_compute_metrics_refuses_a_bad_band():
+    from sensorless_ctrl.metrics import compute_metrics
+
+    t = np.linspace(0, 1, 11)
+    e = np.zeros((11, 1))
+    with pytest.raises(InvalidParameterError, match="band_rad"):
+        compute_metrics(_synthetic(t, e, e, e), band_rad=0.0)

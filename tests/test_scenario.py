@@ -1,5 +1,6 @@
 """Scenario files: the paper's files load, and every kind of bad file is rejected with its message."""
 
+import re
 import tomllib
 
 import numpy as np
@@ -176,8 +177,8 @@ def test_random_garbage_never_escapes_as_a_traceback(key, value):
     node[parts[-1]] = value
     try:
         Scenario.from_dict(raw)
-    except ScenarioError as exc:
-        assert str(exc)
+    except ScenarioError as exc:  # the message names the key it refuses
+        assert any(p in str(exc) for p in parts), (key, str(exc))
 
 
 @settings(max_examples=60, deadline=None)
@@ -187,8 +188,8 @@ def test_random_text_files(tmp_path_factory, text):
     path.write_text(text, encoding="utf-8")
     try:
         load_scenario(path)
-    except ScenarioError as exc:
-        assert str(exc)
+    except ScenarioError as exc:  # the message names the file, or the key it refuses in it
+        assert str(path) in str(exc) or re.search(r"[a-z_]+(\.[a-z_]+)* = |unknown key", str(exc)), str(exc)
 
 
 @pytest.mark.parametrize("value", ["false", "true", 0, 1, 7, float("inf"), [True], None])

@@ -54,8 +54,13 @@ def test_rk4_conserves_energy_without_gravity(catalyst):
     model, data = free.model, free.model.createData()
 
     def energy(q, v):
-        return 0.5 * v @ pin.crba(model, data, q) @ v if False else pin.computeKineticEnergy(model, data, q, v)
+        return pin.computeKineticEnergy(model, data, q, v)
 
+    # Pinocchio's kinetic energy against ½ vᵀ M v from the mass matrix (CRBA fills its upper triangle).
+    for q, v in zip(res.q[::5000], res.v[::5000]):
+        upper = pin.crba(model, data, q)
+        mass = np.triu(upper) + np.triu(upper, 1).T
+        assert energy(q, v) == pytest.approx(0.5 * v @ mass @ v, rel=1e-12)
     e0 = energy(res.q[0], res.v[0])
     drift = max(abs(energy(q, v) - e0) for q, v in zip(res.q[::100], res.v[::100])) / e0
     assert drift < 1e-9

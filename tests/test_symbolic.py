@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+import zlib
 
 import casadi as ca
 import numpy as np
@@ -85,7 +86,7 @@ def symbolic():
 @pytest.mark.parametrize("name", ["rnea", "crba", "coriolis", "gravity", "nle", "aba", "fk_tool", "jacobian_tool"])
 def test_symbolic_matches_pinocchio(symbolic, key, name):
     robot, sym = symbolic[key]
-    rng = np.random.default_rng(hash((key, name)) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(f"{key}:{name}".encode()))  # hash() of a str changes per process
     fn = sym[name]
     worst = 0.0
     for _ in range(100):

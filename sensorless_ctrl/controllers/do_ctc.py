@@ -88,11 +88,6 @@ class DisturbanceObserverCTC(Controller):
         z_next = z + self.dt_s * self.K * ops.solve(M, nle - tau - p - z)
         return z_next, tau
 
-    @staticmethod
-    def disturbance_estimate(state: np.ndarray, K: np.ndarray, v_hat: np.ndarray) -> np.ndarray:
-        """d̂ = z + K q̇ [N·m] from a state."""
-        return state + K * v_hat
-
     def describe(self) -> dict[str, Any]:
         return {
             "name": self.registered_name,

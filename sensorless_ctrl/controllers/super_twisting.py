@@ -62,10 +62,6 @@ class SuperTwisting(Controller):
         """The integral term w = b ∫ sign σ starts at zero."""
         return ops.zeros(self.n)
 
-    def sliding_variable(self, ops, q_hat, v_hat, qd, dqd):
-        """σ = c e + ė per joint [rad/s]."""
-        return self.c * ops.difference(q_hat, qd) + (dqd - v_hat)
-
     def update(self, ops, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
         edot = dqd - v_hat
         sigma = self.c * ops.difference(q_hat, qd) + edot

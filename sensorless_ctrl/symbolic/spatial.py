@@ -16,17 +16,7 @@ __all__ = [
     "cross_motion",
     "inertia_times",
     "rotation_about",
-    "skew",
 ]
-
-
-def skew(w: ca.SX) -> ca.SX:
-    """The cross-product matrix [w]×, so that [w]× x = w × x."""
-    return ca.vertcat(
-        ca.horzcat(0, -w[2], w[1]),
-        ca.horzcat(w[2], 0, -w[0]),
-        ca.horzcat(-w[1], w[0], 0),
-    )
 
 
 def rotation_about(axis: np.ndarray, c: ca.SX, s: ca.SX) -> ca.SX:
