@@ -25,7 +25,6 @@ __all__ = ["main"]
 def _cmd_run(args: argparse.Namespace) -> int:
     from sensorless_ctrl import plots
     from sensorless_ctrl.engine.select import EngineFallbackWarning
-    from sensorless_ctrl.metrics import compute_metrics
     from sensorless_ctrl.observers import observer_label
     from sensorless_ctrl.outputs import staged_output, write_text_atomic
     from sensorless_ctrl.progress import ProgressBar
@@ -53,19 +52,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
         result.save(tmp / "result.npz")
         result.save_csv(tmp / "result.csv")
         m = scenario.data["metrics"]
-        metrics = compute_metrics(result, m["band_rad"], m["t_settle_s"])
+        metrics = result.metrics(m["band_rad"], m["t_settle_s"])
         write_text_atomic(
             tmp / "metrics.json",
             json.dumps({"scenario": scenario.data, "wall_s": wall, "metrics": metrics.to_dict()}, indent=1),
         )
         fig_dir = tmp / "figures"
         fig_dir.mkdir()
-        plots.save_figure(plots.plot_joints([result]), fig_dir / "joints.png")
-        plots.save_figure(plots.plot_joint_errors([result]), fig_dir / "errors.png")
-        plots.save_figure(plots.plot_torques([result]), fig_dir / "torques.png")
-        plots.save_figure(plots.plot_estimation_errors(result, "Estimation errors"), fig_dir / "estimation.png")
-        plots.save_figure(plots.plot_payload(result), fig_dir / "payload.png")
-        plots.save_figure(plots.plot_disturbance(result), fig_dir / "disturbance.png")
+        for kind in result.PLOTS:
+            plots.save_figure(result.plot(kind), fig_dir / f"{kind}.png")
     print(_metrics_table(result.joint_names, metrics))
     print(f"wall time {wall:.2f} s for {result.t_s[-1]:.2f} s simulated; results in {out}")
     return 0
@@ -228,7 +223,6 @@ def _cmd_reference(args: argparse.Namespace) -> int:
     robot = load_robot(args.robot, args.tool)
     ref = make_reference(robot, args.path, args.duration)
     t = np.arange(0.0, args.duration + 0.5 * args.dt, args.dt)
-    samples = ref.sample(t)
     xyz = ref.tool_position(t)
     theta, dtheta, ddtheta = ref.coordinates(t)
     n = robot.nv
@@ -247,34 +241,12 @@ def _cmd_reference(args: argparse.Namespace) -> int:
     print(f"wrote {len(t)} samples to {out}")
     if args.plot:
         from sensorless_ctrl import plots
-        from sensorless_ctrl.simulate import SimulationResult
 
         fig_path = out.with_suffix(".png")
-        zeros = np.zeros_like(samples.v)
-        fake = SimulationResult(
-            t_s=t,
-            q=samples.q,
-            v=samples.v,
-            tau=zeros,
-            y=samples.q,
-            q_hat=samples.q,
-            v_hat=samples.v,
-            qd=samples.q,
-            dqd=samples.v,
-            ddqd=samples.a,
-            tau_d=zeros,
-            payload_kg=np.zeros(t.size),
-            e=zeros,
-            e_hat_q=zeros,
-            controller_state=np.zeros((t.size, 0)),
-            meta={"joint_names": list(robot.joint_names), "label": "reference"},
-        )
-        plots.save_figure(
-            plots.plot_joints([fake], f"{args.path} on {robot.name}: joint references"),
-            fig_path.with_name(fig_path.stem + "_joints.png"),
-        )
-        plots.save_figure(plots.plot_tool_path(xyz, [], f"{args.path} on {robot.name}"), fig_path)
-        print(f"figures: {fig_path} and {fig_path.with_name(fig_path.stem + '_joints.png')}")
+        joints_path = fig_path.with_name(fig_path.stem + "_joints.png")
+        plots.save_figure(ref.plot(t, "joints", f"{args.path} on {robot.name}: joint references"), joints_path)
+        plots.save_figure(ref.plot(t, "tool", f"{args.path} on {robot.name}"), fig_path)
+        print(f"figures: {fig_path} and {joints_path}")
     return 0
 
 

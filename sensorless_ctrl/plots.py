@@ -163,6 +163,29 @@ def plot_disturbance(result: SimulationResult, title: str = "External joint torq
     return fig
 
 
+def plot_reference(
+    t_s: np.ndarray,
+    theta: np.ndarray,
+    dtheta: np.ndarray,
+    ddtheta: np.ndarray,
+    joint_names: Sequence[str],
+    title: str = "Joint reference",
+) -> Figure:
+    """A joint reference: angle, velocity and acceleration per joint, one row per joint."""
+    n = theta.shape[1]
+    fig, axes = _figure(n, title)
+    for j, ax in enumerate(axes):
+        ax.plot(*envelope(t_s, theta[:, j]), "k-", lw=1.0, label="θd [rad]")
+        ax.plot(*envelope(t_s, dtheta[:, j]), "C0-", lw=0.8, label="θ̇d [rad/s]")
+        ax.plot(*envelope(t_s, ddtheta[:, j]), "C1-", lw=0.6, alpha=0.7, label="θ̈d [rad/s²]")
+        ax.set_ylabel(joint_names[j])
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize="small", ncol=3)
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    return fig
+
+
 def plot_tool_path(
     reference_xyz: np.ndarray,
     tracked: Sequence[tuple[str, np.ndarray]] = (),

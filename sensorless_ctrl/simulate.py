@@ -98,6 +98,31 @@ class SimulationResult:
         """Names of the joints."""
         return list(self.meta.get("joint_names", [f"j{i + 1}" for i in range(self.v.shape[1])]))
 
+    def metrics(self, band_rad: float = 5e-3, t_settle_s: float = 2.0) -> Any:
+        """The run's :class:`~sensorless_ctrl.metrics.Metrics`, by :func:`~sensorless_ctrl.metrics.compute_metrics`."""
+        from sensorless_ctrl.metrics import compute_metrics
+
+        return compute_metrics(self, band_rad, t_settle_s)
+
+    #: The figures :meth:`plot` draws, by name.
+    PLOTS = ("joints", "errors", "torques", "estimation", "payload", "disturbance")
+
+    def plot(self, kind: str = "joints", title: str | None = None) -> Any:
+        """A matplotlib figure of the run: one of :attr:`PLOTS` (see :mod:`sensorless_ctrl.plots`)."""
+        from sensorless_ctrl import plots
+
+        draw = {
+            "joints": lambda t: plots.plot_joints([self], t or "Joint angles and references"),
+            "errors": lambda t: plots.plot_joint_errors([self], t or "Joint tracking errors"),
+            "torques": lambda t: plots.plot_torques([self], t or "Joint torques"),
+            "estimation": lambda t: plots.plot_estimation_errors(self, t or "Estimation errors"),
+            "payload": lambda t: plots.plot_payload(self, t or "Payload at the tool"),
+            "disturbance": lambda t: plots.plot_disturbance(self, t or "External joint torque disturbances"),
+        }
+        if kind not in draw:
+            raise InvalidParameterError("kind", kind, ", ".join(self.PLOTS))
+        return draw[kind](title)
+
     def save_csv(self, path: str | Path) -> Path:
         """Write the histories as CSV (written to a temporary name, then renamed).
 

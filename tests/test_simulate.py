@@ -278,3 +278,49 @@ def test_continuous_joints_match_revolute(arm_continuous, arm_revolute):
     wrapped = np.angle(np.exp(1j * rev.q[:, 0]))
     np.testing.assert_allclose(np.arctan2(cont.q[:, 1], cont.q[:, 0]), wrapped, atol=1e-9)
     assert rev.q[-1, 0] > np.pi  # it did cross the wrap
+
+
+def test_a_result_computes_its_metrics_plots_itself_and_writes_csv(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from sensorless_ctrl.metrics import compute_metrics
+    from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
+
+    scenario = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml")
+    result = scenario.with_overrides({"duration_s": 0.2, "engine": "python"}).run()
+    assert result.metrics(5e-3, 0.1).to_dict() == compute_metrics(result, 5e-3, 0.1).to_dict()  # nan as None
+    for kind in result.PLOTS:
+        fig = result.plot(kind)
+        assert fig.axes and all(ax.has_data() for ax in fig.axes if ax.get_visible())
+    with pytest.raises(InvalidParameterError, match="kind"):
+        result.plot("nosuch")
+    path = result.save_csv(tmp_path / "r.csv")
+    table = np.loadtxt(path, delimiter=",", skiprows=1)
+    header = path.read_text().splitlines()[0].split(",")
+    np.testing.assert_allclose(table[:, header.index("t")], result.t_s, rtol=1e-8)
+    np.testing.assert_allclose(table[:, header.index("q3")], result.q[:, 2], rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(table[:, header.index("tau_d2")], result.tau_d[:, 1], rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(table[:, -1], result.payload_kg, rtol=1e-8)
+
+
+def test_a_reference_plots_itself():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
+
+    reference = (
+        load_scenario(PAPER_SCENARIO_DIR / "paper_rose_do_ctc.toml")
+        .with_overrides({"duration_s": 1.0})
+        .build()
+        .reference
+    )
+    fig = reference.plot()
+    assert len(fig.axes) == reference.robot.nv
+    line = fig.axes[1].lines[0]  # θd of joint 2, against the reference's own samples
+    t, y = line.get_data()
+    np.testing.assert_allclose(y, reference.coordinates(np.asarray(t))[0][:, 1], atol=1e-12)
+    assert reference.plot(kind="tool").axes
+    with pytest.raises(InvalidParameterError, match="kind"):
+        reference.plot(kind="nosuch")

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.interpolate import BSpline, make_interp_spline
@@ -205,6 +206,25 @@ class TaskSpaceReference:
         theta, dtheta, ddtheta = self.coordinates(t)
         q = self.robot.from_coordinates(theta).reshape(t.size, self.robot.nq)
         return JointSamples(t_s=t, q=q, v=dtheta, a=ddtheta)
+
+    def plot(self, t_s: np.ndarray | None = None, kind: str = "joints", title: str | None = None) -> Any:
+        """A matplotlib figure of the reference.
+
+        Args:
+            t_s: Times to draw [s] (default: every 5 ms of its duration).
+            kind: ``"joints"`` (angle, velocity and acceleration per joint) or ``"tool"`` (the 3D
+                tool path).
+            title: The figure's title (default: the path and the robot).
+        """
+        from sensorless_ctrl import plots
+
+        t = np.arange(0.0, self.duration_s + 1e-12, 0.005) if t_s is None else np.asarray(t_s, dtype=float)
+        name = f"{type(self.path).__name__.lower()} on {self.robot.name}"
+        if kind == "joints":
+            return plots.plot_reference(t, *self.coordinates(t), self.robot.joint_names, title or f"{name}: joints")
+        if kind == "tool":
+            return plots.plot_tool_path(self.tool_position(t), [], title or name)
+        raise InvalidParameterError("kind", kind, '"joints" or "tool"')
 
     def tool_position(self, t_s: np.ndarray) -> np.ndarray:
         """The path's position p(t) [m], (N, 3)."""
