@@ -600,7 +600,11 @@ class Scenario:
             share = _ik_share(d)
             build_progress = lambda f: progress(share * f)  # noqa: E731
             sim_progress = lambda f: progress(share + (1.0 - share) * f)  # noqa: E731
-        built = self.build(cache, build_progress)
+        return self.run_built(self.build(cache, build_progress), sim_progress)
+
+    def run_built(self, built: BuiltScenario, progress: Callable[[float], None] | None = None) -> SimulationResult:
+        """Simulate parts already built by :meth:`build` (of this scenario) on the scenario's engine."""
+        d = self.data
         result = run_on_engine(
             d["engine"],
             built.plant,
@@ -612,7 +616,7 @@ class Scenario:
             Ts_s=d["Ts_s"],
             q0=built.q0,
             seed=d["seed"],
-            progress=sim_progress,
+            progress=progress,
         )
         result.meta["scenario"] = self.name
         result.meta["path"] = d["reference"]["path"]

@@ -110,14 +110,17 @@ def _apply(scenario: Scenario, values: dict[str, Any]) -> Scenario:
     return scenario.with_overrides({"controller.params": ctrl, "observer.params": obs})
 
 
-def _evaluate(cases: Sequence[Scenario], values: dict[str, Any], effort_weight: float) -> tuple[float, list[dict]]:
+def _evaluate(
+    cases: Sequence[Scenario], values: dict[str, Any], effort_weight: float, cache: dict[str, Any] | None = None
+) -> tuple[float, list[dict]]:
+    """The mean objective over ``cases`` with the gains ``values``; ``cache`` keeps robots and IK between calls."""
     total = 0.0
     rows = []
     for case in cases:
         try:
             scen = _apply(case, values)
-            built = scen.build()
-            result = scen.run()
+            built = scen.build(cache)  # once per case and evaluation; the IK once per case in all
+            result = scen.run_built(built)
         except SensorlessCtrlError as exc:
             rows.append({"case": case.name, "error": str(exc)})
             total += PENALTY * 10
@@ -193,10 +196,11 @@ def tune(
         return out
 
     history: list[dict[str, Any]] = []
+    cache: dict[str, Any] = {}  # the robot and each case's reference (its IK) are built once
 
     def objective(x: np.ndarray) -> float:
         vals = start if not history else values_of(x)
-        value, _ = _evaluate(cases, vals, effort_weight)
+        value, _ = _evaluate(cases, vals, effort_weight, cache)
         history.append({"values": vals, "objective": value})
         if progress is not None:
             progress(len(history), value)
@@ -224,7 +228,7 @@ def tune(
     start_obj = history[0]["objective"]
     table = []
     for label, vals in (("start", history[0]["values"]), ("tuned", best["values"])):
-        _, rows = _evaluate(cases, vals, effort_weight)
+        _, rows = _evaluate(cases, vals, effort_weight, cache)
         table += [{"gains": label, **r} for r in rows]
     return TuningResult(
         list(params), history[0]["values"], best["values"], bounds, start_obj, best["objective"], history, table
