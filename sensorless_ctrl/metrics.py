@@ -10,7 +10,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from sensorless_ctrl.errors import InvalidParameterError
-from sensorless_ctrl.simulate import SimulationResult
+from sensorless_ctrl.histories import RunHistories
 
 __all__ = [
     "Metrics",
@@ -117,7 +117,7 @@ class Metrics:
         return out
 
 
-def compute_metrics(result: SimulationResult, band_rad: float = 5e-3, t_settle_s: float = 2.0) -> Metrics:
+def compute_metrics(result: RunHistories, band_rad: float = 5e-3, t_settle_s: float = 2.0) -> Metrics:
     """Every metric of SPEC §8 for a run.
 
     Args:

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sensorless_ctrl.simulate import SimulationResult
+from sensorless_ctrl.histories import RunHistories
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
@@ -68,12 +68,12 @@ def _figure(n_rows: int, title: str, height: float = 1.7) -> tuple[Figure, np.nd
     return fig, axes[:, 0]
 
 
-def _label(result: SimulationResult) -> str:
+def _label(result: RunHistories) -> str:
     return str(result.meta.get("label") or result.meta.get("controller", {}).get("name", "run"))
 
 
 def _per_joint(
-    results: Sequence[SimulationResult],
+    results: Sequence[RunHistories],
     values: str,
     ylabel: str,
     title: str,
@@ -98,24 +98,24 @@ def _per_joint(
     return fig
 
 
-def plot_joints(results: Sequence[SimulationResult], title: str = "Joint angles and references") -> Figure:
+def plot_joints(results: Sequence[RunHistories], title: str = "Joint angles and references") -> Figure:
     """Joint positions against the reference (revolute joints in rad)."""
     return _per_joint(results, "q", "[rad]", title, reference="qd")
 
 
 def plot_joint_errors(
-    results: Sequence[SimulationResult], title: str = "Joint tracking errors", t_from_s: float = 0.0
+    results: Sequence[RunHistories], title: str = "Joint tracking errors", t_from_s: float = 0.0
 ) -> Figure:
     """Tracking errors e = qd ⊖ q (from ``t_from_s`` on, to look at the error after convergence)."""
     return _per_joint(results, "e", "e [rad]", title, t_from_s=t_from_s)
 
 
-def plot_torques(results: Sequence[SimulationResult], title: str = "Joint torques") -> Figure:
+def plot_torques(results: Sequence[RunHistories], title: str = "Joint torques") -> Figure:
     """Applied torques."""
     return _per_joint(results, "tau", "τ [N·m]", title)
 
 
-def plot_estimation_errors(result: SimulationResult, title: str = "Differentiator estimation errors") -> Figure:
+def plot_estimation_errors(result: RunHistories, title: str = "Differentiator estimation errors") -> Figure:
     """Position and velocity estimation errors of one run, one row per joint, two columns."""
     import matplotlib
 
@@ -138,7 +138,7 @@ def plot_estimation_errors(result: SimulationResult, title: str = "Differentiato
     return fig
 
 
-def plot_payload(result: SimulationResult, title: str = "Payload at the tool") -> Figure:
+def plot_payload(result: RunHistories, title: str = "Payload at the tool") -> Figure:
     """The payload profile."""
     fig, axes = _figure(1, title, height=2.5)
     axes[0].step(result.t_s, result.payload_kg, where="post")
@@ -149,7 +149,7 @@ def plot_payload(result: SimulationResult, title: str = "Payload at the tool") -
     return fig
 
 
-def plot_disturbance(result: SimulationResult, title: str = "External joint torque disturbances") -> Figure:
+def plot_disturbance(result: RunHistories, title: str = "External joint torque disturbances") -> Figure:
     """τd(t) on every joint, on one axis."""
     fig, axes = _figure(1, title, height=3.0)
     for j in range(result.tau_d.shape[1]):

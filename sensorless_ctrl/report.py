@@ -37,7 +37,7 @@ def _tool_xyz(result: SimulationResult, robot: Robot, every_s: float = 0.01, whi
 def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
     """Write the figures of the main runs into ``out/figures``; returns name → relative path."""
     from sensorless_ctrl import plots
-    from sensorless_ctrl.scenario import Scenario
+    from sensorless_ctrl.animation import robot_for
 
     fig_dir = out / "figures"
     fig_dir.mkdir(exist_ok=True)
@@ -58,8 +58,7 @@ def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
                 res.meta["label"] = label
                 results.append(res)
         first = results[0]
-        scenario: Scenario = main.get(_STA, main.get(_DO)).case.scenario  # type: ignore[union-attr]
-        robot = load_robot(scenario.data["robot"]["name"], scenario.data["robot"]["tool_frame"] or None)
+        robot = robot_for(first)  # the robot the run recorded: its source and tool frame
         ref_xyz = _tool_xyz(first, robot, which="qd")  # the reference's own joint angles, through FK
         tracked = [(str(r.meta["label"]), _tool_xyz(r, robot)) for r in results]
         save(f"{path}_tool_path", plots.plot_tool_path(ref_xyz, tracked, f"{path}: tool path, reference and tracked"))
@@ -127,7 +126,7 @@ def claims(runs: Sequence[BenchRun]) -> list[tuple[str, str, str]]:
             )
         )
         scenario = main[_STA].case.scenario
-        limits = load_robot(scenario.data["robot"]["name"]).effort_limit
+        limits = load_robot(scenario.data["robot"]["name"], scenario.data["robot"]["tool_frame"] or None).effort_limit
         saturates = "saturate" if scenario.data["plant"]["saturate"] else "do not saturate"
         e_sta, e_do = sum(sta["effort"]), sum(do["effort"])
         p_sta, p_do = max(sta["peak_tau"]), max(do["peak_tau"])
