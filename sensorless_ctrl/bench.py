@@ -22,7 +22,7 @@ from sensorless_ctrl.engine.select import EngineFallbackWarning
 from sensorless_ctrl.errors import Interrupted, SensorlessCtrlError
 from sensorless_ctrl.metrics import compute_metrics
 from sensorless_ctrl.outputs import ResumableFolder, atomic_file, commit_output, prepare_output, write_text_atomic
-from sensorless_ctrl.progress import ProgressBar
+from sensorless_ctrl.progress import Progress, reporter
 from sensorless_ctrl.runs import BenchCase, BenchRun
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
 from sensorless_ctrl.simulate import json_default
@@ -215,10 +215,13 @@ def run_cases(
     cases: Sequence[BenchCase],
     runs_dir: Path,
     workers: int | None = None,
-    show_progress: bool = True,
+    show_progress: bool = False,
     full_histories: bool = False,
+    progress: Progress | None = None,
 ) -> list[BenchRun]:
-    """Run cases on worker processes, with a progress bar; results in the order of ``cases``.
+    """Run cases on worker processes; results in the order of ``cases``.
+
+    Progress goes to ``progress(fraction, detail)``, or to a bar on stderr with ``show_progress``.
 
     Each finished run is stored in ``runs_dir`` at once (histories and a JSON record). A case
     whose stored run is already there (same scenario and storage) is not run again, so a
@@ -232,7 +235,7 @@ def run_cases(
     n_workers = worker_count(workers, len(todo))
     already = len(cases) - len(todo)
     title = f"{len(cases)} runs on {n_workers} worker(s)" + (f", {already} already done" if already else "")
-    bar = ProgressBar(title, enabled=show_progress)
+    bar = reporter(title, progress, show_progress)
     fractions = [0.0 if r is None else 1.0 for r in out]
     if todo:
         queue = context().Queue()
@@ -262,11 +265,12 @@ def run_bench(
     include_all: bool = False,
     workers: int | None = None,
     force: bool = False,
-    show_progress: bool = True,
+    show_progress: bool = False,
     engine: str | None = None,
     full_histories: bool = False,
     animations: bool = True,
     timings: dict[str, float] | None = None,
+    progress: Progress | None = None,
 ) -> list[BenchRun]:
     """Run the benchmark and write iae.csv, metrics.json, figures/, runs/ and report.md into ``out_dir``.
 
@@ -276,6 +280,7 @@ def run_bench(
     ``full_histories``); the metrics are computed on every sample either way.
     ``animations`` adds one GIF per path to ``figures/`` (both main controllers side by side);
     ``timings``, if given, receives the wall time of parts of the work ("animations_s").
+    Progress goes to ``progress(fraction, detail)``, or to a bar on stderr with ``show_progress``.
 
     The runs are kept in ``.NAME.partial`` beside ``out_dir`` as they finish. A benchmark that is
     interrupted (Ctrl-C, SIGTERM, a crash, or SIGKILL) leaves that folder, and the same call
@@ -292,7 +297,7 @@ def run_bench(
     cases = bench_cases(duration_s, include_all, "auto" if engine is None else engine)
     with interruptible(), ResumableFolder(out_dir, force) as folder:
         try:
-            runs = run_cases(cases, folder.path / "runs", workers, show_progress, full_histories)
+            runs = run_cases(cases, folder.path / "runs", workers, show_progress, full_histories, progress)
             _write_outputs(runs, folder.path, workers, animations, timings, start)
         except BaseException as exc:
             done = finished_runs(folder.path / "runs", cases, full_histories)

@@ -18,6 +18,7 @@ import numpy as np
 from sensorless_ctrl._workers import interruptible, signal_of
 from sensorless_ctrl.engine.select import ENGINES
 from sensorless_ctrl.errors import InvalidParameterError, SensorlessCtrlError
+from sensorless_ctrl.progress import ProgressBar
 
 __all__ = ["main"]
 
@@ -27,7 +28,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from sensorless_ctrl.engine.select import EngineFallbackWarning
     from sensorless_ctrl.observers import observer_label
     from sensorless_ctrl.outputs import staged_output, write_text_atomic
-    from sensorless_ctrl.progress import ProgressBar
     from sensorless_ctrl.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
@@ -80,18 +80,20 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     start = time.perf_counter()
     timings: dict[str, float] = {}
+    bar = ProgressBar("bench", enabled=not args.quiet)
     runs = run_bench(
         args.out,
         args.duration,
         args.all,
         args.workers,
         args.force,
-        show_progress=not args.quiet,
+        progress=bar.update,
         engine=args.engine,
         full_histories=args.full_histories,
         animations=not args.no_animation,
         timings=timings,
     )
+    bar.close()
     print(iae_table(runs))
     for r in runs:
         if r.engine_note:
@@ -108,7 +110,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     start = time.perf_counter()
     config = StudyConfig.reduced() if args.quick else StudyConfig()
-    result = run_study(args.out, config, args.workers, args.force, show_progress=not args.quiet)
+    bar = ProgressBar("reproduce", enabled=not args.quiet)
+    result = run_study(args.out, config, args.workers, args.force, progress=bar.update)
+    bar.close()
     cal = result.calibration
     print(
         f"calibration: best reading {cal['best']}, offsets [rad] "
@@ -286,6 +290,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         print("sensorless-ctrl: error: give --workers or --scheduler, not both", file=sys.stderr)
         return 2
     start = time.perf_counter()
+    bar = ProgressBar("sweep", enabled=not args.quiet)
     summary = run_sweep(
         scenarios,
         args.out,
@@ -294,10 +299,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         args.seed,
         args.workers,
         args.scheduler,
-        show_progress=not args.quiet,
+        progress=bar.update,
         lanes=args.lanes,
         histories_every=args.histories,
     )
+    bar.close()
     for key, entry in summary["scenarios"].items():
         print(
             f"{key}: {entry['runs']} runs, failed {entry['failed_share']:.0%}, left band {entry['left_band_share']:.0%}"
@@ -311,7 +317,6 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 def _cmd_tune(args: argparse.Namespace) -> int:
     from sensorless_ctrl.outputs import staged_output
-    from sensorless_ctrl.progress import ProgressBar
     from sensorless_ctrl.scenario import load_scenario
     from sensorless_ctrl.tuning import default_cases, table_text, tune, write_tuning
 
@@ -578,10 +583,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         with interruptible():  # SIGTERM unwinds like Ctrl-C: finished work is kept, workers stopped
             return int(args.func(args))
     except SensorlessCtrlError as exc:
+        ProgressBar.end_line()
         print(f"sensorless-ctrl: error: {_in_flags(exc)}", file=sys.stderr)
         _print_notes(exc)
         return 2
     except OSError as exc:  # a path that cannot be read or written: one line, not a traceback
+        ProgressBar.end_line()
         where = f" {exc.filename!r}" if exc.filename else ""
         print(f"sensorless-ctrl: error: cannot use{where}: {exc.strerror or exc}", file=sys.stderr)
         _print_notes(exc)
@@ -589,6 +596,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt as exc:
         if getattr(args, "func", None) is _cmd_view and not args.html:
             return 0  # the viewer runs until Ctrl-C
+        ProgressBar.end_line()
         signum = signal_of(exc)
         kept = getattr(exc, "kept", "") or "no output folder was completed"
         print(f"sensorless-ctrl: interrupted by {signal.Signals(signum).name}; {kept}", file=sys.stderr)

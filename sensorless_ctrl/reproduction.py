@@ -44,7 +44,7 @@ from sensorless_ctrl._workers import WorkerPool, interruptible, signal_of, worke
 from sensorless_ctrl.errors import Interrupted, SensorlessCtrlError
 from sensorless_ctrl.outputs import ResumableFolder, write_text_atomic
 from sensorless_ctrl.paper import CLAIMS, DO, DO_LEVANT, PAPER_TABLE4, PATHS, STA
-from sensorless_ctrl.progress import ProgressBar
+from sensorless_ctrl.progress import Progress, reporter
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
 from sensorless_ctrl.stats import wilson_interval
 
@@ -552,13 +552,15 @@ def run_study(
     config: StudyConfig | None = None,
     workers: int | None = None,
     force: bool = False,
-    show_progress: bool = True,
+    show_progress: bool = False,
+    progress: Progress | None = None,
 ) -> StudyResult:
     """Run the whole study into ``out_dir`` (see the module docstring).
 
     The runs are kept in ``.NAME.partial`` beside ``out_dir`` as they finish; an interrupted study
     started again with the same configuration resumes from them, and the folder is moved into
-    place once the report is written.
+    place once the report is written. Progress goes to ``progress(fraction, detail)``, or to a
+    bar on stderr with ``show_progress``.
 
     Raises:
         InvalidParameterError: ``out_dir`` exists and ``force`` is false, or ``workers`` < 1.
@@ -576,7 +578,7 @@ def run_study(
             shutil.rmtree(work / "runs", ignore_errors=True)  # another configuration's runs
         write_text_atomic(work / "config.json", stamp)
         try:
-            result = _study(work, out_dir, config, workers, show_progress, start)
+            result = _study(work, out_dir, config, workers, reporter("stage", progress, show_progress), start)
         except KeyboardInterrupt as exc:
             n = len(list((work / "runs").glob("*.json")))
             kept = f"kept {n} finished runs in {work}; the same command again resumes from them"
@@ -585,10 +587,7 @@ def run_study(
     return result
 
 
-def _study(
-    work: Path, out_dir: Path, config: StudyConfig, workers: int, show_progress: bool, start: float
-) -> StudyResult:
-    bar = ProgressBar("reproduction study", enabled=show_progress)
+def _study(work: Path, out_dir: Path, config: StudyConfig, workers: int, bar: Any, start: float) -> StudyResult:
     stages = ["calibration", "prediction", "monte carlo", "sensitivity", "failures"]
 
     def progress(stage: str, fraction: float) -> None:

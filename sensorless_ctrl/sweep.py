@@ -38,7 +38,7 @@ from sensorless_ctrl.errors import (
 )
 from sensorless_ctrl.metrics import compute_metrics
 from sensorless_ctrl.outputs import LOCK_FILE, lock_folder, remove_partial_files
-from sensorless_ctrl.progress import ProgressBar
+from sensorless_ctrl.progress import Progress, reporter
 from sensorless_ctrl.scenario import Scenario
 
 __all__ = ["Variation", "check_scheduler", "parse_vary", "plan_sweep", "run_sweep", "summarize"]
@@ -281,10 +281,11 @@ def run_sweep(
     seed: int = 0,
     workers: int | None = None,
     scheduler: str | None = None,
-    show_progress: bool = True,
+    show_progress: bool = False,
     on_record: Callable[[dict[str, Any]], None] | None = None,
     lanes: int = 8,
     histories_every: int = 0,
+    progress: Progress | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) a sweep into ``out_dir`` and write its summary and figures.
 
@@ -294,6 +295,8 @@ def run_sweep(
     the same whatever ``lanes`` and ``workers``. Records hold the metrics; with
     ``histories_every`` = N > 0 each run's histories are stored too, every N samples, beside its
     record (``run_XXXXX.npz``).
+
+    Progress goes to ``progress(fraction, detail)``, or to a bar on stderr with ``show_progress``.
 
     Returns:
         The summary (also written to ``summary.json``).
@@ -328,7 +331,7 @@ def run_sweep(
                     variations,
                     workers,
                     scheduler,
-                    show_progress,
+                    reporter("runs", progress, show_progress),
                     on_record,
                     lanes,
                     histories_every,
@@ -345,7 +348,7 @@ def run_sweep(
 
 
 def _sweep_locked(
-    out, plan, request, scenarios, variations, workers, scheduler, show_progress, on_record, lanes, histories_every
+    out, plan, request, scenarios, variations, workers, scheduler, bar, on_record, lanes, histories_every
 ) -> dict[str, Any]:
     plan_file = out / "plan.json"
     previous = _read_json(plan_file)
@@ -359,8 +362,8 @@ def _sweep_locked(
         _write_json(plan_file, {"request": request, "plan": plan})
     remove_partial_files(out)
     todo = [c for c in plan if _read_record(out, c) is None]
-    bar = ProgressBar(f"sweep: {len(plan)} runs, {len(plan) - len(todo)} already done", enabled=show_progress)
     done = len(plan) - len(todo)
+    bar.update(done / len(plan), f"{len(plan)} runs, {done} already done")
 
     def store(case: dict[str, Any], record: dict[str, Any]) -> None:
         nonlocal done
