@@ -137,7 +137,7 @@ def _execute(index: int, case: BenchCase, runs_dir: str, full_histories: bool = 
         if partial is not None:
             partial.save(data_file, compress=False)
         return BenchRun(case, {}, time.perf_counter() - start, data_file if partial is not None else "", error=str(exc))
-    result.meta["label"] = case.label
+    result = result.with_meta(label=case.label)
     wall = time.perf_counter() - start
     m = case.scenario.data["metrics"]
     metrics = compute_metrics(result, m["band_rad"], m["t_settle_s"]).to_dict()  # on every sample

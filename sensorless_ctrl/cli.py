@@ -48,7 +48,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if result.meta.get("engine_note"):
             print(f"note: {scenario.name} {result.meta['engine_note']}", file=sys.stderr)
         label = f"{scenario.data['controller']['name']}+{observer_label(scenario.data['observer']['name'])}"
-        result.meta["label"] = label
+        result = result.with_meta(label=label)
         result.save(tmp / "result.npz")
         result.save_csv(tmp / "result.csv")
         m = scenario.data["metrics"]

@@ -54,9 +54,7 @@ def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
         results = []
         for label in (_STA, _DO):
             if label in main:
-                res = SimulationResult.load(main[label].data_file)
-                res.meta["label"] = label
-                results.append(res)
+                results.append(SimulationResult.load(main[label].data_file).with_meta(label=label))
         first = results[0]
         robot = robot_for(first)  # the robot the run recorded: its source and tool frame
         ref_xyz = _tool_xyz(first, robot, which="qd")  # the reference's own joint angles, through FK

@@ -618,9 +618,7 @@ class Scenario:
             seed=d["seed"],
             progress=progress,
         )
-        result.meta["scenario"] = self.name
-        result.meta["path"] = d["reference"]["path"]
-        return result
+        return result.with_meta(scenario=self.name, path=d["reference"]["path"])
 
 
 #: Rough costs for the progress bar's split between IK and simulation [s per sample or step].

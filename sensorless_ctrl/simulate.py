@@ -13,6 +13,7 @@ on the half-step grid, noise) is computed before the loop.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import weakref
@@ -34,6 +35,7 @@ from sensorless_ctrl.observers.base import Observer
 from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.references.base import JointReference
 from sensorless_ctrl.robot import Robot
+from sensorless_ctrl.runinfo import RunInfo
 
 __all__ = [
     "PreparedRun",
@@ -68,7 +70,8 @@ class SimulationResult:
         e_hat_q: Position estimation error q ⊖ q_hat [rad], (K, nv).
         controller_state: The controller's state at each sample, before its update, when it is a
             flat array (e.g. the super-twisting integral, Chen's z), (K, n_state); (K, 0) otherwise.
-        meta: Names, steps, seed and parameters of the run.
+        meta: Names, steps, seed and parameters of the run: a :class:`~sensorless_ctrl.runinfo.RunInfo`,
+            immutable (a dictionary given here is converted); :meth:`with_meta` makes a changed copy.
     """
 
     t_s: np.ndarray
@@ -86,7 +89,15 @@ class SimulationResult:
     e: np.ndarray
     e_hat_q: np.ndarray
     controller_state: np.ndarray
-    meta: dict[str, Any] = field(default_factory=dict)
+    meta: RunInfo = field(default_factory=RunInfo)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.meta, RunInfo):
+            object.__setattr__(self, "meta", RunInfo(self.meta))
+
+    def with_meta(self, **changes: Any) -> SimulationResult:
+        """The same result (its arrays shared, not copied) with entries of ``meta`` set."""
+        return dataclasses.replace(self, meta=self.meta.replace(**changes))
 
     @property
     def e_hat_v(self) -> np.ndarray:
@@ -146,8 +157,7 @@ class SimulationResult:
         if every == 1:
             return self
         arrays = {f.name: getattr(self, f.name)[::every] for f in fields(self) if f.name != "meta"}
-        meta = {**self.meta, "decimated_every": every * int(self.meta.get("decimated_every", 1))}
-        return SimulationResult(**arrays, meta=meta)
+        return SimulationResult(**arrays, meta=self.meta.replace(decimated_every=every * self.meta.decimated_every))
 
     def save(self, path: str | Path, compress: bool = True) -> Path:
         """Write the result to an ``.npz`` file (written to a temporary name, then renamed).
@@ -163,7 +173,7 @@ class SimulationResult:
         arrays = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "meta"}
         write = np.savez_compressed if compress else np.savez
         with atomic_file(path) as tmp, open(tmp, "wb") as fh:
-            write(fh, meta=np.array(json.dumps(self.meta, default=json_default)), **arrays)
+            write(fh, meta=np.array(json.dumps(self.meta.to_dict(), default=json_default)), **arrays)
         return path
 
     @classmethod

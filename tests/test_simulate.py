@@ -324,3 +324,30 @@ def test_a_reference_plots_itself():
     assert reference.plot(kind="tool").axes
     with pytest.raises(InvalidParameterError, match="kind"):
         reference.plot(kind="nosuch")
+
+
+def test_run_info_is_immutable_typed_and_survives_a_file(tmp_path):
+    from sensorless_ctrl.runinfo import RunInfo
+    from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
+    from sensorless_ctrl.simulate import SimulationResult
+
+    scenario = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml")
+    result = scenario.with_overrides({"duration_s": 0.05, "engine": "python"}).run()
+    meta = result.meta
+    assert isinstance(meta, RunInfo)
+    assert meta.engine == meta["engine"] == "python" and meta.robot == "catalyst5"
+    assert meta.joint_names == tuple(result.joint_names) and meta.seed == scenario.data["seed"]
+    with pytest.raises(TypeError):
+        meta["label"] = "x"  # type: ignore[index]
+    with pytest.raises(TypeError):
+        meta["controller"]["name"] = "x"  # nested tables are frozen too
+    with pytest.raises(AttributeError):
+        meta.label = "x"  # type: ignore[misc]
+    labelled = result.with_meta(label="mine")
+    assert labelled.meta.label == "mine" and result.meta.label == "" and "label" not in result.meta
+    assert labelled.q is result.q  # arrays shared, not copied
+    back = SimulationResult.load(labelled.save(tmp_path / "r.npz"))
+    assert back.meta == labelled.meta and back.meta.to_dict() == labelled.meta.to_dict()
+    assert (
+        result.decimated(10).meta.decimated_every == 10 and result.decimated(10).decimated(2).meta.decimated_every == 20
+    )

@@ -46,6 +46,4 @@ def run_on_engine(engine: str, *args: Any, **kwargs: Any) -> SimulationResult:
     except (NotCompilableError, MissingDependencyError) as exc:
         note = f"ran on the Python engine: {exc}"
         warnings.warn(note, EngineFallbackWarning, stacklevel=2)
-        result = simulate(*args, **kwargs)
-        result.meta["engine_note"] = note
-        return result
+        return simulate(*args, **kwargs).with_meta(engine_note=note)
