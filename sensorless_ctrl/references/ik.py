@@ -130,6 +130,132 @@ def _damped_pinv(a: np.ndarray, damping: float = 1e-4) -> np.ndarray:
     return a.T @ np.linalg.inv(a @ a.T + damping**2 * np.eye(a.shape[0]))
 
 
+def _bounds(robot: Robot, options: IKOptions) -> tuple[np.ndarray, np.ndarray]:
+    """The joint bounds the IK keeps to: the limits less the margin, none on the unbounded joints."""
+    nv = robot.nv
+    lo = robot.lower + options.margin_rad
+    hi = robot.upper - options.margin_rad
+    free_joints = [j for j in options.unbounded_joints if 0 <= j < nv]
+    if len(free_joints) != len(options.unbounded_joints):
+        raise InvalidParameterError("unbounded_joints", options.unbounded_joints, f"joint indices in 0..{nv - 1}")
+    lo[free_joints], hi[free_joints] = -np.inf, np.inf
+    if np.any(lo > hi):
+        j = int(np.argmax(lo > hi))
+        raise InvalidParameterError(
+            "margin_rad", options.margin_rad, f"less than half the range of joint {robot.joint_names[j]!r}"
+        )
+    return lo, hi
+
+
+def _position_task(jac: np.ndarray, error: np.ndarray, free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The first task, the tool position: its step and the projector onto its null space (free joints only)."""
+    j1 = jac[:3] * free
+    p1 = _pinv(j1)
+    null = (np.eye(free.size) - p1 @ j1) * free[None, :] * free[:, None]
+    return p1 @ error, null
+
+
+def _axis_task(
+    jac: np.ndarray, z: np.ndarray, axis: np.ndarray, free: np.ndarray, step: np.ndarray, null: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The second task, the tool axis, inside the position task's null space: the step and the null space left."""
+    j2 = -pin.skew(z) @ jac[3:] * free
+    j2n = j2 @ null
+    p2 = _damped_pinv(j2n)
+    return step + p2 @ ((axis - z) - j2 @ step), null - p2 @ j2n
+
+
+def _solve_sample(
+    robot: Robot,
+    data: pin.Data,
+    target: np.ndarray,
+    axis: np.ndarray | None,
+    posture: np.ndarray,
+    theta: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    max_iter: int,
+    tolerance_m: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Iterate the prioritized tasks (position, tool axis, posture) from ``theta`` for one target.
+
+    A joint whose step would cross a bound is clipped there and locked for the rest of the sample.
+    Returns the joint coordinates, the locked joints, the values the locked joints wanted, and
+    the number of iterations.
+    """
+    model, fid = robot.model, robot.tool_frame_id
+    nv = robot.nv
+    locked = np.zeros(nv, dtype=bool)
+    wanted = np.zeros(nv)
+    it = 0
+    for it in range(max_iter):  # noqa: B007 - the count is returned
+        q = robot.from_coordinates(theta)
+        pin.computeJointJacobians(model, data, q)
+        placement = pin.updateFramePlacement(model, data, fid)
+        jac = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        e1 = target - placement.translation
+        err_norm = float(np.linalg.norm(e1))
+        free = ~locked
+        step, null = _position_task(jac, e1, free)
+        if axis is not None:
+            step, null = _axis_task(jac, placement.rotation[:, 2], axis, free, step, null)
+        step = step + null @ (posture - theta)  # the third task, the posture, in what is left
+        largest = np.abs(step).max()
+        if largest > 0.2:  # trust region: at most 0.2 rad per iteration
+            step *= 0.2 / largest
+        new = theta + step
+        crossing = free & ((new < lo) | (new > hi))
+        if np.any(crossing):
+            wanted[crossing] = new[crossing]
+            locked |= crossing
+            theta = np.clip(new, lo, hi)
+            continue
+        theta = new
+        if err_norm < tolerance_m and np.linalg.norm(step) < 1e-9:
+            break
+    return theta, locked, wanted, it + 1
+
+
+def _failure(
+    robot: Robot,
+    time_s: float,
+    target: np.ndarray,
+    err_norm: float,
+    locked: np.ndarray,
+    wanted: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    fail_m: float,
+) -> InverseKinematicsError:
+    """Why a sample could not be reached: out of the arm's reach, a joint limit, or the workspace."""
+    distance, longest, origin = _reach(robot, target)
+    if distance > longest + fail_m:
+        return InverseKinematicsError(time_s, "", 0.0, 0.0, err_norm, reach=(distance, longest, origin))
+    if np.any(locked):
+        j = int(np.flatnonzero(locked)[0])
+        limit = lo[j] if wanted[j] < lo[j] else hi[j]
+        return InverseKinematicsError(time_s, robot.joint_names[j], float(wanted[j]), float(limit), err_norm)
+    return InverseKinematicsError(time_s, "", 0.0, 0.0, err_norm)
+
+
+def _check_jump(
+    robot: Robot, time_s: float, theta: np.ndarray, previous: np.ndarray, err_norm: float, max_jump_rad: float
+) -> None:
+    """Refuse a solution that jumps from the previous sample's: a change of IK branch."""
+    jump = np.abs(theta - previous)
+    if jump.max() > max_jump_rad:
+        j = int(np.argmax(jump))
+        raise InverseKinematicsError(
+            time_s,
+            robot.joint_names[j],
+            float(theta[j]),
+            float(previous[j]),
+            err_norm,
+            detail=f"jump: {jump[j]:.3g} rad, a branch change; sample the path more finely or move it "
+            "away from a singularity",
+        )
+
+
 def solve_path_ik(
     robot: Robot,
     t_s: np.ndarray,
@@ -158,21 +284,9 @@ def solve_path_ik(
         InverseKinematicsError: A sample cannot be reached inside the limits, or the solution jumps.
     """
     options = options or IKOptions()
-    model = robot.model
-    data = model.createData()
-    fid = robot.tool_frame_id
+    data = robot.model.createData()
     nv = robot.nv
-    lo = robot.lower + options.margin_rad
-    hi = robot.upper - options.margin_rad
-    free_joints = [j for j in options.unbounded_joints if 0 <= j < nv]
-    if len(free_joints) != len(options.unbounded_joints):
-        raise InvalidParameterError("unbounded_joints", options.unbounded_joints, f"joint indices in 0..{nv - 1}")
-    lo[free_joints], hi[free_joints] = -np.inf, np.inf
-    if np.any(lo > hi):
-        j = int(np.argmax(lo > hi))
-        raise InvalidParameterError(
-            "margin_rad", options.margin_rad, f"less than half the range of joint {robot.joint_names[j]!r}"
-        )
+    lo, hi = _bounds(robot, options)
     posture = robot.to_coordinates(robot.q_rest) if options.posture is None else np.asarray(options.posture, float)
     if posture.shape != (nv,):
         raise InvalidParameterError("posture", options.posture, f"{nv} joint coordinates")
@@ -193,7 +307,6 @@ def solve_path_ik(
     axis_err = np.zeros(n)
     iterations = np.zeros(n, dtype=int)
     locked_all = np.zeros((n, nv), dtype=bool)
-    eye = np.eye(nv)
 
     every = max(1, n // 100)
     for k in range(n):
@@ -202,72 +315,16 @@ def solve_path_ik(
         target = positions[k]
         if postures is not None:
             posture = postures[k]
-        locked = np.zeros(nv, dtype=bool)
-        wanted = np.zeros(nv)
         max_iter = options.max_iterations * (10 if k == 0 else 1)
-        err_norm = np.inf
-        for it in range(max_iter):  # noqa: B007 - the count is reported below
-            q = robot.from_coordinates(theta)
-            pin.computeJointJacobians(model, data, q)
-            placement = pin.updateFramePlacement(model, data, fid)
-            jac = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-            e1 = target - placement.translation
-            err_norm = float(np.linalg.norm(e1))
-            free = ~locked
-            j1 = jac[:3] * free
-            p1 = _pinv(j1)
-            step = p1 @ e1
-            null = (eye - p1 @ j1) * free[None, :] * free[:, None]
-            if axis is not None:
-                z = placement.rotation[:, 2]
-                e2 = axis - z
-                j2 = -pin.skew(z) @ jac[3:] * free
-                j2n = j2 @ null
-                p2 = _damped_pinv(j2n)
-                step = step + p2 @ (e2 - j2 @ step)
-                null = null - p2 @ j2n
-            step = step + null @ (posture - theta)
-            largest = np.abs(step).max()
-            if largest > 0.2:  # trust region: at most 0.2 rad per iteration
-                step *= 0.2 / largest
-            new = theta + step
-            crossing = free & ((new < lo) | (new > hi))
-            if np.any(crossing):
-                wanted[crossing] = new[crossing]
-                locked |= crossing
-                theta = np.clip(new, lo, hi)
-                continue
-            theta = new
-            if err_norm < options.tolerance_m and np.linalg.norm(step) < 1e-9:
-                break
-        q = robot.from_coordinates(theta)
-        placement = robot.tool_placement(q, data)
+        theta, locked, wanted, iterations[k] = _solve_sample(
+            robot, data, target, axis, posture, theta, lo, hi, max_iter, options.tolerance_m
+        )
+        placement = robot.tool_placement(robot.from_coordinates(theta), data)
         err_norm = float(np.linalg.norm(target - placement.translation))
-        iterations[k] = it + 1
         if err_norm > options.fail_m:
-            distance, longest, origin = _reach(robot, target)
-            if distance > longest + options.fail_m:
-                raise InverseKinematicsError(float(t_s[k]), "", 0.0, 0.0, err_norm, reach=(distance, longest, origin))
-            if np.any(locked):
-                j = int(np.flatnonzero(locked)[0])
-                limit = lo[j] if wanted[j] < lo[j] else hi[j]
-                raise InverseKinematicsError(
-                    float(t_s[k]), robot.joint_names[j], float(wanted[j]), float(limit), err_norm
-                )
-            raise InverseKinematicsError(float(t_s[k]), "", 0.0, 0.0, err_norm)
+            raise _failure(robot, float(t_s[k]), target, err_norm, locked, wanted, lo, hi, options.fail_m)
         if k > 0:
-            jump = np.abs(theta - out[k - 1])
-            if jump.max() > options.max_jump_rad:
-                j = int(np.argmax(jump))
-                raise InverseKinematicsError(
-                    float(t_s[k]),
-                    robot.joint_names[j],
-                    float(theta[j]),
-                    float(out[k - 1, j]),
-                    err_norm,
-                    detail=f"jump: {jump[j]:.3g} rad, a branch change; sample the path more finely or move it "
-                    "away from a singularity",
-                )
+            _check_jump(robot, float(t_s[k]), theta, out[k - 1], err_norm, options.max_jump_rad)
         out[k] = theta
         residual[k] = err_norm
         locked_all[k] = locked
