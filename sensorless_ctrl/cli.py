@@ -12,6 +12,7 @@ import time
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -396,7 +397,21 @@ def build_parser() -> argparse.ArgumentParser:
         description="Speed-sensorless robot motion control on Pinocchio: simulate, compare, report.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
+    _add_run(sub)
+    _add_bench(sub)
+    _add_reproduce(sub)
+    _add_list(sub)
+    _add_reference(sub)
+    _add_animate(sub)
+    _add_view(sub)
+    _add_check(sub)
+    _add_sweep(sub)
+    _add_tune(sub)
+    _add_export(sub)
+    return parser
 
+
+def _add_run(sub: Any) -> None:
     p = sub.add_parser("run", help="simulate one scenario file", description="Simulate one scenario (TOML) file.")
     p.add_argument("scenario", help="scenario file (.toml)")
     p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
@@ -406,6 +421,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
 
+
+def _add_bench(sub: Any) -> None:
     p = sub.add_parser(
         "bench",
         help="the paper's comparison",
@@ -427,6 +444,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_bench)
 
+
+def _add_reproduce(sub: Any) -> None:
     p = sub.add_parser(
         "reproduce",
         help="the reproduction study of the paper",
@@ -440,9 +459,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_reproduce)
 
+
+def _add_list(sub: Any) -> None:
     p = sub.add_parser("list", help="robots, paths, observers and controllers", description="List what is registered.")
     p.set_defaults(func=_cmd_list)
 
+
+def _add_reference(sub: Any) -> None:
     p = sub.add_parser(
         "reference", help="write a joint reference to CSV", description="IK of a default path to a joint reference CSV."
     )
@@ -455,6 +478,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", action="store_true", help="also write figures of the path and joint references")
     p.set_defaults(func=_cmd_reference)
 
+
+def _add_animate(sub: Any) -> None:
     p = sub.add_parser(
         "animate",
         help="animate saved runs (GIF or MP4)",
@@ -470,6 +495,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace an existing file")
     p.set_defaults(func=_cmd_animate)
 
+
+def _add_view(sub: Any) -> None:
     p = sub.add_parser(
         "view",
         help="replay saved runs in the browser (3D, needs .[viz])",
@@ -486,6 +513,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace an existing --html file")
     p.set_defaults(func=_cmd_view)
 
+
+def _add_check(sub: Any) -> None:
     p = sub.add_parser(
         "check",
         help="can the defaults serve this arm?",
@@ -497,6 +526,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=_positive_float, default=2.0, help="length of each run [s] (default 2)")
     p.set_defaults(func=_cmd_check)
 
+
+def _add_sweep(sub: Any) -> None:
     p = sub.add_parser(
         "sweep",
         help="Monte Carlo robustness sweep",
@@ -535,6 +566,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_sweep)
 
+
+def _add_tune(sub: Any) -> None:
     p = sub.add_parser(
         "tune",
         help="tune controller gains",
@@ -559,6 +592,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_tune)
 
+
+def _add_export(sub: Any) -> None:
     p = sub.add_parser(
         "export",
         help="CasADi export of the dynamics and control laws",
@@ -572,7 +607,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.set_defaults(func=_cmd_export)
-    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:

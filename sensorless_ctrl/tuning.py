@@ -137,6 +137,27 @@ def _evaluate(
     return total / len(cases), rows
 
 
+def _start_and_bounds(
+    base: Scenario, params: Sequence[str], bounds: dict[str, tuple[float, float]] | None
+) -> tuple[dict[str, Any], dict[str, float], dict[str, tuple[float, float]]]:
+    """The starting gains, their scales (a list's mean) and the search bounds, checked."""
+    start = {p: _defaults(base, p) for p in params}
+    scale = {p: (float(np.mean(v)) if isinstance(v, list) else float(v)) for p, v in start.items()}
+    for p, s in scale.items():
+        if not s > 0:
+            raise InvalidParameterError(f"params[{p!r}]", start[p], "a positive starting gain")
+    checked = dict(bounds or {})
+    for p in params:
+        lo, hi = checked.get(p, (scale[p] / 10.0, scale[p] * 10.0))
+        if not 0 < lo < hi:
+            raise InvalidParameterError(f"bounds[{p!r}]", (lo, hi), "0 < low < high")
+        checked[p] = (float(lo), float(hi))
+    unknown = set(checked) - set(params)
+    if unknown:
+        raise InvalidParameterError("bounds", sorted(unknown), f"names among params ({', '.join(params)})")
+    return start, scale, checked
+
+
 def tune(
     scenario: Scenario,
     params: Sequence[str],
@@ -170,20 +191,7 @@ def tune(
         raise InvalidParameterError("budget", budget, "an integer >= 2")
     base = scenario.with_overrides({"seed": seed})
     cases = [c.with_overrides({"seed": seed}) for c in (cases or default_cases(scenario))]
-    start = {p: _defaults(base, p) for p in params}
-    scale = {p: (float(np.mean(v)) if isinstance(v, list) else float(v)) for p, v in start.items()}
-    for p, s in scale.items():
-        if not s > 0:
-            raise InvalidParameterError(f"params[{p!r}]", start[p], "a positive starting gain")
-    bounds = dict(bounds or {})
-    for p in params:
-        lo, hi = bounds.get(p, (scale[p] / 10.0, scale[p] * 10.0))
-        if not 0 < lo < hi:
-            raise InvalidParameterError(f"bounds[{p!r}]", (lo, hi), "0 < low < high")
-        bounds[p] = (float(lo), float(hi))
-    unknown = set(bounds) - set(params)
-    if unknown:
-        raise InvalidParameterError("bounds", sorted(unknown), f"names among params ({', '.join(params)})")
+    start, scale, bounds = _start_and_bounds(base, params, bounds)
 
     def values_of(x: np.ndarray) -> dict[str, Any]:
         out = {}
