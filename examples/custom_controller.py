@@ -18,8 +18,8 @@ from sensorless_ctrl.symbolic import export_law
 class IntegralSlidingPD(sc.Controller):
     """τ = M̂(q̈d + c ė + k s) + Ĉ q̂̇ + ĝ with s = ė + c e + c² ∫e dt; its state is ∫e dt."""
 
-    def __init__(self, model, dt_s, c=12.0, k=80.0):
-        super().__init__(model, dt_s)
+    def __init__(self, robot, dt_s, c=12.0, k=80.0):
+        super().__init__(robot, dt_s)
         self.c, self.k = c, k
 
     def initial_state(self, ops, q_hat, v_hat):

@@ -90,8 +90,6 @@ def _defaults(scenario: Scenario, name: str) -> Any:
         allowed = [p for p in params if p not in ("self", "robot", "model", "dt_s", "saturate", "scheme")]
         raise InvalidParameterError("params", name, f"a parameter of the {section}: {', '.join(allowed)}")
     value = getattr(part, key, None)
-    if value is None and key == "observer_gain":
-        value = part.K
     if isinstance(value, np.ndarray):
         return value.tolist()
     if not isinstance(value, int | float):

@@ -29,24 +29,29 @@ class Controller(ABC):
     """Base class of controllers.
 
     Args:
-        model: The controller's own robot model (it never sees the plant's).
+        robot: The controller's own robot model (it never sees the plant's).
         dt_s: Sample time Ts [s] at which :meth:`update` is called.
         saturate: Clip the commanded torque at the model's effort limits.
 
     Attributes:
-        ops: The numeric backend bound to ``model``, for evaluating the law by hand.
+        ops: The numeric backend bound to ``robot``, for evaluating the law by hand.
     """
 
     registered_name: ClassVar[str] = ""
 
-    def __init__(self, model: Robot, dt_s: float, saturate: bool = False) -> None:
-        self.model = model
+    def __init__(self, robot: Robot, dt_s: float, saturate: bool = False) -> None:
+        self.robot = robot
         self.dt_s = positive_scalar("dt_s", dt_s)
-        self.n = model.nv
+        self.n = robot.nv
         self.saturate = boolean("saturate", saturate)
-        limit = model.effort_limit
+        limit = robot.effort_limit
         self._limit = np.where(np.isfinite(limit), limit, 1e300)
-        self.ops = NumpyBackend(model)
+        self.ops = NumpyBackend(robot)
+
+    @property
+    def model(self) -> Robot:
+        """The controller's robot (the name it had before ``robot``, which observers use too)."""
+        return self.robot
 
     def initial_state(self, ops: Backend, q_hat: Any, v_hat: Any) -> Any:
         """The controller's internal state at the first sample (default: none)."""

@@ -23,7 +23,7 @@ class PDGravity(Controller):
     """τ = Kp e + Kd ė + ĝ(q̂).
 
     Args:
-        model: The controller's robot model.
+        robot: The controller's robot model.
         dt_s: Sample time [s].
         kp: Stiffness per joint [N·m/rad]. Default: ωn² times the diagonal of
             M̂ at the model's rest posture (so that every joint gets the same bandwidth).
@@ -35,7 +35,7 @@ class PDGravity(Controller):
 
     def __init__(
         self,
-        model: Robot,
+        robot: Robot,
         dt_s: float,
         kp: float | tuple[float, ...] | None = None,
         kd: float | tuple[float, ...] | None = None,
@@ -43,10 +43,10 @@ class PDGravity(Controller):
         zeta: float = 1.0,
         saturate: bool = False,
     ) -> None:
-        super().__init__(model, dt_s, saturate)
+        super().__init__(robot, dt_s, saturate)
         self.omega_n = positive_scalar("omega_n", omega_n)
         self.zeta = positive_scalar("zeta", zeta)
-        diag = np.diag(self.ops.mass(model.q_rest)).copy()
+        diag = np.diag(self.ops.mass(robot.q_rest)).copy()
         self.kp = per_joint("kp", self.omega_n**2 * diag if kp is None else kp, self.n)
         self.kd = per_joint("kd", 2 * self.zeta * self.omega_n * diag if kd is None else kd, self.n)
 
@@ -65,7 +65,7 @@ class ComputedTorque(Controller):
     With the exact model and the true state, the error obeys ë + Kd ė + Kp e = 0.
 
     Args:
-        model: The controller's robot model.
+        robot: The controller's robot model.
         dt_s: Sample time [s].
         kp: Kp per joint [1/s²].
         kd: Kd per joint [1/s].
@@ -74,13 +74,13 @@ class ComputedTorque(Controller):
 
     def __init__(
         self,
-        model: Robot,
+        robot: Robot,
         dt_s: float,
         kp: float | tuple[float, ...] = 100.0,
         kd: float | tuple[float, ...] = 20.0,
         saturate: bool = False,
     ) -> None:
-        super().__init__(model, dt_s, saturate)
+        super().__init__(robot, dt_s, saturate)
         self.kp = per_joint("kp", kp, self.n)
         self.kd = per_joint("kd", kd, self.n)
 
@@ -99,7 +99,7 @@ class SlidingModeBoundaryLayer(Controller):
     s = ė + Λ e,  τ = M̂(q̂)(q̈d + Λ ė + k sat(s / φ)) + Ĉ q̂̇ + ĝ.
 
     Args:
-        model: The controller's robot model.
+        robot: The controller's robot model.
         dt_s: Sample time [s].
         lam: Λ per joint [1/s].
         k: Switching gain per joint [rad/s²].
@@ -109,14 +109,14 @@ class SlidingModeBoundaryLayer(Controller):
 
     def __init__(
         self,
-        model: Robot,
+        robot: Robot,
         dt_s: float,
         lam: float | tuple[float, ...] = 5.0,
         k: float | tuple[float, ...] = 30.0,
         phi: float | tuple[float, ...] = 0.05,
         saturate: bool = False,
     ) -> None:
-        super().__init__(model, dt_s, saturate)
+        super().__init__(robot, dt_s, saturate)
         self.lam = per_joint("lam", lam, self.n)
         self.k = per_joint("k", k, self.n)
         self.phi = per_joint("phi", phi, self.n)

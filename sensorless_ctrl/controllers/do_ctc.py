@@ -44,7 +44,7 @@ class DisturbanceObserverCTC(Controller):
     """Computed torque with Chen's nonlinear disturbance observer.
 
     Args:
-        model: The controller's robot model.
+        robot: The controller's robot model.
         dt_s: Sample time Ts [s].
         kp: Kp per joint [1/s²]. Default: the paper's on the Catalyst, 100 elsewhere.
         kv: Kv per joint [1/s]. Default: the paper's on the Catalyst, 20 elsewhere.
@@ -55,7 +55,7 @@ class DisturbanceObserverCTC(Controller):
 
     def __init__(
         self,
-        model: Robot,
+        robot: Robot,
         dt_s: float,
         kp: float | tuple[float, ...] | None = None,
         kv: float | tuple[float, ...] | None = None,
@@ -63,29 +63,34 @@ class DisturbanceObserverCTC(Controller):
         observer_gain: float | tuple[float, ...] | None = None,
         saturate: bool = False,
     ) -> None:
-        super().__init__(model, dt_s, saturate)
-        gains = preset(model, "do_ctc", {"kp": 100.0, "kv": 20.0})  # the paper's on the Catalyst
+        super().__init__(robot, dt_s, saturate)
+        gains = preset(robot, "do_ctc", {"kp": 100.0, "kv": 20.0})  # the paper's on the Catalyst
         self.kp = per_joint("kp", gains["kp"] if kp is None else kp, self.n)
         self.kv = per_joint("kv", gains["kv"] if kv is None else kv, self.n)
         self.observer_bandwidth_rad_s = positive_scalar("observer_bandwidth_rad_s", observer_bandwidth_rad_s)
         if observer_gain is None:
-            diag = np.diag(self.ops.mass(model.q_rest)).copy()
+            diag = np.diag(self.ops.mass(robot.q_rest)).copy()
             observer_gain = self.observer_bandwidth_rad_s * diag
-        self.K = per_joint("observer_gain", observer_gain, self.n)
+        self.observer_gain = per_joint("observer_gain", observer_gain, self.n)
+
+    @property
+    def K(self) -> np.ndarray:  # noqa: N802 - the gain's name in Chen's observer, kept for older code
+        """The observer gain K (``observer_gain``), per joint."""
+        return self.observer_gain
 
     def initial_state(self, ops, q_hat, v_hat):
         """z(0) = −K q̇(0), so that d̂(0) = 0."""
-        return -self.K * v_hat
+        return -self.observer_gain * v_hat
 
     def update(self, ops, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
         z = state
-        p = self.K * v_hat
+        p = self.observer_gain * v_hat
         d_hat = z + p
         e = ops.difference(q_hat, qd)
         M = ops.mass(q_hat)
         nle = ops.nle(q_hat, v_hat)
         tau = self.clip(ops, M @ (ddqd + self.kv * (dqd - v_hat) + self.kp * e) + nle - d_hat)
-        z_next = z + self.dt_s * self.K * ops.solve(M, nle - tau - p - z)
+        z_next = z + self.dt_s * self.observer_gain * ops.solve(M, nle - tau - p - z)
         return z_next, tau
 
     def describe(self) -> dict[str, Any]:
@@ -93,6 +98,6 @@ class DisturbanceObserverCTC(Controller):
             "name": self.registered_name,
             "kp": self.kp.tolist(),
             "kv": self.kv.tolist(),
-            "observer_gain": self.K.tolist(),
+            "observer_gain": self.observer_gain.tolist(),
             "observer_bandwidth_rad_s": self.observer_bandwidth_rad_s,
         }

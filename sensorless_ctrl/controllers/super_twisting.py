@@ -35,7 +35,7 @@ class SuperTwisting(Controller):
     """Super-twisting sliding-mode controller with computed-torque terms.
 
     Args:
-        model: The controller's robot model (nominal: it never sees the payload or mass errors).
+        robot: The controller's robot model (nominal: it never sees the payload or mass errors).
         dt_s: Sample time Ts [s].
         a: Gain of |σ|^(1/2) sign σ per joint [rad^(1/2)/s^(3/2)] (> 0).
         b: Gain of ∫ sign σ per joint [rad/s³] (> 0).
@@ -45,14 +45,14 @@ class SuperTwisting(Controller):
 
     def __init__(
         self,
-        model: Robot,
+        robot: Robot,
         dt_s: float,
         a: float | tuple[float, ...] = PAPER_TABLE3["a"],
         b: float | tuple[float, ...] = PAPER_TABLE3["b"],
         c: float | tuple[float, ...] = PAPER_TABLE3["c"],
         saturate: bool = False,
     ) -> None:
-        super().__init__(model, dt_s, saturate)
+        super().__init__(robot, dt_s, saturate)
         self.a = per_joint("a", a, self.n)
         self.b = per_joint("b", b, self.n)
         self.c = per_joint("c", c, self.n)
