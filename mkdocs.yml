@@ -11,6 +11,7 @@ nav:
   - Choosing a velocity estimator: velocity_estimators.md
   - Modelling choices: modelling.md
   - Command line: cli.md
+  - Scenario files: scenario.md
   - Tuning: tuning.md
   - Engines and sweeps: scaling.md
   - Symbolic export: symbolic.md
@@ -35,6 +36,7 @@ markdown_extensions:
 exclude_docs: |
   make_dataflow.py
   gen_cli.py
+  gen_scenario.py
   make_reproduction.py
   study/report.md
   velocity_estimators.md.in

@@ -7,7 +7,20 @@ from pathlib import Path
 
 from sensorless_ctrl.cli import build_parser
 
-COMMANDS = ["run", "bench", "reproduce", "check", "list", "reference", "animate", "view", "sweep", "tune", "export"]
+COMMANDS = [
+    "run",
+    "bench",
+    "reproduce",
+    "check",
+    "list",
+    "reference",
+    "animate",
+    "view",
+    "sweep",
+    "tune",
+    "export",
+    "schema",
+]
 
 
 INTERRUPTIONS = [

@@ -9,6 +9,7 @@ that looks finished, keeps its finished runs, and the same command resumes.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import time
 import warnings
@@ -23,9 +24,10 @@ from sensorless_ctrl.errors import Interrupted, SensorlessCtrlError
 from sensorless_ctrl.metrics import compute_metrics
 from sensorless_ctrl.outputs import ResumableFolder, atomic_file, commit_output, prepare_output, write_text_atomic
 from sensorless_ctrl.progress import Progress, reporter
-from sensorless_ctrl.runs import BenchCase, BenchRun
+from sensorless_ctrl.robot import load_robot
+from sensorless_ctrl.runs import DO_LABEL, STA_LABEL, BenchCase, BenchRun, main_runs
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
-from sensorless_ctrl.simulate import json_default
+from sensorless_ctrl.simulate import SimulationResult, json_default
 
 __all__ = [
     "BenchCase",
@@ -139,12 +141,21 @@ def _execute(index: int, case: BenchCase, runs_dir: str, full_histories: bool = 
         return BenchRun(case, {}, time.perf_counter() - start, data_file if partial is not None else "", error=str(exc))
     result = result.with_meta(label=case.label)
     wall = time.perf_counter() - start
-    m = case.scenario.data["metrics"]
-    metrics = compute_metrics(result, m["band_rad"], m["t_settle_s"]).to_dict()  # on every sample
-    every = 1 if full_histories else max(1, round(STORED_SAMPLE_S / case.scenario.data["Ts_s"]))
-    result.decimated(every).save(data_file, compress=False)
-    engine, note = str(result.meta.get("engine", "")), str(result.meta.get("engine_note", ""))
-    return BenchRun(case, metrics, wall, data_file, engine=engine, engine_note=note)
+    m = case.scenario.spec.metrics
+    metrics = compute_metrics(result, m.band_rad, m.t_settle_s).to_dict()  # on every sample
+    every = 1 if full_histories else max(1, round(STORED_SAMPLE_S / case.scenario.spec.Ts_s))
+    # The tool's path is stored with the histories: the report draws it without the robot.
+    stored = result.decimated(every).with_tool_path(case.scenario.robot(_BUILD_CACHE))
+    stored.save(data_file, compress=False)
+    return BenchRun(
+        case,
+        metrics,
+        wall,
+        data_file,
+        engine=result.meta.engine,
+        engine_note=result.meta.engine_note,
+        effort_limit_nm=tuple(result.meta["effort_limit_nm"]),
+    )
 
 
 def _slug(label: str) -> str:
@@ -153,8 +164,14 @@ def _slug(label: str) -> str:
 
 def _identity(case: BenchCase, full_histories: bool) -> dict[str, Any]:
     """What makes a stored run this case's run (compared as JSON)."""
-    every = 1 if full_histories else max(1, round(STORED_SAMPLE_S / case.scenario.data["Ts_s"]))
-    ident = {"path": case.path, "label": case.label, "scenario": case.scenario.data, "stored_every": every}
+    every = 1 if full_histories else max(1, round(STORED_SAMPLE_S / case.scenario.spec.Ts_s))
+    ident = {
+        "path": case.path,
+        "label": case.label,
+        "scenario": case.scenario.data,
+        "stored_every": every,
+        "stored": ["histories", "tool_path"],  # what the stored files hold (older records lack the tool path)
+    }
     return json.loads(json.dumps(ident, default=json_default))
 
 
@@ -172,6 +189,7 @@ def _store_run(run: BenchRun, runs_dir: Path, full_histories: bool) -> None:
         "error": run.error,
         "engine": run.engine,
         "engine_note": run.engine_note,
+        "effort_limit_nm": list(run.effort_limit_nm),
     }
     write_text_atomic(_record_file(runs_dir, run.case), json.dumps(record, default=json_default))
 
@@ -193,6 +211,7 @@ def _load_run(case: BenchCase, runs_dir: Path, full_histories: bool) -> BenchRun
             error=str(record["error"]),
             engine=str(record["engine"]),
             engine_note=str(record["engine_note"]),
+            effort_limit_nm=tuple(float(x) for x in record["effort_limit_nm"]),
         )
     except (OSError, ValueError, KeyError, TypeError):  # missing, truncated or foreign: run it again
         return None
@@ -314,7 +333,59 @@ def run_bench(
             exc.add_note(kept)
             raise
         folder.commit()
-    return runs
+    # The runs' files now live in out_dir, not in the staging folder they were written to.
+    return [
+        dataclasses.replace(r, data_file=str(out_dir / Path(r.data_file).relative_to(folder.path)))
+        if r.data_file
+        else r
+        for r in runs
+    ]
+
+
+#: Frames per second of the benchmark's animations (half of the default: the GIFs render in a few seconds).
+ANIMATION_FPS = 5.0
+
+
+def _animate_path(files: list[str], robot_name: str, tool_frame: str | None, labels: list[str], out: str) -> str:
+    from sensorless_ctrl.animation import animate
+
+    robot = load_robot(robot_name, tool_frame)
+    results = [SimulationResult.load(f) for f in files]
+    animate(results, out, robot=robot, titles=labels, fps=ANIMATION_FPS)
+    return out
+
+
+def write_animations(runs: Sequence[BenchRun], out: Path, workers: int = 2) -> tuple[dict[str, str], list[str]]:
+    """One GIF per path in ``out/figures``: the arm under both main controllers, side by side.
+
+    The paths are rendered in parallel on up to ``workers`` processes. Returns the GIFs written
+    (name → relative path) and, for any that failed, why (the benchmark's results stand without it).
+    """
+    fig_dir = out / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    jobs = {}
+    for path in ("circle", "rose"):
+        main = main_runs(runs, path)
+        labels = [label for label in (STA_LABEL, DO_LABEL) if label in main]
+        if not labels:
+            continue
+        robot = main[labels[0]].case.scenario.data["robot"]
+        files = [main[label].data_file for label in labels]
+        name = f"{path}_animation"
+        jobs[name] = (files, robot["name"], robot["tool_frame"] or None, labels, str(fig_dir / f"{name}.gif"))
+    written: dict[str, str] = {}
+    failed: list[str] = []
+    if not jobs:
+        return written, failed
+    with WorkerPool(max(1, min(workers, len(jobs)))) as pool:
+        futures = {name: pool.submit(_animate_path, *args) for name, args in jobs.items()}
+        for name, future in futures.items():
+            try:
+                future.result()
+                written[name] = f"figures/{name}.gif"
+            except Exception as exc:  # an animation that cannot be drawn leaves the benchmark's results intact
+                failed.append(f"{name}.gif was not written: {type(exc).__name__}: {exc}")
+    return written, failed
 
 
 def _write_outputs(
@@ -326,7 +397,7 @@ def _write_outputs(
     start: float,
 ) -> None:
     """iae.csv, metrics.json, the figures, the animations and report.md of finished runs."""
-    from sensorless_ctrl.report import write_animations, write_figures, write_report
+    from sensorless_ctrl.report import write_figures, write_report
 
     n = max((len(r.metrics.get("iae", [])) for r in runs), default=5)
     with atomic_file(folder / "iae.csv") as tmp:

@@ -137,10 +137,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _signature(cls: type) -> str:
+    from sensorless_ctrl.registry import user_parameters
+
     params = []
-    for name, p in inspect.signature(cls.__init__).parameters.items():
-        if name in ("self", "robot", "model", "dt_s"):
-            continue
+    for name, p in user_parameters(cls).items():
         default = "" if p.default is inspect.Parameter.empty else f"={p.default!r}"
         params.append(f"{name}{default}")
     return ", ".join(params)
@@ -164,6 +164,21 @@ def _cmd_list(args: argparse.Namespace) -> int:
     print("controllers:")
     for name in CONTROLLERS.names():
         print(f"  {name}({_signature(CONTROLLERS.get(name))})")
+    return 0
+
+
+def _cmd_schema(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.outputs import write_text_atomic
+    from sensorless_ctrl.scenario_schema import json_schema_text
+
+    if args.out is None:
+        sys.stdout.write(json_schema_text())
+        return 0
+    out = Path(args.out)
+    if out.is_dir():
+        raise InvalidParameterError("--out", args.out, "a file path (this is a folder)")
+    write_text_atomic(out, json_schema_text())
+    print(f"wrote {out}")
     return 0
 
 
@@ -408,6 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sweep(sub)
     _add_tune(sub)
     _add_export(sub)
+    _add_schema(sub)
     return parser
 
 
@@ -591,6 +607,18 @@ def _add_tune(sub: Any) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_tune)
+
+
+def _add_schema(sub: Any) -> None:
+    p = sub.add_parser(
+        "schema",
+        help="the JSON Schema of scenario files",
+        description="Print (or write) the JSON Schema of scenario files, for editors that complete and check "
+        "TOML against a schema (e.g. Taplo / Even Better TOML: put '#:schema ./scenario.schema.json' "
+        "on a scenario file's first line).",
+    )
+    p.add_argument("--out", help="write it to this file instead of printing it")
+    p.set_defaults(func=_cmd_schema)
 
 
 def _add_export(sub: Any) -> None:

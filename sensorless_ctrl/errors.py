@@ -59,7 +59,22 @@ class RobotLoadError(SensorlessCtrlError):
 
 
 class ScenarioError(SensorlessCtrlError, ValueError):
-    """A scenario file is malformed: unknown key, wrong type or bad value."""
+    """A scenario file is malformed: unknown key, wrong type or bad value.
+
+    Attributes:
+        key: The key's full path in the file (e.g. ``plant.disturbance[0].joints``), "" if unknown.
+        value: The value refused (None if there is none, e.g. for a missing key).
+        allowed: What the key allows, in words ("" if not known).
+    """
+
+    def __init__(self, message: str, *, key: str = "", value: Any = None, allowed: str = "") -> None:
+        super().__init__(message)
+        self.key = key
+        self.value = value
+        self.allowed = allowed
+
+    def __reduce__(self) -> tuple[Any, ...]:  # keep the attributes across processes
+        return (_rebuild_scenario_error, (str(self), self.key, self.value, self.allowed))
 
 
 class InverseKinematicsError(SensorlessCtrlError):
@@ -198,3 +213,7 @@ class Interrupted(KeyboardInterrupt):
         self.signum = int(signum)
         self.kept = kept
         super().__init__(kept or f"interrupted by signal {self.signum}")
+
+
+def _rebuild_scenario_error(message: str, key: str, value: Any, allowed: str) -> ScenarioError:
+    return ScenarioError(message, key=key, value=value, allowed=allowed)

@@ -6,14 +6,23 @@ files and :func:`sensorless_ctrl.list_components` read the registries.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import Generic, TypeVar
 
 from sensorless_ctrl.errors import UnknownNameError
 
-__all__ = ["Registry"]
+__all__ = ["BOUND_PARAMETERS", "Registry", "user_parameters"]
+
+#: Constructor parameters the toolkit itself binds (the robot and the sample time), not a user.
+BOUND_PARAMETERS = ("self", "robot", "model", "dt_s")
 
 T = TypeVar("T")
+
+
+def user_parameters(cls: type) -> dict[str, inspect.Parameter]:
+    """The constructor parameters of a component that a user sets (all but :data:`BOUND_PARAMETERS`)."""
+    return {name: p for name, p in inspect.signature(cls.__init__).parameters.items() if name not in BOUND_PARAMETERS}
 
 
 class Registry(Generic[T]):

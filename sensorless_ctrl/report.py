@@ -8,9 +8,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from sensorless_ctrl.errors import ResultFileError
 from sensorless_ctrl.outputs import write_text_atomic
 from sensorless_ctrl.paper import PAPER_TABLE4
-from sensorless_ctrl.robot import Robot, load_robot
+from sensorless_ctrl.runs import DO_LABEL, STA_LABEL, main_runs
 from sensorless_ctrl.simulate import SimulationResult
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -19,25 +20,28 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = ["PAPER_TABLE4", "claims", "write_figures", "write_report"]
 
 
-_STA, _DO = "super_twisting+levant", "do_ctc+velocity_sensor"
+_STA, _DO = STA_LABEL, DO_LABEL
 
 
-def _main_runs(runs: Sequence[BenchRun], path: str) -> dict[str, BenchRun]:
-    return {r.case.label: r for r in runs if r.case.path == path and r.case.label in (_STA, _DO) and not r.error}
+def _tool_path(result: SimulationResult, every_s: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """The tool's stored positions (reference, tracked) every ``every_s`` seconds.
 
-
-def _tool_xyz(result: SimulationResult, robot: Robot, every_s: float = 0.01, which: str = "q") -> np.ndarray:
-    """The tool's position along the run's true configurations (or the reference's, ``which="qd"``)."""
+    Raises:
+        ResultFileError: The result was stored without its tool path (see ``with_tool_path``).
+    """
+    if result.tool_xyz is None or result.tool_xyz_ref is None:
+        raise ResultFileError(
+            f"the run {result.meta.label or result.meta.scenario!r} was stored without its tool path: run it again"
+        )
     t = result.t_s
     dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
     step = max(1, round(every_s / dt))
-    return np.array([robot.tool_position(q) for q in getattr(result, which)[::step]])
+    return result.tool_xyz_ref[::step], result.tool_xyz[::step]
 
 
 def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
     """Write the figures of the main runs into ``out/figures``; returns name → relative path."""
     from sensorless_ctrl import plots
-    from sensorless_ctrl.animation import robot_for
 
     fig_dir = out / "figures"
     fig_dir.mkdir(exist_ok=True)
@@ -48,7 +52,7 @@ def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
         written[name] = f"figures/{name}.png"
 
     for path in ("circle", "rose"):
-        main = _main_runs(runs, path)
+        main = main_runs(runs, path)
         if not main:
             continue
         results = []
@@ -56,9 +60,8 @@ def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
             if label in main:
                 results.append(SimulationResult.load(main[label].data_file).with_meta(label=label))
         first = results[0]
-        robot = robot_for(first)  # the robot the run recorded: its source and tool frame
-        ref_xyz = _tool_xyz(first, robot, which="qd")  # the reference's own joint angles, through FK
-        tracked = [(str(r.meta["label"]), _tool_xyz(r, robot)) for r in results]
+        ref_xyz = _tool_path(first)[0]  # the reference's own joint angles, through FK when it ran
+        tracked = [(r.meta.label, _tool_path(r)[1]) for r in results]
         save(f"{path}_tool_path", plots.plot_tool_path(ref_xyz, tracked, f"{path}: tool path, reference and tracked"))
         save(f"{path}_joints", plots.plot_joints(results, f"{path}: joint angles and references"))
         save(f"{path}_errors", plots.plot_joint_errors(results, f"{path}: joint tracking errors"))
@@ -80,7 +83,7 @@ def claims(runs: Sequence[BenchRun]) -> list[tuple[str, str, str]]:
     """The paper's claims (SPEC §8) with our numbers and a verdict: (claim, evidence, verdict)."""
     out = []
     for path in ("circle", "rose"):
-        main = _main_runs(runs, path)
+        main = main_runs(runs, path)
         if _STA not in main or _DO not in main:
             out.append((f"{path}: all claims", "a main run failed or is missing", "cannot be checked"))
             continue
@@ -124,8 +127,8 @@ def claims(runs: Sequence[BenchRun]) -> list[tuple[str, str, str]]:
             )
         )
         scenario = main[_STA].case.scenario
-        limits = load_robot(scenario.data["robot"]["name"], scenario.data["robot"]["tool_frame"] or None).effort_limit
-        saturates = "saturate" if scenario.data["plant"]["saturate"] else "do not saturate"
+        limits = np.asarray(main[_STA].effort_limit_nm)
+        saturates = "saturate" if scenario.spec.plant.saturate else "do not saturate"
         e_sta, e_do = sum(sta["effort"]), sum(do["effort"])
         p_sta, p_do = max(sta["peak_tau"]), max(do["peak_tau"])
         if e_sta < e_do and p_sta < p_do:
@@ -212,7 +215,7 @@ def _constant_references(runs: Sequence[BenchRun]) -> dict[str, list[int]]:
     """Per path, the joints whose reference does not move in the run (read from the saved data)."""
     out = {}
     for path in ("circle", "rose"):
-        main = _main_runs(runs, path)
+        main = main_runs(runs, path)
         if not main:
             continue
         run = next(iter(main.values()))
@@ -222,54 +225,6 @@ def _constant_references(runs: Sequence[BenchRun]) -> dict[str, list[int]]:
         if joints:
             out[path] = joints
     return out
-
-
-#: Frames per second of the benchmark's animations (half of the default: the GIFs render in a few seconds).
-ANIMATION_FPS = 5.0
-
-
-def _animate_path(files: list[str], robot_name: str, tool_frame: str | None, labels: list[str], out: str) -> str:
-    from sensorless_ctrl.animation import animate
-
-    robot = load_robot(robot_name, tool_frame)
-    results = [SimulationResult.load(f) for f in files]
-    animate(results, out, robot=robot, titles=labels, fps=ANIMATION_FPS)
-    return out
-
-
-def write_animations(runs: Sequence[BenchRun], out: Path, workers: int = 2) -> tuple[dict[str, str], list[str]]:
-    """One GIF per path in ``out/figures``: the arm under both main controllers, side by side.
-
-    The paths are rendered in parallel on up to ``workers`` processes. Returns the GIFs written
-    (name → relative path) and, for any that failed, why (the benchmark's results stand without it).
-    """
-    from sensorless_ctrl._workers import WorkerPool
-
-    fig_dir = out / "figures"
-    fig_dir.mkdir(exist_ok=True)
-    jobs = {}
-    for path in ("circle", "rose"):
-        main = _main_runs(runs, path)
-        labels = [label for label in (_STA, _DO) if label in main]
-        if not labels:
-            continue
-        robot = main[labels[0]].case.scenario.data["robot"]
-        files = [main[label].data_file for label in labels]
-        name = f"{path}_animation"
-        jobs[name] = (files, robot["name"], robot["tool_frame"] or None, labels, str(fig_dir / f"{name}.gif"))
-    written: dict[str, str] = {}
-    failed: list[str] = []
-    if not jobs:
-        return written, failed
-    with WorkerPool(max(1, min(workers, len(jobs)))) as pool:
-        futures = {name: pool.submit(_animate_path, *args) for name, args in jobs.items()}
-        for name, future in futures.items():
-            try:
-                future.result()
-                written[name] = f"figures/{name}.gif"
-            except Exception as exc:  # an animation that cannot be drawn leaves the benchmark's results intact
-                failed.append(f"{name}.gif was not written: {type(exc).__name__}: {exc}")
-    return written, failed
 
 
 def write_report(

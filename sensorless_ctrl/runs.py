@@ -13,7 +13,10 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:  # pragma: no cover
     from sensorless_ctrl.scenario import Scenario
 
-__all__ = ["BenchCase", "BenchRun", "iae_table"]
+__all__ = ["DO_LABEL", "STA_LABEL", "BenchCase", "BenchRun", "iae_table", "main_runs"]
+
+#: The labels of the paper's two schemes: the proposed one, and the DO-CTC baseline.
+STA_LABEL, DO_LABEL = "super_twisting+levant", "do_ctc+velocity_sensor"
 
 
 @dataclass(frozen=True)
@@ -33,7 +36,18 @@ class BenchCase:
 
 @dataclass
 class BenchRun:
-    """What a finished run returns to the benchmark."""
+    """What a finished run returns to the benchmark.
+
+    Attributes:
+        case: The case it ran.
+        metrics: Its :class:`~sensorless_ctrl.metrics.Metrics` as a dictionary (empty if it failed).
+        wall_s: Wall time [s].
+        data_file: Its stored histories ("" if none).
+        error: Why it failed ("" if it did not).
+        engine: The engine that ran it.
+        engine_note: Why it fell back to Python ("" if it did not).
+        effort_limit_nm: The robot's effort limits [N·m] (empty if it failed), for the report.
+    """
 
     case: BenchCase
     metrics: dict[str, Any]
@@ -42,6 +56,14 @@ class BenchRun:
     error: str = ""
     engine: str = ""
     engine_note: str = ""
+    effort_limit_nm: tuple[float, ...] = ()
+
+
+def main_runs(runs: Sequence[BenchRun], path: str) -> dict[str, BenchRun]:
+    """The paper's two schemes' finished runs on ``path``, by label."""
+    return {
+        r.case.label: r for r in runs if r.case.path == path and r.case.label in (STA_LABEL, DO_LABEL) and not r.error
+    }
 
 
 def iae_table(runs: Sequence[BenchRun]) -> str:

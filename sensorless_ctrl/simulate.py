@@ -72,6 +72,10 @@ class SimulationResult:
             flat array (e.g. the super-twisting integral, Chen's z), (K, n_state); (K, 0) otherwise.
         meta: Names, steps, seed and parameters of the run: a :class:`~sensorless_ctrl.runinfo.RunInfo`,
             immutable (a dictionary given here is converted); :meth:`with_meta` makes a changed copy.
+        tool_xyz: The tool's position along ``q`` [m], (K, 3), or None if not computed
+            (:meth:`with_tool_path` adds it, so that a stored result draws its task-space path
+            without the robot).
+        tool_xyz_ref: The tool's position along the reference ``qd`` [m], (K, 3), or None.
     """
 
     t_s: np.ndarray
@@ -90,10 +94,36 @@ class SimulationResult:
     e_hat_q: np.ndarray
     controller_state: np.ndarray
     meta: RunInfo = field(default_factory=RunInfo)
+    tool_xyz: np.ndarray | None = None
+    tool_xyz_ref: np.ndarray | None = None
+
+    #: The histories a result may lack (computed on demand, e.g. by :meth:`with_tool_path`).
+    OPTIONAL = ("tool_xyz", "tool_xyz_ref")
 
     def __post_init__(self) -> None:
         if not isinstance(self.meta, RunInfo):
             object.__setattr__(self, "meta", RunInfo(self.meta))
+
+    def _arrays(self) -> dict[str, np.ndarray]:
+        """Every history the result holds, by name."""
+        return {
+            f.name: getattr(self, f.name)
+            for f in fields(self)
+            if f.name != "meta" and getattr(self, f.name) is not None
+        }
+
+    def with_tool_path(self, robot: Any) -> SimulationResult:
+        """The same result with :attr:`tool_xyz` and :attr:`tool_xyz_ref` computed on ``robot`` (forward kinematics).
+
+        Raises:
+            ResultFileError: ``robot`` is not the robot the result was recorded on.
+        """
+        from sensorless_ctrl.animation import check_robot, tool_positions
+
+        check_robot(self, robot)
+        return dataclasses.replace(
+            self, tool_xyz=tool_positions(robot, self.q), tool_xyz_ref=tool_positions(robot, self.qd)
+        )
 
     def with_meta(self, **changes: Any) -> SimulationResult:
         """The same result (its arrays shared, not copied) with entries of ``meta`` set."""
@@ -156,7 +186,7 @@ class SimulationResult:
             raise InvalidParameterError("every", every, "a whole number of samples >= 1")
         if every == 1:
             return self
-        arrays = {f.name: getattr(self, f.name)[::every] for f in fields(self) if f.name != "meta"}
+        arrays = {name: a[::every] for name, a in self._arrays().items()}
         return SimulationResult(**arrays, meta=self.meta.replace(decimated_every=every * self.meta.decimated_every))
 
     def save(self, path: str | Path, compress: bool = True) -> Path:
@@ -170,7 +200,7 @@ class SimulationResult:
         from sensorless_ctrl.outputs import atomic_file
 
         path = Path(path)
-        arrays = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "meta"}
+        arrays = self._arrays()
         write = np.savez_compressed if compress else np.savez
         with atomic_file(path) as tmp, open(tmp, "wb") as fh:
             write(fh, meta=np.array(json.dumps(self.meta.to_dict(), default=json_default)), **arrays)
@@ -186,10 +216,10 @@ class SimulationResult:
         path = Path(path)
         try:
             with np.load(path, allow_pickle=False) as data:
-                missing = [f.name for f in fields(cls) if f.name not in data.files]
+                missing = [f.name for f in fields(cls) if f.name not in data.files and f.name not in cls.OPTIONAL]
                 if missing:
                     raise ResultFileError(f"{str(path)!r} is not a simulation result: it has no {', '.join(missing)}")
-                arrays = {f.name: data[f.name] for f in fields(cls) if f.name != "meta"}
+                arrays = {f.name: data[f.name] for f in fields(cls) if f.name != "meta" and f.name in data.files}
                 meta = json.loads(str(data["meta"]))
         except FileNotFoundError:
             raise ResultFileError(f"result file {str(path)!r} does not exist") from None
@@ -277,6 +307,8 @@ class PreparedRun:
             "duration_s": self.K * self.Ts_s,
             "seed": seed,
             "disturbance_bound_nm": plant.disturbance_bound_nm.tolist(),
+            "effort_limit_nm": robot.effort_limit.tolist(),
+            "saturate": bool(plant.saturate),
             "engine": engine,
         }
 

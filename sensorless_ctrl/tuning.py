@@ -15,7 +15,6 @@ a per-joint default (a vector) is tuned as one factor on the whole vector.
 from __future__ import annotations
 
 import csv
-import inspect
 import json
 import math
 from collections.abc import Callable, Sequence
@@ -27,6 +26,7 @@ import numpy as np
 
 from sensorless_ctrl.errors import InvalidParameterError, SensorlessCtrlError
 from sensorless_ctrl.metrics import compute_metrics
+from sensorless_ctrl.registry import user_parameters
 from sensorless_ctrl.scenario import Scenario
 
 __all__ = ["TuningResult", "default_cases", "tune"]
@@ -83,11 +83,11 @@ def _defaults(scenario: Scenario, name: str) -> Any:
         return given[key]
     built = scenario.build()
     part = built.observer if section == "observer" else built.controller
-    params = inspect.signature(type(part).__init__).parameters
+    params = user_parameters(type(part))
     if key in params and isinstance(params[key].default, int | float) and not isinstance(params[key].default, bool):
         return float(params[key].default)
     if key not in params:
-        allowed = [p for p in params if p not in ("self", "robot", "model", "dt_s", "saturate", "scheme")]
+        allowed = [p for p in params if p not in ("saturate", "scheme")]
         raise InvalidParameterError("params", name, f"a parameter of the {section}: {', '.join(allowed)}")
     value = getattr(part, key, None)
     if isinstance(value, np.ndarray):

@@ -171,9 +171,9 @@ def _broken_animation(*args):
 
 
 def test_a_failed_animation_leaves_the_benchmark_intact(tmp_path, monkeypatch):
-    import sensorless_ctrl.report as report
+    import sensorless_ctrl.bench as bench
 
-    monkeypatch.setattr(report, "_animate_path", _broken_animation)  # the forked workers inherit it
+    monkeypatch.setattr(bench, "_animate_path", _broken_animation)  # the forked workers inherit it
     out = tmp_path / "b"
     assert main(["bench", "--out", str(out), "--duration", "0.2", "--quiet", "--workers", "1"]) == 0
     text = (out / "report.md").read_text()

@@ -169,7 +169,9 @@ def test_interrupted_bench_leaves_no_process_and_resumes_to_the_same_outputs(sig
     out = tmp_path / "bench"
     first, _ = interrupt([*BENCH, "--out", str(out)], sig, rng)
     partial = tmp_path / ".bench.partial"
-    if first.returncode != 0 and "kept" in first.stderr:
+    if first.returncode != 0 and "nothing was kept" in first.stderr:  # stopped before any run had finished
+        assert not partial.exists()
+    elif first.returncode != 0 and "kept" in first.stderr:
         assert partial.is_dir() and str(partial) in first.stderr
     run_cli([*BENCH, "--out", str(out)])
     assert not partial.exists()

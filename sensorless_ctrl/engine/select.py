@@ -11,7 +11,7 @@ Python engine otherwise; the result's ``meta["engine_note"]`` then says why, and
 from __future__ import annotations
 
 import warnings
-from typing import Any
+from typing import Any, Literal, get_args
 
 from sensorless_ctrl.errors import InvalidParameterError, MissingDependencyError, NotCompilableError
 from sensorless_ctrl.simulate import SimulationResult, simulate
@@ -19,7 +19,9 @@ from sensorless_ctrl.simulate import SimulationResult, simulate
 __all__ = ["ENGINES", "EngineFallbackWarning", "run_on_engine"]
 
 #: The engines a run may ask for.
-ENGINES = ("python", "compiled", "auto")
+#: The engines a run can use: the Python loop, the compiled one, or compiled when every part compiles.
+EngineName = Literal["python", "compiled", "auto"]
+ENGINES: tuple[str, ...] = get_args(EngineName)
 
 
 class EngineFallbackWarning(UserWarning):

@@ -16,7 +16,7 @@ below 0.7 rad/s and accelerations below 2 rad/s², far below the A255's
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 
@@ -36,7 +36,9 @@ PAPER_PATHS = {
 }
 register_preset("catalyst5", "paths", PAPER_PATHS)
 
-_KINDS = ("circle", "rose", "segment")
+#: The path kinds a scenario file can name (each has a default for every robot).
+PathKind = Literal["circle", "rose", "segment"]
+_KINDS: tuple[str, ...] = get_args(PathKind)
 
 
 def default_path(robot: Robot, kind: str) -> tuple[Path, TimeLaw, IKOptions]:

@@ -1,0 +1,81 @@
+"""The benchmark's report reads only what the runs stored: no robot is loaded, no reference re-solved."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import sensorless_ctrl.robot as robot_mod
+from sensorless_ctrl import report
+from sensorless_ctrl.bench import run_bench
+from sensorless_ctrl.errors import ResultFileError
+from sensorless_ctrl.robot import load_robot
+from sensorless_ctrl.runs import STA_LABEL
+from sensorless_ctrl.scenario import Scenario
+from sensorless_ctrl.simulate import SimulationResult
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "b"
+    runs = run_bench(out, duration_s=0.3, workers=1, animations=False)
+    return out, runs
+
+
+def test_stored_tool_path_is_the_forward_kinematics_of_the_stored_angles(bench):
+    _, runs = bench
+    robot = load_robot("catalyst5")
+    model, data = robot.model, robot.model.createData()
+    frame = model.getFrameId(robot.tool_frame)
+    for run in runs:
+        result = SimulationResult.load(run.data_file)
+        assert result.tool_xyz is not None and result.tool_xyz.shape == (len(result.t_s), 3)
+        for k in (0, len(result.t_s) // 2, len(result.t_s) - 1):  # joint placements, then the frame's, by hand
+            for q, xyz in ((result.q[k], result.tool_xyz[k]), (result.qd[k], result.tool_xyz_ref[k])):
+                pin.forwardKinematics(model, data, q)
+                parent = model.frames[frame].parentJoint
+                expected = (data.oMi[parent] * model.frames[frame].placement).translation
+                np.testing.assert_allclose(xyz, expected, atol=1e-12)
+        assert run.effort_limit_nm == tuple(robot.effort_limit)
+
+
+def test_report_and_figures_need_no_robot_and_no_scenario_build(bench, tmp_path, monkeypatch):
+    _, runs = bench
+    limits = " ".join(f"{x:g}" for x in load_robot("catalyst5").effort_limit)  # the stored limits are the robot's
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the report loaded a robot or rebuilt a scenario")
+
+    monkeypatch.setattr(robot_mod, "load_robot", refuse)
+    monkeypatch.setattr(robot_mod.Robot, "__init__", refuse)
+    monkeypatch.setattr(Scenario, "build", refuse)
+    monkeypatch.setattr(Scenario, "robot", refuse)
+    monkeypatch.setattr(pin, "buildModelFromUrdf", refuse)
+    figures = report.write_figures(runs, tmp_path)
+    assert {"circle_tool_path", "rose_tool_path", "circle_joints", "payload"} <= set(figures)
+    path = report.write_report(runs, tmp_path, figures, 1.0)
+    text = path.read_text(encoding="utf-8")
+    assert f"the robot's effort limits are {limits} N·m" in text
+
+
+def test_a_result_stored_without_its_tool_path_is_refused_by_name(bench, tmp_path):
+    _, runs = bench
+    result = SimulationResult.load(runs[0].data_file)
+    bare = SimulationResult(
+        **{k: v for k, v in result._arrays().items() if k not in SimulationResult.OPTIONAL}, meta=result.meta
+    )
+    bare.save(tmp_path / "bare.npz")
+    again = SimulationResult.load(tmp_path / "bare.npz")
+    assert again.tool_xyz is None
+    assert np.array_equal(again.q, result.q)
+    with pytest.raises(ResultFileError, match="without its tool path"):
+        report._tool_path(again)
+    assert runs[0].case.label in (STA_LABEL, runs[0].case.label)
+
+
+def test_with_tool_path_refuses_another_robot(bench):
+    _, runs = bench
+    result = SimulationResult.load(runs[0].data_file)
+    with pytest.raises(ResultFileError):
+        result.with_tool_path(load_robot("ur5"))
