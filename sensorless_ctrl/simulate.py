@@ -18,7 +18,7 @@ import json
 import math
 import weakref
 import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -39,8 +39,8 @@ from sensorless_ctrl.runinfo import RunInfo
 
 __all__ = [
     "PreparedRun",
+    "Recording",
     "SimulationResult",
-    "assemble_result",
     "json_default",
     "prepare_run",
     "sample_function",
@@ -487,19 +487,11 @@ def simulate(
         InvalidParameterError: Inconsistent steps or sizes.
     """
     prep = prepare_run(plant, observer, controller, reference, duration_s, h_s, Ts_s, q0, v0, seed)
-    robot = plant.robot
-    nq, nv = robot.nq, robot.nv
-    K, t, ref = prep.K, prep.t, prep.ref
+    K, t = prep.K, prep.t
     q, v = prep.q0.copy(), prep.v0.copy()
     sample = sample_function(plant, observer, controller, prep, h_s)
-    Q = np.empty((K + 1, nq))
-    V = np.empty((K + 1, nv))
-    TAU = np.empty((K + 1, nv))
-    Y = np.empty((K + 1, nq))
-    QH = np.empty((K + 1, nq))
-    VH = np.empty((K + 1, nv))
-    PAY = prep.payload_at_samples(plant.payload.masses_kg[0])
-    CS = np.empty((K + 1, 0))
+    recording = Recording.allocate(K + 1, plant.robot.nq, plant.robot.nv)
+    record = recording.record
     vb2 = velocity_bound**2
     ostate: Any = None
     cstate: Any = None
@@ -507,35 +499,24 @@ def simulate(
     meta = prep.meta(plant, observer, controller, h_s, seed, "python")
 
     def diverged(k: int, reason: str) -> SimulationDivergedError:
-        partial = assemble_result(k, t, Q, V, TAU, Y, QH, VH, ref, prep.tau_d_half, prep.m, PAY, CS, robot, meta)
-        return SimulationDivergedError(float(t[k]), reason, partial)
+        return SimulationDivergedError(float(t[k]), reason, recording.result(k, prep, plant, meta))
 
     for k in range(K + 1):
-        q_next, v_next, ostate, cstate_next, tau, y, qh, vh, c_before = sample(k, q, v, ostate, cstate)
-        if k == 0 and c_before.size:
-            CS = np.empty((K + 1, c_before.size))
-        if CS.shape[1]:
-            CS[k] = c_before
-        cstate = cstate_next
-        Q[k] = q
-        V[k] = v
-        TAU[k] = tau
-        Y[k] = y
-        QH[k] = qh
-        VH[k] = vh
+        q_next, v_next, ostate, cstate, tau, y, qh, vh, c_before = sample(k, q, v, ostate, cstate)
+        record(k, q, v, tau, y, qh, vh, c_before)
         if not (tau @ tau < 1e300):
             raise diverged(k, "the controller returned a non-finite torque")
         if k == K:
             break
         q, v = q_next, v_next
         if not (v @ v < vb2):  # also catches NaN (q only ever moves by v)
-            Q[k + 1], V[k + 1] = q, v
+            recording.q[k + 1], recording.v[k + 1] = q, v
             raise diverged(k + 1, f"|v| = {np.sqrt(v @ v):.3g} rad/s exceeds the bound {velocity_bound:g} rad/s")
         if progress is not None and k % report_every == 0:
             progress(k / K)
     if progress is not None:
         progress(1.0)
-    return assemble_result(K + 1, t, Q, V, TAU, Y, QH, VH, ref, prep.tau_d_half, prep.m, PAY, CS, robot, meta)
+    return recording.result(K + 1, prep, plant, meta)
 
 
 def sample_function(plant: Plant, observer: Observer, controller: Controller, prep: PreparedRun, h_s: float):
@@ -583,38 +564,88 @@ def sample_function(plant: Plant, observer: Observer, controller: Controller, pr
     return sample
 
 
-def assemble_result(k, t, Q, V, TAU, Y, QH, VH, ref, tau_d_half, m, PAY, CS, robot, meta):
-    """The :class:`SimulationResult` of the first ``k`` recorded samples (both engines build theirs with it)."""
-    qd = ref.q[:k]
-    q = Q[:k]
-    if robot.is_vector_space:
-        e = qd - q
-        e_hat = q - QH[:k]
-    else:
-        e = np.array([robot.difference(a, b) for a, b in zip(q, qd)]).reshape(k, robot.nv)
-        e_hat = np.array([robot.difference(a, b) for a, b in zip(QH[:k], q)]).reshape(k, robot.nv)
-    full = k == len(t)
+@dataclass
+class Recording:
+    """The histories a loop records, one row per sample: both engines fill one, then make the result of it.
 
-    def take(a: np.ndarray) -> np.ndarray:
-        # A whole run keeps its arrays as they are (views of the engine's buffers, or read-only
-        # shared reference samples); a truncated one copies, so that the rest can be freed.
-        return a[:k] if full else a[:k].copy()
+    Attributes:
+        q, v, tau, y, q_hat, v_hat: As in :class:`SimulationResult`, (K + 1, ·) buffers.
+        controller_state: The controller's flat state before each sample's update, (K + 1, n_state);
+            (K + 1, 0) until a sample records a non-empty state.
+    """
 
-    return SimulationResult(
-        t_s=take(t),
-        q=take(q),
-        v=take(V),
-        tau=take(TAU),
-        y=take(Y),
-        q_hat=take(QH),
-        v_hat=take(VH),
-        qd=take(qd),
-        dqd=take(ref.v),
-        ddqd=take(ref.a),
-        tau_d=tau_d_half[: 2 * m * k : 2 * m].copy(),
-        payload_kg=take(PAY),
-        e=e,
-        e_hat_q=e_hat,
-        controller_state=take(CS),
-        meta=dict(meta),
-    )
+    q: np.ndarray
+    v: np.ndarray
+    tau: np.ndarray
+    y: np.ndarray
+    q_hat: np.ndarray
+    v_hat: np.ndarray
+    controller_state: np.ndarray
+
+    @classmethod
+    def allocate(cls, n: int, nq: int, nv: int) -> Recording:
+        """Empty buffers for ``n`` samples."""
+        e = np.empty
+        return cls(e((n, nq)), e((n, nv)), e((n, nv)), e((n, nq)), e((n, nq)), e((n, nv)), e((n, 0)))
+
+    def record(
+        self,
+        k: int,
+        q: np.ndarray,
+        v: np.ndarray,
+        tau: np.ndarray,
+        y: np.ndarray,
+        q_hat: np.ndarray,
+        v_hat: np.ndarray,
+        controller_state: np.ndarray,
+    ) -> None:
+        """Store sample ``k`` (the Python engine's loop, once a sample)."""
+        self.q[k] = q
+        self.v[k] = v
+        self.tau[k] = tau
+        self.y[k] = y
+        self.q_hat[k] = q_hat
+        self.v_hat[k] = v_hat
+        if k == 0 and controller_state.size:  # a flat state is recorded; a structured one is not
+            self.controller_state = np.empty((len(self.q), controller_state.size))
+        if self.controller_state.shape[1]:
+            self.controller_state[k] = controller_state
+
+    def result(self, k: int, prep: PreparedRun, plant: Plant, meta: Mapping[str, Any]) -> SimulationResult:
+        """The :class:`SimulationResult` of the first ``k`` recorded samples."""
+        robot = plant.robot
+        ref, t = prep.ref, prep.t
+        qd = ref.q[:k]
+        q = self.q[:k]
+        if robot.is_vector_space:
+            e = qd - q
+            e_hat = q - self.q_hat[:k]
+        else:
+            e = np.array([robot.difference(a, b) for a, b in zip(q, qd)]).reshape(k, robot.nv)
+            e_hat = np.array([robot.difference(a, b) for a, b in zip(self.q_hat[:k], q)]).reshape(k, robot.nv)
+        full = k == len(t)
+
+        def take(a: np.ndarray) -> np.ndarray:
+            # A whole run keeps its arrays as they are (views of the engine's buffers, or read-only
+            # shared reference samples); a truncated one copies, so that the rest can be freed.
+            return a[:k] if full else a[:k].copy()
+
+        m = prep.m
+        return SimulationResult(
+            t_s=take(t),
+            q=take(q),
+            v=take(self.v),
+            tau=take(self.tau),
+            y=take(self.y),
+            q_hat=take(self.q_hat),
+            v_hat=take(self.v_hat),
+            qd=take(qd),
+            dqd=take(ref.v),
+            ddqd=take(ref.a),
+            tau_d=prep.tau_d_half[: 2 * m * k : 2 * m].copy(),
+            payload_kg=take(prep.payload_at_samples(plant.payload.masses_kg[0])),
+            e=e,
+            e_hat_q=e_hat,
+            controller_state=take(self.controller_state),
+            meta=dict(meta),
+        )

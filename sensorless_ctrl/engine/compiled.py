@@ -45,7 +45,7 @@ from sensorless_ctrl.outputs import remove_dead_folders
 from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.references.base import JointReference
 from sensorless_ctrl.robot import Robot
-from sensorless_ctrl.simulate import PreparedRun, SimulationResult, assemble_result, prepare_run
+from sensorless_ctrl.simulate import PreparedRun, Recording, SimulationResult, prepare_run
 from sensorless_ctrl.symbolic.dynamics import model_inertias
 
 __all__ = [
@@ -562,9 +562,5 @@ def _result(prep, outs, k, engine, run, h_s):
         "compile_s": engine.compile_s,
         "lanes": engine.lanes,
     }
-    Q, V, TAU, Y, QH, VH = (part(n) for n in ("y.q", "y.v", "y.tau", "y.y", "y.q_hat", "y.v_hat"))
-    CS = part("y.c")
-    PAY = prep.payload_at_samples(plant.payload.masses_kg[0])
-    return assemble_result(
-        k, prep.t, Q, V, TAU, Y, QH, VH, prep.ref, prep.tau_d_half, prep.m, PAY, CS, plant.robot, meta
-    )
+    names = ("y.q", "y.v", "y.tau", "y.y", "y.q_hat", "y.v_hat", "y.c")
+    return Recording(*(part(n) for n in names)).result(k, prep, plant, meta)
