@@ -374,7 +374,8 @@ class Animator:
         tmp = out.with_name(f".{out.stem}.part{out.suffix}")
         try:
             make = mpl_animation.PillowWriter if suffix == ".gif" else mpl_animation.FFMpegWriter
-            writer = make(fps=self.fps)
+            # matplotlib's stubs say int; both writers take any positive rate (a frame lasts 1000 / fps ms).
+            writer = make(fps=self.fps)  # type: ignore[arg-type]
             anim.save(str(tmp), writer=writer, dpi=dpi)
             tmp.replace(out)
         finally:

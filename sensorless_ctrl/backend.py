@@ -28,6 +28,7 @@ declares in its ``reads``: the position samples always, the noisy velocity senso
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import partial
 from typing import Any, ClassVar
 
@@ -54,14 +55,23 @@ READS = ("position", "velocity_sensor", "truth")
 class Backend:
     """The operations a law may call, bound to one robot model.
 
-    Array operations (elementwise on vectors): :meth:`sqrt`, :meth:`abs`, :meth:`sign`,
-    :meth:`tanh`, :meth:`exp`, :meth:`floor`, :meth:`sin`, :meth:`cos`, :meth:`where`, :meth:`maximum`,
-    :meth:`minimum`, :meth:`clip`; linear algebra: :meth:`solve`; construction:
-    :meth:`zeros`, :meth:`concat`.
+    Each backend binds its own implementations of the operations below: numpy and Pinocchio
+    evaluate them (:class:`NumpyBackend`), CasADi traces them
+    (:class:`~sensorless_ctrl.symbolic.backend.CasadiBackend`). They are declared as callable
+    attributes, not methods, because a backend binds them to functions of its library (a numpy
+    ufunc, a Pinocchio algorithm with its model and data bound), which is what keeps the Python
+    engine fast.
+
+    Array operations (elementwise on vectors): ``sqrt``, ``abs``, ``sign`` (0 at 0), ``tanh``,
+    ``exp``, ``floor``, ``sin``, ``cos``, ``where(condition, a, b)``, ``maximum(a, b)``,
+    ``minimum(a, b)``, and :meth:`clip`; linear algebra: ``solve(A, b)`` (x with A x = b);
+    construction: ``zeros(n)``, :meth:`concat`.
 
     Model operations of :attr:`robot` (the controller's own model for a controller):
-    :meth:`rnea`, :meth:`mass`, :meth:`nle`, :meth:`gravity`, :meth:`aba`, and the
-    configuration maps :meth:`integrate` (q ⊕ dv) and :meth:`difference` (q1 ⊖ q0).
+    ``rnea(q, v, a)`` = M(q) a + C(q, v) v + g(q), :meth:`mass` (M(q), full and symmetric),
+    ``nle(q, v)`` = C(q, v) v + g(q), ``gravity(q)`` = g(q), ``aba(q, v, tau)`` (forward
+    dynamics), and the configuration maps ``integrate(q, dv)`` = q ⊕ dv and
+    ``difference(q0, q1)`` = q1 ⊖ q0.
 
     Attributes:
         robot: The model the model operations use.
@@ -74,102 +84,49 @@ class Backend:
     name: ClassVar[str] = ""
     symbolic: ClassVar[bool] = False
 
+    # Array operations, elementwise: x ↦ f(x).
+    sqrt: Callable[..., Any]
+    abs: Callable[..., Any]
+    sign: Callable[..., Any]
+    tanh: Callable[..., Any]
+    exp: Callable[..., Any]
+    floor: Callable[..., Any]
+    sin: Callable[..., Any]
+    cos: Callable[..., Any]
+    # (condition, a, b) ↦ a where the condition holds, else b; (a, b) ↦ max, min.
+    where: Callable[..., Any]
+    maximum: Callable[..., Any]
+    minimum: Callable[..., Any]
+    # (A, b) ↦ x with A x = b; n ↦ n zeros.
+    solve: Callable[..., Any]
+    zeros: Callable[..., Any]
+    # Model operations (see the class docstring).
+    rnea: Callable[..., Any]
+    nle: Callable[..., Any]
+    gravity: Callable[..., Any]
+    aba: Callable[..., Any]
+    integrate: Callable[..., Any]
+    difference: Callable[..., Any]
+
     def __init__(self, robot: Robot) -> None:
         self.robot = robot
         self.is_vector_space = robot.is_vector_space
         self.nq, self.nv = robot.nq, robot.nv
 
-    # The signatures, for the reader; each backend binds its own implementations.
-    def sqrt(self, x: Any) -> Any:
-        """√x."""
-        raise NotImplementedError
-
-    def abs(self, x: Any) -> Any:
-        """|x|."""
-        raise NotImplementedError
-
-    def sign(self, x: Any) -> Any:
-        """Sign x (0 at 0)."""
-        raise NotImplementedError
-
-    def tanh(self, x: Any) -> Any:
-        """Tanh x."""
-        raise NotImplementedError
-
-    def exp(self, x: Any) -> Any:
-        """Exp x."""
-        raise NotImplementedError
-
-    def floor(self, x: Any) -> Any:
-        """⌊x⌋."""
-        raise NotImplementedError
-
-    def sin(self, x: Any) -> Any:
-        """Sin x."""
-        raise NotImplementedError
-
-    def cos(self, x: Any) -> Any:
-        """Cos x."""
-        raise NotImplementedError
-
-    def where(self, condition: Any, a: Any, b: Any) -> Any:
-        """A where ``condition`` holds, else b (elementwise)."""
-        raise NotImplementedError
-
-    def maximum(self, a: Any, b: Any) -> Any:
-        """max(a, b) elementwise."""
-        raise NotImplementedError
-
-    def minimum(self, a: Any, b: Any) -> Any:
-        """min(a, b) elementwise."""
-        raise NotImplementedError
-
     def clip(self, x: Any, lower: Any, upper: Any) -> Any:
         """X clipped to [lower, upper] elementwise."""
         return self.minimum(self.maximum(x, lower), upper)
 
-    def solve(self, A: Any, b: Any) -> Any:
-        """X with A x = b."""
-        raise NotImplementedError
-
-    def zeros(self, n: int) -> Any:
-        """A vector of n zeros."""
-        raise NotImplementedError
-
     def concat(self, *parts: Any) -> Any:
         """The vectors one after the other."""
-        raise NotImplementedError
-
-    def rnea(self, q: Any, v: Any, a: Any) -> Any:
-        """M(q) a + C(q, v) v + g(q) [N·m] (recursive Newton–Euler)."""
         raise NotImplementedError
 
     def mass(self, q: Any) -> Any:
         """The joint-space inertia M(q), full and symmetric [nv × nv]."""
         raise NotImplementedError
 
-    def nle(self, q: Any, v: Any) -> Any:
-        """C(q, v) v + g(q) [N·m]."""
-        raise NotImplementedError
-
-    def gravity(self, q: Any) -> Any:
-        """g(q) [N·m]."""
-        raise NotImplementedError
-
-    def aba(self, q: Any, v: Any, tau: Any) -> Any:
-        """Forward dynamics [rad/s²] (articulated-body algorithm)."""
-        raise NotImplementedError
-
     def forward_dynamics(self, payload_kg: Any) -> Any:
         """The forward dynamics (q, v, τ) → q̈ with ``payload_kg`` at the tool frame (a plant backend only)."""
-        raise NotImplementedError
-
-    def integrate(self, q: Any, dv: Any) -> Any:
-        """Q ⊕ dv [nq]."""
-        raise NotImplementedError
-
-    def difference(self, q0: Any, q1: Any) -> Any:
-        """q1 ⊖ q0 [nv]."""
         raise NotImplementedError
 
 
@@ -223,8 +180,9 @@ class NumpyBackend(Backend):
         return np.concatenate([np.atleast_1d(p) for p in parts])
 
     def mass(self, q: np.ndarray) -> np.ndarray:
-        M = pin.crba(self._model, self._data, q)
-        return np.triu(M) + np.triu(M, 1).T
+        M: np.ndarray = pin.crba(self._model, self._data, q)
+        full: np.ndarray = np.triu(M) + np.triu(M, 1).T
+        return full
 
     def forward_dynamics(self, payload_kg: float) -> Any:
         if payload_kg != self._payload:
@@ -236,7 +194,8 @@ class NumpyBackend(Backend):
 
 
 def _vector_difference(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
-    return q1 - q0
+    out: np.ndarray = q1 - q0
+    return out
 
 
 # ----------------------------------------------------------------- states

@@ -43,8 +43,13 @@ __all__ = [
 MAIN_LABELS = ("super_twisting+levant", "do_ctc+velocity_sensor")
 
 
-def _variant(base: Scenario, observer: str | None = None, controller: str | None = None, **overrides: Any) -> Scenario:
-    changes: dict[str, Any] = dict(overrides)
+def _variant(
+    base: Scenario,
+    observer: str | None = None,
+    controller: str | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> Scenario:
+    changes: dict[str, Any] = dict(overrides or {})
     if observer is not None:
         changes["observer.name"] = observer
         changes["observer.params"] = {}
@@ -70,7 +75,10 @@ def bench_cases(
         cases += [BenchCase(path, MAIN_LABELS[0], sta), BenchCase(path, MAIN_LABELS[1], do)]
         if include_all:
             extra = [
-                ("super_twisting+levant_explicit", _variant(sta, **{"observer.params": {"scheme": "explicit"}})),
+                (
+                    "super_twisting+levant_explicit",
+                    _variant(sta, overrides={"observer.params": {"scheme": "explicit"}}),
+                ),
                 ("super_twisting+finite_difference", _variant(sta, "finite_difference")),
                 ("super_twisting+dirty_derivative", _variant(sta, "dirty_derivative")),
                 ("super_twisting+high_gain", _variant(sta, "high_gain")),
@@ -79,17 +87,17 @@ def bench_cases(
                 ("do_ctc+finite_difference", _variant(do, "finite_difference")),
                 (
                     "do_ctc(wo=10)+velocity_sensor",
-                    _variant(do, **{"controller.params": {"observer_bandwidth_rad_s": 10.0}}),
+                    _variant(do, overrides={"controller.params": {"observer_bandwidth_rad_s": 10.0}}),
                 ),
                 (
                     "do_ctc(wo=250)+velocity_sensor",
-                    _variant(do, **{"controller.params": {"observer_bandwidth_rad_s": 250.0}}),
+                    _variant(do, overrides={"controller.params": {"observer_bandwidth_rad_s": 250.0}}),
                 ),
                 ("computed_torque+velocity_sensor", _variant(do, controller="computed_torque")),
                 ("pd_gravity+velocity_sensor", _variant(do, controller="pd_gravity")),
                 ("smc+levant", _variant(sta, controller="smc")),
-                ("super_twisting+levant@Ts=1ms", _variant(sta, **{"Ts_s": 1e-3})),
-                ("do_ctc+velocity_sensor@Ts=1ms", _variant(do, **{"Ts_s": 1e-3})),
+                ("super_twisting+levant@Ts=1ms", _variant(sta, overrides={"Ts_s": 1e-3})),
+                ("do_ctc+velocity_sensor@Ts=1ms", _variant(do, overrides={"Ts_s": 1e-3})),
             ]
             cases += [BenchCase(path, label, scen) for label, scen in extra]
     if engine is not None:
@@ -172,7 +180,8 @@ def _identity(case: BenchCase, full_histories: bool) -> dict[str, Any]:
         "stored_every": every,
         "stored": ["histories", "tool_path"],  # what the stored files hold (older records lack the tool path)
     }
-    return json.loads(json.dumps(ident, default=json_default))
+    plain: dict[str, Any] = json.loads(json.dumps(ident, default=json_default))
+    return plain
 
 
 def _record_file(runs_dir: Path, case: BenchCase) -> Path:

@@ -10,9 +10,9 @@ import signal
 import sys
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -20,6 +20,9 @@ from sensorless_ctrl._workers import interruptible, signal_of
 from sensorless_ctrl.engine.select import ENGINES
 from sensorless_ctrl.errors import InvalidParameterError, SensorlessCtrlError
 from sensorless_ctrl.progress import ProgressBar
+
+if TYPE_CHECKING:  # pragma: no cover
+    from sensorless_ctrl.metrics import Metrics
 
 __all__ = ["main"]
 
@@ -67,8 +70,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _metrics_table(joint_names: Sequence[str], metrics: object) -> str:
-    d = metrics.to_dict()  # type: ignore[attr-defined]
+def _metrics_table(joint_names: Sequence[str], metrics: Metrics) -> str:
+    d: dict[str, Any] = metrics.to_dict()
     rows = [f"{'metric':<20}" + "".join(f"{name[:10]:>12}" for name in joint_names)]
     for key in ("iae", "ise", "rms_after", "peak_after", "convergence_time_s", "effort", "rms_est_v_after"):
         rows.append(f"{key:<20}" + "".join(f"{'-' if v is None else format(v, '.4g'):>12}" for v in d[key]))
@@ -372,7 +375,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
-def _float_arg(minimum: float, strict: bool):
+def _float_arg(minimum: float, strict: bool) -> Callable[[str], float]:
     """An argparse type: a number > minimum (``strict``) or >= minimum."""
 
     def parse(text: str) -> float:

@@ -76,7 +76,7 @@ def _round_up(x: np.ndarray) -> np.ndarray:
     """Up to two significant digits (so that nearby conditions share gains, and a library)."""
     x = np.asarray(x, dtype=float)
     scale = 10.0 ** (np.floor(np.log10(np.maximum(x, 1e-300))) - 1)
-    return np.ceil(x / scale - 1e-9) * scale
+    return np.asarray(np.ceil(x / scale - 1e-9) * scale)
 
 
 @dataclass(frozen=True)
@@ -104,7 +104,7 @@ class ScaledGains:
 
 def perturbation_bound(
     robot: Robot,
-    configurations: Sequence[np.ndarray],
+    configurations: Sequence[np.ndarray] | np.ndarray,
     payload_kg: float,
     disturbance_nm: np.ndarray | None = None,
 ) -> np.ndarray:
@@ -127,7 +127,7 @@ def perturbation_bound(
 
 def scaled_gains(
     robot: Robot,
-    configurations: Sequence[np.ndarray],
+    configurations: Sequence[np.ndarray] | np.ndarray,
     payload_kg: float,
     disturbance_nm: np.ndarray | None = None,
     reference_acceleration: np.ndarray | None = None,

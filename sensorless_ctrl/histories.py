@@ -7,6 +7,7 @@ draw itself without an import cycle.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, Protocol
 
 import numpy as np
@@ -15,21 +16,49 @@ __all__ = ["RunHistories"]
 
 
 class RunHistories(Protocol):
-    """Sampled histories of one run (K samples, nq or nv columns), as recorded by the simulator."""
+    """Sampled histories of one run (K samples, nq or nv columns), as recorded by the simulator.
 
-    t_s: np.ndarray
-    q: np.ndarray
-    v: np.ndarray
-    tau: np.ndarray
-    q_hat: np.ndarray
-    v_hat: np.ndarray
-    qd: np.ndarray
-    dqd: np.ndarray
-    tau_d: np.ndarray
-    payload_kg: np.ndarray
-    e: np.ndarray
-    e_hat_q: np.ndarray
-    meta: dict[str, Any]
+    Every member is read-only: a result is immutable.
+    """
+
+    @property
+    def t_s(self) -> np.ndarray: ...
+
+    @property
+    def q(self) -> np.ndarray: ...
+
+    @property
+    def v(self) -> np.ndarray: ...
+
+    @property
+    def tau(self) -> np.ndarray: ...
+
+    @property
+    def q_hat(self) -> np.ndarray: ...
+
+    @property
+    def v_hat(self) -> np.ndarray: ...
+
+    @property
+    def qd(self) -> np.ndarray: ...
+
+    @property
+    def dqd(self) -> np.ndarray: ...
+
+    @property
+    def tau_d(self) -> np.ndarray: ...
+
+    @property
+    def payload_kg(self) -> np.ndarray: ...
+
+    @property
+    def e(self) -> np.ndarray: ...
+
+    @property
+    def e_hat_q(self) -> np.ndarray: ...
+
+    @property
+    def meta(self) -> Mapping[str, Any]: ...
 
     @property
     def e_hat_v(self) -> np.ndarray: ...

@@ -34,26 +34,26 @@ def _check(t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def iae(t: np.ndarray, e: np.ndarray) -> np.ndarray:
     """Integral of |e| dt (per column)."""
     t, e = _check(t, e)
-    return np.trapezoid(np.abs(e), t, axis=0)
+    return np.asarray(np.trapezoid(np.abs(e), t, axis=0))
 
 
 def ise(t: np.ndarray, e: np.ndarray) -> np.ndarray:
     """Integral of e² dt (per column)."""
     t, e = _check(t, e)
-    return np.trapezoid(e * e, t, axis=0)
+    return np.asarray(np.trapezoid(e * e, t, axis=0))
 
 
 def itae(t: np.ndarray, e: np.ndarray) -> np.ndarray:
     """Integral of t |e| dt (per column)."""
     t, e = _check(t, e)
     w = t.reshape((-1,) + (1,) * (e.ndim - 1))
-    return np.trapezoid(w * np.abs(e), t, axis=0)
+    return np.asarray(np.trapezoid(w * np.abs(e), t, axis=0))
 
 
 def total_variation(x: np.ndarray) -> np.ndarray:
     """Sum of |x[k+1] − x[k]| (per column): a measure of chattering."""
     x = np.asarray(x, dtype=float)
-    return np.abs(np.diff(x, axis=0)).sum(axis=0)
+    return np.asarray(np.abs(np.diff(x, axis=0)).sum(axis=0))
 
 
 def convergence_time(t: np.ndarray, e: np.ndarray, band: float | np.ndarray) -> np.ndarray:
@@ -133,7 +133,7 @@ def compute_metrics(result: RunHistories, band_rad: float = 5e-3, t_settle_s: fl
     est_q, est_v = result.e_hat_q[after], result.e_hat_v[after]
 
     def rms(x: np.ndarray) -> list[float]:
-        return np.sqrt(np.mean(x * x, axis=0)).tolist()
+        return [float(r) for r in np.sqrt(np.mean(x * x, axis=0))]
 
     return Metrics(
         iae=iae(t, e).tolist(),

@@ -138,7 +138,7 @@ class DisturbanceTerm(ABC):
 
     def bound(self, nv: int) -> np.ndarray:
         """Upper bound of |τ| of this term per joint [N·m]."""
-        return np.abs(self.amplitudes(nv))
+        return np.asarray(np.abs(self.amplitudes(nv)))
 
 
 @dataclass(frozen=True)
@@ -277,7 +277,8 @@ class Friction:
     def torque(self, v: np.ndarray, ops: Backend | None = None) -> np.ndarray:
         """τf [N·m] at the joint velocities ``v`` (on the backend ``ops``; numpy by default)."""
         fv, fc = self.coefficients(v.shape[-1] if ops is None else ops.nv)
-        return fv * v + fc * (np.tanh if ops is None else ops.tanh)(v / self.smoothing_rad_s)
+        torque: np.ndarray = fv * v + fc * (np.tanh if ops is None else ops.tanh)(v / self.smoothing_rad_s)
+        return torque
 
 
 # ----------------------------------------------------------------------- noise
@@ -353,10 +354,10 @@ class Plant:
         cls,
         nominal: Robot,
         mass_factors: np.ndarray | list[float] | float = 1.0,
-        **kwargs: object,
+        **kwargs: Any,
     ) -> Plant:
-        """A plant whose link masses are the nominal ones times ``mass_factors``."""
-        return cls(robot=nominal.with_payload(0.0).perturbed(mass_factors), **kwargs)  # type: ignore[arg-type]
+        """A plant whose link masses are the nominal ones times ``mass_factors`` (``kwargs``: the other fields)."""
+        return cls(robot=nominal.with_payload(0.0).perturbed(mass_factors), **kwargs)
 
     @property
     def disturbance_bound_nm(self) -> np.ndarray:
@@ -412,7 +413,7 @@ class Plant:
         if friction is not None:
             plain = aba
 
-            def aba(qs, vs, u):
+            def aba(qs: Any, vs: Any, u: Any) -> Any:
                 return plain(qs, vs, u - friction.torque(vs, ops))
 
         integrate = ops.integrate
@@ -430,12 +431,13 @@ class Plant:
         steps = self._step_arrays.get(h_s)
         if steps is None:
             nv = self.robot.nv
-            steps = tuple(np.full(nv, x) for x in (h_s, 0.5 * h_s, h_s / 6.0, h_s / 3.0))
+            h, hh, h6, h3 = (np.full(nv, x) for x in (h_s, 0.5 * h_s, h_s / 6.0, h_s / 3.0))
+            steps = (h, hh, h6, h3)
             self._step_arrays[h_s] = steps
         return steps
 
     @cached_property
-    def _step_arrays(self) -> dict[float, tuple[np.ndarray, ...]]:
+    def _step_arrays(self) -> dict[float, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
         return {}
 
     @cached_property

@@ -53,8 +53,8 @@ def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tupl
             seg = y[a:b]
             lo, hi = a + int(np.argmin(seg)), a + int(np.argmax(seg))
             idx += sorted({lo, hi})
-    idx = np.asarray(idx)
-    return t[idx], y[idx]
+    picked = np.asarray(idx, dtype=int)
+    return t[picked], y[picked]
 
 
 def _figure(n_rows: int, title: str, height: float = 1.7) -> tuple[Figure, np.ndarray]:

@@ -22,7 +22,7 @@ T = TypeVar("T")
 
 def user_parameters(cls: type) -> dict[str, inspect.Parameter]:
     """The constructor parameters of a component that a user sets (all but :data:`BOUND_PARAMETERS`)."""
-    return {name: p for name, p in inspect.signature(cls.__init__).parameters.items() if name not in BOUND_PARAMETERS}
+    return {name: p for name, p in inspect.signature(cls).parameters.items() if name not in BOUND_PARAMETERS}
 
 
 class Registry(Generic[T]):
@@ -39,6 +39,7 @@ class Registry(Generic[T]):
             if name in self._items and self._items[name] is not cls:
                 raise ValueError(f"{self.kind} {name!r} is registered twice")
             self._items[name] = cls
+            # The name is set on the class itself: T (any class) declares no such attribute.
             cls.registered_name = name  # type: ignore[attr-defined]
             return cls
 

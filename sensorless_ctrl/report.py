@@ -15,6 +15,8 @@ from sensorless_ctrl.runs import DO_LABEL, STA_LABEL, main_runs
 from sensorless_ctrl.simulate import SimulationResult
 
 if TYPE_CHECKING:  # pragma: no cover
+    from matplotlib.figure import Figure
+
     from sensorless_ctrl.runs import BenchRun
 
 __all__ = ["PAPER_TABLE4", "claims", "write_figures", "write_report"]
@@ -47,8 +49,8 @@ def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
     fig_dir.mkdir(exist_ok=True)
     written: dict[str, str] = {}
 
-    def save(name: str, fig: object) -> None:
-        plots.save_figure(fig, fig_dir / f"{name}.png")  # type: ignore[arg-type]
+    def save(name: str, fig: Figure) -> None:
+        plots.save_figure(fig, fig_dir / f"{name}.png")
         written[name] = f"figures/{name}.png"
 
     for path in ("circle", "rose"):
@@ -189,9 +191,9 @@ def _notes(runs: Sequence[BenchRun]) -> list[str]:
         ]
         for path in ("circle", "rose"):
             for label, what in variants:
-                r = by.get((path, label))
-                if r is not None:
-                    m = r.metrics
+                found = by.get((path, label))
+                if found is not None:
+                    m = found.metrics
                     out.append(
                         f"| {path} | {what} | {sum(m['iae']):.4f} | {max(m['peak_after']):.2e} | "
                         f"{sum(m['effort']):.4g} |"

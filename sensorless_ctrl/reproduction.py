@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from sensorless_ctrl._workers import WorkerPool, interruptible, signal_of, worker_count
+from sensorless_ctrl.controllers.do_ctc import DisturbanceObserverCTC
 from sensorless_ctrl.errors import Interrupted, SensorlessCtrlError
 from sensorless_ctrl.outputs import ResumableFolder, write_text_atomic
 from sensorless_ctrl.paper import CLAIMS, DO, DO_LEVANT, PAPER_TABLE4, PATHS, STA
@@ -245,7 +246,7 @@ def _offset_bounds(theta0_d: np.ndarray, margin: float) -> tuple[np.ndarray, np.
 def _signed(magnitude: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     """Offsets of the given sizes, on the side of the reference start with more room, clipped inside."""
     side = np.where(high >= -low, 1.0, -1.0)
-    return np.clip(side * magnitude, low, high)
+    return np.asarray(np.clip(side * magnitude, low, high))
 
 
 def calibrate(runner: _Runner, config: StudyConfig) -> dict[str, Any]:
@@ -262,7 +263,8 @@ def calibrate(runner: _Runner, config: StudyConfig) -> dict[str, Any]:
     low, high = _offset_bounds(theta0_d, margin)
     b = np.asarray(zero["metrics"]["iae"])
     controller = base.build().controller
-    kp, kv = np.asarray(controller.kp), np.asarray(controller.kv)  # type: ignore[attr-defined]
+    assert isinstance(controller, DisturbanceObserverCTC)  # the base scenario is DO-CTC's
+    kp, kv = np.asarray(controller.kp), np.asarray(controller.kv)
     fits: dict[str, Any] = {}
     for name, (scale, start) in HYPOTHESES.items():
         target = target_rad / scale  # the paper's row in rad·s under this reading
@@ -429,7 +431,9 @@ def _overrides(
     return out
 
 
-def _pairs(group: str, conds: list[dict[str, Any]], calibration, duration_s) -> list[dict[str, Any]]:
+def _pairs(
+    group: str, conds: list[dict[str, Any]], calibration: dict[str, Any], duration_s: float
+) -> list[dict[str, Any]]:
     cases = []
     for path in PATHS:
         for i, cond in enumerate(conds):
@@ -448,10 +452,10 @@ def _conv_from_envelope(rec: dict[str, Any], band: float) -> float:
     """
     env = np.asarray(rec["envelope"])
     t = np.asarray(rec["envelope_t"])
-    outside = (env > band).any(axis=1)
+    outside = np.asarray((env > band).any(axis=1))
     if not outside.any():
         return float(t[0])
-    if outside[-1]:
+    if bool(outside[-1]):
         return np.inf
     return float(t[np.flatnonzero(outside)[-1]])
 
@@ -514,13 +518,13 @@ def verdicts(
         for claim, values in per_claim.items():
             if not values:
                 continue
-            v = verdict_of(int(sum(values)), len(values))
+            verdict = verdict_of(int(sum(values)), len(values))
             out.append(
                 {
                     "claim": claim,
                     "statement": CLAIMS[claim],
                     "path": path,
-                    **v,
+                    **verdict,
                     "method": f"Monte Carlo over seeds, link masses, offset size, disturbance amplitude and payload "
                     f"timing; Wilson 95 % interval; band {band * 1e3:.3g} mrad",
                 }
@@ -624,7 +628,9 @@ def _study(work: Path, out_dir: Path, config: StudyConfig, workers: int, bar: An
     return result
 
 
-def _sensitivity(mc, sens_records, band: float, base_noise: float, config: StudyConfig) -> list[dict[str, Any]]:
+def _sensitivity(
+    mc: list[dict[str, Any]], sens_records: list[dict[str, Any]], band: float, base_noise: float, config: StudyConfig
+) -> list[dict[str, Any]]:
     rows = []
     for b in BANDS_RAD + (band,):
         for v in verdicts(mc, b, _noise_of(base_noise)):
@@ -663,7 +669,7 @@ def _short(v: dict[str, Any]) -> dict[str, Any]:
     return {k: v[k] for k in ("claim", "path", "fraction", "ci_low", "ci_high", "n")}
 
 
-def _failures(runner: _Runner, calibration, config: StudyConfig) -> dict[str, Any]:
+def _failures(runner: _Runner, calibration: dict[str, Any], config: StudyConfig) -> dict[str, Any]:
     """DO-CTC on the differentiator: divergence, the variants that remove it, and a stability map."""
     nominal = {
         "seed": config.seed,

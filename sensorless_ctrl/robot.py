@@ -227,13 +227,15 @@ class Robot:
     def integrate(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """Configuration reached from ``q`` [nq] by the displacement ``dq`` [nv]."""
         if self.is_vector_space:
-            return q + dq
+            moved: np.ndarray = q + dq
+            return moved
         return pin.integrate(self.model, q, dq)
 
     def difference(self, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
         """Displacement [nv] that takes ``q0`` to ``q1`` (``q1 ⊖ q0``)."""
         if self.is_vector_space:
-            return q1 - q0
+            step: np.ndarray = q1 - q0
+            return step
         return pin.difference(self.model, q0, q1)
 
     def from_coordinates(self, theta: np.ndarray) -> np.ndarray:
@@ -446,7 +448,7 @@ def _reduce_to_chain(model: pin.Model, tool_frame: str, q_ref: np.ndarray) -> tu
     if not locked:
         return model, q_ref
     reduced = pin.buildReducedModel(model, locked, q_ref)
-    keep = []
+    keep: list[int] = []
     for j in range(1, model.njoints):
         if j in chain:
             joint = model.joints[j]

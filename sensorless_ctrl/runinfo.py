@@ -42,6 +42,7 @@ class RunInfo(Mapping[str, Any]):
     """
 
     __slots__ = ("_data",)
+    _data: Mapping[str, Any]
 
     def __init__(self, data: Mapping[str, Any] | None = None, **changes: Any) -> None:
         merged = {**dict(data or {}), **changes}
@@ -68,7 +69,7 @@ class RunInfo(Mapping[str, Any]):
 
     def to_dict(self) -> dict[str, Any]:
         """A plain, JSON-ready dictionary (lists and dicts)."""
-        return _thaw(self._data)
+        return {k: _thaw(v) for k, v in self._data.items()}
 
     # Typed views of the entries every run has (and of those later stages add).
     @property
@@ -90,6 +91,11 @@ class RunInfo(Mapping[str, Any]):
     def joint_names(self) -> tuple[str, ...]:
         """The joints, in order."""
         return tuple(self._data.get("joint_names", ()))
+
+    @property
+    def scenario(self) -> str:
+        """The scenario's name ("" if the run was not made from a scenario)."""
+        return str(self._data.get("scenario", ""))
 
     @property
     def engine(self) -> str:

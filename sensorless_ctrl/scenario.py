@@ -15,7 +15,7 @@ import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from pydantic import BaseModel
@@ -57,6 +57,8 @@ __all__ = [
     "load_scenario",
     "paper_scenarios",
 ]
+
+T = TypeVar("T")
 
 #: Folder of the paper's scenario files, shipped with the package.
 PAPER_SCENARIO_DIR = Path(__file__).resolve().parent / "data" / "scenarios"
@@ -281,7 +283,7 @@ class Scenario:
         return out
 
     @staticmethod
-    def _wrap(where: str, fn: Callable[[], Any]) -> Any:
+    def _wrap(where: str, fn: Callable[[], T]) -> T:
         try:
             return fn()
         except ScenarioError:
@@ -329,7 +331,7 @@ class Scenario:
 
         def make() -> Plant:
             f = p.friction
-            friction = Friction(f.viscous, f.coulomb_nm, f.smoothing_rad_s) if f.enabled else None
+            friction = Friction(_tuple(f.viscous), _tuple(f.coulomb_nm), f.smoothing_rad_s) if f.enabled else None
             terms = tuple(term(i, t) for i, t in enumerate(p.disturbance))
             n, vs = p.noise, p.velocity_sensor
             return Plant.from_nominal(
@@ -343,7 +345,7 @@ class Scenario:
                 velocity_noise=MeasurementNoise(vs.kind, vs.amplitude, vs.quantization),
             )
 
-        return self._wrap("plant", make)  # type: ignore[no-any-return]
+        return self._wrap("plant", make)
 
     def _build_reference(self, robot: Robot, progress: Callable[[float], None] | None = None) -> TaskSpaceReference:
         r = self.spec.reference
@@ -368,7 +370,7 @@ class Scenario:
                 else:
                     task = Rose(**planar, amplitude=pick(r.amplitude, path.amplitude))
             time_law = TimeLaw(pick(r.period_s, law.period_s), pick(r.ramp_s, law.ramp_s), r.laps)
-            axis = None if r.free_tool_axis else (tuple(r.tool_axis) if r.tool_axis else ik.tool_axis)
+            axis = None if r.free_tool_axis else (_vector3(r.tool_axis) if r.tool_axis else ik.tool_axis)
             posture = ik.posture if r.posture is None else tuple(r.posture)
             options = IKOptions(margin_rad=r.margin_rad, tool_axis=axis, posture=posture)
             unwind = None
@@ -379,7 +381,7 @@ class Scenario:
                 robot, task, time_law, self.spec.duration_s, options, r.dt_ik_s, unwind, amplitude, progress
             )
 
-        return self._wrap("reference", make)  # type: ignore[no-any-return]
+        return self._wrap("reference", make)
 
     def _build_part(
         self, section: str, registry: Any, robot: Robot, defaults: dict[str, dict[str, Any]] | None = None
@@ -445,6 +447,15 @@ class Scenario:
             progress=progress,
         )
         return result.with_meta(scenario=self.name, path=spec.reference.path)
+
+
+def _tuple(x: float | list[float]) -> float | tuple[float, ...]:
+    return tuple(x) if isinstance(x, list) else x
+
+
+def _vector3(x: list[float]) -> tuple[float, float, float]:
+    a, b, c = x  # three items: checked by the schema
+    return (a, b, c)
 
 
 #: Rough costs for the progress bar's split between IK and simulation [s per sample or step].

@@ -377,6 +377,7 @@ def describe_keys(model: type[BaseModel] = ScenarioFile, prefix: str = "") -> li
         if info.is_required():
             default = ""
         elif info.default_factory is not None:
+            # pydantic types a factory as taking the validated data or nothing; every one here takes nothing.
             default = _toml(info.default_factory())  # type: ignore[call-arg]
         else:
             default = "—" if info.default is None else _toml(info.default)

@@ -132,7 +132,8 @@ class SimulationResult:
     @property
     def e_hat_v(self) -> np.ndarray:
         """Velocity estimation error v − v_hat [rad/s], (K, nv)."""
-        return self.v - self.v_hat
+        error: np.ndarray = self.v - self.v_hat
+        return error
 
     @property
     def joint_names(self) -> list[str]:
@@ -201,7 +202,7 @@ class SimulationResult:
 
         path = Path(path)
         arrays = self._arrays()
-        write = np.savez_compressed if compress else np.savez
+        write: Callable[..., None] = np.savez_compressed if compress else np.savez
         with atomic_file(path) as tmp, open(tmp, "wb") as fh:
             write(fh, meta=np.array(json.dumps(self.meta.to_dict(), default=json_default)), **arrays)
         return path
@@ -519,7 +520,14 @@ def simulate(
     return recording.result(K + 1, prep, plant, meta)
 
 
-def sample_function(plant: Plant, observer: Observer, controller: Controller, prep: PreparedRun, h_s: float):
+#: A control sample: (k, q, v, observer state, controller state) → (q, v, observer state, controller state,
+#: tau, y, q_hat, v_hat, controller state before), see :func:`sample_function`.
+SampleFunction = Callable[[int, np.ndarray, np.ndarray, Any, Any], tuple[Any, ...]]
+
+
+def sample_function(
+    plant: Plant, observer: Observer, controller: Controller, prep: PreparedRun, h_s: float
+) -> SampleFunction:
     """The Python engine's control sample k, on the numpy backend.
 
     Returns ``sample(k, q, v, observer_state, controller_state)`` →
@@ -542,7 +550,7 @@ def sample_function(plant: Plant, observer: Observer, controller: Controller, pr
     measure, applied, rk4 = plant.measure, plant.applied_torque, plant.rk4
     empty = np.zeros(0)
 
-    def sample(k: int, q: np.ndarray, v: np.ndarray, ostate: Any, cstate: Any):
+    def sample(k: int, q: np.ndarray, v: np.ndarray, ostate: Any, cstate: Any) -> tuple[Any, ...]:
         y, yv = measure(ops, q, v, noise_q[k], None if noise_v is None else noise_v[k])
         meas = Measurement(reads, y, yv, q, v) if truth else Measurement(reads, y, yv)
         if k == 0:
@@ -647,5 +655,5 @@ class Recording:
             e=e,
             e_hat_q=e_hat,
             controller_state=take(self.controller_state),
-            meta=dict(meta),
+            meta=RunInfo(meta),
         )

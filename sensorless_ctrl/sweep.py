@@ -183,7 +183,9 @@ def _library_key(scenario: Scenario, built: Any) -> str | None:
         return None
 
 
-def _run_compiled_group(members, cases, records, lanes) -> None:
+def _run_compiled_group(
+    members: list[tuple[int, Scenario, Any, float]], cases: list[Any], records: list[Any], lanes: int
+) -> None:
     from sensorless_ctrl.engine.compiled import CompiledRun, simulate_compiled_batch
 
     d0 = members[0][1].data
@@ -348,7 +350,17 @@ def run_sweep(
 
 
 def _sweep_locked(
-    out, plan, request, scenarios, variations, workers, scheduler, bar, on_record, lanes, histories_every
+    out: Path,
+    plan: list[dict[str, Any]],
+    request: dict[str, Any],
+    scenarios: Sequence[Scenario],
+    variations: Sequence[Variation],
+    workers: int | None,
+    scheduler: str | None,
+    bar: Any,
+    on_record: Callable[[dict[str, Any]], None] | None,
+    lanes: int,
+    histories_every: int,
 ) -> dict[str, Any]:
     plan_file = out / "plan.json"
     previous = _read_json(plan_file)
@@ -420,7 +432,9 @@ def check_scheduler(address: str, timeout_s: float = 3.0) -> None:
         ) from None
 
 
-def _batches(scenarios, todo: list[dict[str, Any]], workers: int, lanes: int) -> list[list[dict[str, Any]]]:
+def _batches(
+    scenarios: Sequence[Scenario], todo: list[dict[str, Any]], workers: int, lanes: int
+) -> list[list[dict[str, Any]]]:
     """Tasks: ``lanes`` compiled cases each (one batched rollout).
 
     Tasks are smaller when there are too few cases to keep every worker busy; a case on the Python
@@ -432,17 +446,24 @@ def _batches(scenarios, todo: list[dict[str, Any]], workers: int, lanes: int) ->
     return [batched[i : i + size] for i in range(0, len(batched), size)] + [[c] for c in python]
 
 
-def _run_local(scenarios, todo, store, workers, lanes, task):
-    workers = worker_count(workers, len(todo))
-    batches = _batches(scenarios, todo, workers, lanes)
-    workers = min(workers, len(batches))
-    if workers == 1:
+def _run_local(
+    scenarios: Sequence[Scenario],
+    todo: list[dict[str, Any]],
+    store: Callable[[dict[str, Any], dict[str, Any]], None],
+    workers: int | None,
+    lanes: int,
+    task: Callable[[dict[str, Any]], tuple[Any, ...]],
+) -> None:
+    n_workers = worker_count(workers, len(todo))
+    batches = _batches(scenarios, todo, n_workers, lanes)
+    n_workers = min(n_workers, len(batches))
+    if n_workers == 1:
         for batch in batches:
             records = _run_batch([task(c) for c in batch], lanes)
             for case, record in zip(batch, records):
                 store(case, record)
         return
-    with WorkerPool(workers) as pool:
+    with WorkerPool(n_workers) as pool:
         futures = {pool.submit(_run_batch, [task(c) for c in batch], lanes): batch for batch in batches}
         pending = set(futures)
         while pending:
@@ -452,7 +473,14 @@ def _run_local(scenarios, todo, store, workers, lanes, task):
                     store(case, record)
 
 
-def _run_dask(address, todo, store, lanes, task, scenarios):
+def _run_dask(
+    address: str,
+    todo: list[dict[str, Any]],
+    store: Callable[[dict[str, Any], dict[str, Any]], None],
+    lanes: int,
+    task: Callable[[dict[str, Any]], tuple[Any, ...]],
+    scenarios: Sequence[Scenario],
+) -> None:
     try:
         from distributed import Client, as_completed
     except ImportError as exc:
@@ -460,7 +488,7 @@ def _run_dask(address, todo, store, lanes, task, scenarios):
             "running on a Dask cluster needs dask.distributed: pip install 'sensorless-ctrl[cluster]'"
         ) from exc
     try:
-        client = Client(address, timeout="5s")
+        client = Client(address, timeout="5s")  # type: ignore[no-untyped-call]  # distributed: unannotated
     except (OSError, TimeoutError) as exc:
         raise InvalidParameterError(
             "scheduler", address, "the address of a running Dask scheduler", f"{type(exc).__name__}: {exc}"
@@ -470,11 +498,12 @@ def _run_dask(address, todo, store, lanes, task, scenarios):
         batches = _batches(scenarios, todo, n_workers, lanes)
         futures = {client.submit(_run_batch, [task(c) for c in batch], lanes, pure=False): batch for batch in batches}
         try:
-            for fut in as_completed(list(futures)):
+            for fut in as_completed(list(futures)):  # type: ignore[no-untyped-call]  # distributed: unannotated
                 for case, record in zip(futures[fut], fut.result()):
                     store(case, record)
         except BaseException:
-            client.cancel(list(futures))  # the cluster's workers are not ours to kill: their queued work is
+            # The cluster's workers are not ours to kill: their queued work is cancelled.
+            client.cancel(list(futures))  # type: ignore[no-untyped-call]  # distributed: unannotated
             raise
 
 

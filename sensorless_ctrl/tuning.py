@@ -110,10 +110,10 @@ def _apply(scenario: Scenario, values: dict[str, Any]) -> Scenario:
 
 def _evaluate(
     cases: Sequence[Scenario], values: dict[str, Any], effort_weight: float, cache: dict[str, Any] | None = None
-) -> tuple[float, list[dict]]:
+) -> tuple[float, list[dict[str, Any]]]:
     """The mean objective over ``cases`` with the gains ``values``; ``cache`` keeps robots and IK between calls."""
     total = 0.0
-    rows = []
+    rows: list[dict[str, Any]] = []
     for case in cases:
         try:
             scen = _apply(case, values)
@@ -129,9 +129,8 @@ def _evaluate(
         excess = np.maximum(np.asarray(met.peak_tau) / limit - 1.0, 0.0)
         cost = sum(met.iae) + effort_weight * sum(met.effort) + PENALTY * float(excess.sum())
         total += cost
-        rows.append(
-            {"case": case.name, "iae": met.iae, "effort": sum(met.effort), "peak_tau": met.peak_tau, "objective": cost}
-        )
+        row: dict[str, Any] = {"case": case.name, "iae": met.iae, "effort": sum(met.effort)}
+        rows.append({**row, "peak_tau": met.peak_tau, "objective": cost})
     return total / len(cases), rows
 
 

@@ -126,9 +126,9 @@ def replay_html(results: list[Any] | Any, robot: Robot | None = None, fps: float
         t = run.t_s
         count = max(2, round(float(t[-1] - t[0]) * fps) + 1)
         frames = np.unique(np.linspace(0, len(t) - 1, count).round().astype(int))
-        for name, q, color in (("reference", run.qd, 0x2CA02C), ("tool", run.q, 0xD62728)):
+        for name, q, line_color in (("reference", run.qd, 0x2CA02C), ("tool", run.q, 0xD62728)):
             points = (tool_positions(robot, q[frames]) + offset).T.astype(np.float32)
-            line = g.Line(g.PointsGeometry(points), g.LineBasicMaterial(color=color, linewidth=2))
+            line = g.Line(g.PointsGeometry(points), g.LineBasicMaterial(color=line_color, linewidth=2))
             commands.append(meshcat.commands.SetObject(line, path=root.path.append(f"run{i}").append(name)).lower())
         for k, (_, _, vertices, faces, color, _) in enumerate(parts):
             rgb = int(color[0] * 255) << 16 | int(color[1] * 255) << 8 | int(color[2] * 255)

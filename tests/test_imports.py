@@ -88,3 +88,23 @@ def test_the_walker_finds_a_cycle():
 def test_no_private_name_is_imported_across_modules():
     _, private = _graph()
     assert private == []
+
+
+def test_every_type_ignore_says_why():
+    """A ``# type: ignore`` names its error code and is explained, on its line or the comment line above."""
+    import re
+
+    pattern = re.compile(r"#\s*type:\s*ignore(\[[a-z-, ]+\])?(.*)$")
+    found = 0
+    for path in sorted(PACKAGE.rglob("*.py")):
+        lines = path.read_text(encoding="utf-8").splitlines()
+        for i, line in enumerate(lines):
+            m = pattern.search(line)
+            if m is None:
+                continue
+            found += 1
+            where = f"{path.relative_to(PACKAGE.parent)}:{i + 1}"
+            assert m.group(1), f"{where}: a type: ignore without an error code"
+            explained = m.group(2).strip().startswith("#") or (i > 0 and lines[i - 1].strip().startswith("#"))
+            assert explained, f"{where}: a type: ignore without a reason"
+    assert found >= 1  # the scan reads the package (it holds a few, each explained)

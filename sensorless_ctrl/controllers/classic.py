@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from sensorless_ctrl._validate import per_joint, positive_scalar
+from sensorless_ctrl.backend import Backend
 from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
 from sensorless_ctrl.robot import Robot
 
@@ -50,7 +51,9 @@ class PDGravity(Controller):
         self.kp = per_joint("kp", self.omega_n**2 * diag if kp is None else kp, self.n)
         self.kd = per_joint("kd", 2 * self.zeta * self.omega_n * diag if kd is None else kd, self.n)
 
-    def update(self, ops, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
+    def update(
+        self, ops: Backend, state: Any, t_s: Any, q_hat: Any, v_hat: Any, qd: Any, dqd: Any, ddqd: Any
+    ) -> tuple[Any, Any]:
         tau = self.kp * ops.difference(q_hat, qd) + self.kd * (dqd - v_hat) + ops.gravity(q_hat)
         return None, self.clip(ops, tau)
 
@@ -84,7 +87,9 @@ class ComputedTorque(Controller):
         self.kp = per_joint("kp", kp, self.n)
         self.kd = per_joint("kd", kd, self.n)
 
-    def update(self, ops, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
+    def update(
+        self, ops: Backend, state: Any, t_s: Any, q_hat: Any, v_hat: Any, qd: Any, dqd: Any, ddqd: Any
+    ) -> tuple[Any, Any]:
         a = ddqd + self.kd * (dqd - v_hat) + self.kp * ops.difference(q_hat, qd)
         return None, self.clip(ops, ops.rnea(q_hat, v_hat, a))
 
@@ -121,7 +126,9 @@ class SlidingModeBoundaryLayer(Controller):
         self.k = per_joint("k", k, self.n)
         self.phi = per_joint("phi", phi, self.n)
 
-    def update(self, ops, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
+    def update(
+        self, ops: Backend, state: Any, t_s: Any, q_hat: Any, v_hat: Any, qd: Any, dqd: Any, ddqd: Any
+    ) -> tuple[Any, Any]:
         edot = dqd - v_hat
         s = edot + self.lam * ops.difference(q_hat, qd)
         a = ddqd + self.lam * edot + self.k * ops.clip(s / self.phi, -1.0, 1.0)

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from sensorless_ctrl._validate import per_joint, positive_scalar
+from sensorless_ctrl.backend import Backend
 from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
 from sensorless_ctrl.presets import preset, register_preset
 from sensorless_ctrl.robot import Robot
@@ -68,21 +69,24 @@ class DisturbanceObserverCTC(Controller):
         self.kp = per_joint("kp", gains["kp"] if kp is None else kp, self.n)
         self.kv = per_joint("kv", gains["kv"] if kv is None else kv, self.n)
         self.observer_bandwidth_rad_s = positive_scalar("observer_bandwidth_rad_s", observer_bandwidth_rad_s)
-        if observer_gain is None:
+        if observer_gain is None:  # the bandwidth times the inertia at rest, per joint
             diag = np.diag(self.ops.mass(robot.q_rest)).copy()
-            observer_gain = self.observer_bandwidth_rad_s * diag
-        self.observer_gain = per_joint("observer_gain", observer_gain, self.n)
+            self.observer_gain = per_joint("observer_gain", self.observer_bandwidth_rad_s * diag, self.n)
+        else:
+            self.observer_gain = per_joint("observer_gain", observer_gain, self.n)
 
     @property
     def K(self) -> np.ndarray:  # noqa: N802 - the gain's name in Chen's observer, kept for older code
         """The observer gain K (``observer_gain``), per joint."""
         return self.observer_gain
 
-    def initial_state(self, ops, q_hat, v_hat):
+    def initial_state(self, ops: Backend, q_hat: Any, v_hat: Any) -> Any:
         """z(0) = −K q̇(0), so that d̂(0) = 0."""
         return -self.observer_gain * v_hat
 
-    def update(self, ops, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
+    def update(
+        self, ops: Backend, state: Any, t_s: Any, q_hat: Any, v_hat: Any, qd: Any, dqd: Any, ddqd: Any
+    ) -> tuple[Any, Any]:
         z = state
         p = self.observer_gain * v_hat
         d_hat = z + p

@@ -21,6 +21,7 @@ from __future__ import annotations
 from typing import Any
 
 from sensorless_ctrl._validate import per_joint
+from sensorless_ctrl.backend import Backend
 from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
 from sensorless_ctrl.robot import Robot
 
@@ -58,11 +59,13 @@ class SuperTwisting(Controller):
         self.c = per_joint("c", c, self.n)
         self._tsb = self.dt_s * self.b
 
-    def initial_state(self, ops, q_hat, v_hat):
+    def initial_state(self, ops: Backend, q_hat: Any, v_hat: Any) -> Any:
         """The integral term w = b ∫ sign σ starts at zero."""
         return ops.zeros(self.n)
 
-    def update(self, ops, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
+    def update(
+        self, ops: Backend, state: Any, t_s: Any, q_hat: Any, v_hat: Any, qd: Any, dqd: Any, ddqd: Any
+    ) -> tuple[Any, Any]:
         edot = dqd - v_hat
         sigma = self.c * ops.difference(q_hat, qd) + edot
         sgn = ops.sign(sigma)

@@ -148,7 +148,9 @@ class CompiledEngine:
     compile_s: float
 
 
-def build_sample_function(plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int):
+def build_sample_function(
+    plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int
+) -> tuple[ca.Function, dict[str, tuple[int, int]]]:
     """The CasADi function of one control sample: (x, u) → (x_next, outputs), and its layout.
 
     The state x is (q, v, observer state, controller state, the plant's link inertias); the
@@ -196,8 +198,8 @@ def build_sample_function(plant: Plant, observer: Observer, controller: Controll
     tau = plant.applied_torque(ops, tau)
     qk, vk = q, v
     for j in range(m):
-        d = tuple(tau_d[(2 * j + i) * nv : (2 * j + i + 1) * nv] for i in range(3))
-        qk, vk = plant.rk4(ops, qk, vk, tau, *d, payload[j], h_s)
+        d0, d1, d2 = (tau_d[(2 * j + i) * nv : (2 * j + i + 1) * nv] for i in range(3))
+        qk, vk = plant.rk4(ops, qk, vk, tau, d0, d1, d2, payload[j], h_s)
     x_next = ca.vertcat(qk, vk, o_next, c_next, inertias)
     out = ca.vertcat(q, v, tau, y, qh, vh, c_before)
     layout = {
@@ -277,7 +279,7 @@ def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m
     }
     sig = {
         "version": _VERSION,
-        "casadi": ca.__version__,
+        "casadi": getattr(ca, "__version__", ""),  # (not in casadi's type stubs)
         "plant": plant_sig,
         "observer": law_signature(observer),
         "controller": law_signature(controller),
@@ -504,7 +506,15 @@ def simulate_compiled_batch(
     return out
 
 
-def _run_group(runs, preps, engine, h_s, velocity_bound, chunk, report):
+def _run_group(
+    runs: Sequence[CompiledRun],
+    preps: Sequence[PreparedRun],
+    engine: CompiledEngine,
+    h_s: float,
+    velocity_bound: float,
+    chunk: int,
+    report: Callable[[float], None],
+) -> list[SimulationResult | SimulationDivergedError]:
     """One rollout of B lanes, chunk by chunk, each lane checked for divergence on its own samples."""
     B = engine.lanes
     robot = runs[0].plant.robot
@@ -549,12 +559,15 @@ def _run_group(runs, preps, engine, h_s, velocity_bound, chunk, report):
     return results
 
 
-def _result(prep, outs, k, engine, run, h_s):
+def _result(
+    prep: PreparedRun, outs: np.ndarray, k: int, engine: CompiledEngine, run: CompiledRun, h_s: float
+) -> SimulationResult:
     L = engine.layout
 
     def part(name: str) -> np.ndarray:
         a, b = L[name]
-        return outs[:k, a:b]
+        block: np.ndarray = outs[:k, a:b]
+        return block
 
     plant = run.plant
     meta = {

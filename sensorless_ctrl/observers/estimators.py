@@ -17,6 +17,7 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 from sensorless_ctrl._validate import positive_scalar
+from sensorless_ctrl.backend import Backend, Measurement
 from sensorless_ctrl.observers.base import OBSERVERS, Observer
 from sensorless_ctrl.robot import Robot
 
@@ -33,11 +34,11 @@ __all__ = [
 class FiniteDifference(Observer):
     """Backward finite difference of the position measurement."""
 
-    def start(self, ops, meas):
+    def start(self, ops: Backend, meas: Measurement) -> tuple[Any, Any, Any]:
         y = meas.position
         return y, y, ops.zeros(self.n)
 
-    def update(self, ops, state, meas):
+    def update(self, ops: Backend, state: Any, meas: Measurement) -> tuple[Any, Any, Any]:
         y = meas.position
         return y, y, ops.difference(state, y) / self.dt_s
 
@@ -58,11 +59,11 @@ class DirtyDerivative(Observer):
         w = self.cutoff_rad_s * self.dt_s
         self._gain = w / (1.0 + w)
 
-    def start(self, ops, meas):
+    def start(self, ops: Backend, meas: Measurement) -> tuple[Any, Any, Any]:
         y = meas.position
         return y, y, ops.zeros(self.n)
 
-    def update(self, ops, state, meas):
+    def update(self, ops: Backend, state: Any, meas: Measurement) -> tuple[Any, Any, Any]:
         y = meas.position
         x = ops.integrate(state, self._gain * ops.difference(state, y))
         return x, y, self.cutoff_rad_s * ops.difference(x, y)
@@ -95,12 +96,12 @@ class HighGainObserver(Observer):
         self._b = ts * self.alpha2 / self.epsilon_s**2
         self._den = 1.0 + self._a + ts * self._b
 
-    def start(self, ops, meas):
+    def start(self, ops: Backend, meas: Measurement) -> tuple[Any, Any, Any]:
         x1 = meas.position
         x2 = ops.zeros(self.n)
         return (x1, x2), x1, x2
 
-    def update(self, ops, state, meas):
+    def update(self, ops: Backend, state: Any, meas: Measurement) -> tuple[Any, Any, Any]:
         x1, x2 = state
         ts = self.dt_s
         d = ops.difference(x1, meas.position)
@@ -119,10 +120,10 @@ class VelocitySensor(Observer):
 
     reads: ClassVar[frozenset[str]] = frozenset({"position", "velocity_sensor"})
 
-    def start(self, ops, meas):
+    def start(self, ops: Backend, meas: Measurement) -> tuple[Any, Any, Any]:
         return None, meas.position, meas.velocity
 
-    def update(self, ops, state, meas):
+    def update(self, ops: Backend, state: Any, meas: Measurement) -> tuple[Any, Any, Any]:
         return None, meas.position, meas.velocity
 
 
@@ -132,8 +133,8 @@ class TrueState(Observer):
 
     reads: ClassVar[frozenset[str]] = frozenset({"position", "truth"})
 
-    def start(self, ops, meas):
+    def start(self, ops: Backend, meas: Measurement) -> tuple[Any, Any, Any]:
         return None, meas.true_q, meas.true_v
 
-    def update(self, ops, state, meas):
+    def update(self, ops: Backend, state: Any, meas: Measurement) -> tuple[Any, Any, Any]:
         return None, meas.true_q, meas.true_v

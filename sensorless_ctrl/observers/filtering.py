@@ -53,6 +53,7 @@ from typing import Any, Literal
 import numpy as np
 
 from sensorless_ctrl._validate import integer_in, per_joint
+from sensorless_ctrl.backend import Backend, Measurement
 from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.observers.base import OBSERVERS, Observer
 from sensorless_ctrl.observers.levant import NONRECURSIVE_GAINS, default_acceleration_bound
@@ -158,13 +159,13 @@ class FilteringDifferentiator(Observer):
         self._one = np.ones(self.n)
         self._taylor = [h**p / math.factorial(p) for p in range(m + 1)]
 
-    def start(self, ops, meas):
+    def start(self, ops: Backend, meas: Measurement) -> tuple[Any, Any, Any]:
         z0 = meas.position
         zeros = tuple(ops.zeros(self.n) for _ in range(self.filter_order + self.order))
         state = zeros[: self.filter_order] + (z0,) + zeros[self.filter_order :]
         return state, z0, state[self.filter_order + 1]
 
-    def update(self, ops, state, meas):
+    def update(self, ops: Backend, state: Any, meas: Measurement) -> tuple[Any, Any, Any]:
         nf, m = self.filter_order, self.filter_order + self.order
         f = meas.position
         # The chain in tangent coordinates: (w1 … w_nf, z0 ⊖ f, z1 … zn).

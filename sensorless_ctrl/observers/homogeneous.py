@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from sensorless_ctrl._validate import integer_in, per_joint
+from sensorless_ctrl.backend import Backend, Measurement
 from sensorless_ctrl.observers.base import OBSERVERS, Observer
 from sensorless_ctrl.observers.levant import default_acceleration_bound
 from sensorless_ctrl.robot import Robot
@@ -123,13 +124,13 @@ class DiscreteHomogeneousDifferentiator(Observer):
         self._hr = h * self.r
         self._power = -1.0 / (m + 1)
 
-    def start(self, ops, meas):
+    def start(self, ops: Backend, meas: Measurement) -> tuple[Any, Any, Any]:
         f = meas.position
         zeros = tuple(ops.zeros(self.n) for _ in range(self.filter_order + self.order))
         state = (f,) + zeros[: self.filter_order] + (f,) + zeros[self.filter_order :]
         return state, f, state[self.filter_order + 2]
 
-    def update(self, ops, state, meas):
+    def update(self, ops: Backend, state: Any, meas: Measurement) -> tuple[Any, Any, Any]:
         nf, m = self.filter_order, self.filter_order + self.order
         f_prev, chain = state[0], state[1:]
         f = meas.position

@@ -40,6 +40,7 @@ from typing import Any, Literal
 import numpy as np
 
 from sensorless_ctrl._validate import per_joint
+from sensorless_ctrl.backend import Backend, Measurement
 from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.observers.base import OBSERVERS, Observer
 from sensorless_ctrl.presets import preset, register_preset
@@ -156,12 +157,12 @@ class LevantDifferentiator(Observer):
         self._h = np.full(self.n, h)  # per-joint arrays: numpy is faster on array × array than on scalar × array
         self._one = np.ones(self.n)
 
-    def start(self, ops, meas):
+    def start(self, ops: Backend, meas: Measurement) -> tuple[Any, Any, Any]:
         z0 = meas.position
         z1 = ops.zeros(self.n)
         return (z0, z1), z0, z1
 
-    def update(self, ops, state, meas):
+    def update(self, ops: Backend, state: Any, meas: Measurement) -> tuple[Any, Any, Any]:
         z0, z1 = state
         y = meas.position
         h = self._h
@@ -233,11 +234,11 @@ class ArbitraryOrderDifferentiator(Observer):
         self._k = [self.gains[n - i] * self.L ** (1.0 / (n + 1 - i)) for i in range(n + 1)]
         self._p = [(n - i) / (n + 1 - i) for i in range(n + 1)]
 
-    def start(self, ops, meas):
+    def start(self, ops: Backend, meas: Measurement) -> tuple[Any, Any, Any]:
         z = (meas.position,) + tuple(ops.zeros(self.n) for _ in range(self.order))
         return z, z[0], z[1]
 
-    def update(self, ops, state, meas):
+    def update(self, ops: Backend, state: Any, meas: Measurement) -> tuple[Any, Any, Any]:
         z = state
         n, h = self.order, self.dt_s
         rates = []

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from sensorless_ctrl._validate import boolean, per_joint, positive_scalar
+from sensorless_ctrl.backend import Backend, Measurement
 from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.observers.base import OBSERVERS, Observer
 from sensorless_ctrl.observers.levant import default_acceleration_bound
@@ -115,13 +116,13 @@ class OptimalRobustExactDifferentiator(Observer):
         self._step = self.gamma * delta
         self._one = np.ones(n)
 
-    def start(self, ops, meas):
+    def start(self, ops: Backend, meas: Measurement) -> tuple[Any, Any, Any]:
         y = meas.position
         buffer = ops.zeros((self._kbar + 1) * self.n)
         v = ops.zeros(self.n)
         return (y, buffer, v), y, v
 
-    def update(self, ops, state, meas):
+    def update(self, ops: Backend, state: Any, meas: Measurement) -> tuple[Any, Any, Any]:
         y_prev, buffer, u = state
         n, kbar = self.n, self._kbar
         y = meas.position

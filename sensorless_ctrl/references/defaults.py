@@ -146,7 +146,7 @@ def choose_workspace(robot: Robot, kind: str, n_candidates: int = 24, seed: int 
     last_error = ""
     for size in SIZES_M:
         for _, manip, theta in scored:
-            center = tuple(float(x) for x in robot.tool_position(robot.from_coordinates(theta)))
+            center = _point(robot.tool_position(robot.from_coordinates(theta)))
             path = _shaped(kind, center, size, plane)
             ik = IKOptions(posture=tuple(float(x) for x in theta), max_jump_rad=0.5)
             try:
@@ -232,13 +232,19 @@ def _beyond_limits(robot: Robot, t: np.ndarray, theta: np.ndarray) -> str:
     return ""
 
 
+def _point(x: Any) -> tuple[float, float, float]:
+    """Three coordinates as floats."""
+    a, b, c = (float(v) for v in x)
+    return (a, b, c)
+
+
 def _shaped(kind: str, center: tuple[float, float, float], size: float, plane: dict[str, Any]) -> Path:
     if kind == "circle":
         return Circle(center=center, radius=size, **plane)
     if kind == "rose":
         return Rose(center=center, amplitude=size, **plane)
     x = np.asarray(plane["plane_x"], dtype=float)
-    return Segment(start=center, end=tuple(float(c) for c in np.add(center, size * x)))
+    return Segment(start=center, end=_point(np.add(center, size * x)))
 
 
 def _least_mobile_direction(robot: Robot) -> tuple[float, float, float]:
@@ -266,7 +272,7 @@ def _least_mobile_direction(robot: Robot) -> tuple[float, float, float]:
     if s.size == 3 and s[-1] >= 1e-6 * max(s[0], 1e-12):
         return (0.0, 0.0, 1.0)
     normal = u[:, -1] if s.size == 3 else np.cross(u[:, 0], u[:, 1])
-    return tuple(float(x) for x in normal)
+    return _point(normal)
 
 
 def make_reference(robot: Robot, kind: str = "circle", duration_s: float = 10.0) -> TaskSpaceReference:

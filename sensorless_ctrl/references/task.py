@@ -158,12 +158,13 @@ class TaskSpaceReference:
         return base + np.outer(np.sin(phi), amp)
 
     def _unwound(self, solution: IKSolution) -> IKSolution:
-        robot, margin = self.robot, self.ik.margin_rad
+        robot, margin, unwind = self.robot, self.ik.margin_rad, self.unwind
+        assert unwind is not None  # called only with an unwinding
         theta = solution.theta.copy()
         records = []
-        for j in self.unwind.joints:  # type: ignore[union-attr]
+        for j in unwind.joints:
             if j >= robot.nv:
-                raise InvalidParameterError("unwind.joints", self.unwind.joints, f"joint indices in 0..{robot.nv - 1}")
+                raise InvalidParameterError("unwind.joints", unwind.joints, f"joint indices in 0..{robot.nv - 1}")
             if not np.isfinite(robot.lower[j]) or not np.isfinite(robot.upper[j]):
                 continue  # a continuous joint wraps by itself
             theta[:, j], made = unwind_joint(
@@ -173,7 +174,7 @@ class TaskSpaceReference:
                 robot.upper[j] - margin,
                 float(robot.velocity_limit[j]),
                 float(robot.acceleration_limit[j]),
-                self.unwind,  # type: ignore[arg-type]
+                unwind,
                 robot.joint_names[j],
             )
             records += [{"joint": j, **r} for r in made]
@@ -254,6 +255,6 @@ def _one_sided(theta: np.ndarray, dt: float, order: int) -> np.ndarray:
     y = theta[-5:]
     if order == 1:
         c = np.array([3, -16, 36, -48, 25]) / 12.0
-        return c @ y / dt
+        return np.asarray(c @ y / dt)
     c = np.array([11, -56, 114, -104, 35]) / 12.0
-    return c @ y / dt**2
+    return np.asarray(c @ y / dt**2)

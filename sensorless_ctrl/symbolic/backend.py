@@ -134,10 +134,12 @@ class CasadiBackend(Backend):
 
     def integrate(self, q: Any, dv: Any) -> ca.SX:
         if self.is_vector_space:
-            return q + dv
+            out: ca.SX = q + dv
+            return out
         return sym_integrate(self.robot, _sx(q), _sx(dv))
 
     def difference(self, q0: Any, q1: Any) -> ca.SX:
         if self.is_vector_space:
-            return q1 - q0
+            out: ca.SX = q1 - q0
+            return out
         return sym_difference(self.robot, _sx(q0), _sx(q1))

@@ -26,7 +26,7 @@ are tested against each other when both exist.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal, cast
 
 import casadi as ca
 import numpy as np
@@ -176,7 +176,7 @@ class _Builder:
             hv_f, hv_n = inertia_times(mass, h, rot, v_lin, v_ang)
             xf, xn = cross_force(v_lin, v_ang, hv_f, hv_n)
             forces[j] = (f + xf, n + xn)
-        tau = [None] * self.model.nv
+        tau: list[Any] = [None] * self.model.nv
         for j, parent, _iq, iv, kind, axis in reversed(self.joints):
             f, n = forces[j]
             s_lin, s_ang = self.subspace(kind, axis)
@@ -185,7 +185,7 @@ class _Builder:
                 R, p = self.li[j]
                 pf, pn = act_force(R, p, f, n)
                 forces[parent] = (forces[parent][0] + pf, forces[parent][1] + pn)
-        return ca.vertcat(*tau)
+        return cast(ca.SX, ca.vertcat(*tau))  # every entry is an SX expression
 
     def placements(self) -> dict[int, tuple[ca.SX, ca.SX]]:
         """OMi of every joint."""
@@ -241,8 +241,11 @@ def _native(
     m = ca.SX.sym("payload_kg") if payload_input else None
     pi = ca.SX.sym("inertias", 10 * nv) if inertia_input else None
     b = _Builder(robot, q, m, pi)
-    extra, extra_names = ([m], ["payload_kg"]) if payload_input else ([], [])
-    if inertia_input:
+    extra: list[ca.SX] = []
+    extra_names: list[str] = []
+    if m is not None:
+        extra, extra_names = [m], ["payload_kg"]
+    if pi is not None:
         extra, extra_names = [*extra, pi], [*extra_names, "inertias"]
     cache: dict[str, ca.SX] = {}
 
