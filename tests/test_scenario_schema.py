@@ -274,3 +274,17 @@ def test_both_validators_agree_on_fuzzed_files(text):
     if ours != theirs:
         # Only what JSON cannot express may differ, and then only toward the schema being looser.
         assert theirs and not ours and not _json_expressible(raw), (ours, theirs)
+
+
+def test_schema_command_prints_and_writes_the_schema(tmp_path, capsys):
+    import json
+
+    from sensorless_ctrl.cli import main
+
+    assert main(["schema"]) == 0
+    assert json.loads(capsys.readouterr().out) == json_schema()
+    out = tmp_path / "s.json"
+    assert main(["schema", "--out", str(out)]) == 0
+    assert out.read_text(encoding="utf-8") == json_schema_text()
+    assert main(["schema", "--out", str(tmp_path)]) == 2  # a folder
+    assert "a file path" in capsys.readouterr().err
