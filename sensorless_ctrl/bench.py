@@ -21,7 +21,6 @@ from typing import Any
 from sensorless_ctrl._workers import WorkerPool, context, interruptible, signal_of, worker_count
 from sensorless_ctrl.engine.select import EngineFallbackWarning
 from sensorless_ctrl.errors import Interrupted, SensorlessCtrlError
-from sensorless_ctrl.metrics import compute_metrics
 from sensorless_ctrl.outputs import ResumableFolder, atomic_file, commit_output, prepare_output, write_text_atomic
 from sensorless_ctrl.progress import Progress, reporter
 from sensorless_ctrl.robot import load_robot
@@ -149,8 +148,7 @@ def _execute(index: int, case: BenchCase, runs_dir: str, full_histories: bool = 
         return BenchRun(case, {}, time.perf_counter() - start, data_file if partial is not None else "", error=str(exc))
     result = result.with_meta(label=case.label)
     wall = time.perf_counter() - start
-    m = case.scenario.spec.metrics
-    metrics = compute_metrics(result, m.band_rad, m.t_settle_s).to_dict()  # on every sample
+    metrics = case.scenario.metrics_of(result).to_dict()  # on every sample
     every = 1 if full_histories else max(1, round(STORED_SAMPLE_S / case.scenario.spec.Ts_s))
     # The tool's path is stored with the histories: the report draws it without the robot.
     stored = result.decimated(every).with_tool_path(case.scenario.robot(_BUILD_CACHE))
@@ -378,10 +376,10 @@ def write_animations(runs: Sequence[BenchRun], out: Path, workers: int = 2) -> t
         labels = [label for label in (STA_LABEL, DO_LABEL) if label in main]
         if not labels:
             continue
-        robot = main[labels[0]].case.scenario.data["robot"]
+        robot = main[labels[0]].case.scenario.spec.robot
         files = [main[label].data_file for label in labels]
         name = f"{path}_animation"
-        jobs[name] = (files, robot["name"], robot["tool_frame"] or None, labels, str(fig_dir / f"{name}.gif"))
+        jobs[name] = (files, robot.name, robot.tool_frame or None, labels, str(fig_dir / f"{name}.gif"))
     written: dict[str, str] = {}
     failed: list[str] = []
     if not jobs:

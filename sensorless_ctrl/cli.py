@@ -51,12 +51,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         wall = time.perf_counter() - start
         if result.meta.get("engine_note"):
             print(f"note: {scenario.name} {result.meta['engine_note']}", file=sys.stderr)
-        label = f"{scenario.data['controller']['name']}+{observer_label(scenario.data['observer']['name'])}"
+        label = f"{scenario.spec.controller.name}+{observer_label(scenario.spec.observer.name)}"
         result = result.with_meta(label=label)
         result.save(tmp / "result.npz")
         result.save_csv(tmp / "result.csv")
-        m = scenario.data["metrics"]
-        metrics = result.metrics(m["band_rad"], m["t_settle_s"])
+        metrics = scenario.metrics_of(result)
         write_text_atomic(
             tmp / "metrics.json",
             json.dumps({"scenario": scenario.data, "wall_s": wall, "metrics": metrics.to_dict()}, indent=1),

@@ -93,7 +93,7 @@ def claims(runs: Sequence[BenchRun]) -> list[tuple[str, str, str]]:
         band = sta["band_rad"]
         t_sta = _worst(sta["convergence_time_s"])
         t_do = _worst(do["convergence_time_s"])
-        duration = float(main[_STA].case.scenario.data["duration_s"])
+        duration = main[_STA].case.scenario.spec.duration_s
         if duration < 2.5:
             verdict = "cannot be checked (run shorter than 2.5 s)"
         elif t_sta <= 1.25 and t_do > t_sta:
@@ -118,7 +118,7 @@ def claims(runs: Sequence[BenchRun]) -> list[tuple[str, str, str]]:
             )
         )
         eq, ev = max(sta["rms_est_q_after"]), max(sta["rms_est_v_after"])
-        noise = float(main[_STA].case.scenario.data["plant"]["noise"]["amplitude"])
+        noise = main[_STA].case.scenario.spec.plant.noise.amplitude
         ok = eq <= 5 * max(noise, 1e-6) and ev < 0.1
         out.append(
             (

@@ -254,7 +254,7 @@ def calibrate(runner: _Runner, config: StudyConfig) -> dict[str, Any]:
     path = "rose"
     target_rad = np.asarray(PAPER_TABLE4[DO])
     base = base_scenario(path, DO)
-    margin = float(base.data["reference"]["margin_rad"])
+    margin = base.spec.reference.margin_rad
     common = {"duration_s": config.duration_s}
     zero = runner.run("calibration", [_case("calibration", path, DO, {**common, "initial.offset_rad": 0.0})])[0]
     if zero["metrics"] is None:
@@ -598,7 +598,7 @@ def _study(work: Path, out_dir: Path, config: StudyConfig, workers: int, bar: An
         i = stages.index(stage)
         bar.update((i + fraction) / len(stages), stage)
 
-    base_noise = float(base_scenario("rose", STA).data["plant"]["noise"]["amplitude"])
+    base_noise = base_scenario("rose", STA).spec.plant.noise.amplitude
     with _Runner(work, workers, progress) as runner:
         calibration = calibrate(runner, config)
         prediction = predict(runner, calibration, config)

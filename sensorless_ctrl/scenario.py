@@ -24,6 +24,7 @@ from sensorless_ctrl._resources import check_memory
 from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
 from sensorless_ctrl.engine.select import run_on_engine
 from sensorless_ctrl.errors import InvalidParameterError, ScenarioError, SensorlessCtrlError, UnknownNameError
+from sensorless_ctrl.metrics import Metrics, compute_metrics
 from sensorless_ctrl.observers.base import OBSERVERS, Observer
 from sensorless_ctrl.plant import (
     Disturbance,
@@ -112,6 +113,11 @@ class Scenario:
     def name(self) -> str:
         """The scenario's name."""
         return self.spec.name
+
+    def metrics_of(self, result: SimulationResult) -> Metrics:
+        """A run's :class:`~sensorless_ctrl.metrics.Metrics` as this scenario scores it (its ``[metrics]`` table)."""
+        m = self.spec.metrics
+        return compute_metrics(result, m.band_rad, m.t_settle_s)
 
     def with_overrides(self, overrides: Mapping[str, Any]) -> Scenario:
         """A copy with dotted keys replaced, e.g. ``{"duration_s": 1.0, "plant.payload.masses_kg": [0, 1]}``."""

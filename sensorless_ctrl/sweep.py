@@ -36,7 +36,6 @@ from sensorless_ctrl.errors import (
     ScenarioError,
     SensorlessCtrlError,
 )
-from sensorless_ctrl.metrics import compute_metrics
 from sensorless_ctrl.outputs import LOCK_FILE, lock_folder, remove_partial_files
 from sensorless_ctrl.progress import Progress, reporter
 from sensorless_ctrl.scenario import Scenario
@@ -156,7 +155,7 @@ def _run_batch(cases: list[tuple[Any, ...]], lanes: int = 8) -> list[dict[str, A
         start = time.perf_counter()
         try:
             scenario = Scenario.from_dict(data).with_overrides(overrides)
-            if scenario.data["engine"] != "python" and lanes > 1:
+            if scenario.spec.engine != "python" and lanes > 1:
                 built = scenario.build(cache=_BUILD_CACHE)
                 key = _library_key(scenario, built)
                 if key is not None:
@@ -174,10 +173,10 @@ def _library_key(scenario: Scenario, built: Any) -> str | None:
     from sensorless_ctrl.engine.compiled import library_key
     from sensorless_ctrl.simulate import steps_per_sample
 
-    d = scenario.data
+    spec = scenario.spec
     try:
         return library_key(
-            built.plant, built.observer, built.controller, d["h_s"], steps_per_sample(d["h_s"], d["Ts_s"])
+            built.plant, built.observer, built.controller, spec.h_s, steps_per_sample(spec.h_s, spec.Ts_s)
         )
     except SensorlessCtrlError:
         return None
@@ -188,14 +187,14 @@ def _run_compiled_group(
 ) -> None:
     from sensorless_ctrl.engine.compiled import CompiledRun, simulate_compiled_batch
 
-    d0 = members[0][1].data
+    first = members[0][1].spec
     runs = [
-        CompiledRun(b.plant, b.observer, b.controller, b.reference, s.data["duration_s"], b.q0, None, s.data["seed"])
+        CompiledRun(b.plant, b.observer, b.controller, b.reference, s.spec.duration_s, b.q0, None, s.spec.seed)
         for _, s, b, _ in members
     ]
     start = time.perf_counter()
     try:
-        outs = simulate_compiled_batch(runs, h_s=d0["h_s"], Ts_s=d0["Ts_s"], lanes=min(lanes, _lanes_for(len(runs))))
+        outs = simulate_compiled_batch(runs, h_s=first.h_s, Ts_s=first.Ts_s, lanes=min(lanes, _lanes_for(len(runs))))
     except SensorlessCtrlError:
         # Not compilable, no compiler, or a case the batch cannot take: each case then runs alone,
         # where "auto" falls back to Python and any other error is recorded against its own case.
@@ -208,10 +207,7 @@ def _run_compiled_group(
         if isinstance(out, SensorlessCtrlError):
             record.update(metrics=None, error=f"{type(out).__name__}: {out}", diverged=True)
         else:
-            m = scenario.data["metrics"]
-            record.update(
-                metrics=compute_metrics(out, m["band_rad"], m["t_settle_s"]).to_dict(), error="", diverged=False
-            )
+            record.update(metrics=scenario.metrics_of(out).to_dict(), error="", diverged=False)
             _save_history(out, cases[i])
         record["wall_s"] = build_s + share
         records[i] = record
@@ -243,8 +239,7 @@ def _run_one(
         if len(_BUILD_CACHE) > 64:  # bounded: a sweep varies few reference sections
             _BUILD_CACHE.clear()
         result = scenario.run(cache=_BUILD_CACHE)
-        m = scenario.data["metrics"]
-        record["metrics"] = compute_metrics(result, m["band_rad"], m["t_settle_s"]).to_dict()
+        record["metrics"] = scenario.metrics_of(result).to_dict()
         _save_history(result, (scenario_data, overrides, history))
         record["error"] = ""
         record["diverged"] = False
@@ -440,8 +435,8 @@ def _batches(
     Tasks are smaller when there are too few cases to keep every worker busy; a case on the Python
     engine is a task of its own (it is stored, and so kept, as soon as it ends).
     """
-    python = [c for c in todo if scenarios[c["scenario"]].data["engine"] == "python"]
-    batched = [c for c in todo if scenarios[c["scenario"]].data["engine"] != "python"]
+    python = [c for c in todo if scenarios[c["scenario"]].spec.engine == "python"]
+    batched = [c for c in todo if scenarios[c["scenario"]].spec.engine != "python"]
     size = max(1, min(lanes, -(-len(batched) // workers)))
     return [batched[i : i + size] for i in range(0, len(batched), size)] + [[c] for c in python]
 

@@ -25,7 +25,6 @@ from typing import Any
 import numpy as np
 
 from sensorless_ctrl.errors import InvalidParameterError, SensorlessCtrlError
-from sensorless_ctrl.metrics import compute_metrics
 from sensorless_ctrl.registry import user_parameters
 from sensorless_ctrl.scenario import Scenario
 
@@ -61,7 +60,7 @@ class TuningResult:
 
 def default_cases(scenario: Scenario) -> list[Scenario]:
     """A robust set: the scenario, and two variants with a heavier payload and a stronger disturbance."""
-    pay = scenario.data["plant"]["payload"]["masses_kg"]
+    pay = scenario.spec.plant.payload.masses_kg
     heavy = [min(1.0, 1.5 * m + 0.25) for m in pay]
     strong = [{**d, "amplitude_nm": _scale(d["amplitude_nm"], 1.5)} for d in scenario.data["plant"]["disturbance"]]
     return [
@@ -98,8 +97,8 @@ def _defaults(scenario: Scenario, name: str) -> Any:
 
 
 def _apply(scenario: Scenario, values: dict[str, Any]) -> Scenario:
-    ctrl = dict(scenario.data["controller"]["params"])
-    obs = dict(scenario.data["observer"]["params"])
+    ctrl = dict(scenario.spec.controller.params)
+    obs = dict(scenario.spec.observer.params)
     for name, value in values.items():
         if name.startswith("observer."):
             obs[name.split(".", 1)[1]] = value
@@ -123,8 +122,7 @@ def _evaluate(
             rows.append({"case": case.name, "error": str(exc)})
             total += PENALTY * 10
             continue
-        m = scen.data["metrics"]
-        met = compute_metrics(result, m["band_rad"], m["t_settle_s"])
+        met = scen.metrics_of(result)
         limit = built.robot.effort_limit
         excess = np.maximum(np.asarray(met.peak_tau) / limit - 1.0, 0.0)
         cost = sum(met.iae) + effort_weight * sum(met.effort) + PENALTY * float(excess.sum())
