@@ -90,6 +90,11 @@ class Scenario:
     spec: ScenarioFile
     source: str = ""
 
+    def __post_init__(self) -> None:
+        if not isinstance(self.spec, ScenarioFile):
+            raise TypeError(f"Scenario(spec=...) takes a ScenarioFile, not {type(self.spec).__name__}: see from_dict")
+        self._check_semantics()  # every Scenario is valid, however it was made
+
     @classmethod
     def from_dict(cls, raw: Mapping[str, Any], source: str = "") -> Scenario:
         """Validate a dictionary (as read from TOML).
@@ -100,9 +105,7 @@ class Scenario:
                 together (a sample time that is not a multiple of the step, an unknown
                 controller, a parameter it does not take, ...).
         """
-        scenario = cls(spec=validate(dict(raw)), source=source)
-        scenario._check_semantics()
-        return scenario
+        return cls(spec=validate(dict(raw)), source=source)
 
     @property
     def data(self) -> dict[str, Any]:

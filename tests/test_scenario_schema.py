@@ -288,3 +288,12 @@ def test_schema_command_prints_and_writes_the_schema(tmp_path, capsys):
     assert out.read_text(encoding="utf-8") == json_schema_text()
     assert main(["schema", "--out", str(tmp_path)]) == 2  # a folder
     assert "a file path" in capsys.readouterr().err
+
+
+def test_a_scenario_made_from_a_spec_is_checked_too():
+    spec = ScenarioFile.model_validate({**_raw(), "Ts_s": 1.5e-4})  # valid in form, not a multiple of h_s
+    with pytest.raises(ScenarioError, match="Ts_s"):
+        Scenario(spec)
+    with pytest.raises(TypeError, match="ScenarioFile"):
+        Scenario(_raw())  # a dict, not a spec
+    assert Scenario(ScenarioFile.model_validate(_raw())).data == Scenario.from_dict(_raw()).data
