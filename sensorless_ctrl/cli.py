@@ -20,6 +20,7 @@ from sensorless_ctrl._workers import interruptible, signal_of
 from sensorless_ctrl.engine.select import ENGINES
 from sensorless_ctrl.errors import InvalidParameterError, SensorlessCtrlError
 from sensorless_ctrl.progress import ProgressBar
+from sensorless_ctrl.references.defaults import PATH_KINDS
 
 if TYPE_CHECKING:  # pragma: no cover
     from sensorless_ctrl.metrics import Metrics
@@ -243,7 +244,9 @@ def _cmd_reference(args: argparse.Namespace) -> int:
         raise InvalidParameterError("--out", str(out), "a file name; this is a folder")
     out.parent.mkdir(parents=True, exist_ok=True)
     robot = load_robot(args.robot, args.tool)
-    ref = make_reference(robot, args.path, args.duration)
+    bar = ProgressBar(f"reference {args.path}: IK", enabled=not args.quiet)
+    ref = make_reference(robot, args.path, args.duration, bar.update)
+    bar.close()
     t = np.arange(0.0, args.duration + 0.5 * args.dt, args.dt)
     xyz = ref.tool_position(t)
     theta, dtheta, ddtheta = ref.coordinates(t)
@@ -487,13 +490,14 @@ def _add_reference(sub: Any) -> None:
     p = sub.add_parser(
         "reference", help="write a joint reference to CSV", description="IK of a default path to a joint reference CSV."
     )
-    p.add_argument("--path", choices=["circle", "rose", "segment"], required=True)
+    p.add_argument("--path", choices=PATH_KINDS, required=True)
     p.add_argument("--robot", default="catalyst5", help="robot name or URDF path (default: catalyst5)")
     p.add_argument("--tool", default=None, help="tool frame (default: an end-effector frame of the model)")
     p.add_argument("--duration", type=_positive_float, default=10.0, help="duration [s] (default 10)")
     p.add_argument("--dt", type=_positive_float, default=1e-3, help="sample step of the CSV [s] (default 1e-3)")
     p.add_argument("--out", required=True, help="CSV file to write")
     p.add_argument("--plot", action="store_true", help="also write figures of the path and joint references")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_reference)
 
 

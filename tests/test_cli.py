@@ -223,3 +223,14 @@ def test_a_failed_run_leaves_no_staging_folder(tmp_path, capsys):
     assert main(["run", scenario, "--duration", "1e9", "--out", str(tmp_path / "r"), "--quiet"]) == 2
     assert "fits in memory" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []  # neither r nor .r.partial-PID
+
+
+def test_reference_shows_the_ik_progress_unless_quiet(tmp_path, capsys):
+    out = tmp_path / "ref.csv"
+    assert main(["reference", "--path", "circle", "--duration", "1", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "reference circle: IK" in err and "100%" in err
+    assert main(["reference", "--path", "circle", "--duration", "1", "--out", str(out), "--quiet"]) == 0
+    assert capsys.readouterr().err == ""
+    table = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert table.shape == (1001, 1 + 3 + 3 * 5) and np.isclose(table[-1, 0], 1.0)

@@ -15,6 +15,7 @@ below 0.7 rad/s and accelerations below 2 rad/s², far below the A255's
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal, get_args
 
@@ -27,7 +28,16 @@ from sensorless_ctrl.references.paths import Circle, Path, Rose, Segment, TimeLa
 from sensorless_ctrl.references.task import TaskSpaceReference
 from sensorless_ctrl.robot import Robot
 
-__all__ = ["PAPER_PATHS", "SIZES_M", "WorkspaceChoice", "choose_workspace", "default_path", "make_reference"]
+__all__ = [
+    "PAPER_PATHS",
+    "PATH_KINDS",
+    "SIZES_M",
+    "PathKind",
+    "WorkspaceChoice",
+    "choose_workspace",
+    "default_path",
+    "make_reference",
+]
 
 #: The Catalyst's paper paths: (path, time law, tool axis).
 PAPER_PATHS = {
@@ -38,7 +48,7 @@ register_preset("catalyst5", "paths", PAPER_PATHS)
 
 #: The path kinds a scenario file can name (each has a default for every robot).
 PathKind = Literal["circle", "rose", "segment"]
-_KINDS: tuple[str, ...] = get_args(PathKind)
+PATH_KINDS: tuple[str, ...] = get_args(PathKind)
 
 
 def default_path(robot: Robot, kind: str) -> tuple[Path, TimeLaw, IKOptions]:
@@ -49,8 +59,8 @@ def default_path(robot: Robot, kind: str) -> tuple[Path, TimeLaw, IKOptions]:
     with the tool axis free, where a search of the workspace finds it feasible
     (:func:`choose_workspace`).
     """
-    if kind not in _KINDS:
-        raise UnknownNameError("path", kind, _KINDS)
+    if kind not in PATH_KINDS:
+        raise UnknownNameError("path", kind, PATH_KINDS)
     paths = preset(robot, "paths", {})
     if kind in paths:
         path, law = paths[kind]
@@ -275,7 +285,12 @@ def _least_mobile_direction(robot: Robot) -> tuple[float, float, float]:
     return _point(normal)
 
 
-def make_reference(robot: Robot, kind: str = "circle", duration_s: float = 10.0) -> TaskSpaceReference:
-    """The joint reference of a default path (see :func:`default_path`)."""
+def make_reference(
+    robot: Robot, kind: str = "circle", duration_s: float = 10.0, progress: Callable[[float], None] | None = None
+) -> TaskSpaceReference:
+    """The joint reference of a default path (see :func:`default_path`).
+
+    ``progress`` is called with the fraction of its IK solved.
+    """
     path, law, ik = default_path(robot, kind)
-    return TaskSpaceReference(robot=robot, path=path, time_law=law, duration_s=duration_s, ik=ik)
+    return TaskSpaceReference(robot=robot, path=path, time_law=law, duration_s=duration_s, ik=ik, progress=progress)
