@@ -496,7 +496,10 @@ def load_scenario(path: str | Path) -> Scenario:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{str(path)!r} is not valid TOML: {exc}") from None
-    scenario = Scenario.from_dict(raw, source=str(path))
+    try:
+        scenario = Scenario.from_dict(raw, source=str(path))
+    except ScenarioError as exc:  # say which file: a sweep or a benchmark reads several
+        raise ScenarioError(f"{path}: {exc}", key=exc.key, value=exc.value, allowed=exc.allowed) from exc
     # A file states what it runs: an empty file, or one cut short before a table, is refused
     # rather than run with the defaults (defaults apply only inside a stated table).
     for section in EXPLICIT_SECTIONS:

@@ -148,7 +148,9 @@ class FrictionSection(_Table):
 class Noise(_Table):
     """A measurement's noise: uniform in ±amplitude or Gaussian of that standard deviation, then quantized."""
 
-    kind: Literal["uniform", "gaussian"] = Field(default_of(MeasurementNoise, "kind"), description="Distribution.")
+    kind: Literal["uniform", "gaussian"] = Field(
+        default_of(MeasurementNoise, "kind"), description="The noise's distribution."
+    )
     amplitude: Number = Field(
         default_of(MeasurementNoise, "amplitude"), ge=0, description="Bound (uniform) or standard deviation (gaussian)."
     )
