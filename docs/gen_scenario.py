@@ -37,6 +37,22 @@ files against it: with Taplo (VS Code's *Even Better TOML*), put this on a file'
 
 Defaults are read from the classes that use them (e.g. a pulse's width from
 `sensorless_ctrl.plant.Pulse`), so this page, the schema and the API agree.
+
+## From Python
+
+```python
+from sensorless_ctrl.scenario import load_scenario
+
+scenario = load_scenario("benchmarks/scenarios/paper_circle_super_twisting.toml")
+scenario.spec.plant.noise.amplitude          # typed and immutable (pydantic models)
+short = scenario.with_overrides({"duration_s": 1.0, "plant.payload.masses_kg": [0.0, 0.5, 0.2]})
+result = short.run()                         # build the parts and simulate
+print(short.metrics_of(result).iae)          # scored by the file's [metrics]
+```
+
+`scenario.data` is the same content as plain dictionaries and lists (as TOML holds it), and
+`Scenario.from_dict` validates such a dictionary. An error is a
+`sensorless_ctrl.errors.ScenarioError` whose `key`, `value` and `allowed` say what was refused.
 """
 
 
