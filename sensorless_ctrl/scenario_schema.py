@@ -605,7 +605,11 @@ def scenario_error(exc: ValidationError, raw: Any) -> ScenarioError:
     messages: list[tuple[str, str, Any, str]] = []
     seen: set[str] = set()
     for error in exc.errors():
-        message = _message(error, raw)
+        try:
+            message = _message(error, raw)
+        except (KeyError, IndexError, TypeError):  # a location this translation does not know: pydantic's words
+            where = _path([p for p in error["loc"] if p not in _TAGS])
+            message = (f"{where}: {error['msg']}", where, error.get("input"), "")
         if message[0] not in seen:  # a list's items can repeat one message
             seen.add(message[0])
             messages.append(message)
