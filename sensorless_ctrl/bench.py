@@ -22,9 +22,10 @@ from sensorless_ctrl._workers import WorkerPool, context, interruptible, signal_
 from sensorless_ctrl.engine.select import EngineFallbackWarning
 from sensorless_ctrl.errors import Interrupted, SensorlessCtrlError
 from sensorless_ctrl.outputs import ResumableFolder, atomic_file, commit_output, prepare_output, write_text_atomic
+from sensorless_ctrl.paper import DO, PATHS, STA
 from sensorless_ctrl.progress import Progress, reporter
 from sensorless_ctrl.robot import load_robot
-from sensorless_ctrl.runs import DO_LABEL, STA_LABEL, BenchCase, BenchRun, main_runs
+from sensorless_ctrl.runs import BenchCase, BenchRun, main_runs
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
 from sensorless_ctrl.simulate import SimulationResult, json_default
 
@@ -39,7 +40,7 @@ __all__ = [
     "run_cases",
 ]
 
-MAIN_LABELS = ("super_twisting+levant", "do_ctc+velocity_sensor")
+MAIN_LABELS = (STA, DO)
 
 
 def _variant(
@@ -63,7 +64,7 @@ def bench_cases(
 ) -> list[BenchCase]:
     """The runs of the benchmark, from the paper's scenario files."""
     cases = []
-    for path in ("circle", "rose"):
+    for path in PATHS:
         sta = load_scenario(PAPER_SCENARIO_DIR / f"paper_{path}_super_twisting.toml")
         do = load_scenario(PAPER_SCENARIO_DIR / f"paper_{path}_do_ctc.toml")
         common: dict[str, Any] = {}
@@ -371,9 +372,9 @@ def write_animations(runs: Sequence[BenchRun], out: Path, workers: int = 2) -> t
     fig_dir = out / "figures"
     fig_dir.mkdir(exist_ok=True)
     jobs = {}
-    for path in ("circle", "rose"):
+    for path in PATHS:
         main = main_runs(runs, path)
-        labels = [label for label in (STA_LABEL, DO_LABEL) if label in main]
+        labels = [label for label in MAIN_LABELS if label in main]
         if not labels:
             continue
         robot = main[labels[0]].case.scenario.spec.robot

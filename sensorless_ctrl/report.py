@@ -10,8 +10,8 @@ import numpy as np
 
 from sensorless_ctrl.errors import ResultFileError
 from sensorless_ctrl.outputs import write_text_atomic
-from sensorless_ctrl.paper import PAPER_TABLE4
-from sensorless_ctrl.runs import DO_LABEL, STA_LABEL, main_runs
+from sensorless_ctrl.paper import DO, PAPER_TABLE4, PATHS, STA
+from sensorless_ctrl.runs import main_runs
 from sensorless_ctrl.simulate import SimulationResult
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -22,7 +22,7 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = ["PAPER_TABLE4", "claims", "write_figures", "write_report"]
 
 
-_STA, _DO = STA_LABEL, DO_LABEL
+_STA, _DO = STA, DO  # the paper's two schemes
 
 
 def _tool_path(result: SimulationResult, every_s: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
@@ -53,7 +53,7 @@ def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
         plots.save_figure(fig, fig_dir / f"{name}.png")
         written[name] = f"figures/{name}.png"
 
-    for path in ("circle", "rose"):
+    for path in PATHS:
         main = main_runs(runs, path)
         if not main:
             continue
@@ -84,7 +84,7 @@ def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
 def claims(runs: Sequence[BenchRun]) -> list[tuple[str, str, str]]:
     """The paper's claims (SPEC §8) with our numbers and a verdict: (claim, evidence, verdict)."""
     out = []
-    for path in ("circle", "rose"):
+    for path in PATHS:
         main = main_runs(runs, path)
         if _STA not in main or _DO not in main:
             out.append((f"{path}: all claims", "a main run failed or is missing", "cannot be checked"))
@@ -189,7 +189,7 @@ def _notes(runs: Sequence[BenchRun]) -> list[str]:
             "| path | variant | Σ IAE [rad·s] | peak e after t_settle [rad] | effort [N²m²s] |",
             "|---|---|---|---|---|",
         ]
-        for path in ("circle", "rose"):
+        for path in PATHS:
             for label, what in variants:
                 found = by.get((path, label))
                 if found is not None:
@@ -216,7 +216,7 @@ def _notes(runs: Sequence[BenchRun]) -> list[str]:
 def _constant_references(runs: Sequence[BenchRun]) -> dict[str, list[int]]:
     """Per path, the joints whose reference does not move in the run (read from the saved data)."""
     out = {}
-    for path in ("circle", "rose"):
+    for path in PATHS:
         main = main_runs(runs, path)
         if not main:
             continue

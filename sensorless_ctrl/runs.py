@@ -10,13 +10,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from sensorless_ctrl.paper import DO, STA
+
 if TYPE_CHECKING:  # pragma: no cover
     from sensorless_ctrl.scenario import Scenario
 
-__all__ = ["DO_LABEL", "STA_LABEL", "BenchCase", "BenchRun", "iae_table", "main_runs"]
-
-#: The labels of the paper's two schemes: the proposed one, and the DO-CTC baseline.
-STA_LABEL, DO_LABEL = "super_twisting+levant", "do_ctc+velocity_sensor"
+__all__ = ["BenchCase", "BenchRun", "iae_table", "main_runs"]
 
 
 @dataclass(frozen=True)
@@ -61,9 +60,7 @@ class BenchRun:
 
 def main_runs(runs: Sequence[BenchRun], path: str) -> dict[str, BenchRun]:
     """The paper's two schemes' finished runs on ``path``, by label."""
-    return {
-        r.case.label: r for r in runs if r.case.path == path and r.case.label in (STA_LABEL, DO_LABEL) and not r.error
-    }
+    return {r.case.label: r for r in runs if r.case.path == path and r.case.label in (STA, DO) and not r.error}
 
 
 def iae_table(runs: Sequence[BenchRun]) -> str:

@@ -11,7 +11,6 @@ from sensorless_ctrl import report
 from sensorless_ctrl.bench import run_bench
 from sensorless_ctrl.errors import ResultFileError
 from sensorless_ctrl.robot import load_robot
-from sensorless_ctrl.runs import STA_LABEL
 from sensorless_ctrl.scenario import Scenario
 from sensorless_ctrl.simulate import SimulationResult
 
@@ -71,7 +70,6 @@ def test_a_result_stored_without_its_tool_path_is_refused_by_name(bench, tmp_pat
     assert np.array_equal(again.q, result.q)
     with pytest.raises(ResultFileError, match="without its tool path"):
         report._tool_path(again)
-    assert runs[0].case.label in (STA_LABEL, runs[0].case.label)
 
 
 def test_with_tool_path_refuses_another_robot(bench):
