@@ -22,9 +22,6 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = ["PAPER_TABLE4", "claims", "write_figures", "write_report"]
 
 
-_STA, _DO = STA, DO  # the paper's two schemes
-
-
 def _tool_path(result: SimulationResult, every_s: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
     """The tool's stored positions (reference, tracked) every ``every_s`` seconds.
 
@@ -58,7 +55,7 @@ def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
         if not main:
             continue
         results = []
-        for label in (_STA, _DO):
+        for label in (STA, DO):
             if label in main:
                 results.append(SimulationResult.load(main[label].data_file).with_meta(label=label))
         first = results[0]
@@ -73,7 +70,7 @@ def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
         )
         save(f"{path}_torques", plots.plot_torques(results, f"{path}: joint torques"))
         for res in results:
-            if res.meta["label"] == _STA:
+            if res.meta["label"] == STA:
                 save(f"{path}_estimation", plots.plot_estimation_errors(res, f"{path}: Levant differentiator errors"))
         if path == "circle":
             save("payload", plots.plot_payload(first))
@@ -86,14 +83,14 @@ def claims(runs: Sequence[BenchRun]) -> list[tuple[str, str, str]]:
     out = []
     for path in PATHS:
         main = main_runs(runs, path)
-        if _STA not in main or _DO not in main:
+        if STA not in main or DO not in main:
             out.append((f"{path}: all claims", "a main run failed or is missing", "cannot be checked"))
             continue
-        sta, do = main[_STA].metrics, main[_DO].metrics
+        sta, do = main[STA].metrics, main[DO].metrics
         band = sta["band_rad"]
         t_sta = _worst(sta["convergence_time_s"])
         t_do = _worst(do["convergence_time_s"])
-        duration = main[_STA].case.scenario.spec.duration_s
+        duration = main[STA].case.scenario.spec.duration_s
         if duration < 2.5:
             verdict = "cannot be checked (run shorter than 2.5 s)"
         elif t_sta <= 1.25 and t_do > t_sta:
@@ -118,7 +115,7 @@ def claims(runs: Sequence[BenchRun]) -> list[tuple[str, str, str]]:
             )
         )
         eq, ev = max(sta["rms_est_q_after"]), max(sta["rms_est_v_after"])
-        noise = main[_STA].case.scenario.spec.plant.noise.amplitude
+        noise = main[STA].case.scenario.spec.plant.noise.amplitude
         ok = eq <= 5 * max(noise, 1e-6) and ev < 0.1
         out.append(
             (
@@ -128,8 +125,8 @@ def claims(runs: Sequence[BenchRun]) -> list[tuple[str, str, str]]:
                 "holds (to the noise level)" if ok else "does not hold",
             )
         )
-        scenario = main[_STA].case.scenario
-        limits = np.asarray(main[_STA].effort_limit_nm)
+        scenario = main[STA].case.scenario
+        limits = np.asarray(main[STA].effort_limit_nm)
         saturates = "saturate" if scenario.spec.plant.saturate else "do not saturate"
         e_sta, e_do = sum(sta["effort"]), sum(do["effort"])
         p_sta, p_do = max(sta["peak_tau"]), max(do["peak_tau"])
@@ -251,7 +248,7 @@ def write_report(
     for label, values in PAPER_TABLE4.items():
         lines.append("| paper | rose | " + label + " | " + " | ".join(f"{v:.4f}" for v in values) + " |")
     for r in runs:
-        if r.case.label in (_STA, _DO) and not r.error:
+        if r.case.label in (STA, DO) and not r.error:
             lines.append(
                 f"| ours | {r.case.path} | {r.case.label} | " + " | ".join(f"{v:.4f}" for v in r.metrics["iae"]) + " |"
             )
