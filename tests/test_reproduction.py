@@ -146,9 +146,23 @@ def test_study_writes_every_output_and_its_calibration_fits_the_baseline(study):
     with open(out / "prediction.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert list(rows[0]) == ["joint", "paper_do_ctc", "fitted_do_ctc", "paper_sta", "predicted_sta", "rel_error_sta"]
-    for row in rows:
+    # The CSV is calibration.json's best reading written to six significant digits: each cell
+    # agrees with the stored value to half a unit of its sixth digit (5e-6 relative at most), and
+    # the relative error recomputed from the rounded cells agrees within what their rounding allows.
+    digits = 5e-6
+    for j, row in enumerate(rows):
+        for column, stored in (
+            ("fitted_do_ctc", best["fitted_do_ctc"][j]),
+            ("predicted_sta", best["predicted_sta"][j]),
+            ("rel_error_sta", best["rel_error_sta"][j]),
+            ("paper_sta", PAPER_TABLE4["super_twisting+levant"][j]),
+            ("paper_do_ctc", PAPER_TABLE4["do_ctc+velocity_sensor"][j]),
+        ):
+            assert float(row[column]) == pytest.approx(stored, rel=digits, abs=1e-300), (column, j)
         pred, paper = float(row["predicted_sta"]), float(row["paper_sta"])
-        assert float(row["rel_error_sta"]) == pytest.approx((pred - paper) / paper, rel=1e-4)
+        # r = pred/paper - 1: rounding pred and paper by e1, e2 moves r by (pred/paper)(e1 - e2) to first order.
+        rounding = 2 * digits * abs(pred / paper) + digits * abs(float(row["rel_error_sta"])) + 1e-12
+        assert abs(float(row["rel_error_sta"]) - (pred - paper) / paper) <= rounding
 
 
 @pytest.mark.slow

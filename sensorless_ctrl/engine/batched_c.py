@@ -17,14 +17,35 @@ Layout (C order): the state ``x[n_x][B]``, the inputs ``U[n_steps][n_u][B]``, th
 
 from __future__ import annotations
 
+import os
+import re
+
 import casadi as ca
 
-from sensorless_ctrl.errors import NotCompilableError
+from sensorless_ctrl.errors import InvalidParameterError, NotCompilableError
 
-__all__ = ["COMPILE_FLAGS", "SUPPORTED_OPERATIONS", "generate"]
+__all__ = ["COMPILE_FLAGS", "SUPPORTED_OPERATIONS", "compile_flags", "generate", "target_isa"]
 
 #: Flags for the generated code: optimised for this machine, no contraction into FMA (see above).
 COMPILE_FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno")
+
+
+def target_isa() -> str:
+    """The instruction set the engines are built for: ``$SENSORLESS_CTRL_MARCH``, or ``native``.
+
+    Setting it (e.g. ``x86-64-v2``) builds the engines for a generic CPU: a cheap stand-in for
+    another machine, used to check that nothing depends on one CPU's last digits.
+    """
+    value = os.environ.get("SENSORLESS_CTRL_MARCH", "").strip() or "native"
+    if not re.fullmatch(r"[A-Za-z0-9_.+-]+", value):
+        raise InvalidParameterError("SENSORLESS_CTRL_MARCH", value, "a -march value such as native or x86-64-v2")
+    return value
+
+
+def compile_flags() -> tuple[str, ...]:
+    """:data:`COMPILE_FLAGS` with ``-march`` set by :func:`target_isa`."""
+    march = f"-march={target_isa()}"
+    return tuple(march if flag.startswith("-march=") else flag for flag in COMPILE_FLAGS)
 
 
 def _op(name: str) -> int:

@@ -251,10 +251,12 @@ def law_signature(part: Observer | Controller) -> dict[str, Any]:
 
 
 def _cpu_signature() -> str:
-    """The machine the library is compiled for (it is built with -march=native)."""
+    """The machine the library is compiled for, and the instruction set it is built for (``-march``)."""
     import platform
 
-    text = platform.machine()
+    from sensorless_ctrl.engine.batched_c import target_isa
+
+    text = platform.machine() + target_isa()
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as fh:
             for line in fh:
@@ -315,7 +317,7 @@ def get_engine(
     """
     import time
 
-    from sensorless_ctrl.engine.batched_c import COMPILE_FLAGS, generate
+    from sensorless_ctrl.engine.batched_c import compile_flags, generate
     from sensorless_ctrl.symbolic.export import compile_c
 
     if lanes not in LANES:
@@ -341,7 +343,7 @@ def get_engine(
     tmp.mkdir(parents=True, exist_ok=True)
     try:
         (tmp / "rollout.c").write_text(source, encoding="utf-8")
-        compile_c(tmp / "rollout.c", tmp / "librollout.so", optimize=COMPILE_FLAGS)
+        compile_c(tmp / "rollout.c", tmp / "librollout.so", optimize=compile_flags())
     except MissingDependencyError:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
