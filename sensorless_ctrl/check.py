@@ -57,11 +57,13 @@ class CheckReport:
         return "\n".join(lines)
 
 
-def _scenario(robot: str, tool: str | None, observer: str, controller: str, duration_s: float) -> dict[str, Any]:
+def _scenario(
+    robot: str, tool: str | None, observer: str, controller: str, duration_s: float, engine: str
+) -> dict[str, Any]:
     return {
         "duration_s": duration_s,
         "robot": {"name": robot, "tool_frame": tool or ""},
-        "engine": "auto",
+        "engine": engine,
         "plant": {
             "payload": {"times_s": [0.0, duration_s / 2], "masses_kg": [0.0, 0.5]},
             "noise": {"amplitude": 1e-4},
@@ -74,7 +76,11 @@ def _scenario(robot: str, tool: str | None, observer: str, controller: str, dura
 
 
 def check_robot(
-    robot: str, tool: str | None = None, duration_s: float = 2.0, loops: tuple[tuple[str, str, str], ...] = LOOPS
+    robot: str,
+    tool: str | None = None,
+    duration_s: float = 2.0,
+    loops: tuple[tuple[str, str, str], ...] = LOOPS,
+    engine: str = "python",
 ) -> CheckReport:
     """Check that an arm is served by the defaults (see the module); never raises for the arm's sake.
 
@@ -83,6 +89,9 @@ def check_robot(
         tool: The tool frame (default: the loader's choice).
         duration_s: Length of each run [s].
         loops: (label, observer, controller) of the runs; the first one decides.
+        engine: The engine of the runs. The Python engine by default: each loop on an arm not seen
+            before would compile a library of its own (about 9 s for a 7-joint arm at -O3), against
+            under 2 s for a 2 s run in Python, and the verdict does not depend on the engine.
 
     Raises:
         UnknownNameError: ``robot`` is no known robot name (nor a file), or ``tool`` no frame of it.
@@ -120,14 +129,14 @@ def check_robot(
             return report
     late_from = 0.75 * duration_s
     for label, observer, controller in loops:
-        scenario = Scenario.from_dict(_scenario(robot, tool, observer, controller, duration_s))
+        scenario = Scenario.from_dict(_scenario(robot, tool, observer, controller, duration_s, engine))
         try:
             built = scenario.build()
             if label == loops[0][0]:
                 _describe_reference(report, built, duration_s)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                result = scenario.run()
+                result = scenario.run_built(built)
         except SensorlessCtrlError as exc:
             report.rows.append((label, f"failed: {exc}"))
             if label == loops[0][0]:

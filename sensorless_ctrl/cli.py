@@ -188,7 +188,7 @@ def _cmd_schema(args: argparse.Namespace) -> int:
 def _cmd_check(args: argparse.Namespace) -> int:
     from sensorless_ctrl.check import check_robot
 
-    report = check_robot(args.robot, args.tool, args.duration)
+    report = check_robot(args.robot, args.tool, args.duration, engine=args.engine)
     print(report.table())
     return 0 if report.served else 1
 
@@ -546,6 +546,12 @@ def _add_check(sub: Any) -> None:
     p.add_argument("robot", help="robot name or URDF path")
     p.add_argument("--tool", default=None, help="tool frame (default: an end-effector frame of the model)")
     p.add_argument("--duration", type=_positive_float, default=2.0, help="length of each run [s] (default 2)")
+    p.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="python",
+        help="engine of the runs (default python: short runs of a new arm cost less than compiling them)",
+    )
     p.set_defaults(func=_cmd_check)
 
 

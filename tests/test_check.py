@@ -16,17 +16,12 @@ from sensorless_ctrl.check import LOOPS, SERVED_RAD, check_robot
 from sensorless_ctrl.cli import main
 from sensorless_ctrl.gains import RECOVERY_S, perturbation_bound, scaled_gains
 from sensorless_ctrl.random_arm import random_arm_urdf
-from sensorless_ctrl.references.defaults import choose_workspace
+from sensorless_ctrl.references.defaults import choose_workspace, search_workspace
 from sensorless_ctrl.robot import known_robots, load_robot, positional_rank
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
 
 #: Fixed-base serial arms of example-robot-data besides those ``list`` shows.
 OTHER_ARMS = ["baxter", "bravo7_no_ee", "panda_collision", "talos_arm", "tiago_no_hand", "ur5_gripper"]
-
-
-@pytest.fixture(autouse=True)
-def private_cache(tmp_path_factory, monkeypatch):
-    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path_factory.getbasetemp() / "engine-cache"))
 
 
 def served(name: str):
@@ -51,21 +46,19 @@ def test_an_arm_that_cannot_trace_a_plane_path_is_rejected_with_the_reason(capsy
     assert "unknown robot 'no_such_robot'" in capsys.readouterr().err
 
 
-@pytest.fixture(scope="module")
-def random_reports(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("random-arms")
-    reports = []
-    for seed in range(20):
-        path = folder / f"arm{seed}.urdf"
-        path.write_text(random_arm_urdf(seed))
-        reports.append(served(str(path)))
-    return reports
+@pytest.mark.parametrize("seed", range(20))
+def test_random_arms_are_served(seed, tmp_path):
+    """Each of 20 random arms is served (one test each, so the workers share them).
 
-
-def test_random_arms_are_served_or_rejected_with_a_reason(random_reports):
-    assert all(r.served or r.reason for r in random_reports)
-    share = sum(r.served for r in random_reports) / len(random_reports)
-    assert share >= 0.95, [r.reason for r in random_reports if not r.served]
+    Stronger than the ≥ 95 % asked of the defaults: measured, the worst of the 20 keeps 4.0 mrad
+    (seed 2) against the 5 mrad bound, a margin far above any machine's last-digit spread. An arm
+    that is not served must say why.
+    """
+    path = tmp_path / f"arm{seed}.urdf"
+    path.write_text(random_arm_urdf(seed))
+    report = served(str(path))
+    assert report.served or report.reason
+    assert report.served, report.reason
 
 
 def test_random_arm_is_deterministic_and_varied():
@@ -143,8 +136,12 @@ def test_rest_posture_is_wrapped_into_the_limits():
 
 def test_workspace_choice_is_seeded_and_a_planar_arm_gets_its_plane():
     ur5 = load_robot("ur5")
-    a, b = choose_workspace(ur5, "circle"), choose_workspace(ur5, "circle")
+    a, b = search_workspace(ur5, "circle"), search_workspace(ur5, "circle")  # two searches, not the memo
     assert a.path == b.path and a.size_m == 0.05
+    # The remembered choice is the search's, for this model content and nothing else.
+    assert choose_workspace(ur5, "circle") == a
+    assert choose_workspace(load_robot("ur5"), "circle") is choose_workspace(ur5, "circle")
+    assert choose_workspace(ur5, "circle", seed=1) is not choose_workspace(ur5, "circle")
     pendulum = load_robot("double_pendulum")
     choice = choose_workspace(pendulum, "circle")
     normal = np.asarray(choice.path.plane_normal)

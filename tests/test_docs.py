@@ -30,7 +30,6 @@ def test_code_blocks_run(page, tmp_path, monkeypatch):
 
 
 def test_worked_example_runs_on_both_engines_and_tracks(capsys, tmp_path_factory, monkeypatch):
-    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path_factory.getbasetemp() / "engine-cache"))
     namespace = runpy.run_path(str(ROOT / "examples" / "custom_controller.py"))
     results = namespace["main"]()
     custom = results["integral sliding PD"]
@@ -75,13 +74,41 @@ def test_documentation_builds(tmp_path):
 
 SHELL = re.compile(r"```bash\n(.*?)```", re.DOTALL)
 
+#: Simulated time of the docs' commands in the test [s]: the same commands and options, shorter runs
+#: (the full-length runs of bench, sweep and tune are tested in test_cli, test_sweep, test_tuning).
+SHORT_S = 0.5
+_TIMED = re.compile(r"(sensorless-ctrl\s+(?:bench|run|sweep|tune)\b)")
+
+
+def shortened(block: str) -> str:
+    """``block`` with every simulating command's ``--duration`` set to :data:`SHORT_S`."""
+    out = []
+    for line in block.replace("\\\n", " ").splitlines():
+        if _TIMED.search(line):
+            if re.search(r"--duration\s+\S+", line):
+                line = re.sub(r"--duration\s+\S+", f"--duration {SHORT_S:g}", line)
+            else:
+                line = _TIMED.sub(rf"\1 --duration {SHORT_S:g}", line, count=1)
+        out.append(line)
+    return "\n".join(out)
+
+
+def test_shortened_commands_keep_their_options():
+    block = "sensorless-ctrl tune a.toml --params a,b --duration 1.5 \\\n    --out x --quiet\nsensorless-ctrl list\n"
+    first, second = shortened(block).splitlines()
+    assert first.split() == "sensorless-ctrl tune a.toml --params a,b --duration 0.5 --out x --quiet".split()
+    assert second == "sensorless-ctrl list"
+    assert shortened("sensorless-ctrl bench --out b --quiet  # about 35 s") == (
+        "sensorless-ctrl bench --duration 0.5 --out b --quiet  # about 35 s"
+    )
+
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "page", [p for p in PAGES if p.name != "README.md" and SHELL.findall(p.read_text())], ids=lambda p: p.name
 )
 def test_shell_blocks_run(page, tmp_path):
-    """The docs' ``bash`` blocks run as they are.
+    """The docs' ``bash`` blocks run as they are, with shorter simulated runs (:func:`shortened`).
 
     ``console`` blocks (installation, the 100 s ``--all`` benchmark, a cluster address) are shown
     only; the README's two set-up commands are what ``.ci/run`` itself does.
@@ -91,9 +118,9 @@ def test_shell_blocks_run(page, tmp_path):
     if shutil.which("sensorless-ctrl") is None:
         pytest.skip("the sensorless-ctrl command is not installed")
     (tmp_path / "benchmarks").symlink_to(ROOT / "benchmarks")
-    env = {**os.environ, "SENSORLESS_CTRL_CACHE": str(tmp_path / "cache"), "MPLBACKEND": "Agg"}
+    env = {**os.environ, "MPLBACKEND": "Agg"}  # the session's engine cache (conftest.py)
     for block in SHELL.findall(page.read_text(encoding="utf-8")):
         proc = subprocess.run(
-            ["bash", "-e", "-c", block], cwd=tmp_path, env=env, capture_output=True, text=True, check=False
+            ["bash", "-e", "-c", shortened(block)], cwd=tmp_path, env=env, capture_output=True, text=True, check=False
         )
         assert proc.returncode == 0, f"{page.name}:\n{block}\n{proc.stderr[-2000:]}"

@@ -14,11 +14,6 @@ from sensorless_ctrl.symbolic import c_compiler
 pytestmark = pytest.mark.skipif(c_compiler() is None, reason="the compiled engine needs a C compiler")
 
 
-@pytest.fixture(autouse=True)
-def private_cache(tmp_path_factory, monkeypatch):
-    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path_factory.getbasetemp() / "engine-cache"))
-
-
 def both(scenario, **kw):
     b = scenario.build()
     d = scenario.data

@@ -251,7 +251,6 @@ class RawNumpyPD(sc.Controller):
 
 
 def test_raw_numpy_law_runs_on_python_and_says_why_it_cannot_compile(catalyst, tmp_path, monkeypatch):
-    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path / "cache"))
     plant = sc.Plant.from_nominal(catalyst)
     obs, ctl = sc.LevantDifferentiator(catalyst, H), RawNumpyPD(catalyst, H)
     ref = SinusoidalJointReference(catalyst, catalyst.q_rest, 0.1, 2.0)

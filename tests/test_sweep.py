@@ -150,7 +150,6 @@ def test_out_folder_of_another_sweep_is_refused(serial_summary, tmp_path):
 @pytest.mark.skipif(c_compiler() is None, reason="the compiled engine needs a C compiler")
 def test_compiled_sweep_records_do_not_depend_on_workers_or_lanes(tmp_path, monkeypatch):
     """Each run's metrics equal those of the case run alone (same seed), for 1 or 2 workers and 1, 4 or 8 lanes."""
-    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path / "cache"))
     scenario = load_scenario(STA).with_overrides({"duration_s": 0.1, "engine": "compiled"})
     variations = [parse_vary(v) for v in VARY]
 
@@ -178,7 +177,6 @@ def test_a_batch_keeps_each_run_apart(tmp_path, monkeypatch):
     from sensorless_ctrl.engine.compiled import CompiledRun, simulate_compiled, simulate_compiled_batch
     from sensorless_ctrl.errors import SimulationDivergedError
 
-    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path / "cache"))
     b = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml").build()
     runs = [
         CompiledRun(b.plant, b.observer, b.controller, b.reference, 0.05, b.q0, None, 1),
@@ -200,7 +198,6 @@ def test_histories_on_request(tmp_path, monkeypatch):
     """Records hold metrics only; --histories N stores each run's histories every N samples beside it."""
     from sensorless_ctrl.simulate import SimulationResult
 
-    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path / "cache"))
     scenario = load_scenario(STA).with_overrides({"duration_s": 0.1})
     run_sweep([scenario], tmp_path / "plain", 2, [], seed=1, workers=1, show_progress=False)
     assert not list((tmp_path / "plain").rglob("*.npz"))

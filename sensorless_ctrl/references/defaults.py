@@ -37,6 +37,7 @@ __all__ = [
     "choose_workspace",
     "default_path",
     "make_reference",
+    "search_workspace",
 ]
 
 #: The Catalyst's paper paths: (path, time law, tool axis).
@@ -98,7 +99,39 @@ class WorkspaceChoice:
 SIZES_M = (0.05, 0.035, 0.025, 0.015, 0.01)
 
 
+#: Searches already made in this process: an arm's default path is asked for by every scenario
+#: built on it (``check`` builds one per loop), and the search costs seconds of IK.
+_CHOICES: dict[tuple[Any, ...], WorkspaceChoice] = {}
+_CHOICES_KEPT = 64
+
+
 def choose_workspace(robot: Robot, kind: str, n_candidates: int = 24, seed: int = 0) -> WorkspaceChoice:
+    """A feasible default path for any arm (see :func:`search_workspace`), remembered per model content.
+
+    The search is deterministic, so its result is kept for the process, keyed by what it reads:
+    the model's content (:attr:`Robot.content_hash`), its rest posture, speed and acceleration
+    limits and gravity, the path kind, ``n_candidates`` and ``seed``.
+    """
+    key = (
+        robot.content_hash,
+        np.asarray(robot.q_rest, dtype=float).tobytes(),
+        np.asarray(robot.velocity_limit, dtype=float).tobytes(),
+        np.asarray(robot.acceleration_limit, dtype=float).tobytes(),
+        np.asarray(robot.model.gravity.linear, dtype=float).tobytes(),
+        kind,
+        int(n_candidates),
+        int(seed),
+    )
+    choice = _CHOICES.get(key)
+    if choice is None:
+        choice = search_workspace(robot, kind, n_candidates, seed)
+        if len(_CHOICES) >= _CHOICES_KEPT:
+            _CHOICES.pop(next(iter(_CHOICES)))
+        _CHOICES[key] = choice
+    return choice
+
+
+def search_workspace(robot: Robot, kind: str, n_candidates: int = 24, seed: int = 0) -> WorkspaceChoice:
     """A feasible default path for any arm, found by a seeded search of its workspace.
 
     Candidate postures (the rest posture and ``n_candidates`` seeded random ones inside the limits)
