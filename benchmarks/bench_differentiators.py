@@ -54,6 +54,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PATHS = ("circle", "rose")
 T_SETTLE_S = 3.0
 BAND_RAD = 5e-3
+#: What a process builds once for all its closed-loop cases (the paper paths' IK).
+_BUILD_CACHE: dict = {}
 REACHING_TOLERANCE = 1.2
 
 
@@ -205,7 +207,7 @@ def closed_loop_case(path: str, family: str, factor: float, duration: float) -> 
     scen = load_scenario(PAPER_SCENARIO_DIR / f"repro_{path}_super_twisting.toml")
     if duration < scen.data["duration_s"]:
         scen = scen.with_overrides({"duration_s": duration})
-    built = scen.build()
+    built = scen.build(_BUILD_CACHE)
     d = scen.data
     robot, Ts = built.robot, d["Ts_s"]
     bound = np.asarray(default_acceleration_bound(robot), dtype=float)
@@ -439,7 +441,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "bench-out" / "differentiators")
     parser.add_argument("--docs", action="store_true", help="also write docs/estimators/ and the docs page")
     parser.add_argument("--part", choices=("both", "open", "closed"), default="both", help="which part to run")
-    parser.add_argument("--quick", action="store_true", help="a small grid and 0.6 s runs (a smoke test)")
+    parser.add_argument("--quick", action="store_true", help="a small grid and 0.3 s runs (a smoke test)")
     args = parser.parse_args(argv)
     if not 1 <= args.workers <= (os.cpu_count() or 1):
         parser.error(f"--workers must be from 1 to {os.cpu_count() or 1}")
@@ -447,7 +449,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.quick:
         signals, noises, kinds, steps, families = ("sinusoids",), (0.0, 1e-4), ("uniform",), (1e-3,), FAMILIES
-        durations, cl_duration, scans = {1e-3: 1.0}, 0.6, {f.label: (f.scan[1],) for f in FAMILIES}
+        durations, cl_duration, scans = {1e-3: 1.0}, 0.3, {f.label: (f.scan[1],) for f in FAMILIES}
     else:
         signals, noises, kinds, steps, families = ("sinusoids", "chirp", "paper"), (0.0, 1e-5, 1e-4, 1e-3), \
             ("uniform", "gaussian"), (1e-4, 1e-3), FAMILIES  # fmt: skip

@@ -65,7 +65,7 @@ def test_sensorless_loop_agrees_until_its_own_sensitivity_takes_over():
 
 
 def test_ts_multiple_of_h_and_payload_switch_mid_sample():
-    scen = paper("paper_circle_do_ctc.toml", **{"Ts_s": 5e-4, "plant.payload.times_s": [0.0, 0.30015, 0.6]})
+    scen = paper("paper_circle_do_ctc.toml", **{"Ts_s": 2e-4, "plant.payload.times_s": [0.0, 0.30015, 0.6]})
     py, comp = both(scen)
     assert np.abs(py.q - comp.q).max() < 1e-8
 
