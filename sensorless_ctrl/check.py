@@ -128,10 +128,11 @@ def check_robot(
             report.reason = str(exc)
             return report
     late_from = 0.75 * duration_s
+    cache: dict[str, Any] = {}  # the loops share the robot and the reference (its IK is solved once)
     for label, observer, controller in loops:
         scenario = Scenario.from_dict(_scenario(robot, tool, observer, controller, duration_s, engine))
         try:
-            built = scenario.build()
+            built = scenario.build(cache)
             if label == loops[0][0]:
                 _describe_reference(report, built, duration_s)
             with warnings.catch_warnings():

@@ -38,6 +38,25 @@ def run(observer, y):
     return np.array(out)
 
 
+def run_traced(observer, y):
+    """:func:`run` through the law traced on CasADi (one ``mapaccum`` over the samples).
+
+    The same law: ``test_laws.test_traced_observer_matches_the_numeric_update`` holds each traced
+    step to the numeric one. Used for the filtering differentiators, whose implicit steps CasADi's
+    virtual machine evaluates about 40 times faster than numpy (measured 0.15 s against 5.5 s for
+    10⁴ samples of the order-2 filter). The ORE stays on :func:`run`: its traced graph is slower
+    to evaluate than its numeric step (12 s against 3.6 s).
+    """
+    if not isinstance(observer, sc.FilteringDifferentiator):
+        return run(observer, y)
+    from sensorless_ctrl.symbolic.trace import trace_observer
+
+    law = trace_observer(observer)
+    state, _, v0 = law.start(y[0])
+    _, _, v = law.step.mapaccum(len(y) - 1)(state, np.asarray(y[1:]).T)
+    return np.vstack([np.asarray(v0).T, np.asarray(v).T])
+
+
 def signal(t):
     """f and ḟ; |f̈| ≤ 5.5, |f'''| ≤ 14.5."""
     return np.sin(t) + 0.5 * np.sin(3 * t), np.cos(t) + 1.5 * np.cos(3 * t)
@@ -190,7 +209,7 @@ def test_error_scales_with_the_noise_as_the_theorem_states(robot, name):
     errs = []
     late = t > 1.2
     for e in eps:
-        v = run(make(robot, h, 11.0 if n == 1 else 45.0), f[:, None] + rng.uniform(-e, e, (t.size, 5)))
+        v = run_traced(make(robot, h, 11.0 if n == 1 else 45.0), f[:, None] + rng.uniform(-e, e, (t.size, 5)))
         errs.append(np.abs(v[late] - df[late, None]).max())
     slope = np.polyfit(np.log(eps), np.log(errs), 1)[0]
     assert errs[0] < errs[1] < errs[2]
@@ -207,7 +226,7 @@ def test_error_scales_with_the_sample_time_as_the_theorem_states(robot, name):
     for h in steps:
         t = np.arange(0, 2.0, h)
         f, df = signal(t)
-        v = run(make(robot, h, 11.0 if n == 1 else 45.0), np.tile(f[:, None], 5))
+        v = run_traced(make(robot, h, 11.0 if n == 1 else 45.0), np.tile(f[:, None], 5))
         errs.append(np.abs(v[t > 1.2, 0] - df[t > 1.2]).max())
     slope = np.polyfit(np.log(steps), np.log(errs), 1)[0]
     expected = 2.0 if name == "homogeneous n=2" else 1.0
