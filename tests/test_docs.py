@@ -29,7 +29,7 @@ def test_code_blocks_run(page, tmp_path, monkeypatch):
         exec(compile(code, str(page), "exec"), namespace)
 
 
-def test_worked_example_runs_on_both_engines_and_tracks(capsys, tmp_path_factory, monkeypatch):
+def test_worked_example_runs_on_both_engines_and_tracks(capsys):
     namespace = runpy.run_path(str(ROOT / "examples" / "custom_controller.py"))
     results = namespace["main"]()
     custom = results["integral sliding PD"]

@@ -250,7 +250,7 @@ class RawNumpyPD(sc.Controller):
         return None, pin.rnea(self.model.model, self.model.model.createData(), q_hat, v_hat, a)
 
 
-def test_raw_numpy_law_runs_on_python_and_says_why_it_cannot_compile(catalyst, tmp_path, monkeypatch):
+def test_raw_numpy_law_runs_on_python_and_says_why_it_cannot_compile(catalyst):
     plant = sc.Plant.from_nominal(catalyst)
     obs, ctl = sc.LevantDifferentiator(catalyst, H), RawNumpyPD(catalyst, H)
     ref = SinusoidalJointReference(catalyst, catalyst.q_rest, 0.1, 2.0)

@@ -148,7 +148,7 @@ def test_out_folder_of_another_sweep_is_refused(serial_summary, tmp_path):
 
 
 @pytest.mark.skipif(c_compiler() is None, reason="the compiled engine needs a C compiler")
-def test_compiled_sweep_records_do_not_depend_on_workers_or_lanes(tmp_path, monkeypatch):
+def test_compiled_sweep_records_do_not_depend_on_workers_or_lanes(tmp_path):
     """Each run's metrics equal those of the case run alone (same seed), for 1 or 2 workers and 1, 4 or 8 lanes."""
     scenario = load_scenario(STA).with_overrides({"duration_s": 0.1, "engine": "compiled"})
     variations = [parse_vary(v) for v in VARY]
@@ -172,7 +172,7 @@ def test_compiled_sweep_records_do_not_depend_on_workers_or_lanes(tmp_path, monk
 
 
 @pytest.mark.skipif(c_compiler() is None, reason="the compiled engine needs a C compiler")
-def test_a_batch_keeps_each_run_apart(tmp_path, monkeypatch):
+def test_a_batch_keeps_each_run_apart(tmp_path):
     """Runs of different durations and a diverging run in one batch: each lane equals its run alone."""
     from sensorless_ctrl.engine.compiled import CompiledRun, simulate_compiled, simulate_compiled_batch
     from sensorless_ctrl.errors import SimulationDivergedError
@@ -194,7 +194,7 @@ def test_a_batch_keeps_each_run_apart(tmp_path, monkeypatch):
     assert len(outs[1].t_s) == 201 and len(outs[0].t_s) == 501
 
 
-def test_histories_on_request(tmp_path, monkeypatch):
+def test_histories_on_request(tmp_path):
     """Records hold metrics only; --histories N stores each run's histories every N samples beside it."""
     from sensorless_ctrl.simulate import SimulationResult
 
