@@ -157,3 +157,35 @@ def test_other_robots_on_both_engines(robot, engine):
     assert abs(res.e[-1]).max() < 0.01  # the sensorless controller removes the 0.1 rad offset on any arm
     do = other_robot(robot, engine, "do_ctc", "velocity_sensor", **extra)
     assert abs(do.e[-1]).max() < 0.1
+
+
+def test_generated_parts_compute_what_casadi_computes(tmp_path):
+    """A sample function of several generated parts (more instructions than CHUNK) against CasADi's
+    own evaluation of it, lane by lane, over 50 steps of its own recursion."""
+    import casadi as ca
+
+    from sensorless_ctrl.engine.batched_c import CHUNK, compile_flags, generate
+    from sensorless_ctrl.engine.compiled import _BatchedRollout
+    from sensorless_ctrl.symbolic.export import compile_c
+
+    x, u = ca.SX.sym("x", 3), ca.SX.sym("u", 2)
+    z = x
+    for k in range(200):  # a chain of sines, products and divisions: a few thousand instructions
+        z = ca.vertcat(
+            ca.sin(z[1]) * 0.9 + u[0] * 1e-3, z[2] / (1.5 + ca.cos(z[0])), ca.tanh(z[0] - z[2]) + u[1] * (k % 3)
+        )
+    fn = ca.Function("f", [x, u], [0.5 * z + 0.5 * x, ca.vertcat(ca.sumsqr(z), ca.fmax(z[0], z[1]))])
+    assert fn.n_instructions() > 2 * CHUNK
+    source = generate(fn, 4)
+    assert source.count("__attribute__((noinline)) void part") == -(-(fn.n_instructions()) // CHUNK)
+    (tmp_path / "f.c").write_text(source)
+    rollout = _BatchedRollout(compile_c(tmp_path / "f.c", tmp_path / "libf.so", optimize=compile_flags()))
+    rng = np.random.default_rng(2)
+    x0, U = rng.uniform(-1, 1, (3, 4)), rng.uniform(-1, 1, (50, 2, 4))
+    x_end, Y = rollout(x0, U)
+    for lane in range(4):
+        state = ca.DM(x0[:, lane])
+        for k in range(50):
+            state, y = fn(state, ca.DM(U[k, :, lane]))
+            np.testing.assert_allclose(Y[k, :, lane], np.asarray(y).ravel(), rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose(x_end[:, lane], np.asarray(state).ravel(), rtol=1e-13, atol=1e-14)
