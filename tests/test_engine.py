@@ -189,3 +189,36 @@ def test_generated_parts_compute_what_casadi_computes(tmp_path):
             state, y = fn(state, ca.DM(U[k, :, lane]))
             np.testing.assert_allclose(Y[k, :, lane], np.asarray(y).ravel(), rtol=1e-13, atol=1e-14)
         np.testing.assert_allclose(x_end[:, lane], np.asarray(state).ravel(), rtol=1e-13, atol=1e-14)
+
+
+def _compile_in_child(cache, start, queue):
+    import os
+
+    os.environ["SENSORLESS_CTRL_CACHE"] = cache
+    import sensorless_ctrl as sc
+    from sensorless_ctrl.engine.compiled import get_engine
+
+    from .conftest import DATA
+
+    robot = sc.load_robot(DATA / "arm3_revolute.urdf")
+    start.wait()
+    engine = get_engine(sc.Plant.from_nominal(robot), sc.TrueState(robot, 1e-4), sc.PDGravity(robot, 1e-4), 1e-4, 1)
+    queue.put((engine.compile_s, str(engine.library)))
+
+
+def test_processes_that_want_one_library_at_once_compile_it_once(tmp_path):
+    """Two processes ask a cold cache for the same library together: one compiles, the other loads."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    start, queue = ctx.Event(), ctx.Queue()
+    procs = [ctx.Process(target=_compile_in_child, args=(str(tmp_path), start, queue)) for _ in range(2)]
+    for p in procs:
+        p.start()
+    start.set()
+    got = [queue.get(timeout=120) for _ in procs]
+    for p in procs:
+        p.join(timeout=30)
+    assert sorted(s > 0 for s, _ in got) == [False, True], got  # one compile, one load
+    assert got[0][1] == got[1][1]
+    assert len(list((tmp_path / "engines").glob("*/librollout.so"))) == 1

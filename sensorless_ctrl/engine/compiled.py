@@ -19,12 +19,13 @@ arrays as the Python engine, drawn from the same seeded generators.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
 import os
 import shutil
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -315,11 +316,6 @@ def get_engine(
     Runs that share a library differ only in what is an input: the reference, the noise, the
     disturbance, the payload and the plant's link inertias.
     """
-    import time
-
-    from sensorless_ctrl.engine.batched_c import compile_flags, generate
-    from sensorless_ctrl.symbolic.export import compile_c
-
     if lanes not in LANES:
         raise InvalidParameterError("lanes", lanes, f"one of {', '.join(map(str, LANES))}")
     key = _key(plant, observer, controller, h_s, m, lanes)
@@ -327,14 +323,58 @@ def get_engine(
     loaded = _LOADED.get(str(folder))
     if loaded is not None and loaded.library.is_file():
         return loaded
+    stored = _load_stored(folder, lanes)
+    if stored is not None:
+        return stored
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    # Processes that want the same library at once (a sweep's workers on a cold cache, the test
+    # suite's workers) compile it once: the others wait for the first and load what it wrote.
+    with _exclusive(folder.with_name(folder.name + ".lock")):
+        stored = _load_stored(folder, lanes)
+        if stored is not None:
+            return stored
+        return _compile_engine(plant, observer, controller, h_s, m, lanes, folder)
+
+
+def _load_stored(folder: Path, lanes: int) -> CompiledEngine | None:
+    """The library compiled into ``folder`` before (by any process), or None."""
+    library, meta_file = folder / "librollout.so", folder / "meta.json"
+    if not (library.is_file() and meta_file.is_file()):
+        return None
+    meta = json.loads(meta_file.read_text())
+    layout = {k: tuple(v) for k, v in meta["layout"].items()}
+    engine = CompiledEngine(_BatchedRollout(library), meta["n_state"], meta["n_out"], layout, lanes, library, 0.0)
+    _LOADED[str(folder)] = engine
+    return engine
+
+
+@contextlib.contextmanager
+def _exclusive(lock_file: Path) -> Iterator[None]:
+    """Hold an advisory lock on ``lock_file`` (released by the system if the process dies)."""
+    try:
+        import fcntl
+    except ImportError:  # no flock (Windows): processes may compile the same library twice
+        yield
+        return
+    with open(lock_file, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _compile_engine(
+    plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int, lanes: int, folder: Path
+) -> CompiledEngine:
+    """Generate and compile the rollout into ``folder`` (see :func:`get_engine`)."""
+    import time
+
+    from sensorless_ctrl.engine.batched_c import compile_flags, generate
+    from sensorless_ctrl.symbolic.export import compile_c
+
     library = folder / "librollout.so"
     meta_file = folder / "meta.json"
-    if library.is_file() and meta_file.is_file():
-        meta = json.loads(meta_file.read_text())
-        layout = {k: tuple(v) for k, v in meta["layout"].items()}
-        engine = CompiledEngine(_BatchedRollout(library), meta["n_state"], meta["n_out"], layout, lanes, library, 0.0)
-        _LOADED[str(folder)] = engine
-        return engine
     start = time.perf_counter()
     fn, layout = build_sample_function(plant, observer, controller, h_s, m)
     source = generate(fn, lanes)
@@ -355,13 +395,14 @@ def get_engine(
         raise
     folder.mkdir(parents=True, exist_ok=True)  # only once there is a library to put in it
     (tmp / "librollout.so").replace(library)
-    meta = {"n_state": fn.size1_in(0), "n_u": fn.size1_in(1), "n_out": fn.size1_out(1), "layout": layout}
+    n_state, n_out = int(fn.size1_in(0)), int(fn.size1_out(1))
+    meta = {"n_state": n_state, "n_u": int(fn.size1_in(1)), "n_out": n_out, "layout": layout}
     (tmp / "meta.json").write_text(json.dumps(meta))
     (tmp / "meta.json").replace(meta_file)
     (tmp / "rollout.c").replace(folder / "rollout.c")
     tmp.rmdir()
     engine = CompiledEngine(
-        _BatchedRollout(library), meta["n_state"], meta["n_out"], layout, lanes, library, time.perf_counter() - start
+        _BatchedRollout(library), n_state, n_out, layout, lanes, library, time.perf_counter() - start
     )
     _LOADED[str(folder)] = dataclasses.replace(engine, compile_s=0.0)  # later calls find it compiled
     return engine
