@@ -298,6 +298,7 @@ def run_bench(
     animations: bool = True,
     timings: dict[str, float] | None = None,
     progress: Progress | None = None,
+    figures: bool = True,
 ) -> list[BenchRun]:
     """Run the benchmark and write iae.csv, metrics.json, figures/, runs/ and report.md into ``out_dir``.
 
@@ -306,6 +307,7 @@ def run_bench(
     ``runs/`` holds each run's histories every :data:`STORED_SAMPLE_S` (every sample with
     ``full_histories``); the metrics are computed on every sample either way.
     ``animations`` adds one GIF per path to ``figures/`` (both main controllers side by side);
+    ``figures=False`` writes no PNG figures (the report then links none) and no GIF;
     ``timings``, if given, receives the wall time of parts of the work ("animations_s").
     Progress goes to ``progress(fraction, detail)``, or to a bar on stderr with ``show_progress``.
 
@@ -325,7 +327,7 @@ def run_bench(
     with interruptible(), ResumableFolder(out_dir, force) as folder:
         try:
             runs = run_cases(cases, folder.path / "runs", workers, show_progress, full_histories, progress)
-            _write_outputs(runs, folder.path, workers, animations, timings, start)
+            _write_outputs(runs, folder.path, workers, animations and figures, timings, start, figures)
         except BaseException as exc:
             done = finished_runs(folder.path / "runs", cases, full_histories)
             if done == 0:
@@ -403,6 +405,7 @@ def _write_outputs(
     animations: bool,
     timings: dict[str, float] | None,
     start: float,
+    figures_wanted: bool = True,
 ) -> None:
     """iae.csv, metrics.json, the figures, the animations and report.md of finished runs."""
     from sensorless_ctrl.report import write_figures, write_report
@@ -432,7 +435,7 @@ def _write_outputs(
         ]
     }
     write_text_atomic(folder / "metrics.json", json.dumps(metrics, indent=1, default=json_default))
-    figures = write_figures(runs, folder)
+    figures = write_figures(runs, folder) if figures_wanted else {}
     notes: list[str] = []
     if animations:
         started = time.perf_counter()

@@ -94,8 +94,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         progress=bar.update,
         engine=args.engine,
         full_histories=args.full_histories,
-        animations=not args.no_animation,
+        animations=not (args.no_animation or args.no_figures),
         timings=timings,
+        figures=not args.no_figures,
     )
     bar.close()
     print(iae_table(runs))
@@ -455,6 +456,12 @@ def _add_bench(sub: Any) -> None:
     p.add_argument("--all", action="store_true", help="add every other controller, velocity estimator and Ts = 1 ms")
     p.add_argument("--full-histories", action="store_true", help="store every sample in runs/ (default: every 1 ms)")
     p.add_argument("--no-animation", action="store_true", help="skip the animations (one GIF per path)")
+    p.add_argument(
+        "--no-figures",
+        action="store_true",
+        help="tables, metrics, runs and report only: no PNG figures and no animations (the figures take most of a "
+        "short benchmark's time)",
+    )
     p.add_argument("--workers", type=_workers, default=None, help="worker processes: 1 to the cores, or auto (default)")
     p.add_argument(
         "--engine",

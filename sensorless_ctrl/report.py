@@ -277,6 +277,8 @@ def write_report(
     if notes:
         lines += ["", *[f"- {note}" for note in notes]]
     lines += ["", f"Total wall time of the benchmark: {wall_s:.1f} s.", "", "## Figures", ""]
+    if not figures:
+        lines += ["None: the benchmark was run without figures (`--no-figures`).", ""]
     for name, rel in figures.items():
         lines += [f"### {name.replace('_', ' ')}", "", f"![{name}]({rel})", ""]
     return write_text_atomic(out / "report.md", "\n".join(lines))

@@ -24,7 +24,9 @@ from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads processes from /proc")
 
 CLI = [sys.executable, "-m", "sensorless_ctrl.cli"]
-BENCH = ["bench", "--duration", "1.0", "--engine", "python", "--no-animation", "--quiet", "--workers", "2"]
+# --no-figures: what is compared after a resume is the tables, metrics and runs (the figures of a
+# whole benchmark are tested in test_cli).
+BENCH = ["bench", "--duration", "1.0", "--engine", "python", "--no-figures", "--quiet", "--workers", "2"]
 SWEEP = [
     "sweep",
     str(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml"),
@@ -131,6 +133,8 @@ def run_cli(argv: list[str]) -> None:
 def bench_reference(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("bench_ref") / "out"
     run_cli([*BENCH, "--out", str(out)])
+    assert not (out / "figures").exists() or not any((out / "figures").iterdir())  # --no-figures
+    assert "figures/" not in (out / "report.md").read_text()
     return out
 
 
