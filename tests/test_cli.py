@@ -105,10 +105,10 @@ def test_same_seed_gives_identical_iae(bench_dirs):
 def test_no_overwrite_without_force(bench_dirs, capsys):
     out = bench_dirs[0]
     before = (out / "iae.csv").read_text()
-    assert main(["bench", "--out", str(out), "--duration", "0.2", "--quiet"]) == 2
+    assert main(["bench", "--out", str(out), "--duration", "0.2", "--quiet", "--no-figures"]) == 2
     assert "pass --force" in capsys.readouterr().err
     assert (out / "iae.csv").read_text() == before
-    assert main(["bench", "--out", str(out), "--duration", "0.2", "--quiet", "--force"]) == 0
+    assert main(["bench", "--out", str(out), "--duration", "0.2", "--quiet", "--force", "--no-figures"]) == 0
     assert (out / "iae.csv").read_text() != before
     assert not any(p.name.startswith(".") for p in out.parent.iterdir())
 

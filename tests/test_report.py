@@ -18,7 +18,7 @@ from sensorless_ctrl.simulate import SimulationResult
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "b"
-    runs = run_bench(out, duration_s=0.3, workers=1, animations=False)
+    runs = run_bench(out, duration_s=0.3, workers=1, figures=False)  # the tests draw them from the runs
     return out, runs
 
 
