@@ -93,7 +93,6 @@ def _projected(panel, point):
 
 
 @pytest.mark.parametrize("frame", [0, 3, -1])
-@pytest.mark.xdist_group("animation-run")
 def test_drawn_tool_tip_is_where_forward_kinematics_puts_it(catalyst, short_run, frame):
     _, result = short_run
     animator = Animator([result, result], catalyst, fps=10)
@@ -114,7 +113,6 @@ def test_drawn_tool_tip_is_where_forward_kinematics_puts_it(catalyst, short_run,
     assert re.search(rf"t = +{result.t_s[k]:.2f} s", readout)
 
 
-@pytest.mark.xdist_group("animation-run")
 def test_gif_is_written_decimated_and_small(short_run, tmp_path):
     _, result = short_run
     info = result.animate(tmp_path / "run.gif", fps=10)
@@ -147,7 +145,6 @@ def test_meshes_of_an_example_robot_data_arm_are_thinned():
     assert max(len(s.faces) for s in shapes) <= 2 * MAX_TRIANGLES
 
 
-@pytest.mark.xdist_group("animation-run")
 def test_bad_input_is_refused_clearly(catalyst, short_run, tmp_path, monkeypatch):
     path, result = short_run
     with pytest.raises(InvalidParameterError, match="gif or .mp4"):
@@ -167,7 +164,6 @@ def test_bad_input_is_refused_clearly(catalyst, short_run, tmp_path, monkeypatch
         animate(result, tmp_path / "run.mp4")
 
 
-@pytest.mark.xdist_group("animation-run")
 def test_animate_command(short_run, tmp_path, capsys):
     path, _ = short_run
     out = tmp_path / "a.gif"

@@ -44,7 +44,6 @@ def bench_dirs(tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("cli-bench")
 def test_bench_writes_every_file(bench_dirs, capsys):
     out = bench_dirs[0]
     assert (out / "iae.csv").is_file() and (out / "metrics.json").is_file() and (out / "report.md").is_file()
@@ -97,14 +96,12 @@ def test_bench_writes_every_file(bench_dirs, capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("cli-bench")
 def test_same_seed_gives_identical_iae(bench_dirs):
     a, b = bench_dirs
     assert (a / "iae.csv").read_text() == (b / "iae.csv").read_text()
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("cli-bench")
 def test_no_overwrite_without_force(bench_dirs, capsys):
     out = bench_dirs[0]
     before = (out / "iae.csv").read_text()

@@ -168,7 +168,6 @@ def assert_same_bench(a: Path, b: Path) -> None:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)
-@pytest.mark.xdist_group("interrupt-bench")
 def test_interrupted_bench_leaves_no_process_and_resumes_to_the_same_outputs(sig, bench_reference, tmp_path):
     rng = random.Random(int(sig))
     out = tmp_path / "bench"
@@ -185,7 +184,6 @@ def test_interrupted_bench_leaves_no_process_and_resumes_to_the_same_outputs(sig
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)
-@pytest.mark.xdist_group("interrupt-sweep")
 def test_interrupted_sweep_leaves_no_process_and_resumes_to_the_same_outputs(sig, sweep_reference, tmp_path):
     rng = random.Random(100 + int(sig))
     out = tmp_path / "sweep"

@@ -22,7 +22,6 @@ def bench(tmp_path_factory):
     return out, runs
 
 
-@pytest.mark.xdist_group("report-bench")
 def test_stored_tool_path_is_the_forward_kinematics_of_the_stored_angles(bench):
     _, runs = bench
     robot = load_robot("catalyst5")
@@ -40,7 +39,6 @@ def test_stored_tool_path_is_the_forward_kinematics_of_the_stored_angles(bench):
         assert run.effort_limit_nm == tuple(robot.effort_limit)
 
 
-@pytest.mark.xdist_group("report-bench")
 def test_report_and_figures_need_no_robot_and_no_scenario_build(bench, tmp_path, monkeypatch):
     _, runs = bench
     limits = " ".join(f"{x:g}" for x in load_robot("catalyst5").effort_limit)  # the stored limits are the robot's
@@ -60,7 +58,6 @@ def test_report_and_figures_need_no_robot_and_no_scenario_build(bench, tmp_path,
     assert f"the robot's effort limits are {limits} N·m" in text
 
 
-@pytest.mark.xdist_group("report-bench")
 def test_a_result_stored_without_its_tool_path_is_refused_by_name(bench, tmp_path):
     _, runs = bench
     result = SimulationResult.load(runs[0].data_file)
@@ -75,7 +72,6 @@ def test_a_result_stored_without_its_tool_path_is_refused_by_name(bench, tmp_pat
         report._tool_path(again)
 
 
-@pytest.mark.xdist_group("report-bench")
 def test_with_tool_path_refuses_another_robot(bench):
     _, runs = bench
     result = SimulationResult.load(runs[0].data_file)

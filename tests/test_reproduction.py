@@ -126,7 +126,6 @@ def _worst_convergence(rec, band):
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("study")
 def test_study_writes_every_output_and_its_calibration_fits_the_baseline(study):
     out, _ = study
     for name in ("report.md", "calibration.json", "prediction.csv", "verdicts.json", "sensitivity.csv"):
@@ -167,7 +166,6 @@ def test_study_writes_every_output_and_its_calibration_fits_the_baseline(study):
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("study")
 def test_verdict_fractions_recomputed_from_the_stored_runs(study):
     out, _ = study
     band = json.loads((out / "calibration.json").read_text())["band_rad"]
@@ -205,7 +203,6 @@ def test_verdict_fractions_recomputed_from_the_stored_runs(study):
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("study")
 def test_report_numbers_come_from_the_computed_results(study):
     out, _ = study
     text = (out / "report.md").read_text()

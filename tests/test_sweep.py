@@ -52,7 +52,6 @@ def test_latin_hypercube_plan_is_seeded_and_covers_the_ranges():
     assert len({case["overrides"]["seed"] for case in a}) == 8
 
 
-@pytest.mark.xdist_group("serial-sweep")
 def test_summary_statistics(serial_summary):
     entry = next(iter(serial_summary["scenarios"].values()))
     assert entry["runs"] == 8 and entry["failed"] == 0
@@ -62,12 +61,10 @@ def test_summary_statistics(serial_summary):
     assert all(m <= w for m, w in zip(entry["iae_mean"], entry["iae_worst"]))
 
 
-@pytest.mark.xdist_group("serial-sweep")
 def test_two_workers_give_the_same_summary(serial_summary, tmp_path):
     assert strip(sweep(tmp_path / "s2", workers=2)) == strip(serial_summary)
 
 
-@pytest.mark.xdist_group("serial-sweep")
 def test_dask_local_cluster_gives_the_same_summary(serial_summary, tmp_path):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(
@@ -77,7 +74,6 @@ def test_dask_local_cluster_gives_the_same_summary(serial_summary, tmp_path):
     assert strip(summary) == strip(serial_summary)
 
 
-@pytest.mark.xdist_group("serial-sweep")
 def test_killed_sweep_resumes_and_runs_each_case_once(serial_summary, tmp_path):
     out = tmp_path / "killed"
     cmd = [
@@ -145,7 +141,6 @@ def test_bad_variations(text, exc, match):
         plan_sweep([short()], 2, [parse_vary(text)], seed=0)
 
 
-@pytest.mark.xdist_group("serial-sweep")
 def test_out_folder_of_another_sweep_is_refused(serial_summary, tmp_path):
     sweep(tmp_path / "x", workers=1)
     with pytest.raises(InvalidParameterError, match="holding this very sweep"):

@@ -21,7 +21,6 @@ def tuned(short):
     return tune(short, ["a", "c"], 8, cases=[short], bounds=bounds, seed=1), bounds
 
 
-@pytest.mark.xdist_group("tuned")
 def test_tuning_improves_the_objective(tuned):
     result, _ = tuned
     assert result.best_objective < result.start_objective
@@ -29,7 +28,6 @@ def test_tuning_improves_the_objective(tuned):
     assert len(result.history) == 8
 
 
-@pytest.mark.xdist_group("tuned")
 def test_tuning_never_leaves_the_bounds(tuned):
     result, bounds = tuned
     for h in result.history:
@@ -37,7 +35,6 @@ def test_tuning_never_leaves_the_bounds(tuned):
             assert lo <= h["values"][name] <= hi
 
 
-@pytest.mark.xdist_group("tuned")
 def test_tuning_is_reproducible(short, tuned):
     again = tune(short, ["a", "c"], 8, cases=[short], bounds=tuned[1], seed=1)
     assert [h["objective"] for h in again.history] == [h["objective"] for h in tuned[0].history]

@@ -35,7 +35,6 @@ def runs(tmp_path_factory):
     return out
 
 
-@pytest.mark.xdist_group("viewer-runs")
 def test_page_is_self_contained(runs, tmp_path):
     path = write_html([r for _, r in runs], tmp_path / "replay.html")
     page = path.read_text()
@@ -59,14 +58,12 @@ def test_robot_without_visual_geometry_gets_a_stick_figure(tmp_path):
     assert with_arm.count("handle_command_bytearray") > without.count("handle_command_bytearray")
 
 
-@pytest.mark.xdist_group("viewer-runs")
 def test_missing_extra_says_how_to_install(runs, monkeypatch):
     monkeypatch.setitem(sys.modules, "meshcat", None)
     with pytest.raises(MissingDependencyError, match=r"pip install -e '\.\[viz\]'"):
         replay_html(runs[0][1])
 
 
-@pytest.mark.xdist_group("viewer-runs")
 def test_view_command_writes_the_page(runs, tmp_path, capsys):
     out = tmp_path / "r.html"
     assert main(["view", str(runs[0][0]), str(runs[1][0]), "--html", str(out)]) == 0
@@ -103,7 +100,6 @@ def _screenshot(browser, page: Path, png: Path, profile: Path) -> np.ndarray:
         return np.asarray(image.convert("RGB")).astype(int)
 
 
-@pytest.mark.xdist_group("viewer-runs")
 def test_arm_is_drawn_in_a_real_browser(runs, tmp_path):
     """The page with the arm against the same page without it: the arm's pixels, where the arm stands."""
     browser = _browser()
