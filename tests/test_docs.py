@@ -76,7 +76,7 @@ SHELL = re.compile(r"```bash\n(.*?)```", re.DOTALL)
 
 #: Simulated time of the docs' commands in the test [s]: the same commands and options, shorter runs
 #: (the full-length runs of bench, sweep and tune are tested in test_cli, test_sweep, test_tuning).
-SHORT_S = 0.5
+SHORT_S = 0.3
 _TIMED = re.compile(r"(sensorless-ctrl\s+(?:bench|run|sweep|tune)\b)")
 
 
@@ -96,10 +96,10 @@ def shortened(block: str) -> str:
 def test_shortened_commands_keep_their_options():
     block = "sensorless-ctrl tune a.toml --params a,b --duration 1.5 \\\n    --out x --quiet\nsensorless-ctrl list\n"
     first, second = shortened(block).splitlines()
-    assert first.split() == "sensorless-ctrl tune a.toml --params a,b --duration 0.5 --out x --quiet".split()
+    assert first.split() == "sensorless-ctrl tune a.toml --params a,b --duration 0.3 --out x --quiet".split()
     assert second == "sensorless-ctrl list"
     assert shortened("sensorless-ctrl bench --out b --quiet  # about 35 s") == (
-        "sensorless-ctrl bench --duration 0.5 --out b --quiet  # about 35 s"
+        "sensorless-ctrl bench --duration 0.3 --out b --quiet  # about 35 s"
     )
 
 
