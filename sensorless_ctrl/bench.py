@@ -443,4 +443,4 @@ def _write_outputs(
         figures = {**gifs, **figures}
         if timings is not None:
             timings["animations_s"] = time.perf_counter() - started
-    write_report(runs, folder, figures, time.perf_counter() - start, notes)
+    write_report(runs, folder, figures, time.perf_counter() - start, notes, figures_skipped=not figures_wanted)

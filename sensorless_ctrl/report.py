@@ -227,9 +227,17 @@ def _constant_references(runs: Sequence[BenchRun]) -> dict[str, list[int]]:
 
 
 def write_report(
-    runs: Sequence[BenchRun], out: Path, figures: dict[str, str], wall_s: float, notes: Sequence[str] = ()
+    runs: Sequence[BenchRun],
+    out: Path,
+    figures: dict[str, str],
+    wall_s: float,
+    notes: Sequence[str] = (),
+    figures_skipped: bool = False,
 ) -> Path:
-    """Write ``out/report.md``: Table 4 beside ours, the claims with verdicts, the figures."""
+    """Write ``out/report.md``: Table 4 beside ours, the claims with verdicts, the figures.
+
+    ``figures_skipped`` says the benchmark was asked for no figures (``--no-figures``).
+    """
     from sensorless_ctrl.runs import iae_table
 
     lines = ["# Reproduction report: speed-sensorless super-twisting control of the Catalyst-5", ""]
@@ -277,8 +285,10 @@ def write_report(
     if notes:
         lines += ["", *[f"- {note}" for note in notes]]
     lines += ["", f"Total wall time of the benchmark: {wall_s:.1f} s.", "", "## Figures", ""]
-    if not figures:
+    if figures_skipped:
         lines += ["None: the benchmark was run without figures (`--no-figures`).", ""]
+    elif not figures:
+        lines += ["None: no run of the two main schemes finished, so there is nothing to draw.", ""]
     for name, rel in figures.items():
         lines += [f"### {name.replace('_', ' ')}", "", f"![{name}]({rel})", ""]
     return write_text_atomic(out / "report.md", "\n".join(lines))

@@ -134,7 +134,8 @@ def bench_reference(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("bench_ref") / "out"
     run_cli([*BENCH, "--out", str(out)])
     assert not (out / "figures").exists() or not any((out / "figures").iterdir())  # --no-figures
-    assert "figures/" not in (out / "report.md").read_text()
+    text = (out / "report.md").read_text()
+    assert "figures/" not in text and "run without figures (`--no-figures`)" in text
     return out
 
 
