@@ -17,7 +17,7 @@ nav:
   - Symbolic export: symbolic.md
   - API reference: api.md
   - Reproduction study: reproduction.md
-  - Benchmark report (gentle paths): benchmark.md
+  - Benchmark report: benchmark.md
 plugins:
   - search
   - mkdocstrings:

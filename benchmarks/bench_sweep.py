@@ -8,8 +8,9 @@ Prints, measured side by side on this machine:
    scaling from 1 to 2 workers;
 2. batched rollouts: runs per second on one core with 1, 2, 4 and 8 lanes (runs advanced
    together, SIMD across runs), and the speed-up of the best over 1 lane;
-3. ``sensorless-ctrl bench`` (4 runs of 10 s, figures and report) wall time, with a cold and a
-   warm engine cache;
+3. ``sensorless-ctrl bench`` (the reduced reproduction study, then 4 runs of 10 s with figures,
+   animations and report) and ``sensorless-ctrl reproduce --quick`` wall times, each with a cold
+   and a warm engine cache;
 4. the Python and the compiled engines' µs per step on the same 10 s run.
 
 The one-time compilations are done first and reported apart (they are cached on disk).
@@ -116,14 +117,24 @@ def main() -> None:
         f"(whole runs: {run_rate[best] / run_rate[1]:.2f}x; the rest is Python: inputs, results, metrics)"
     )
 
-    print("\n3. sensorless-ctrl bench (4 runs of 10 s, figures, report)")
+    print("\n3. the main job: bench (the reduced study + 4 runs with figures and animations), reproduce --quick")
     env = {**os.environ, "MPLBACKEND": "Agg"}
-    for label, cache_dir in (("cold engine cache", tempfile.mkdtemp(prefix="sc-cold-")), ("warm engine cache", cache)):
-        with tempfile.TemporaryDirectory() as tmp:
-            cmd = [sys.executable, "-m", "sensorless_ctrl.cli", "bench", "--out", f"{tmp}/b", "--quiet"]
-            start = time.perf_counter()
-            subprocess.run(cmd, env={**env, "SENSORLESS_CTRL_CACHE": cache_dir}, check=True, capture_output=True)
-            print(f"  {label}: {time.perf_counter() - start:.2f} s wall, process start included   (target < 8 s)")
+    for command, target in ((["bench"], 30), (["reproduce", "--quick"], 20)):
+        for label, cache_dir in (
+            ("cold engine cache", tempfile.mkdtemp(prefix="sc-cold-")),
+            ("warm engine cache", cache),
+        ):
+            with tempfile.TemporaryDirectory() as tmp:
+                cmd = [sys.executable, "-m", "sensorless_ctrl.cli", *command, "--out", f"{tmp}/b", "--quiet"]
+                start = time.perf_counter()
+                done = subprocess.run(
+                    cmd, env={**env, "SENSORLESS_CTRL_CACHE": cache_dir}, check=True, capture_output=True, text=True
+                )
+                parts = [ln for ln in done.stdout.splitlines() if ln.startswith("time:")]
+                print(
+                    f"  {' '.join(command)}, {label}: {time.perf_counter() - start:.1f} s wall, process start included"
+                    f"   (target <= {target} s){'; ' + parts[0] if parts else ''}"
+                )
 
     print("\n4. both engines on the same 10 s run (one core)")
     call = (b.plant, b.observer, b.controller, b.reference, 10.0)

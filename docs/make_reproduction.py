@@ -13,7 +13,16 @@ from pathlib import Path
 from sensorless_ctrl.cli import main as cli
 
 DOCS = Path(__file__).resolve().parent
-KEEP = ("report.md", "calibration.json", "prediction.csv", "verdicts.json", "sensitivity.csv", "failures.json")
+KEEP = (
+    "report.md",
+    "calibration.json",
+    "prediction.csv",
+    "identification.json",
+    "verdicts.json",
+    "region.json",
+    "sensitivity.csv",
+    "failures.json",
+)
 
 
 def main() -> int:
@@ -31,9 +40,8 @@ def main() -> int:
         for fig in (out / "figures").glob("*.png"):
             shutil.copy2(fig, target / "figures" / fig.name)
         report = (target / "report.md").read_text(encoding="utf-8")
-        report = report.replace("](figures/", "](study/figures/").replace(
-            "# Reproduction study:", "## Reproduction study:", 1
-        )
+        report = report.replace("](figures/", "](study/figures/")
+        report = "#" + report if report.startswith("# ") else report  # a section of docs/reproduction.md
         (target / "report.md").write_text(report, encoding="utf-8")
     print(f"wrote {target}")
     return 0

@@ -1,4 +1,12 @@
-"""The paper benchmark: both paths × {super-twisting + differentiator, DO-CTC}, and more with ``--all``.
+"""The paper benchmark: the reproduction study at its reduced size, with runs to look at.
+
+``sensorless-ctrl bench`` is the paper's reproduction: it runs the study of
+:mod:`sensorless_ctrl.study` (calibration, unit-free identification, Monte Carlo verdicts, the map
+of where the claims hold) at :meth:`~sensorless_ctrl.study.StudyConfig.reduced` size, the same
+study as ``reproduce --quick``, so the two give one answer. It adds the runs a person looks at:
+both paths × {super-twisting + differentiator, DO-CTC} on the paper's geometry at the identified
+conditions (and more with ``--all``), with their histories, figures and animations, and Table 4
+from them. These runs state no verdict: the verdicts are the study's, taken over conditions.
 
 Runs go to worker processes (all cores by default). Every run's data is saved
 as it completes, in ``.NAME.partial`` beside the output folder, which is renamed
@@ -13,24 +21,26 @@ import dataclasses
 import json
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, wait
 from pathlib import Path
 from typing import Any
 
-from sensorless_ctrl._workers import WorkerPool, context, interruptible, signal_of, worker_count
+from sensorless_ctrl._workers import WorkerPool, context, worker_count
 from sensorless_ctrl.engine.select import EngineFallbackWarning
-from sensorless_ctrl.errors import Interrupted, SensorlessCtrlError
-from sensorless_ctrl.outputs import ResumableFolder, atomic_file, commit_output, prepare_output, write_text_atomic
+from sensorless_ctrl.errors import SensorlessCtrlError
+from sensorless_ctrl.outputs import atomic_file, commit_output, prepare_output, write_text_atomic
 from sensorless_ctrl.paper import DO, PATHS, STA
 from sensorless_ctrl.progress import Progress, reporter
 from sensorless_ctrl.robot import load_robot
 from sensorless_ctrl.runs import BenchCase, BenchRun, main_runs
-from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
+from sensorless_ctrl.scenario import Scenario
 from sensorless_ctrl.simulate import SimulationResult, json_default
+from sensorless_ctrl.study.core import StudyConfig, StudyResult
 
 __all__ = [
     "BenchCase",
+    "BenchResult",
     "BenchRun",
     "bench_cases",
     "commit_output",
@@ -60,18 +70,24 @@ def _variant(
 
 
 def bench_cases(
-    duration_s: float | None = None, include_all: bool = False, engine: str | None = None
+    study: StudyResult, duration_s: float, include_all: bool = False, engine: str | None = None
 ) -> list[BenchCase]:
-    """The runs of the benchmark, from the paper's scenario files."""
+    """The benchmark's runs: the paper's geometry at the study's identified conditions (one seed)."""
+    from sensorless_ctrl.study.core import nominal_condition, overrides
+    from sensorless_ctrl.study.runner import base_scenario
+
+    point = study.identification["identified"]
+    cond = {
+        **nominal_condition(study.config.seed),
+        "noise_amplitude": point["noise_rad"],
+        "offset_scale": point["offset_scale"],
+    }
     cases = []
     for path in PATHS:
-        sta = load_scenario(PAPER_SCENARIO_DIR / f"paper_{path}_super_twisting.toml")
-        do = load_scenario(PAPER_SCENARIO_DIR / f"paper_{path}_do_ctc.toml")
-        common: dict[str, Any] = {}
-        if duration_s is not None:
-            common["duration_s"] = duration_s
-        if common:
-            sta, do = sta.with_overrides(common), do.with_overrides(common)
+        sta, do = (
+            base_scenario(path, label).with_overrides(overrides(path, label, cond, study.calibration, duration_s))
+            for label in MAIN_LABELS
+        )
         cases += [BenchCase(path, MAIN_LABELS[0], sta), BenchCase(path, MAIN_LABELS[1], do)]
         if include_all:
             extra = [
@@ -299,57 +315,86 @@ def run_bench(
     timings: dict[str, float] | None = None,
     progress: Progress | None = None,
     figures: bool = True,
-) -> list[BenchRun]:
-    """Run the benchmark and write iae.csv, metrics.json, figures/, runs/ and report.md into ``out_dir``.
+    config: StudyConfig | None = None,
+) -> BenchResult:
+    """Run the benchmark: the study into ``out_dir``, then its runs with histories, figures and animations.
 
-    ``engine`` defaults to ``"auto"``: the compiled engine for every case whose parts compile, the
-    Python engine (with the reason in the run's record and the report) for the others.
-    ``runs/`` holds each run's histories every :data:`STORED_SAMPLE_S` (every sample with
-    ``full_histories``); the metrics are computed on every sample either way.
-    ``animations`` adds one GIF per path to ``figures/`` (both main controllers side by side);
-    ``figures=False`` writes no PNG figures (the report then links none) and no GIF;
-    ``timings``, if given, receives the wall time of parts of the work ("animations_s").
-    Progress goes to ``progress(fraction, detail)``, or to a bar on stderr with ``show_progress``.
+    The study is ``config`` (default :meth:`StudyConfig.reduced`, the one of ``reproduce --quick``),
+    with every run ``duration_s`` long if given. The benchmark's runs are the paper's geometry at
+    the identified conditions, on ``engine`` (default ``"auto"``: compiled where the parts compile,
+    else Python with the reason in the run's record and the report). ``out_dir`` gets the study's
+    files and report plus iae.csv, metrics.json, figures/ and runs/ (histories every
+    :data:`STORED_SAMPLE_S`, every sample with ``full_histories``; metrics use every sample).
+    ``animations`` adds one GIF per path; ``figures=False`` writes no PNG and no GIF;
+    ``timings``, if given, receives the wall time of parts of the work ("study_s", "runs_s",
+    "figures_s", "animations_s"). Progress goes to ``progress(fraction, detail)``, or to a bar on
+    stderr with ``show_progress``.
 
-    The runs are kept in ``.NAME.partial`` beside ``out_dir`` as they finish. A benchmark that is
-    interrupted (Ctrl-C, SIGTERM, a crash, or SIGKILL) leaves that folder, and the same call
-    again resumes from it; the folder becomes ``out_dir`` once the report is written.
+    Everything finished is kept in ``.NAME.partial`` beside ``out_dir``; interrupted (Ctrl-C,
+    SIGTERM, a crash, or SIGKILL), the same call again resumes from it. The folder becomes
+    ``out_dir`` once the report is written.
 
     Raises:
         Interrupted: Ctrl-C or SIGTERM; its ``kept`` says what was kept and how to resume.
         InvalidParameterError: ``out_dir`` exists (without ``force``) or is a file, another
-            benchmark is writing to it, or ``workers`` is not an integer >= 1.
+            benchmark is writing to it, ``workers`` is not an integer >= 1, or ``config`` is bad.
     """
+    from sensorless_ctrl.study import run_study
+
     out_dir = Path(out_dir)
     start = time.perf_counter()
     worker_count(workers, 1)
-    cases = bench_cases(duration_s, include_all, "auto" if engine is None else engine)
-    with interruptible(), ResumableFolder(out_dir, force) as folder:
-        try:
-            runs = run_cases(cases, folder.path / "runs", workers, show_progress, full_histories, progress)
-            _write_outputs(runs, folder.path, workers, animations and figures, timings, start, figures)
-        except BaseException as exc:
-            done = finished_runs(folder.path / "runs", cases, full_histories)
-            if done == 0:
-                folder.discard()
-                kept = "no run had finished, so nothing was kept"
-            else:
-                kept = (
-                    f"kept {done} of {len(cases)} finished runs in {folder.path}; "
-                    "the same command again resumes from them"
-                )
-            if isinstance(exc, KeyboardInterrupt):
-                raise Interrupted(signal_of(exc), kept) from None
-            exc.add_note(kept)
-            raise
-        folder.commit()
+    config = config or StudyConfig.reduced()
+    if duration_s is not None:
+        config = dataclasses.replace(
+            config, duration_s=duration_s, failure_duration_s=min(config.failure_duration_s, duration_s)
+        )
+    times = {} if timings is None else timings
+    holder: list[BenchRun] = []
+
+    def extra(folder: Path, study: StudyResult) -> None:
+        times["study_s"] = time.perf_counter() - start
+        cases = bench_cases(study, config.duration_s, include_all, "auto" if engine is None else engine)
+        started = time.perf_counter()
+        runs = run_cases(cases, folder / "runs", workers, False, full_histories)
+        times["runs_s"] = time.perf_counter() - started
+        _write_outputs(runs, folder, study, workers, animations and figures, times, figures)
+        holder[:] = runs
+
+    study = run_study(
+        out_dir,
+        config,
+        workers,
+        force,
+        show_progress,
+        progress,
+        extra=extra,
+        command="sensorless-ctrl bench",
+        figures=figures,
+    )
     # The runs' files now live in out_dir, not in the staging folder they were written to.
-    return [
-        dataclasses.replace(r, data_file=str(out_dir / Path(r.data_file).relative_to(folder.path)))
-        if r.data_file
-        else r
-        for r in runs
+    runs = [
+        dataclasses.replace(r, data_file=str(out_dir / "runs" / Path(r.data_file).name)) if r.data_file else r
+        for r in holder
     ]
+    return BenchResult(runs, study)
+
+
+@dataclasses.dataclass
+class BenchResult(Sequence[BenchRun]):
+    """What the benchmark computed: its runs (the sequence itself) and the study it belongs to."""
+
+    runs: list[BenchRun]
+    study: StudyResult
+
+    def __len__(self) -> int:
+        return len(self.runs)
+
+    def __getitem__(self, i: Any) -> Any:
+        return self.runs[i]
+
+    def __iter__(self) -> Iterator[BenchRun]:
+        return iter(self.runs)
 
 
 #: Frames per second of the benchmark's animations (half of the default: the GIFs render in a few seconds).
@@ -401,14 +446,14 @@ def write_animations(runs: Sequence[BenchRun], out: Path, workers: int = 2) -> t
 def _write_outputs(
     runs: list[BenchRun],
     folder: Path,
+    study: StudyResult,
     workers: int | None,
     animations: bool,
-    timings: dict[str, float] | None,
-    start: float,
+    timings: dict[str, float],
     figures_wanted: bool = True,
 ) -> None:
-    """iae.csv, metrics.json, the figures, the animations and report.md of finished runs."""
-    from sensorless_ctrl.report import write_figures, write_report
+    """iae.csv, metrics.json, the figures and animations of finished runs; their part of the report."""
+    from sensorless_ctrl.report import bench_sections, write_figures
 
     n = max((len(r.metrics.get("iae", [])) for r in runs), default=5)
     with atomic_file(folder / "iae.csv") as tmp:
@@ -435,12 +480,14 @@ def _write_outputs(
         ]
     }
     write_text_atomic(folder / "metrics.json", json.dumps(metrics, indent=1, default=json_default))
+    started = time.perf_counter()
     figures = write_figures(runs, folder) if figures_wanted else {}
+    timings["figures_s"] = time.perf_counter() - started
     notes: list[str] = []
     if animations:
         started = time.perf_counter()
         gifs, notes = write_animations(runs, folder, 2 if workers is None else max(1, workers))
         figures = {**gifs, **figures}
-        if timings is not None:
-            timings["animations_s"] = time.perf_counter() - started
-    write_report(runs, folder, figures, time.perf_counter() - start, notes, figures_skipped=not figures_wanted)
+        timings["animations_s"] = time.perf_counter() - started
+    study.figures = figures
+    study.sections = bench_sections(runs, study, notes, figures_skipped=not figures_wanted)

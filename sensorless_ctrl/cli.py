@@ -78,14 +78,53 @@ def _metrics_table(joint_names: Sequence[str], metrics: Metrics) -> str:
     return "\n".join(rows)
 
 
+def _print_study(result: Any) -> None:
+    """What bench and reproduce print: the identification, Table 4 with the ratio row, the verdicts."""
+    from sensorless_ctrl.paper import DO, PAPER_TABLE4, STA
+
+    point = result.identification["identified"]
+    fit = result.identification["fit"]["all"]
+    lo, hi = point["noise_range_rad"]
+    print(
+        f"identified (unit-free ratios, {fit['dof']} dof): noise bound {point['noise_rad']:.2g} rad "
+        f"(95 % region {'0' if point['noise_range_includes_zero'] else f'{lo:.2g}'}-{hi:.2g}), offset scale "
+        f"{point['offset_scale']:.2g} (region {point['offset_scale_range'][0]:.2g}-"
+        f"{point['offset_scale_range'][1]:.2g})"
+    )
+    rose = result.absolute.get("rose", {})
+    if "ratio" in rose:
+        digits = int(result.spread.get("digits", 4))
+        print(f"Table 4 (rose; ours in the paper's units, x {rose['units_factor']:.3g}; {digits} stable digits)")
+        print(f"{'row':<26}" + "".join(f"{'J' + str(j + 1):>9}" for j in range(5)))
+        for name, values, fmt in (
+            ("paper proposed", PAPER_TABLE4[STA], ".4f"),
+            ("paper DO-CTC", PAPER_TABLE4[DO], ".4f"),
+            ("ours proposed", rose["predicted_sta"], f".{digits}g"),
+            ("ours DO-CTC", rose["fitted_do_ctc"], f".{digits}g"),
+            ("ours proposed [rad·s]", rose["rows_rad_s"][STA]["mean"], f".{digits}g"),
+            ("ours DO-CTC [rad·s]", rose["rows_rad_s"][DO]["mean"], f".{digits}g"),
+            ("paper ratio", result.identification["paper_ratio"], ".3f"),
+            ("our ratio", rose["ratio"], f".{min(digits, 3)}g"),
+        ):
+            print(f"{name:<26}" + "".join(f"{format(v, fmt):>9}" for v in values))
+    print("verdicts at the identified conditions (fraction of runs, Wilson 95 % CI):")
+    for v in result.verdicts:
+        print(
+            f"  {v['path']:<7}{v['claim']:<22}{v['verdict']:<15}{100 * v['fraction']:5.1f} % of {v['n']} "
+            f"(95 % CI {100 * v['ci_low']:.0f}-{100 * v['ci_high']:.0f} %)"
+        )
+    print(f"where the claims hold: {result.region['summary']}")
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from sensorless_ctrl.bench import run_bench
     from sensorless_ctrl.runs import iae_table
+    from sensorless_ctrl.study import StudyConfig
 
     start = time.perf_counter()
     timings: dict[str, float] = {}
     bar = ProgressBar("bench", enabled=not args.quiet)
-    runs = run_bench(
+    bench = run_bench(
         args.out,
         args.duration,
         args.all,
@@ -97,44 +136,38 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         animations=not (args.no_animation or args.no_figures),
         timings=timings,
         figures=not args.no_figures,
+        config=None if args.conditions is None else StudyConfig.reduced().with_conditions(args.conditions),
     )
     bar.close()
-    print(iae_table(runs))
-    for r in runs:
+    _print_study(bench.study)
+    print("\nthe benchmark's runs at the identified conditions (IAE [rad·s]; no verdict at one condition):")
+    print(iae_table(bench.runs))
+    for r in bench.runs:
         if r.engine_note:
             print(f"note: {r.case.path}, {r.case.label} {r.engine_note}")
-    if "animations_s" in timings:
-        print(f"animations: {timings['animations_s']:.1f} s (skip them with --no-animation)")
+    parts = [f"{k[:-2]} {v:.1f} s" for k, v in timings.items() if k.endswith("_s")]
+    if parts:
+        print(
+            "time: "
+            + ", ".join(parts)
+            + (" (skip the animations with --no-animation)" if "animations_s" in timings else "")
+        )
     print(f"\nreport: {Path(args.out) / 'report.md'}")
     print(f"bench wall time: {time.perf_counter() - start:.1f} s")
-    return 1 if any(r.error for r in runs) else 0
+    return 1 if any(r.error for r in bench.runs) else 0
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from sensorless_ctrl.reproduction import StudyConfig, run_study
+    from sensorless_ctrl.study import StudyConfig, run_study
 
     start = time.perf_counter()
     config = StudyConfig.reduced() if args.quick else StudyConfig()
+    if args.conditions is not None:
+        config = config.with_conditions(args.conditions)
     bar = ProgressBar("reproduce", enabled=not args.quiet)
     result = run_study(args.out, config, args.workers, args.force, progress=bar.update)
     bar.close()
-    cal = result.calibration
-    print(
-        f"calibration: best reading {cal['best']}, offsets [rad] "
-        + " ".join(f"{x:+.4f}" for x in cal["offsets_rad"])
-        + f", band {cal['band_rad'] * 1e3:.3g} mrad"
-    )
-    print("joint  paper_do_ctc  fitted_do_ctc  paper_sta  predicted_sta  rel_error_sta")
-    for r in result.prediction:
-        print(
-            f"J{r['joint']:<5}{r['paper_do_ctc']:>12.4f}{r['fitted_do_ctc']:>15.4f}{r['paper_sta']:>11.4f}"
-            f"{r['predicted_sta']:>15.4f}{100 * r['rel_error_sta']:>+14.0f} %"
-        )
-    for v in result.verdicts:
-        print(
-            f"{v['path']:<7}{v['claim']:<22}{v['verdict']:<15}{100 * v['fraction']:5.1f} % of {v['n']} "
-            f"(95 % CI {100 * v['ci_low']:.0f}-{100 * v['ci_high']:.0f} %)"
-        )
+    _print_study(result)
     print(f"\nreport: {Path(args.out) / 'report.md'}")
     print(f"reproduce wall time: {time.perf_counter() - start:.1f} s")
     return 0
@@ -408,6 +441,19 @@ def _workers(text: str) -> int | None:
 
 
 _positive_float = _float_arg(0.0, strict=True)
+
+
+def _positive_int(text: str) -> int:
+    """An argparse type: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a whole number >= 1")
+    return value
+
+
 _nonnegative_float = _float_arg(0.0, strict=False)
 
 
@@ -447,13 +493,22 @@ def _add_run(sub: Any) -> None:
 def _add_bench(sub: Any) -> None:
     p = sub.add_parser(
         "bench",
-        help="the paper's comparison",
-        description="Both paths × {super-twisting + differentiator, DO-CTC}. Finished runs are kept in "
-        ".OUT.partial as they end; interrupted (Ctrl-C, SIGTERM, a crash), the same command resumes from them.",
+        help="the paper's reproduction (the study of reproduce --quick) with runs, figures and animations",
+        description="The paper's reproduction: the study of `reproduce --quick` (calibration, unit-free "
+        "identification of the noise bound and offset size, verdicts over conditions, where the claims hold), plus "
+        "both paths × {super-twisting + differentiator, DO-CTC} at the identified conditions, with histories, "
+        "figures and animations. Finished runs are kept in .OUT.partial as they end; interrupted (Ctrl-C, SIGTERM, "
+        "a crash), the same command resumes from them.",
     )
     p.add_argument("--out", default="bench-out", help="output folder (default: bench-out)")
-    p.add_argument("--duration", type=_positive_float, help="override the duration of every run [s]")
-    p.add_argument("--all", action="store_true", help="add every other controller, velocity estimator and Ts = 1 ms")
+    p.add_argument(
+        "--duration",
+        type=_positive_float,
+        help="override the duration of every run [s] (below 3 s the convergence claims cannot be judged)",
+    )
+    p.add_argument(
+        "--all", action="store_true", help="add runs of every other controller, velocity estimator and Ts = 1 ms"
+    )
     p.add_argument("--full-histories", action="store_true", help="store every sample in runs/ (default: every 1 ms)")
     p.add_argument("--no-animation", action="store_true", help="skip the animations (one GIF per path)")
     p.add_argument(
@@ -461,6 +516,12 @@ def _add_bench(sub: Any) -> None:
         action="store_true",
         help="tables, metrics, runs and report only: no PNG figures and no animations (the figures take most of a "
         "short benchmark's time)",
+    )
+    p.add_argument(
+        "--conditions",
+        type=_positive_int,
+        help="Monte Carlo conditions per path (default: 24, as reproduce --quick); the prior, the map and the "
+        "scans scale with it",
     )
     p.add_argument("--workers", type=_workers, default=None, help="worker processes: 1 to the cores, or auto (default)")
     p.add_argument(
@@ -477,11 +538,19 @@ def _add_reproduce(sub: Any) -> None:
     p = sub.add_parser(
         "reproduce",
         help="the reproduction study of the paper",
-        description="Calibrate the paper's unstated conditions on DO-CTC, predict the proposed scheme's Table 4 "
-        "row, and test each claim over a Monte Carlo of conditions, with sensitivity and failure analysis.",
+        description="Calibrate the paper's unstated offsets on DO-CTC, identify the noise bound and offset size "
+        "from the paper's unit-free IAE ratios, predict the proposed scheme's Table 4 row, test each claim over a "
+        "Monte Carlo of conditions, map where the claims hold, with numerical spread, sensitivity and failure "
+        "analysis.",
     )
     p.add_argument("--out", default="reproduce-out", help="output folder (default: reproduce-out)")
-    p.add_argument("--quick", action="store_true", help="the reduced study (fewer runs), about 2 minutes")
+    p.add_argument("--quick", action="store_true", help="the reduced study (fewer runs; the one bench runs)")
+    p.add_argument(
+        "--conditions",
+        type=_positive_int,
+        help="Monte Carlo conditions per path (default: 100, 24 with --quick); the prior, the map and the "
+        "scans scale with it",
+    )
     p.add_argument("--workers", type=_workers, default=None, help="worker processes: 1 to the cores, or auto (default)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -16,9 +16,9 @@ PAPER_TABLE4 = {
 #: The claims tested per path by the reproduction study: id → statement.
 CLAIMS = {
     "lower_iae_4_of_5": "the proposed scheme has the lower IAE on at least four of five joints",
-    "converges_first": "the proposed scheme converges before DO-CTC (inside the calibrated band)",
-    "converges_by_1_25s": "the proposed scheme converges by about 1.25 s (at most 1.5 s, inside the calibrated band)",
-    "do_ctc_about_2s": "DO-CTC converges in about 2 s (1.5 to 2.5 s, inside the calibrated band)",
+    "converges_first": "the proposed scheme converges before DO-CTC (inside the verdicts' band)",
+    "converges_by_1_25s": "the proposed scheme converges by about 1.25 s (at most 1.5 s, inside the verdicts' band)",
+    "do_ctc_about_2s": "DO-CTC converges in about 2 s (1.5 to 2.5 s, inside the verdicts' band)",
     "estimation_converges": "the differentiator's position estimate converges to the noise level "
     "(RMS error after 3 s at most 5 times the noise bound on every joint)",
     "lower_effort": "the proposed scheme's lower gains cost less: lower control effort ∫τ² dt summed over joints",

@@ -1,16 +1,15 @@
-"""Figures and the reproduction report of the paper benchmark."""
+"""Figures of the benchmark's runs and their part of the reproduction report."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from sensorless_ctrl.errors import ResultFileError
-from sensorless_ctrl.outputs import write_text_atomic
-from sensorless_ctrl.paper import DO, PAPER_TABLE4, PATHS, STA
+from sensorless_ctrl.paper import DO, PATHS, STA
 from sensorless_ctrl.runs import main_runs
 from sensorless_ctrl.simulate import SimulationResult
 
@@ -19,7 +18,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
     from sensorless_ctrl.runs import BenchRun
 
-__all__ = ["PAPER_TABLE4", "claims", "write_figures", "write_report"]
+__all__ = ["bench_sections", "write_figures"]
 
 
 def _tool_path(result: SimulationResult, every_s: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
@@ -76,79 +75,6 @@ def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
             save("payload", plots.plot_payload(first))
             save("disturbance", plots.plot_disturbance(first))
     return written
-
-
-def claims(runs: Sequence[BenchRun]) -> list[tuple[str, str, str]]:
-    """The paper's claims (SPEC §8) with our numbers and a verdict: (claim, evidence, verdict)."""
-    out = []
-    for path in PATHS:
-        main = main_runs(runs, path)
-        if STA not in main or DO not in main:
-            out.append((f"{path}: all claims", "a main run failed or is missing", "cannot be checked"))
-            continue
-        sta, do = main[STA].metrics, main[DO].metrics
-        band = sta["band_rad"]
-        t_sta = _worst(sta["convergence_time_s"])
-        t_do = _worst(do["convergence_time_s"])
-        duration = main[STA].case.scenario.spec.duration_s
-        if duration < 2.5:
-            verdict = "cannot be checked (run shorter than 2.5 s)"
-        elif t_sta <= 1.25 and t_do > t_sta:
-            verdict = "holds"
-        else:
-            verdict = "does not hold"
-        out.append(
-            (
-                f"{path}: precise tracking after about 1.25 s with the proposed scheme, about 2 s with DO-CTC",
-                f"time after which every joint's |e| stays below {band:g} rad: proposed {t_sta:.3f} s, "
-                f"DO-CTC {t_do:.3f} s",
-                verdict,
-            )
-        )
-        lower = [j + 1 for j, (a, b) in enumerate(zip(sta["iae"], do["iae"])) if a < b]
-        out.append(
-            (
-                f"{path}: lower IAE on four of five joints",
-                f"the proposed scheme has the lower IAE on joints {lower or 'none'} "
-                f"({len(lower)} of {len(sta['iae'])})",
-                "holds" if len(lower) >= 4 else "does not hold",
-            )
-        )
-        eq, ev = max(sta["rms_est_q_after"]), max(sta["rms_est_v_after"])
-        noise = main[STA].case.scenario.spec.plant.noise.amplitude
-        ok = eq <= 5 * max(noise, 1e-6) and ev < 0.1
-        out.append(
-            (
-                f"{path}: the differentiator's estimation errors converge",
-                f"after {sta['t_settle_s']:g} s, RMS position error ≤ {eq:.2e} rad (noise bound {noise:g} rad), "
-                f"RMS velocity error ≤ {ev:.3g} rad/s, peak {max(sta['peak_est_v_after']):.3g} rad/s",
-                "holds (to the noise level)" if ok else "does not hold",
-            )
-        )
-        scenario = main[STA].case.scenario
-        limits = np.asarray(main[STA].effort_limit_nm)
-        saturates = "saturate" if scenario.spec.plant.saturate else "do not saturate"
-        e_sta, e_do = sum(sta["effort"]), sum(do["effort"])
-        p_sta, p_do = max(sta["peak_tau"]), max(do["peak_tau"])
-        if e_sta < e_do and p_sta < p_do:
-            verdict = "holds (lower effort and peak torque)"
-        elif e_sta >= e_do and p_sta >= p_do:
-            verdict = "does not hold (higher effort and peak torque)"
-        else:
-            verdict = "partly: " + (
-                "lower peak torque, higher effort" if p_sta < p_do else "lower effort, higher peak torque"
-            )
-        out.append(
-            (
-                f"{path}: the proposed scheme needs lower gains than DO-CTC",
-                "the gains have different units (a, b, c vs Kp, Kv) and cannot be compared directly; "
-                f"by what they cost: control effort ∫τ² dt {e_sta:.4g} vs {e_do:.4g} N²m²s, "
-                f"peak torque {p_sta:.3g} vs {p_do:.3g} N·m (the robot's effort limits are "
-                f"{' '.join(f'{x:g}' for x in limits)} N·m; the scenarios {saturates})",
-                verdict,
-            )
-        )
-    return out
 
 
 def _worst(values: Sequence[float | None]) -> float:
@@ -226,45 +152,32 @@ def _constant_references(runs: Sequence[BenchRun]) -> dict[str, list[int]]:
     return out
 
 
-def write_report(
-    runs: Sequence[BenchRun],
-    out: Path,
-    figures: dict[str, str],
-    wall_s: float,
-    notes: Sequence[str] = (),
-    figures_skipped: bool = False,
-) -> Path:
-    """Write ``out/report.md``: Table 4 beside ours, the claims with verdicts, the figures.
-
-    ``figures_skipped`` says the benchmark was asked for no figures (``--no-figures``).
-    """
+def bench_sections(
+    runs: Sequence[BenchRun], study: Any, notes: Sequence[str] = (), figures_skipped: bool = False
+) -> list[str]:
+    """The benchmark's part of the study's report: its runs, which state no verdict."""
     from sensorless_ctrl.runs import iae_table
 
-    lines = ["# Reproduction report: speed-sensorless super-twisting control of the Catalyst-5", ""]
-    lines += [
-        "Generated by `sensorless-ctrl bench`. IAE = ∫|e| dt in rad·s over the whole run, e = qd − q",
-        "(true joint angles). The paper does not state the units of its Table 4 nor its initial offset,",
-        "disturbance and noise levels; ours are in the scenario files (`benchmarks/scenarios/`).",
-        "These runs use gentle paths, not the paper's geometry, and one set of conditions: the study that",
-        "calibrates the unstated conditions and measures each claim over conditions is `sensorless-ctrl reproduce`.",
+    point = study.identification["identified"]
+    u = study.absolute.get("rose", {}).get("units_factor")
+    lines = [
+        "## The benchmark's runs at the identified conditions",
         "",
-        "## Table 4 of the paper beside ours (IAE per joint)",
+        f"One run per path and scheme on the paper's geometry at the identified conditions (noise bound "
+        f"{point['noise_rad']:.2g} rad, offsets {point['offset_scale']:.2g} × the calibrated ones, the scenario's link "
+        f"masses, disturbances and noise seed), {runs[0].case.scenario.spec.duration_s if runs else 0:g} s each, "
+        "with histories in runs/, figures and animations. They are there to look at: one condition states no verdict, "
+        "so every verdict in this report is the study's, taken over conditions.",
         "",
-        "| source | path | controller | j1 | j2 | j3 | j4 | j5 |",
-        "|---|---|---|---|---|---|---|---|",
+        "| path | controller | J1 | J2 | J3 | J4 | J5 |" + (f" in the paper's units (× {u:.3g}) |" if u else ""),
+        "|---|---|---|---|---|---|---|" + ("---|" if u else ""),
     ]
-    for label, values in PAPER_TABLE4.items():
-        lines.append("| paper | rose | " + label + " | " + " | ".join(f"{v:.4f}" for v in values) + " |")
     for r in runs:
         if r.case.label in (STA, DO) and not r.error:
-            lines.append(
-                f"| ours | {r.case.path} | {r.case.label} | " + " | ".join(f"{v:.4f}" for v in r.metrics["iae"]) + " |"
-            )
-    lines += ["", "## The paper's claims", "", "| claim | our numbers | verdict |", "|---|---|---|"]
-    for claim, evidence, verdict in claims(runs):
-        cells = (c.replace("|", "\\|") for c in (claim, evidence))
-        lines.append("| {} | {} | **{}** |".format(*cells, verdict))
-    lines += ["", "## Every run", "", "```", iae_table(runs), "```", ""]
+            cells = " | ".join(f"{v:.4g}" for v in r.metrics["iae"])
+            paper = (" | " + " ".join(f"{u * v:.4g}" for v in r.metrics["iae"])) if u else ""
+            lines.append(f"| {r.case.path} | {r.case.label} | {cells}{paper} |")
+    lines += ["", "IAE in rad·s. Every run:", "", "```", iae_table(runs), "```", ""]
     lines += [
         "| path | controller | conv. time max [s] | RMS e after [rad] max | peak e after [rad] max | "
         "effort [N²m²s] | TV(τ) [N·m] | wall [s] | engine |",
@@ -281,14 +194,22 @@ def write_report(
             f"{max(m['peak_after']):.2e} | {sum(m['effort']):.4g} | {sum(m['tv_tau']):.4g} | {r.wall_s:.1f} | "
             f"{r.engine or '-'} |"
         )
+    limited = next((r for r in runs if r.effort_limit_nm), None)
+    if limited is not None:
+        saturates = "saturate" if limited.case.scenario.spec.plant.saturate else "do not saturate"
+        peaks = "; ".join(
+            f"{r.case.path} {r.case.label} {max(r.metrics['peak_tau']):.3g}" for r in runs if not r.error and r.metrics
+        )
+        lines += [
+            "",
+            f"Peak torque [N·m]: {peaks}. The robot's effort limits are "
+            f"{' '.join(f'{x:g}' for x in limited.effort_limit_nm)} N·m; the scenarios {saturates}.",
+        ]
     lines += _notes(runs)
     if notes:
         lines += ["", *[f"- {note}" for note in notes]]
-    lines += ["", f"Total wall time of the benchmark: {wall_s:.1f} s.", "", "## Figures", ""]
     if figures_skipped:
-        lines += ["None: the benchmark was run without figures (`--no-figures`).", ""]
-    elif not figures:
-        lines += ["None: no run of the two main schemes finished, so there is nothing to draw.", ""]
-    for name, rel in figures.items():
-        lines += [f"### {name.replace('_', ' ')}", "", f"![{name}]({rel})", ""]
-    return write_text_atomic(out / "report.md", "\n".join(lines))
+        lines += ["", "The benchmark was run without figures (`--no-figures`)."]
+    elif not main_runs(runs, PATHS[0]) and not main_runs(runs, PATHS[1]):
+        lines += ["", "No run of the two main schemes finished, so there are no figures of the runs."]
+    return lines

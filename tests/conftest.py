@@ -1,3 +1,4 @@
+import fcntl
 import os
 import shutil
 import tempfile
@@ -22,14 +23,39 @@ def pytest_configure(config):
         return  # a worker: the controller has set it
     kept = os.environ.get("SENSORLESS_CTRL_TEST_CACHE")
     folder = kept or tempfile.mkdtemp(prefix="sensorless-ctrl-test-engines-")
-    config.stash[_CACHE_KEY] = (folder, not kept)
+    shared = tempfile.mkdtemp(prefix="sensorless-ctrl-test-shared-")
+    config.stash[_CACHE_KEY] = (folder, not kept, shared)
     os.environ["SENSORLESS_CTRL_CACHE"] = folder
+    os.environ[_SHARED_ENV] = shared
 
 
 def pytest_unconfigure(config):
-    folder, temporary = config.stash.get(_CACHE_KEY, (None, False))
+    folder, temporary, shared = config.stash.get(_CACHE_KEY, (None, False, None))
     if folder and temporary:
         shutil.rmtree(folder, ignore_errors=True)
+    if shared:
+        shutil.rmtree(shared, ignore_errors=True)
+
+
+_SHARED_ENV = "SENSORLESS_CTRL_TEST_SHARED"
+
+
+def shared_output(name, build):
+    """The folder ``name``, built once per test session by ``build(folder)`` and read by every xdist worker.
+
+    For outputs that tests only read (a study, say): the first worker to ask builds it under a lock,
+    the others wait for it instead of building their own copy.
+    """
+    root = Path(os.environ[_SHARED_ENV])
+    out = root / name / "out"
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (root / name / "done").exists():
+            shutil.rmtree(root / name, ignore_errors=True)
+            (root / name).mkdir()
+            build(out)
+            (root / name / "done").touch()
+    return out
 
 
 _CACHE_KEY = pytest.StashKey[tuple]()

@@ -9,7 +9,7 @@ import pytest
 from scipy.integrate import simpson
 
 from sensorless_ctrl.cli import main
-from sensorless_ctrl.paper import PAPER_TABLE4
+from sensorless_ctrl.paper import DO, PAPER_TABLE4, STA
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR
 from sensorless_ctrl.simulate import SimulationResult
 from sensorless_ctrl.symbolic import c_compiler
@@ -30,15 +30,29 @@ FIGURES = {
     "payload",
     "disturbance",
 }
+#: The study's figures, in the same folder (bench is the reproduction).
+STUDY_FIGURES = {
+    "calibration",
+    "verdict_vs_band",
+    "identification",
+    "region_map",
+    "iae_distributions",
+    "error_envelopes",
+    "stability_map",
+    "sensitivity",
+}
+#: The smallest study bench runs in these tests: 2 Monte Carlo conditions per path, 1 s runs.
+SMALL = ["--conditions", "2"]
 
 
 @pytest.fixture(scope="module")
 def bench_dirs(tmp_path_factory):
     base = tmp_path_factory.mktemp("bench")
     outs = []
-    for name, extra in (("a", []), ("b", ["--full-histories", "--no-animation"])):
+    # b: every sample stored; no figures (the figures are a's to check, and drawing them twice costs).
+    for name, extra in (("a", []), ("b", ["--full-histories", "--no-figures"])):
         out = base / name
-        assert main(["bench", "--out", str(out), "--duration", "1", "--quiet", *extra]) == 0
+        assert main(["bench", "--out", str(out), "--duration", "1", "--quiet", *SMALL, *extra]) == 0
         outs.append(out)
     return outs
 
@@ -47,9 +61,9 @@ def bench_dirs(tmp_path_factory):
 def test_bench_writes_every_file(bench_dirs, capsys):
     out = bench_dirs[0]
     assert (out / "iae.csv").is_file() and (out / "metrics.json").is_file() and (out / "report.md").is_file()
-    assert {p.stem for p in (out / "figures").glob("*.png")} == FIGURES
+    assert {p.stem for p in (out / "figures").glob("*.png")} == FIGURES | STUDY_FIGURES
     assert {p.stem for p in (out / "figures").glob("*.gif")} == {"circle_animation", "rose_animation"}
-    assert not list((bench_dirs[1] / "figures").glob("*.gif"))  # --no-animation
+    assert not (bench_dirs[1] / "figures").exists() or not list((bench_dirs[1] / "figures").iterdir())
     rows = list(csv.reader(open(out / "iae.csv")))
     assert rows[0] == ["path", "controller", "j1", "j2", "j3", "j4", "j5"]
     assert {(r[0], r[1]) for r in rows[1:]} == {
@@ -85,12 +99,17 @@ def test_bench_writes_every_file(bench_dirs, capsys):
         assert "decimated_every" not in data.meta
         np.testing.assert_allclose(run["metrics"]["iae"], simpson(np.abs(data.e), x=data.t_s, axis=0), rtol=1e-3)
     report = (out / "report.md").read_text()
-    for label, values in PAPER_TABLE4.items():  # the paper's Table 4 beside ours, every number of both
-        assert f"| paper | rose | {label} | " + " | ".join(f"{v:.4f}" for v in values) + " |" in report
-    for run in metrics["runs"]:
-        row = f"| ours | {run['path']} | {run['controller']} | " + " | ".join(f"{v:.4f}" for v in run["metrics"]["iae"])
+    for name, values in (("paper, proposed", PAPER_TABLE4[STA]), ("paper, DO-CTC", PAPER_TABLE4[DO])):
+        assert f"| {name} | " + " | ".join(f"{v:.4f}" for v in values) + " |" in report  # the paper's Table 4
+    for run in metrics["runs"]:  # the benchmark's runs beside it, every number
+        row = f"| {run['path']} | {run['controller']} | " + " | ".join(f"{v:.4g}" for v in run["metrics"]["iae"])
         assert row in report
-    assert "figures/circle_errors.png" in report and "verdict" in report
+    # Its verdicts are the study's, over conditions: no verdict is taken on the benchmark's own runs.
+    assert "## 3. The paper's claims at the identified conditions" in report
+    assert "one condition states no verdict" in report
+    study = json.loads((out / "verdicts.json").read_text())["identified"]["verdicts"]
+    assert study and all(v["n"] == 2 for v in study)
+    assert "figures/circle_errors.png" in report and "figures/identification.png" in report
     assert "figures/rose_animation.gif" in report
     assert not any(p.name.startswith(".") for p in out.parent.iterdir())  # no partial folder left
 
@@ -105,10 +124,10 @@ def test_same_seed_gives_identical_iae(bench_dirs):
 def test_no_overwrite_without_force(bench_dirs, capsys):
     out = bench_dirs[0]
     before = (out / "iae.csv").read_text()
-    assert main(["bench", "--out", str(out), "--duration", "0.2", "--quiet", "--no-figures"]) == 2
+    assert main(["bench", "--out", str(out), "--duration", "0.2", "--quiet", "--no-figures", *SMALL]) == 2
     assert "pass --force" in capsys.readouterr().err
     assert (out / "iae.csv").read_text() == before
-    assert main(["bench", "--out", str(out), "--duration", "0.2", "--quiet", "--force", "--no-figures"]) == 0
+    assert main(["bench", "--out", str(out), "--duration", "0.2", "--quiet", "--force", "--no-figures", *SMALL]) == 0
     assert (out / "iae.csv").read_text() != before
     assert not any(p.name.startswith(".") for p in out.parent.iterdir())
 
@@ -175,7 +194,7 @@ def test_a_failed_animation_leaves_the_benchmark_intact(tmp_path, monkeypatch):
 
     monkeypatch.setattr(bench, "_animate_path", _broken_animation)  # the forked workers inherit it
     out = tmp_path / "b"
-    assert main(["bench", "--out", str(out), "--duration", "0.2", "--quiet", "--workers", "1"]) == 0
+    assert main(["bench", "--out", str(out), "--duration", "0.2", "--quiet", "--workers", "1", *SMALL]) == 0
     text = (out / "report.md").read_text()
     assert "circle_animation.gif was not written: RuntimeError: no display of that kind" in text
     assert not list((out / "figures").glob("*.gif")) and (out / "iae.csv").is_file()
@@ -189,6 +208,26 @@ def test_workers_are_one_to_the_cores_or_auto(command, value, capsys):
         main([*command, "--workers", value])
     assert info.value.code == 2
     assert "expected 'auto' or a whole number from 1 to" in capsys.readouterr().err
+
+
+def test_no_animation_draws_the_figures_but_no_animation(monkeypatch):
+    import sensorless_ctrl.bench as bench
+
+    seen = {}
+
+    def record(*args, **kwargs):
+        seen.update(kwargs)
+        raise SystemExit(0)
+
+    monkeypatch.setattr(bench, "run_bench", record)
+    for argv, animations, figures in (
+        (["bench", "--no-animation"], False, True),
+        (["bench", "--no-figures"], False, False),
+        (["bench"], True, True),
+    ):
+        with pytest.raises(SystemExit):
+            main([*argv, "--quiet"])
+        assert (seen["animations"], seen["figures"]) == (animations, figures), argv
 
 
 def test_workers_auto_is_every_core():

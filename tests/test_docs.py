@@ -77,11 +77,16 @@ SHELL = re.compile(r"```bash\n(.*?)```", re.DOTALL)
 #: Simulated time of the docs' commands in the test [s]: the same commands and options, shorter runs
 #: (the full-length runs of bench, sweep and tune are tested in test_cli, test_sweep, test_tuning).
 SHORT_S = 0.3
+#: Monte Carlo conditions per path of the docs' bench commands in the test (the study at its
+#: default size is tested in test_reproduction and test_cli).
+SHORT_CONDITIONS = 2
 _TIMED = re.compile(r"(sensorless-ctrl\s+(?:bench|run|sweep|tune)\b)")
+_STUDY = re.compile(r"(sensorless-ctrl\s+bench\b)")
 
 
 def shortened(block: str) -> str:
-    """``block`` with every simulating command's ``--duration`` set to :data:`SHORT_S`."""
+    """``block`` with every simulating command's ``--duration`` set to :data:`SHORT_S` (and bench's
+    ``--conditions`` to :data:`SHORT_CONDITIONS`)."""
     out = []
     for line in block.replace("\\\n", " ").splitlines():
         if _TIMED.search(line):
@@ -89,6 +94,11 @@ def shortened(block: str) -> str:
                 line = re.sub(r"--duration\s+\S+", f"--duration {SHORT_S:g}", line)
             else:
                 line = _TIMED.sub(rf"\1 --duration {SHORT_S:g}", line, count=1)
+        if _STUDY.search(line):
+            if re.search(r"--conditions\s+\S+", line):
+                line = re.sub(r"--conditions\s+\S+", f"--conditions {SHORT_CONDITIONS}", line)
+            else:
+                line = _STUDY.sub(rf"\1 --conditions {SHORT_CONDITIONS}", line, count=1)
         out.append(line)
     return "\n".join(out)
 
@@ -99,7 +109,7 @@ def test_shortened_commands_keep_their_options():
     assert first.split() == "sensorless-ctrl tune a.toml --params a,b --duration 0.3 --out x --quiet".split()
     assert second == "sensorless-ctrl list"
     assert shortened("sensorless-ctrl bench --out b --quiet  # about 35 s") == (
-        "sensorless-ctrl bench --duration 0.3 --out b --quiet  # about 35 s"
+        "sensorless-ctrl bench --conditions 2 --duration 0.3 --out b --quiet  # about 35 s"
     )
 
 

@@ -26,7 +26,19 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="re
 CLI = [sys.executable, "-m", "sensorless_ctrl.cli"]
 # --no-figures: what is compared after a resume is the tables, metrics and runs (the figures of a
 # whole benchmark are tested in test_cli).
-BENCH = ["bench", "--duration", "1.0", "--engine", "python", "--no-figures", "--quiet", "--workers", "2"]
+BENCH = [
+    "bench",
+    "--duration",
+    "0.5",
+    "--engine",
+    "python",
+    "--no-figures",
+    "--quiet",
+    "--workers",
+    "2",
+    "--conditions",
+    "2",
+]
 SWEEP = [
     "sweep",
     str(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml"),
@@ -156,6 +168,8 @@ def _without_wall(data):
 
 def assert_same_bench(a: Path, b: Path) -> None:
     assert (a / "iae.csv").read_bytes() == (b / "iae.csv").read_bytes()
+    for name in ("identification.json", "verdicts.json", "region.json", "calibration.json"):  # the study's
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
     ma, mb = (json.loads((x / "metrics.json").read_text()) for x in (a, b))
     assert _without_wall(ma) == _without_wall(mb)
     files = sorted(p.name for p in (a / "runs").iterdir())

@@ -13,12 +13,15 @@ from sensorless_ctrl.errors import ResultFileError
 from sensorless_ctrl.robot import load_robot
 from sensorless_ctrl.scenario import Scenario
 from sensorless_ctrl.simulate import SimulationResult
+from sensorless_ctrl.study import StudyConfig
 
 
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "b"
-    runs = run_bench(out, duration_s=0.3, workers=1, figures=False)  # the tests draw them from the runs
+    # The smallest study (the tests read its runs, and draw the figures from them).
+    tiny = StudyConfig.reduced().with_conditions(2)
+    runs = run_bench(out, duration_s=0.3, workers=1, figures=False, config=tiny)
     return out, runs
 
 
@@ -53,9 +56,10 @@ def test_report_and_figures_need_no_robot_and_no_scenario_build(bench, tmp_path,
     monkeypatch.setattr(pin, "buildModelFromUrdf", refuse)
     figures = report.write_figures(runs, tmp_path)
     assert {"circle_tool_path", "rose_tool_path", "circle_joints", "payload"} <= set(figures)
-    path = report.write_report(runs, tmp_path, figures, 1.0)
-    text = path.read_text(encoding="utf-8")
-    assert f"the robot's effort limits are {limits} N·m" in text
+    text = "\n".join(report.bench_sections(runs, runs.study))
+    assert f"The robot's effort limits are {limits} N·m" in text
+    for run in runs:  # every run's IAE row, from the stored metrics
+        assert " | ".join(f"{v:.4g}" for v in run.metrics["iae"]) in text
 
 
 def test_a_result_stored_without_its_tool_path_is_refused_by_name(bench, tmp_path):

@@ -11,8 +11,10 @@ from scipy.stats import binomtest
 
 from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.references.unwind import Unwinding, unwind_joint
-from sensorless_ctrl.reproduction import PAPER_TABLE4, StudyConfig, base_scenario, run_study
 from sensorless_ctrl.stats import clopper_pearson_interval, wilson_interval
+from sensorless_ctrl.study import PAPER_TABLE4, StudyConfig, base_scenario, run_study
+from sensorless_ctrl.study.claims import CLAIMS, PAPER_CLAIMS
+from tests.conftest import shared_output
 
 # ----------------------------------------------------------------- unwinding
 
@@ -97,24 +99,31 @@ def test_wilson_interval_against_scipy_and_clopper_pearson(k, n):
 
 # --------------------------------------------------------------- end to end
 
+#: The smallest study that exercises every stage (3 s runs: every claim can be judged).
 TINY = StudyConfig(
     quick=True,
     n_monte_carlo=3,
-    n_sensitivity=2,
+    n_prior=2,
+    n_region=2,
+    n_sensitivity=1,
     duration_s=3.0,
     failure_duration_s=1.0,
-    noise_levels=(1e-4,),
+    id_noise=(0.0, 1e-5, 1e-4),
+    id_scales=(1.0, 10.0),
+    id_seeds=2,
+    region_noise=(1e-5, 1e-4),
+    region_bands=(1e-3, 5e-3),
     offset_scales=(1.0,),
+    n_spread=1,
     map_noise=(1e-4,),
     map_L_factors=(1.0,),
 )
 
 
 @pytest.fixture(scope="module")
-def study(tmp_path_factory):
-    out = tmp_path_factory.mktemp("study") / "out"
-    result = run_study(out, TINY, workers=1, show_progress=False)
-    return out, result
+def study():
+    """The TINY study's folder, built once per session whichever worker asks first (the tests only read it)."""
+    return shared_output("study", lambda out: run_study(out, TINY, workers=1, show_progress=False))
 
 
 def _worst_convergence(rec, band):
@@ -127,8 +136,18 @@ def _worst_convergence(rec, band):
 
 @pytest.mark.slow
 def test_study_writes_every_output_and_its_calibration_fits_the_baseline(study):
-    out, _ = study
-    for name in ("report.md", "calibration.json", "prediction.csv", "verdicts.json", "sensitivity.csv"):
+    out = study
+    for name in (
+        "report.md",
+        "calibration.json",
+        "prediction.csv",
+        "verdicts.json",
+        "sensitivity.csv",
+        "identification.json",
+        "region.json",
+        "figures/identification.png",
+        "figures/region_map.png",
+    ):
         assert (out / name).is_file()
     assert any((out / "figures").glob("*.png"))
     assert not out.with_name(f".{out.name}.partial").exists()
@@ -165,72 +184,148 @@ def test_study_writes_every_output_and_its_calibration_fits_the_baseline(study):
         assert abs(float(row["rel_error_sta"]) - (pred - paper) / paper) <= rounding
 
 
+def _outcomes_from_records(records, path, band):
+    """Each claim's outcomes recomputed from the stored records, independently of the study's code."""
+    pairs = {}
+    for r in records:
+        if r["path"] == path:
+            pairs.setdefault(r["info"]["index"], {})[r["label"]] = r
+    out = {}
+    for pair in pairs.values():
+        s, d = pair["super_twisting+levant"], pair["do_ctc+velocity_sensor"]
+        ms, md = s["metrics"], d["metrics"]
+        noise = s["info"].get("noise_amplitude", 1e-4)
+        got = {
+            "lower_iae_4_of_5": sum(a < b for a, b in zip(ms["iae"], md["iae"])) >= 4,
+            "converges_first": _worst_convergence(s, band) < _worst_convergence(d, band),
+            "converges_by_1_25s": _worst_convergence(s, band) <= 1.5,
+            "do_ctc_about_2s": 1.5 <= _worst_convergence(d, band) <= 2.5,
+            "lower_effort": sum(ms["effort"]) < sum(md["effort"]),
+            "steady_state_4_of_5": sum(a < b for a, b in zip(ms["rms_after"], md["rms_after"])) >= 4,
+            "estimation_converges": max(ms["rms_est_q_after"]) <= 5 * noise,
+        }
+        got["all_paper_claims"] = all(got[c] for c in PAPER_CLAIMS)
+        for claim, value in got.items():
+            out.setdefault(claim, []).append(value)
+    return out
+
+
+def _assert_verdict(v, outcomes):
+    assert v["n"] == len(outcomes)
+    assert v["fraction"] == pytest.approx(np.mean(outcomes))
+    exact = binomtest(int(sum(outcomes)), len(outcomes)).proportion_ci(0.95, method="wilson")
+    assert (v["ci_low"], v["ci_high"]) == pytest.approx((exact.low, exact.high))
+    word = "holds" if exact.low >= 0.5 else ("does not hold" if exact.high <= 0.5 else "undecided")
+    assert v["verdict"] == word
+
+
+def _records(out):
+    return [json.loads(p.read_text()) for p in (out / "records").glob("*.json")]
+
+
 @pytest.mark.slow
 def test_verdict_fractions_recomputed_from_the_stored_runs(study):
-    out, _ = study
-    band = json.loads((out / "calibration.json").read_text())["band_rad"]
-    records = [json.loads(p.read_text()) for p in (out / "runs").glob("*.json")]
+    out = study
+    stored = json.loads((out / "verdicts.json").read_text())
+    band = stored["band_rad"]
+    records = _records(out)
+    for group, key, n in (("montecarlo", "identified", TINY.n_monte_carlo), ("prior", "prior", TINY.n_prior)):
+        mc = [r for r in records if r["group"] == group]
+        assert len(mc) == 4 * n
+        verdicts = stored[key]["verdicts"]
+        assert {v["claim"] for v in verdicts} == {*PAPER_CLAIMS, "steady_state_4_of_5", "all_paper_claims"}
+        for v in verdicts:
+            _assert_verdict(v, _outcomes_from_records(mc, v["path"], band)[v["claim"]])
+
+
+@pytest.mark.slow
+def test_the_identified_conditions_draw_the_monte_carlo_and_the_map_is_recomputed_from_its_runs(study):
+    out = study
+    ident = json.loads((out / "identification.json").read_text())
+    point = ident["identified"]
+    records = _records(out)
     mc = [r for r in records if r["group"] == "montecarlo"]
-    assert len(mc) == 4 * TINY.n_monte_carlo
-    verdicts = json.loads((out / "verdicts.json").read_text())
-    for v in verdicts:
-        pairs = {}
-        for r in mc:
-            if r["path"] == v["path"]:
-                pairs.setdefault(r["info"]["index"], {})[r["label"]] = r
-        outcomes = []
-        for pair in pairs.values():
-            s, d = pair["super_twisting+levant"], pair["do_ctc+velocity_sensor"]
-            ms, md = s["metrics"], d["metrics"]
-            if v["claim"] == "lower_iae_4_of_5":
-                outcomes.append(sum(a < b for a, b in zip(ms["iae"], md["iae"])) >= 4)
-            elif v["claim"] == "converges_first":
-                outcomes.append(_worst_convergence(s, band) < _worst_convergence(d, band))
-            elif v["claim"] == "converges_by_1_25s":
-                outcomes.append(_worst_convergence(s, band) <= 1.5)
-            elif v["claim"] == "do_ctc_about_2s":
-                outcomes.append(1.5 <= _worst_convergence(d, band) <= 2.5)
-            elif v["claim"] == "lower_effort":
-                outcomes.append(sum(ms["effort"]) < sum(md["effort"]))
-            elif v["claim"] == "steady_state_4_of_5":
-                outcomes.append(sum(a < b for a, b in zip(ms["rms_after"], md["rms_after"])) >= 4)
-            elif v["claim"] == "estimation_converges":
-                outcomes.append(max(ms["rms_est_q_after"]) <= 5 * 1e-4)
-        assert v["n"] == len(outcomes)
-        assert v["fraction"] == pytest.approx(np.mean(outcomes))
-        exact = binomtest(int(sum(outcomes)), len(outcomes)).proportion_ci(0.95, method="wilson")
-        assert (v["ci_low"], v["ci_high"]) == pytest.approx((exact.low, exact.high))
+    lo, hi = point["noise_range_rad"]
+    slo, shi = point["offset_scale_range"]
+    drawn = json.loads((out / "verdicts.json").read_text())["identified"]["drawn"]
+    assert drawn == {"noise_rad": [lo, hi], "offset_scale": [slo, shi]}  # verdicts.json records its conditions
+    for r in mc:  # the Monte Carlo draws the noise bound and the offset scale inside the identified region
+        assert lo * (1 - 1e-12) <= r["info"]["noise_amplitude"] <= hi * (1 + 1e-12)
+        assert slo * (1 - 1e-12) <= r["info"]["offset_scale"] <= shi * (1 + 1e-12)
+    region = json.loads((out / "region.json").read_text())
+    assert len(region["cells"]) == len(TINY.region_noise) * len(TINY.region_bands) * 2 * (len(CLAIMS) + 1)
+    for cell in region["cells"]:
+        recs = [r for r in records if r["group"] == f"region:noise={cell['noise_rad']:g}"]
+        assert all(r["info"]["noise_amplitude"] == cell["noise_rad"] for r in recs)
+        _assert_verdict(cell, _outcomes_from_records(recs, cell["path"], cell["band_rad"])[cell["claim"]])
+    holds_together = [c for c in region["cells"] if c["claim"] == "all_paper_claims" and c["verdict"] == "holds"]
+    assert region["summary"].startswith(
+        "All the paper's claims hold together" + (" on both" if holds_together else " nowhere")
+    )
 
 
 @pytest.mark.slow
 def test_report_numbers_come_from_the_computed_results(study):
-    out, _ = study
+    out = study
     text = (out / "report.md").read_text()
     with open(out / "prediction.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    for row in rows:
-        line = next(ln for ln in text.splitlines() if ln.startswith(f"| J{row['joint']} |"))
-        cells = [c.strip() for c in line.strip("|").split("|")]
-        assert float(cells[3]) == pytest.approx(float(row["paper_sta"]), abs=5e-5)
-        assert float(cells[4]) == pytest.approx(float(row["predicted_sta"]), abs=5e-5)
-    verdicts = json.loads((out / "verdicts.json").read_text())
-    table = [
-        ln
-        for ln in text.split("## 3.")[1].split("## 4.")[0].splitlines()
-        if ln.startswith("| circle") or ln.startswith("| rose")
-    ]
-    assert len(table) == len(verdicts)
-    for line, v in zip(table, verdicts):
-        pct = [int(x) for x in re.findall(r"(\d+) %", line.split("**")[-1])]
-        assert pct[0] == round(100 * v["fraction"])
-        assert pct[1:3] == [round(100 * v["ci_low"]), round(100 * v["ci_high"])]
-        assert f"**{v['verdict']}**" in line
+    for row in rows:  # the calibration section quotes the prediction's errors
+        assert f"J{row['joint']} {100 * float(row['rel_error_sta']):+.0f} %" in text
+    stored = json.loads((out / "verdicts.json").read_text())
+    for section, key in (("## 3.", "identified"), ("### Over a broad prior", "prior")):
+        part = text.split(section)[1].split("## 4.")[0].split("### Over")[0 if key == "identified" else -1]
+        table = [ln for ln in part.splitlines() if ln.startswith("| circle") or ln.startswith("| rose")]
+        verdicts = stored[key]["verdicts"]
+        assert len(table) == len(verdicts)
+        for line, v in zip(table, verdicts):
+            pct = [int(x) for x in re.findall(r"(\d+) %", line.split("**")[-1])]
+            assert pct[0] == round(100 * v["fraction"])
+            assert pct[1:3] == [round(100 * v["ci_low"]), round(100 * v["ci_high"])]
+            assert f"**{v['verdict']}**" in line
     failures = json.loads((out / "failures.json").read_text())
     for v in failures["variants"]:
         if v["diverged"]:
             assert f"diverged at {v['diverged_at_s']:.3f} s" in text
-    cal = json.loads((out / "calibration.json").read_text())
-    assert f"**{cal['band_rad'] * 1e3:.3g} mrad**" in text
+    ident = json.loads((out / "identification.json").read_text())
+    point = ident["identified"]
+    assert f"bound **{point['noise_rad']:.2g} rad**" in text
+    assert f"offset scale **{point['offset_scale']:.2g}**" in text
+    for r in ident["leave_one_out"]:
+        assert f"| J{r['left_out']} |" in text and f"{r['predicted_ratio']:.3f}" in text
+    region = json.loads((out / "region.json").read_text())
+    assert region["summary"] in text
+    # Table 4 at the identified conditions, to the digits the numerical spread leaves stable.
+    rose = ident["absolute"]["rose"]
+    digits = ident["numerical_spread"]["digits"]
+    line = next(ln for ln in text.splitlines() if ln.startswith("| ours, proposed (paper's units) |"))
+    assert line.split("|")[2:7] == [f" {v:.{digits}g} " for v in rose["predicted_sta"]]
+
+
+@pytest.mark.slow
+def test_identification_json_holds_the_fit_residuals_and_the_leave_one_out(study):
+    out = study
+    ident = json.loads((out / "identification.json").read_text())
+    for name, joints in (("all", [1, 2, 3, 4, 5]), ("j2_j5", [2, 3, 4, 5])):
+        fit = ident["fit"][name]
+        assert fit["joints"] == joints and fit["dof"] == len(joints) - 2
+        assert len(fit["residual_log"]) == 5 and len(fit["rel_error"]) == 5
+        np.testing.assert_allclose(np.exp(fit["residual_log"]) - 1, fit["rel_error"], rtol=1e-12)
+        np.testing.assert_allclose(
+            np.mean(np.square(np.asarray(fit["residual_log"])[np.asarray(joints) - 1])), fit["loss"], rtol=1e-9
+        )
+    assert [r["left_out"] for r in ident["leave_one_out"]] == [1, 2, 3, 4, 5]
+    # The per-cell ratios are the stored runs' ratios (geometric mean over the seeds).
+    records = [r for r in _records(out) if r["group"] == "identification"]
+    for i, noise in enumerate(ident["noise_rad"]):
+        for k, scale in enumerate(ident["offset_scale"]):
+            cell = [r for r in records if r["info"]["noise_amplitude"] == noise and r["info"]["offset_scale"] == scale]
+            by = {(r["label"], r["info"]["seed_index"]): np.asarray(r["metrics"]["iae"]) for r in cell}
+            logs = [
+                np.log(by[("super_twisting+levant", s)] / by[("do_ctc+velocity_sensor", s)])
+                for s in range(TINY.id_seeds)
+            ]
+            np.testing.assert_allclose(ident["cell_ratio"][i][k], np.exp(np.mean(logs, axis=0)), rtol=1e-12)
 
 
 def test_study_refuses_an_existing_folder_and_bad_workers(tmp_path):
@@ -252,3 +347,96 @@ def test_observer_poles_along_the_study_rose_span_the_documented_range():
         M = np.triu(M) + np.triu(M, 1).T
         poles.append(np.linalg.eigvals(np.diag(ctl.K) @ np.linalg.inv(M)).real)
     assert 23.5 < np.min(poles) < 24.5 and 267.5 < np.max(poles) < 268.5
+
+
+# ------------------------------------------------------- identification
+
+
+def _synthetic(noise, scales, x0, y0, slopes, off=None, seeds=2):
+    """Log ratios linear in (log10 noise, log10 scale) through the paper's at (x0, y0): bilinear exactly."""
+    from sensorless_ctrl.study.identification import PAPER_RATIO, axis_of_noise
+
+    x, y = axis_of_noise(noise), np.log10(scales)
+    log_r = (
+        np.log(PAPER_RATIO)[None, None, :] + slopes[0] * (x[:, None, None] - x0) + slopes[1] * (y[None, :, None] - y0)
+    )
+    if off is not None:
+        log_r = log_r + off
+    ratios = np.repeat(np.exp(log_r)[:, :, None, :], seeds, axis=2)
+    rows = {"super_twisting+levant": ratios, "do_ctc+velocity_sensor": np.ones_like(ratios)}
+    return ratios, rows
+
+
+def test_the_fit_recovers_known_conditions_and_the_left_out_joint():
+    from sensorless_ctrl.study.identification import FINE, fit_identification
+
+    noise, scales = (0.0, 1e-6, 1e-5, 1e-4), (0.3, 3.0, 30.0)
+    # The truth on a point of the fine grid: x in [-7, -4] in 60 steps, y in [log 0.3, log 30].
+    x0 = -7 + 3 * 36 / (FINE - 1)
+    y0 = np.log10(0.3) + 2 * 24 / (FINE - 1)
+    slopes = (np.array([0.5, -0.2, 0.3, 0.1, -0.4]), np.array([-0.3, 0.2, 0.1, -0.5, 0.25]))
+    ratios, rows = _synthetic(noise, scales, x0, y0, slopes)
+    ident = fit_identification(noise, scales, ratios, rows)
+    fit = ident["fit"]["all"]
+    assert fit["log10_noise"] == pytest.approx(x0, abs=1e-9) and fit["log10_scale"] == pytest.approx(y0, abs=1e-9)
+    assert fit["loss"] < 1e-20 and fit["dof"] == 3
+    np.testing.assert_allclose(fit["rel_error"], 0.0, atol=1e-9)
+    for r in ident["leave_one_out"]:  # four exact ratios pin the point down: the fifth is predicted exactly
+        assert r["rel_error"] == pytest.approx(0.0, abs=1e-9)
+    assert ident["within_20_percent"]["exists"]
+    np.testing.assert_allclose(ident["rows_at_fit_rad_s"]["super_twisting+levant"], fit["ratio"], rtol=1e-12)
+
+
+def test_a_joint_that_fits_nowhere_is_named_as_the_one_that_prevents_a_common_region():
+    from sensorless_ctrl.study.identification import fit_identification
+
+    noise, scales = (0.0, 1e-6, 1e-5, 1e-4), (0.3, 3.0, 30.0)
+    slopes = (np.array([0.5, -0.2, 0.3, 0.1, -0.4]), np.array([-0.3, 0.2, 0.1, -0.5, 0.25]))
+    off = np.array([0.0, 0.0, np.log(3.0), 0.0, 0.0])  # J3 three times the paper's ratio everywhere near the truth
+    ratios, rows = _synthetic(noise, scales, -5.5, 0.0, slopes, off)
+    ident = fit_identification(noise, scales, ratios, rows)
+    twenty = ident["within_20_percent"]
+    assert not twenty["exists"] and 3 in twenty["blocking_joints"]
+    # The fit on J2-J5 still contains J3, so it cannot be exact; leaving J3 out gives the truth back.
+    j3 = ident["leave_one_out"][2]
+    assert j3["log10_noise"] == pytest.approx(-5.5, abs=0.06) and j3["log10_scale"] == pytest.approx(0.0, abs=0.04)
+    assert j3["rel_error"] == pytest.approx(2.0, rel=0.05)  # predicted the paper's ratio; ours is 3 times it
+
+
+@pytest.mark.parametrize(("spread", "digits"), [(0.0, 6), (1e-13, 6), (4e-5, 4), (6e-5, 3), (0.078, 2), (0.4, 2)])
+def test_stable_digits_are_those_twice_the_spread_leaves_unchanged(spread, digits):
+    from sensorless_ctrl.study.core import stable_digits
+
+    assert stable_digits(spread) == digits
+
+
+def test_a_study_configuration_that_cannot_run_is_refused_by_field():
+    import dataclasses
+
+    for field, value in (("n_monte_carlo", 0), ("duration_s", -1.0), ("id_scales", (1.0,)), ("id_seeds", 1.5)):
+        with pytest.raises(InvalidParameterError, match=field.split("_")[0]):
+            dataclasses.replace(TINY, **{field: value}).validated()
+    with pytest.raises(InvalidParameterError, match="conditions"):
+        TINY.with_conditions(0)
+    small = StudyConfig.reduced().with_conditions(4)
+    assert (small.n_monte_carlo, small.n_prior, small.n_region, small.n_sensitivity, small.id_seeds) == (4, 2, 1, 1, 1)
+
+
+@pytest.mark.slow
+def test_bench_and_reproduce_give_one_answer(study, tmp_path):
+    """bench is the reproduction: on the same configuration and seed, every verdict is the study's."""
+    from sensorless_ctrl.bench import run_bench
+
+    stored = json.loads((study / "verdicts.json").read_text())
+    summary = json.loads((study / "region.json").read_text())["summary"]
+    # 2 workers, where the study used 1: a record does not depend on the worker or the batch it ran in.
+    bench = run_bench(tmp_path / "bench", workers=2, figures=False, config=TINY)
+    for key, name in (("verdicts", "identified"), ("prior_verdicts", "prior")):
+        ours, theirs = getattr(bench.study, key), stored[name]["verdicts"]
+        assert [(v["path"], v["claim"]) for v in ours] == [(v["path"], v["claim"]) for v in theirs]
+        for a, b in zip(ours, theirs):
+            assert {a["verdict"], b["verdict"]} != {"holds", "does not hold"}, (a, b)
+            assert (a["successes"], a["n"]) == (b["successes"], b["n"])
+    assert bench.study.region["summary"] == summary
+    text = (tmp_path / "bench" / "report.md").read_text()
+    assert "Generated by `sensorless-ctrl bench`" in text and summary in text

@@ -1,0 +1,212 @@
+"""The study's runs: cases on the paper's geometry, batched on the compiled engine, kept on disk.
+
+A case is one scenario change of a ``repro_*`` scenario (path, controller label, overrides); its
+record holds the metrics, the convergence time per band and the |e| envelope from which every
+verdict is recomputed. Cases that share one compiled library (same laws and gains, any noise, seed,
+masses, offsets, disturbances) advance 8 at a time in one batched rollout
+(:func:`~sensorless_ctrl.engine.compiled.simulate_compiled_batch`); a lane computes exactly what
+a single run computes, so a record does not depend on the batch it ran in.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, wait
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sensorless_ctrl._workers import WorkerPool
+from sensorless_ctrl.errors import SensorlessCtrlError
+from sensorless_ctrl.outputs import write_text_atomic
+from sensorless_ctrl.paper import DO, DO_LEVANT, STA
+from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
+
+__all__ = ["BANDS_RAD", "ENVELOPE_WINDOW_S", "LANES", "T_STEADY_S", "Runner", "base_scenario", "case"]
+
+#: Bands of the stored per-band convergence times [rad] (the verdicts use the envelope, at any band).
+BANDS_RAD = (1e-3, 2e-3, 3e-3, 4e-3, 5e-3)
+T_STEADY_S = 3.0
+#: Window of the stored |e| envelope (max over each window) [s]; the convergence times of the verdicts use it.
+ENVELOPE_WINDOW_S = 0.02
+#: Runs advanced together in one batched rollout.
+LANES = 8
+_CONTROLLER_FILES = {STA: "super_twisting", DO: "do_ctc", DO_LEVANT: "do_ctc"}
+
+
+def base_scenario(path: str, label: str) -> Scenario:
+    """The paper-geometry scenario of a path and controller label, on the compiled engine."""
+    scenario = load_scenario(PAPER_SCENARIO_DIR / f"repro_{path}_{_CONTROLLER_FILES[label]}.toml")
+    changes: dict[str, Any] = {"engine": "compiled", "metrics.t_settle_s": T_STEADY_S}
+    if label == DO_LEVANT:
+        changes.update({"observer.name": "levant", "observer.params": {}})
+    return scenario.with_overrides(changes)
+
+
+def case(group: str, path: str, label: str, overrides: dict[str, Any], **info: Any) -> dict[str, Any]:
+    """One run of the study; its key is the hash of everything that defines it."""
+    body = {"group": group, "path": path, "label": label, "overrides": overrides, "info": info}
+    key = hashlib.sha256(json.dumps(body, sort_keys=True, default=float).encode()).hexdigest()[:16]
+    return {**body, "key": key}
+
+
+def _record(c: dict[str, Any], result: Any, error: BaseException | None, wall_s: float) -> dict[str, Any]:
+    """A case's record from its result (or the error it met): metrics, per-band times, |e| envelope."""
+    from sensorless_ctrl.errors import SimulationDivergedError
+    from sensorless_ctrl.metrics import compute_metrics, convergence_time
+
+    record: dict[str, Any] = {k: c[k] for k in ("key", "group", "path", "label", "info")}
+    record.update(diverged=False, diverged_at_s=None, error="", metrics=None)
+    if isinstance(error, SimulationDivergedError):
+        record.update(diverged=True, diverged_at_s=float(error.time_s), error=str(error))
+    elif error is not None:
+        record["error"] = f"{type(error).__name__}: {error}"
+    else:
+        m = compute_metrics(result, BANDS_RAD[-1], T_STEADY_S).to_dict()
+        t, e = result.t_s, result.e
+        m["convergence_by_band"] = {
+            f"{b:g}": [None if not np.isfinite(x) else float(x) for x in convergence_time(t, e, b)] for b in BANDS_RAD
+        }
+        after2 = t >= 2.0
+        m["band_held_after_2s"] = float(np.abs(e[after2]).max()) if after2.any() else None
+        m["theta0_d"] = result.qd[0].tolist()
+        step = max(1, round(ENVELOPE_WINDOW_S / (t[1] - t[0])))
+        n = (len(t) - 1) // step
+        window = np.abs(e[1 : 1 + n * step]).reshape(n, step, -1).max(axis=1)  # max |e| over each window
+        record["envelope"] = np.vstack([np.abs(e[:1]), window]).round(8).tolist()
+        record["envelope_t"] = np.append(t[0], t[step : 1 + n * step : step]).round(6).tolist()
+        record["metrics"] = m
+    record["wall_s"] = wall_s
+    return record
+
+
+_CACHE: dict[str, Any] = {}
+
+
+def _scenario_of(c: dict[str, Any]) -> Scenario:
+    return base_scenario(c["path"], c["label"]).with_overrides(c["overrides"])
+
+
+def run_cases(cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Records of ``cases`` (in a worker or in-process): those sharing a library run batched."""
+    from sensorless_ctrl.engine.compiled import CompiledRun, library_key, simulate_compiled_batch
+    from sensorless_ctrl.simulate import steps_per_sample
+
+    records: list[dict[str, Any] | None] = [None] * len(cases)
+    groups: dict[str, list[tuple[int, Scenario, Any, float]]] = {}
+    for i, c in enumerate(cases):
+        start = time.perf_counter()
+        try:
+            scenario = _scenario_of(c)
+            built = scenario.build(cache=_CACHE)
+            spec = scenario.spec
+            key = library_key(
+                built.plant, built.observer, built.controller, spec.h_s, steps_per_sample(spec.h_s, spec.Ts_s)
+            )
+        except SensorlessCtrlError as exc:
+            records[i] = _record(c, None, exc, time.perf_counter() - start)
+            continue
+        groups.setdefault(key, []).append((i, scenario, built, time.perf_counter() - start))
+    for members in groups.values():
+        spec = members[0][1].spec
+        runs = [
+            CompiledRun(b.plant, b.observer, b.controller, b.reference, s.spec.duration_s, b.q0, None, s.spec.seed)
+            for _, s, b, _ in members
+        ]
+        start = time.perf_counter()
+        try:  # always LANES wide: one library per law set, compiled once (a short batch pads its lanes)
+            outs: list[Any] = simulate_compiled_batch(runs, h_s=spec.h_s, Ts_s=spec.Ts_s, lanes=LANES)
+        except SensorlessCtrlError as exc:  # e.g. no C compiler: every member records why
+            outs = [exc] * len(members)
+        share = (time.perf_counter() - start) / len(members)
+        for (i, _, _, build_s), out in zip(members, outs):
+            if isinstance(out, BaseException):
+                records[i] = _record(cases[i], None, out, build_s + share)
+            else:
+                records[i] = _record(cases[i], out, None, build_s + share)
+    return [r for r in records if r is not None]
+
+
+def _group_key(c: dict[str, Any]) -> str:
+    """Cases with equal keys share a compiled library (what is not an input of the engine)."""
+    over = c["overrides"]
+    return json.dumps(
+        [c["path"], c["label"], over.get("observer.params"), over.get("controller.params")], sort_keys=True
+    )
+
+
+class Runner:
+    """Runs cases on worker processes, keeps every finished record on disk, and resumes from it."""
+
+    def __init__(self, folder: Path, workers: int, progress: Callable[[str, float], None] | None) -> None:
+        self.folder = folder
+        self.workers = workers
+        self.progress = progress
+        self.records_dir = folder / "records"
+        self.records_dir.mkdir(parents=True, exist_ok=True)
+        self.pool: WorkerPool | None = None
+
+    def _file(self, key: str) -> Path:
+        return self.records_dir / f"{key}.json"
+
+    def _stored(self, key: str) -> dict[str, Any] | None:
+        """The finished record of ``key``; None if there is none or it is damaged (it is run again)."""
+        try:
+            record = json.loads(self._file(key).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+        return record if isinstance(record, dict) and record.get("key") == key else None
+
+    def __enter__(self) -> Runner:
+        if self.workers > 1:
+            self.pool = WorkerPool(self.workers)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.pool is not None:  # on an exception the workers are killed; what is on disk stays
+            self.pool.__exit__(*exc)
+
+    def _batches(self, todo: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
+        """Batches of at most LANES cases that share a library, about as many per worker."""
+        groups: dict[str, list[dict[str, Any]]] = {}
+        for c in todo:
+            groups.setdefault(_group_key(c), []).append(c)
+        size = max(1, min(LANES, -(-len(todo) // max(1, self.workers))))
+        return [g[i : i + size] for g in groups.values() for i in range(0, len(g), size)]
+
+    def run(self, stage: str, cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+        """The records of ``cases`` (stored ones are read, the others run), in their order."""
+        out: dict[str, dict[str, Any]] = {}
+        todo: dict[str, dict[str, Any]] = {}
+        for c in cases:
+            record = self._stored(c["key"])
+            if record is not None:
+                out[c["key"]] = record
+            else:
+                todo[c["key"]] = c
+        total = len({c["key"] for c in cases})
+
+        def store(records: list[dict[str, Any]]) -> None:
+            for record in records:
+                write_text_atomic(self._file(record["key"]), json.dumps(record))
+                out[record["key"]] = record
+            if self.progress is not None:
+                self.progress(stage, len(out) / max(1, total))
+
+        batches = self._batches(list(todo.values()))
+        if self.pool is None:
+            for batch in batches:
+                store(run_cases(batch))
+        else:
+            futures = {self.pool.submit(run_cases, batch) for batch in batches}
+            while futures:
+                done, futures = wait(futures, timeout=0.2, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    store(fut.result())
+        if self.progress is not None:
+            self.progress(stage, 1.0)
+        return [out[c["key"]] for c in cases]
