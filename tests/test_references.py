@@ -199,3 +199,31 @@ def test_the_reference_knows_its_duration():
             built.reference.sample(np.array([0.0, t]))
     samples = built.reference.sample(np.array([0.0, 0.25, 0.5]))  # the whole span is served
     assert np.all(np.isfinite(samples.q))
+
+
+def test_a_reference_built_again_reads_its_ik_from_the_cache_bit_for_bit(tmp_path, monkeypatch):
+    """The path IK is stored under a hash of all it depends on; the same reference is not solved twice."""
+    import sensorless_ctrl.references.ik as ik_mod
+
+    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path))
+    robot = load_robot("catalyst5")
+    first = make_reference(robot, "circle", duration_s=1.0)
+    assert len(list((tmp_path / "ik").glob("*.npz"))) == 1
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("solved again")
+
+    monkeypatch.setattr(ik_mod, "solve_path_ik", refuse)
+    again = make_reference(robot, "circle", duration_s=1.0)
+    for name in ("t_s", "theta", "residual_m", "axis_error_rad", "iterations", "locked"):
+        assert np.array_equal(getattr(first.solution, name), getattr(again.solution, name)), name
+    t = np.linspace(0, 1, 11)
+    for a, b in zip(first.coordinates(t), again.coordinates(t)):
+        assert np.array_equal(a, b)
+    with pytest.raises(AssertionError, match="solved again"):  # another path is another key
+        make_reference(robot, "rose", duration_s=1.0)
+    (next((tmp_path / "ik").glob("*.npz"))).write_bytes(b"damaged")  # a damaged file is solved again
+    monkeypatch.undo()
+    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path))
+    third = make_reference(robot, "circle", duration_s=1.0)
+    assert np.array_equal(third.solution.theta, first.solution.theta)

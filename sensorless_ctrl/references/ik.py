@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -34,7 +35,7 @@ import pinocchio as pin
 from sensorless_ctrl.errors import InvalidParameterError, InverseKinematicsError
 from sensorless_ctrl.robot import Robot
 
-__all__ = ["IKOptions", "IKSolution", "solve_path_ik"]
+__all__ = ["IKOptions", "IKSolution", "ik_cache_dir", "solve_path_ik", "solve_path_ik_cached"]
 
 
 @dataclass(frozen=True)
@@ -338,3 +339,88 @@ def solve_path_ik(
         iterations=iterations,
         locked=locked_all,
     )
+
+
+#: Bump when the IK's results change, so that stored solutions of an older IK are not read.
+_IK_CACHE_VERSION = "1"
+
+
+def _ik_key(
+    robot: Robot, t_s: np.ndarray, positions: np.ndarray, options: IKOptions, postures: np.ndarray | None
+) -> str:
+    """Everything the path IK's result depends on, hashed: the kinematics, limits, samples and options."""
+    import hashlib
+
+    model = robot.model
+    h = hashlib.sha256(_IK_CACHE_VERSION.encode())
+    for part in (
+        robot.name,
+        robot.tool_frame,
+        repr(options),
+        [model.joints[j].shortname() for j in range(1, model.njoints)],
+        list(model.parents),
+    ):
+        h.update(repr(part).encode())
+    arrays = [np.asarray(model.jointPlacements[j].homogeneous) for j in range(model.njoints)]
+    arrays += [np.asarray(model.frames[robot.tool_frame_id].placement.homogeneous)]
+    arrays += [robot.lower, robot.upper, robot.velocity_limit, robot.acceleration_limit, np.asarray(robot.q_rest)]
+    arrays += [np.asarray(t_s, dtype=float), np.asarray(positions, dtype=float)]
+    arrays += [np.zeros(0) if postures is None else np.asarray(postures, dtype=float)]
+    for a in arrays:
+        a = np.ascontiguousarray(a, dtype=float)
+        h.update(repr(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:32]
+
+
+def ik_cache_dir() -> Path:
+    """Where path IK solutions are kept (``$SENSORLESS_CTRL_CACHE/ik`` or ``~/.cache/sensorless_ctrl/ik``)."""
+    import os
+
+    root = os.environ.get("SENSORLESS_CTRL_CACHE") or Path.home() / ".cache" / "sensorless_ctrl"
+    return Path(root) / "ik"
+
+
+def solve_path_ik_cached(
+    robot: Robot,
+    t_s: np.ndarray,
+    positions: np.ndarray,
+    options: IKOptions | None = None,
+    postures: np.ndarray | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> IKSolution:
+    """:func:`solve_path_ik`, with its solution kept on disk under a hash of everything it depends on.
+
+    The IK is deterministic, so a stored solution is the one the solver would return: every process
+    that builds the same reference (each worker of a study, each command) solves it once per machine.
+    A cache that cannot be read or written is skipped; an IK that fails is not stored.
+    """
+    import os
+    import tempfile
+    import zipfile
+
+    options = options or IKOptions()
+    file = ik_cache_dir() / f"{_ik_key(robot, t_s, positions, options, postures)}.npz"
+    try:
+        with np.load(file) as z:
+            found = IKSolution(*(np.array(z[name]) for name in _IK_FIELDS))
+        if progress is not None:
+            progress(1.0)
+        return found
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):  # none yet, or damaged: solve it
+        pass
+    solution = solve_path_ik(robot, t_s, positions, options, postures=postures, progress=progress)
+    tmp = None
+    try:
+        file.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=file.parent, suffix=".part.npz")
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **{name: getattr(solution, name) for name in _IK_FIELDS})
+        os.replace(tmp, file)
+    except OSError:  # a read-only or full disk: the solution is still returned
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+    return solution
+
+
+_IK_FIELDS = ("t_s", "theta", "residual_m", "axis_error_rad", "iterations", "locked")

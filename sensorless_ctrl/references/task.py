@@ -21,7 +21,7 @@ from scipy.interpolate import BSpline, make_interp_spline
 from sensorless_ctrl._resources import check_memory
 from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.references.base import JointSamples
-from sensorless_ctrl.references.ik import IKOptions, IKSolution, solve_path_ik
+from sensorless_ctrl.references.ik import IKOptions, IKSolution, solve_path_ik_cached
 from sensorless_ctrl.references.paths import Path, TimeLaw, timed
 from sensorless_ctrl.references.unwind import Unwinding, unwind_joint
 from sensorless_ctrl.robot import Robot
@@ -133,7 +133,7 @@ class TaskSpaceReference:
             ik = dataclasses.replace(
                 ik, unbounded_joints=tuple(sorted(set(ik.unbounded_joints) | set(self.unwind.joints)))
             )
-        solution = solve_path_ik(self.robot, t, p, ik, postures=self._postures(t), progress=self.progress)
+        solution = solve_path_ik_cached(self.robot, t, p, ik, postures=self._postures(t), progress=self.progress)
         if self.unwind is not None:
             solution = self._unwound(solution)
         left = [(1, np.zeros(self.robot.nv)), (2, np.zeros(self.robot.nv))]

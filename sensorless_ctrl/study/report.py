@@ -662,15 +662,25 @@ def _region_lines(result: StudyResult) -> list[str]:
 
 
 def _spread_lines(result: StudyResult) -> list[str]:
+    from sensorless_ctrl.paper import STA
+
     s = result.spread
     if not s:
         return ["Not measured."]
-    return [
+    out = [
         f"The run at the identified conditions, started {s['runs']} times {s['perturbation_rad']:g} rad apart: the "
         f"largest relative change of a joint's IAE is {s['worst_rel_spread']:.1e}, so Table 4 is printed to "
-        f"{s['digits']} significant digits. The seed spread (another noise realisation) is larger: it is in "
-        "identification.json per cell.",
+        f"{s['digits']} significant digits."
     ]
+    row = result.absolute.get("rose", {}).get("rows_rad_s", {}).get(STA)
+    if row and result.identification.get("seeds", 0) > 1:
+        seed = max(sd / abs(m) for sd, m in zip(row["seed_spread"], row["mean"]) if m)
+        word = "larger" if seed > s["worst_rel_spread"] else "smaller"
+        out.append(
+            f"Across the {result.identification['seeds']} noise seeds at the same conditions, the proposed scheme's "
+            f"IAE varies by {seed:.1e} (relative standard deviation, worst joint): {word} than the numerical spread."
+        )
+    return out
 
 
 def _why_fit_fails(best: dict[str, Any], joints: Sequence[int]) -> str:
