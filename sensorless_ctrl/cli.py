@@ -94,7 +94,11 @@ def _print_study(result: Any) -> None:
     rose = result.absolute.get("rose", {})
     if "ratio" in rose:
         digits = int(result.spread.get("digits", 4))
-        print(f"Table 4 (rose; ours in the paper's units, x {rose['units_factor']:.3g}; {digits} stable digits)")
+        worst = 100 * result.spread.get("worst_rel_spread", 0.0)
+        print(
+            f"Table 4 (rose; ours in the paper's units, x {rose['units_factor']:.3g}; {digits} digits, numerical "
+            f"spread up to {worst:.2g} %)"
+        )
         print(f"{'row':<26}" + "".join(f"{'J' + str(j + 1):>9}" for j in range(5)))
         for name, values, fmt in (
             ("paper proposed", PAPER_TABLE4[STA], ".4f"),

@@ -412,8 +412,8 @@ def _table4_lines(result: StudyResult) -> list[str]:
     u = rose["units_factor"]
     rows_rad = rose["rows_rad_s"]
     out += [
-        f"Ours: mean over {result.identification['seeds']} noise seeds at the identified conditions, printed to the "
-        f"{digits} significant digits that the numerical spread leaves stable (section 5). The units factor re-fitted "
+        f"Ours: mean over {result.identification['seeds']} noise seeds at the identified conditions, printed to "
+        f"{digits} significant digits: {_digits_clause(result.spread)} (section 5). The units factor re-fitted "
         f"on the DO-CTC row is {u:.3g} (1 reads Table 4 in rad·s, 57.3 in deg·s; nearest: {rose['units_reading']}).",
         "",
         _row(["row", "J1", "J2", "J3", "J4", "J5"]),
@@ -430,6 +430,17 @@ def _table4_lines(result: StudyResult) -> list[str]:
         _row(["proposed row error", *(f"{100 * v:+.0f} %" for v in rose["rel_error_sta"])]),
     ]
     return out
+
+
+def _digits_clause(spread: dict[str, Any]) -> str:
+    """Whether the printed digits are stable, from the measured spread (digits are never fewer than 2)."""
+    worst = float(spread.get("worst_rel_spread", 0.0))
+    if worst <= 0 or 2 * worst <= 10.0 ** -int(spread.get("digits", 4)):
+        return "the numerical spread leaves them stable"
+    return (
+        f"the numerical spread ({100 * worst:.1f} % on the worst joint) leaves fewer stable, so the last digit "
+        "printed is not reproducible on another machine"
+    )
 
 
 def _calibration_lines(result: StudyResult) -> list[str]:
@@ -662,15 +673,20 @@ def _region_lines(result: StudyResult) -> list[str]:
 
 
 def _spread_lines(result: StudyResult) -> list[str]:
-    from sensorless_ctrl.paper import STA
+    from sensorless_ctrl.paper import DO, STA
 
     s = result.spread
     if not s:
         return ["Not measured."]
     out = [
         f"The run at the identified conditions, started {s['runs']} times {s['perturbation_rad']:g} rad apart: the "
-        f"largest relative change of a joint's IAE is {s['worst_rel_spread']:.1e}, so Table 4 is printed to "
-        f"{s['digits']} significant digits."
+        f"largest relative change of a joint's IAE is {s['worst_rel_spread']:.1e}; Table 4 is printed to "
+        f"{s['digits']} significant digits, and {_digits_clause(s)}.",
+        "Per joint, the proposed scheme's spread: "
+        + ", ".join(f"J{j + 1} {100 * v:.2g} %" for j, v in enumerate((s.get(STA) or {}).get("rel_spread", [])))
+        + "; DO-CTC's: "
+        + ", ".join(f"J{j + 1} {v:.1e}" for j, v in enumerate((s.get(DO) or {}).get("rel_spread", [])))
+        + ".",
     ]
     row = result.absolute.get("rose", {}).get("rows_rad_s", {}).get(STA)
     if row and result.identification.get("seeds", 0) > 1:
