@@ -3,7 +3,7 @@
 A case is one scenario change of a ``repro_*`` scenario (path, controller label, overrides); its
 record holds the metrics, the convergence time per band and the |e| envelope from which every
 verdict is recomputed. Cases that share one compiled library (same laws and gains, any noise, seed,
-masses, offsets, disturbances) advance 8 at a time in one batched rollout
+masses, offsets, disturbances) advance 8 at a time in one batched rollout (one or two alone)
 (:func:`~sensorless_ctrl.engine.compiled.simulate_compiled_batch`); a lane computes exactly what
 a single run computes, so a record does not depend on the batch it ran in.
 """
@@ -118,8 +118,11 @@ def run_cases(cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             for _, s, b, _ in members
         ]
         start = time.perf_counter()
-        try:  # always LANES wide: one library per law set, compiled once (a short batch pads its lanes)
-            outs: list[Any] = simulate_compiled_batch(runs, h_s=spec.h_s, Ts_s=spec.Ts_s, lanes=LANES)
+        # One or two runs go one lane wide (cheaper to run, and to compile: 3 s against 7 s), more go
+        # LANES wide; a lane computes exactly what a single run computes, so a record does not change.
+        lanes = 1 if len(runs) <= 2 else LANES
+        try:
+            outs: list[Any] = simulate_compiled_batch(runs, h_s=spec.h_s, Ts_s=spec.Ts_s, lanes=lanes)
         except SensorlessCtrlError as exc:  # e.g. no C compiler: every member records why
             outs = [exc] * len(members)
         share = (time.perf_counter() - start) / len(members)
