@@ -185,21 +185,6 @@ def test_help_everywhere(command, capsys):
     assert "usage: sensorless-ctrl" in capsys.readouterr().out
 
 
-def _broken_animation(*args):
-    raise RuntimeError("no display of that kind")
-
-
-def test_a_failed_animation_leaves_the_benchmark_intact(tmp_path, monkeypatch):
-    import sensorless_ctrl.bench as bench
-
-    monkeypatch.setattr(bench, "_animate_path", _broken_animation)  # the forked workers inherit it
-    out = tmp_path / "b"
-    assert main(["bench", "--out", str(out), "--duration", "0.2", "--quiet", "--workers", "1", *SMALL]) == 0
-    text = (out / "report.md").read_text()
-    assert "circle_animation.gif was not written: RuntimeError: no display of that kind" in text
-    assert not list((out / "figures").glob("*.gif")) and (out / "iae.csv").is_file()
-
-
 @pytest.mark.parametrize("value", ["0", "-1", "x", "1.5", str((os.cpu_count() or 1) + 1)])
 @pytest.mark.parametrize("command", [["bench"], ["reproduce", "--out", "never"], ["sweep", "s.toml", "--n", "1"]])
 def test_workers_are_one_to_the_cores_or_auto(command, value, capsys):

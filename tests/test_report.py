@@ -81,3 +81,20 @@ def test_with_tool_path_refuses_another_robot(bench):
     result = SimulationResult.load(runs[0].data_file)
     with pytest.raises(ResultFileError):
         result.with_tool_path(load_robot("ur5"))
+
+
+def _broken_animation(*args):
+    raise RuntimeError("no display of that kind")
+
+
+def test_a_failed_animation_is_reported_by_name_and_leaves_the_benchmark_intact(bench, tmp_path, monkeypatch):
+    """What run_bench does with its runs' animations: one that cannot be drawn is a note, not a failure."""
+    import sensorless_ctrl.bench as bench_mod
+
+    _, runs = bench
+    monkeypatch.setattr(bench_mod, "_animate_path", _broken_animation)  # the forked workers inherit it
+    written, failed = bench_mod.write_animations(runs, tmp_path, workers=1)
+    assert written == {} and not list((tmp_path / "figures").glob("*.gif"))
+    assert "circle_animation.gif was not written: RuntimeError: no display of that kind" in failed
+    text = "\n".join(report.bench_sections(runs, runs.study, failed))
+    assert "- circle_animation.gif was not written: RuntimeError: no display of that kind" in text
