@@ -1,12 +1,18 @@
-"""Resources checked before they are used: memory for a run's arrays."""
+"""Resources checked before they are used (memory for a run's arrays), and where caches are kept."""
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 from sensorless_ctrl.errors import InvalidParameterError
 
-__all__ = ["available_bytes", "check_memory"]
+__all__ = ["available_bytes", "cache_root", "check_memory"]
+
+
+def cache_root() -> Path:
+    """The folder of every on-disk cache: ``$SENSORLESS_CTRL_CACHE`` or ``~/.cache/sensorless_ctrl``."""
+    return Path(os.environ.get("SENSORLESS_CTRL_CACHE") or Path.home() / ".cache" / "sensorless_ctrl")
 
 #: The share of the available memory one allocation may take.
 SHARE = 0.8

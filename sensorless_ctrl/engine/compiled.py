@@ -67,8 +67,9 @@ _VERSION = "4"
 
 def cache_dir() -> Path:
     """Where compiled engines are kept (``$SENSORLESS_CTRL_CACHE`` or ``~/.cache/sensorless_ctrl``)."""
-    root = os.environ.get("SENSORLESS_CTRL_CACHE") or Path.home() / ".cache" / "sensorless_ctrl"
-    return Path(root) / "engines"
+    from sensorless_ctrl._resources import cache_root
+
+    return cache_root() / "engines"
 
 
 def _model_signature(robot: Robot, inertias: bool = True) -> dict[str, Any]:

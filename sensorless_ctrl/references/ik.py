@@ -375,10 +375,9 @@ def _ik_key(
 
 def ik_cache_dir() -> Path:
     """Where path IK solutions are kept (``$SENSORLESS_CTRL_CACHE/ik`` or ``~/.cache/sensorless_ctrl/ik``)."""
-    import os
+    from sensorless_ctrl._resources import cache_root
 
-    root = os.environ.get("SENSORLESS_CTRL_CACHE") or Path.home() / ".cache" / "sensorless_ctrl"
-    return Path(root) / "ik"
+    return cache_root() / "ik"
 
 
 def solve_path_ik_cached(
