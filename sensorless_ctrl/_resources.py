@@ -14,6 +14,7 @@ def cache_root() -> Path:
     """The folder of every on-disk cache: ``$SENSORLESS_CTRL_CACHE`` or ``~/.cache/sensorless_ctrl``."""
     return Path(os.environ.get("SENSORLESS_CTRL_CACHE") or Path.home() / ".cache" / "sensorless_ctrl")
 
+
 #: The share of the available memory one allocation may take.
 SHARE = 0.8
 
