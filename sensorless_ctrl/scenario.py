@@ -439,6 +439,28 @@ class Scenario:
             sim_progress = lambda f: progress(share + (1.0 - share) * f)  # noqa: E731
         return self.run_built(self.build(cache, build_progress), sim_progress)
 
+    def library_key(self, built: BuiltScenario) -> str | None:
+        """The compiled library its parts need (runs with one key batch together); None if they do not compile."""
+        from sensorless_ctrl.engine.compiled import library_key
+        from sensorless_ctrl.simulate import steps_per_sample
+
+        spec = self.spec
+        try:
+            return library_key(
+                built.plant, built.observer, built.controller, spec.h_s, steps_per_sample(spec.h_s, spec.Ts_s)
+            )
+        except SensorlessCtrlError:
+            return None
+
+    def compiled_run(self, built: BuiltScenario) -> Any:
+        """Its parts as one run of a batch (:class:`~sensorless_ctrl.engine.compiled.CompiledRun`)."""
+        from sensorless_ctrl.engine.compiled import CompiledRun
+
+        spec = self.spec
+        return CompiledRun(
+            built.plant, built.observer, built.controller, built.reference, spec.duration_s, built.q0, None, spec.seed
+        )
+
     def run_built(self, built: BuiltScenario, progress: Callable[[float], None] | None = None) -> SimulationResult:
         """Simulate parts already built by :meth:`build` (of this scenario) on the scenario's engine."""
         spec = self.spec

@@ -157,7 +157,7 @@ def _run_batch(cases: list[tuple[Any, ...]], lanes: int = 8) -> list[dict[str, A
             scenario = Scenario.from_dict(data).with_overrides(overrides)
             if scenario.spec.engine != "python" and lanes > 1:
                 built = scenario.build(cache=_BUILD_CACHE)
-                key = _library_key(scenario, built)
+                key = scenario.library_key(built)
                 if key is not None:
                     groups.setdefault(key, []).append((i, scenario, built, time.perf_counter() - start))
                     continue
@@ -169,29 +169,13 @@ def _run_batch(cases: list[tuple[Any, ...]], lanes: int = 8) -> list[dict[str, A
     return [r for r in records if r is not None]
 
 
-def _library_key(scenario: Scenario, built: Any) -> str | None:
-    from sensorless_ctrl.engine.compiled import library_key
-    from sensorless_ctrl.simulate import steps_per_sample
-
-    spec = scenario.spec
-    try:
-        return library_key(
-            built.plant, built.observer, built.controller, spec.h_s, steps_per_sample(spec.h_s, spec.Ts_s)
-        )
-    except SensorlessCtrlError:
-        return None
-
-
 def _run_compiled_group(
     members: list[tuple[int, Scenario, Any, float]], cases: list[Any], records: list[Any], lanes: int
 ) -> None:
-    from sensorless_ctrl.engine.compiled import CompiledRun, simulate_compiled_batch
+    from sensorless_ctrl.engine.compiled import simulate_compiled_batch
 
     first = members[0][1].spec
-    runs = [
-        CompiledRun(b.plant, b.observer, b.controller, b.reference, s.spec.duration_s, b.q0, None, s.spec.seed)
-        for _, s, b, _ in members
-    ]
+    runs = [s.compiled_run(b) for _, s, b, _ in members]
     start = time.perf_counter()
     try:
         outs = simulate_compiled_batch(runs, h_s=first.h_s, Ts_s=first.Ts_s, lanes=min(lanes, _lanes_for(len(runs))))

@@ -93,8 +93,7 @@ def _scenario_of(c: dict[str, Any]) -> Scenario:
 
 def run_cases(cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """Records of ``cases`` (in a worker or in-process): those sharing a library run batched."""
-    from sensorless_ctrl.engine.compiled import CompiledRun, library_key, simulate_compiled_batch
-    from sensorless_ctrl.simulate import steps_per_sample
+    from sensorless_ctrl.engine.compiled import simulate_compiled_batch
 
     records: list[dict[str, Any] | None] = [None] * len(cases)
     groups: dict[str, list[tuple[int, Scenario, Any, float]]] = {}
@@ -103,20 +102,20 @@ def run_cases(cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         try:
             scenario = _scenario_of(c)
             built = scenario.build(cache=_CACHE)
-            spec = scenario.spec
-            key = library_key(
-                built.plant, built.observer, built.controller, spec.h_s, steps_per_sample(spec.h_s, spec.Ts_s)
-            )
         except SensorlessCtrlError as exc:
             records[i] = _record(c, None, exc, time.perf_counter() - start)
+            continue
+        key = scenario.library_key(built)
+        if key is None:  # parts that do not compile: run alone, so that the record says why it failed
+            try:
+                records[i] = _record(c, scenario.run_built(built), None, time.perf_counter() - start)
+            except SensorlessCtrlError as exc:
+                records[i] = _record(c, None, exc, time.perf_counter() - start)
             continue
         groups.setdefault(key, []).append((i, scenario, built, time.perf_counter() - start))
     for members in groups.values():
         spec = members[0][1].spec
-        runs = [
-            CompiledRun(b.plant, b.observer, b.controller, b.reference, s.spec.duration_s, b.q0, None, s.spec.seed)
-            for _, s, b, _ in members
-        ]
+        runs = [s.compiled_run(b) for _, s, b, _ in members]
         start = time.perf_counter()
         # One or two runs go one lane wide (cheaper to run, and to compile: 3 s against 7 s), more go
         # LANES wide; a lane computes exactly what a single run computes, so a record does not change.
