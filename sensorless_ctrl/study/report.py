@@ -28,36 +28,27 @@ __all__ = ["PREDICTION_COLUMNS", "write_outputs"]
 PREDICTION_COLUMNS = ("joint", "paper_do_ctc", "fitted_do_ctc", "paper_sta", "predicted_sta", "rel_error_sta")
 
 
-def _write_text(path: Path, text: str) -> None:
-    write_text_atomic(path, text)
-
-
 def _json(obj: Any) -> str:
-    def default(x: Any) -> Any:
-        if isinstance(x, np.generic):
-            return x.item()
-        if isinstance(x, np.ndarray):
-            return x.tolist()
-        return str(x)
+    from sensorless_ctrl.simulate import json_default
 
-    return json.dumps(obj, indent=1, default=default, allow_nan=True)
+    return json.dumps(obj, indent=1, default=json_default, allow_nan=True)
 
 
 def write_outputs(
     result: StudyResult, folder: Path, mc: Sequence[dict[str, Any]], config: StudyConfig, figures: bool = True
 ) -> None:
     """Write every data file, the figures (unless ``figures`` is false) and report.md of a finished study."""
-    _write_text(folder / "calibration.json", _json(result.calibration))
+    write_text_atomic(folder / "calibration.json", _json(result.calibration))
     with atomic_file(folder / "prediction.csv") as tmp, open(tmp, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(PREDICTION_COLUMNS)
         for row in result.prediction:
             w.writerow([row["joint"], *(f"{row[c]:.6g}" for c in PREDICTION_COLUMNS[1:])])
-    _write_text(
+    write_text_atomic(
         folder / "identification.json",
         _json({**result.identification, "absolute": result.absolute, "numerical_spread": result.spread}),
     )
-    _write_text(
+    write_text_atomic(
         folder / "verdicts.json",
         _json(
             {
@@ -76,7 +67,7 @@ def write_outputs(
             }
         ),
     )
-    _write_text(folder / "region.json", _json(result.region))
+    write_text_atomic(folder / "region.json", _json(result.region))
     with atomic_file(folder / "sensitivity.csv") as tmp, open(tmp, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(["factor", "level", "path", "claim", "fraction", "ci_low", "ci_high", "n"])
@@ -93,12 +84,12 @@ def write_outputs(
                     r["n"],
                 ]
             )
-    _write_text(folder / "failures.json", _json(result.failures))
-    _write_text(
+    write_text_atomic(folder / "failures.json", _json(result.failures))
+    write_text_atomic(
         folder / "montecarlo.json", _json([{k: v for k, v in r.items() if not k.startswith("envelope")} for r in mc])
     )
     drawn = _figures(result, folder / "figures", mc) if figures else {}
-    _write_text(folder / "report.md", report_text(result, {**drawn, **result.figures}, config, figures))
+    write_text_atomic(folder / "report.md", report_text(result, {**drawn, **result.figures}, config, figures))
 
 
 # ----------------------------------------------------------------- figures
