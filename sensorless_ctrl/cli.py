@@ -658,8 +658,9 @@ def _add_sweep(sub: Any) -> None:
         "--lanes",
         type=int,
         choices=[1, 2, 4, 8],
-        default=8,
-        help="compiled runs advanced together per core, SIMD across runs (default 8; results do not depend on it)",
+        default=None,
+        help="compiled runs advanced together per core, SIMD across runs (default: one vector register, "
+        "4 with AVX2; results do not depend on it)",
     )
     p.add_argument(
         "--histories",

@@ -47,13 +47,16 @@ def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tupl
         return t, y
     bins = max_points // 2
     edges = np.linspace(0, n, bins + 1).astype(int)
-    idx = []
-    for a, b in zip(edges[:-1], edges[1:]):
-        if b > a:
-            seg = y[a:b]
-            lo, hi = a + int(np.argmin(seg)), a + int(np.argmax(seg))
-            idx += sorted({lo, hi})
-    picked = np.asarray(idx, dtype=int)
+    starts, ends = edges[:-1], edges[1:]
+    idx = starts[:, None] + np.arange(int((ends - starts).max()))[None, :]  # each bin's samples, padded
+    inside = idx < ends[:, None]
+    values = np.asarray(y)[np.minimum(idx, n - 1)]
+    lo = starts + np.argmin(np.where(inside, values, np.inf), axis=1)
+    hi = starts + np.argmax(np.where(inside, values, -np.inf), axis=1)
+    pairs = np.stack([np.minimum(lo, hi), np.maximum(lo, hi)], axis=1)
+    keep = np.ones(pairs.shape, dtype=bool)
+    keep[:, 1] = lo != hi
+    picked = pairs[keep]
     return t[picked], y[picked]
 
 

@@ -13,6 +13,7 @@ never mutate the original.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import re
 from dataclasses import dataclass
 from functools import cached_property
@@ -562,6 +563,17 @@ def _build_urdf(path: Path) -> pin.Model:
 
 
 def _load_erd(name: str) -> tuple[pin.Model, np.ndarray]:
+    """An example-robot-data arm's model and reference posture: a private copy of one load per process.
+
+    The loader builds the visual and collision geometry too (its meshes are most of its time, about
+    0.45 s for a UR5); the model does not change, so each process loads an arm once.
+    """
+    model, q_ref = _load_erd_once(name)
+    return pin.Model(model), q_ref.copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _load_erd_once(name: str) -> tuple[pin.Model, np.ndarray]:
     try:
         import example_robot_data as erd
         from example_robot_data.robots_loader import ROBOTS

@@ -10,6 +10,7 @@ every key (its JSON Schema is ``docs/scenario.schema.json``).
 from __future__ import annotations
 
 import copy
+import functools
 import inspect
 import tomllib
 from collections.abc import Callable, Mapping
@@ -514,6 +515,13 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(f"scenario file {str(path)!r} does not exist") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"cannot read scenario file {str(path)!r}: {exc}") from None
+    return _parse_scenario(text, str(path))
+
+
+@functools.lru_cache(maxsize=256)
+def _parse_scenario(text: str, source: str) -> Scenario:
+    """The scenario of a file's text (parsed once per process and text: a study reads its files often)."""
+    path = Path(source)
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -198,9 +198,9 @@ def _run_compiled_group(
 
 
 def _lanes_for(n: int) -> int:
-    from sensorless_ctrl.engine.compiled import LANES
+    from sensorless_ctrl.engine.compiled import LANES, preferred_lanes
 
-    return next(b for b in LANES if b >= min(n, LANES[-1]))
+    return next(b for b in LANES if b >= min(n, preferred_lanes()))
 
 
 def _save_history(result: Any, case: tuple[Any, ...]) -> None:
@@ -264,14 +264,15 @@ def run_sweep(
     scheduler: str | None = None,
     show_progress: bool = False,
     on_record: Callable[[dict[str, Any]], None] | None = None,
-    lanes: int = 8,
+    lanes: int | None = None,
     histories_every: int = 0,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) a sweep into ``out_dir`` and write its summary and figures.
 
     Runs on the compiled engine (``engine = "compiled"`` or ``"auto"``) that share a library are
-    advanced ``lanes`` at a time on each core (1, 2, 4 or 8; see
+    advanced ``lanes`` at a time on each core (1, 2, 4 or 8; default the machine's
+    :func:`~sensorless_ctrl.engine.compiled.preferred_lanes`; see
     :func:`~sensorless_ctrl.engine.compiled.simulate_compiled_batch`); every run's record is
     the same whatever ``lanes`` and ``workers``. Records hold the metrics; with
     ``histories_every`` = N > 0 each run's histories are stored too, every N samples, beside its
@@ -286,6 +287,10 @@ def run_sweep(
     if out.exists() and not out.is_dir():
         raise InvalidParameterError("out_dir", str(out), "a folder (new, or holding this very sweep); this is a file")
     plan = plan_sweep(scenarios, n, variations, seed)
+    if lanes is None:
+        from sensorless_ctrl.engine.compiled import preferred_lanes
+
+        lanes = preferred_lanes()
     if lanes not in (1, 2, 4, 8):
         raise InvalidParameterError("lanes", lanes, "1, 2, 4 or 8")
     if not isinstance(histories_every, int) or isinstance(histories_every, bool) or histories_every < 0:

@@ -24,10 +24,28 @@ import casadi as ca
 
 from sensorless_ctrl.errors import InvalidParameterError, NotCompilableError
 
-__all__ = ["COMPILE_FLAGS", "SUPPORTED_OPERATIONS", "compile_flags", "generate", "target_isa"]
+__all__ = [
+    "COMPILE_FLAGS",
+    "OPT_LEVELS",
+    "SUPPORTED_OPERATIONS",
+    "compile_flags",
+    "generate",
+    "opt_level",
+    "target_isa",
+]
 
 #: Flags for the generated code: optimised for this machine, no contraction into FMA (see above).
-COMPILE_FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno")
+#: The optimisation level is :func:`opt_level`'s, per lane count.
+COMPILE_FLAGS = ("-O2", "-march=native", "-ffp-contract=off", "-fno-math-errno")
+
+#: Optimisation level per lane count, chosen by ``benchmarks/bench_compile.py`` (compile time
+#: against µs per run-step, every level giving the same numbers); lane counts not listed use -O2.
+OPT_LEVELS = {1: "-O2", 2: "-O2", 4: "-O2", 8: "-O2"}
+
+
+def opt_level(lanes: int) -> str:
+    """The optimisation flag the engine compiles ``lanes`` lanes with (see :data:`OPT_LEVELS`)."""
+    return OPT_LEVELS.get(lanes, "-O2")
 
 
 def target_isa() -> str:
@@ -42,10 +60,13 @@ def target_isa() -> str:
     return value
 
 
-def compile_flags() -> tuple[str, ...]:
-    """:data:`COMPILE_FLAGS` with ``-march`` set by :func:`target_isa`."""
+def compile_flags(lanes: int | None = None) -> tuple[str, ...]:
+    """:data:`COMPILE_FLAGS` with ``-march`` set by :func:`target_isa` and, given ``lanes``, its :func:`opt_level`."""
     march = f"-march={target_isa()}"
-    return tuple(march if flag.startswith("-march=") else flag for flag in COMPILE_FLAGS)
+    flags = tuple(march if flag.startswith("-march=") else flag for flag in COMPILE_FLAGS)
+    if lanes is not None:
+        flags = tuple(opt_level(lanes) if flag.startswith("-O") else flag for flag in flags)
+    return flags
 
 
 #: Instructions per generated C function (see :func:`generate`).

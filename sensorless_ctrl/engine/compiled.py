@@ -57,6 +57,7 @@ __all__ = [
     "cache_dir",
     "law_signature",
     "library_key",
+    "preferred_lanes",
     "sample_inputs",
     "simulate_compiled",
     "simulate_compiled_batch",
@@ -271,6 +272,12 @@ def _cpu_signature() -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def _flags(lanes: int) -> list[str]:
+    from sensorless_ctrl.engine.batched_c import compile_flags
+
+    return list(compile_flags(lanes))
+
+
 def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int, lanes: int) -> str:
     plant_sig = {
         "model": _model_signature(plant.robot, inertias=False),  # its inertias are an input
@@ -293,6 +300,7 @@ def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m
         "dt": [h_s, m, observer.dt_s],
         "lanes": lanes,
         "cpu": _cpu_signature(),
+        "flags": _flags(lanes),
     }
     return hashlib.sha256(json.dumps(sig, sort_keys=True, default=str).encode()).hexdigest()[:24]
 
@@ -307,6 +315,33 @@ _LOADED: dict[str, CompiledEngine] = {}
 
 #: Lane counts a library may have (vector widths); a batch is padded up to the next one.
 LANES = (1, 2, 4, 8)
+
+
+def preferred_lanes() -> int:
+    """The lane count that batches use by default: one vector register of doubles of the target ISA.
+
+    Measured by ``benchmarks/bench_compile.py`` on an AVX2 machine (4 doubles per register):
+    4 lanes ran at 1.4 µs per run-step and compiled in 3.2 s, 8 lanes at 2.0-2.3 µs and 6.6 s (a
+    vector of two registers spills). AVX-512 gives 8, AVX2 4, anything else (SSE, NEON) 2.
+    """
+    from sensorless_ctrl.engine.batched_c import target_isa
+
+    isa = target_isa()
+    if isa == "native":
+        flags = _cpu_flags()
+        return 8 if "avx512f" in flags else 4 if "avx2" in flags else 2
+    return {"x86-64-v4": 8, "x86-64-v3": 4}.get(isa, 2)
+
+
+def _cpu_flags() -> set[str]:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith(("flags", "Features")):
+                    return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
 
 
 def get_engine(
@@ -384,7 +419,7 @@ def _compile_engine(
     tmp.mkdir(parents=True, exist_ok=True)
     try:
         (tmp / "rollout.c").write_text(source, encoding="utf-8")
-        compile_c(tmp / "rollout.c", tmp / "librollout.so", optimize=compile_flags())
+        compile_c(tmp / "rollout.c", tmp / "librollout.so", optimize=compile_flags(lanes))
     except MissingDependencyError:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -505,7 +540,8 @@ def simulate_compiled_batch(
         progress: Called with the fraction of the batch done.
         chunk: Samples per call of the rollout.
         lanes: Runs advanced together, one of :data:`LANES` (default: the smallest that holds the
-            runs, at most 8); a last, partial group is padded with copies that are discarded.
+            runs, at most :func:`preferred_lanes`); a last, partial group is padded with copies that
+            are discarded.
 
     Returns:
         Per run, its result, or the :class:`SimulationDivergedError` (with the partial result) it met.
@@ -527,7 +563,7 @@ def simulate_compiled_batch(
             "runs", f"{len(runs)} runs", "runs that differ only in inputs (one compiled library); group them first"
         )
     if lanes is None:
-        lanes = next(b for b in LANES if b >= min(len(runs), LANES[-1]))
+        lanes = next(b for b in LANES if b >= min(len(runs), preferred_lanes()))
     first = runs[0]
     engine = get_engine(first.plant, first.observer, first.controller, h_s, m, lanes)
     chunk = max(1, int(chunk))

@@ -3,13 +3,15 @@
 A case is one scenario change of a ``repro_*`` scenario (path, controller label, overrides); its
 record holds the metrics, the convergence time per band and the |e| envelope from which every
 verdict is recomputed. Cases that share one compiled library (same laws and gains, any noise, seed,
-masses, offsets, disturbances) advance 8 at a time in one batched rollout (one or two alone)
+masses, offsets, disturbances) advance together in one batched rollout, as many as the machine's
+vector registers hold (:func:`~sensorless_ctrl.engine.compiled.preferred_lanes`; one or two alone)
 (:func:`~sensorless_ctrl.engine.compiled.simulate_compiled_batch`); a lane computes exactly what
 a single run computes, so a record does not depend on the batch it ran in.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import time
@@ -26,20 +28,19 @@ from sensorless_ctrl.outputs import write_text_atomic
 from sensorless_ctrl.paper import DO, DO_LEVANT, STA
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
 
-__all__ = ["BANDS_RAD", "ENVELOPE_WINDOW_S", "LANES", "T_STEADY_S", "Runner", "base_scenario", "case"]
+__all__ = ["BANDS_RAD", "ENVELOPE_WINDOW_S", "T_STEADY_S", "Runner", "base_scenario", "case"]
 
 #: Bands of the stored per-band convergence times [rad] (the verdicts use the envelope, at any band).
 BANDS_RAD = (1e-3, 2e-3, 3e-3, 4e-3, 5e-3)
 T_STEADY_S = 3.0
 #: Window of the stored |e| envelope (max over each window) [s]; the convergence times of the verdicts use it.
 ENVELOPE_WINDOW_S = 0.02
-#: Runs advanced together in one batched rollout.
-LANES = 8
 _CONTROLLER_FILES = {STA: "super_twisting", DO: "do_ctc", DO_LEVANT: "do_ctc"}
 
 
+@functools.lru_cache(maxsize=16)
 def base_scenario(path: str, label: str) -> Scenario:
-    """The paper-geometry scenario of a path and controller label, on the compiled engine."""
+    """The paper-geometry scenario of a path and controller label, on the compiled engine (made once per process)."""
     scenario = load_scenario(PAPER_SCENARIO_DIR / f"repro_{path}_{_CONTROLLER_FILES[label]}.toml")
     changes: dict[str, Any] = {"engine": "compiled", "metrics.t_settle_s": T_STEADY_S}
     if label == DO_LEVANT:
@@ -93,7 +94,7 @@ def _scenario_of(c: dict[str, Any]) -> Scenario:
 
 def run_cases(cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """Records of ``cases`` (in a worker or in-process): those sharing a library run batched."""
-    from sensorless_ctrl.engine.compiled import simulate_compiled_batch
+    from sensorless_ctrl.engine.compiled import preferred_lanes, simulate_compiled_batch
 
     records: list[dict[str, Any] | None] = [None] * len(cases)
     groups: dict[str, list[tuple[int, Scenario, Any, float]]] = {}
@@ -117,9 +118,9 @@ def run_cases(cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         spec = members[0][1].spec
         runs = [s.compiled_run(b) for _, s, b, _ in members]
         start = time.perf_counter()
-        # One or two runs go one lane wide (cheaper to run, and to compile: 3 s against 7 s), more go
-        # LANES wide; a lane computes exactly what a single run computes, so a record does not change.
-        lanes = 1 if len(runs) <= 2 else LANES
+        # One or two runs go one lane wide (cheaper to run, and to compile), more go the machine's
+        # preferred width; a lane computes exactly what a single run computes, so a record does not change.
+        lanes = 1 if len(runs) <= 2 else preferred_lanes()
         try:
             outs: list[Any] = simulate_compiled_batch(runs, h_s=spec.h_s, Ts_s=spec.Ts_s, lanes=lanes)
         except SensorlessCtrlError as exc:  # e.g. no C compiler: every member records why
@@ -173,11 +174,13 @@ class Runner:
             self.pool.__exit__(*exc)
 
     def _batches(self, todo: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
-        """Batches of at most LANES cases that share a library, about as many per worker."""
+        """Batches of at most :func:`preferred_lanes` cases that share a library, about as many per worker."""
         groups: dict[str, list[dict[str, Any]]] = {}
         for c in todo:
             groups.setdefault(_group_key(c), []).append(c)
-        size = max(1, min(LANES, -(-len(todo) // max(1, self.workers))))
+        from sensorless_ctrl.engine.compiled import preferred_lanes
+
+        size = max(1, min(preferred_lanes(), -(-len(todo) // max(1, self.workers))))
         return [g[i : i + size] for g in groups.values() for i in range(0, len(g), size)]
 
     def run(self, stage: str, cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:

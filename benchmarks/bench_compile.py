@@ -1,0 +1,135 @@
+"""Compile latency against speed: the compiled engine's C built at each optimisation level.
+
+For each law set (the paper's super-twisting + Levant, DO-CTC with its velocity sensor, and the
+user law of ``examples/custom_controller.py``) and each lane count, prints the time to trace the
+sample function, to generate its C, to compile it with ``-O1``, ``-O2`` and ``-O3`` (the other
+flags as the engine's: ``-march``, no FMA contraction), and the µs per run-step of a 1 s run of
+each build, measured side by side in one run (best of ``--repeat``). The engine's default
+(:data:`sensorless_ctrl.engine.batched_c.OPT_LEVELS`) is marked: it is the level that this table
+chose, per lane count.
+
+Every build computes the same numbers (``-ffp-contract=off``): the script checks that the end
+state of each build equals the default build's bit for bit.
+
+    python benchmarks/bench_compile.py [--repeat 2] [--lanes 1,4,8]
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+
+from sensorless_ctrl.engine import batched_c
+from sensorless_ctrl.engine.compiled import _BatchedRollout, build_sample_function, model_inertias, sample_inputs
+from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
+from sensorless_ctrl.simulate import prepare_run, steps_per_sample
+from sensorless_ctrl.symbolic.export import c_compiler
+
+ROOT = Path(__file__).resolve().parents[1]
+LEVELS = ("-O1", "-O2", "-O3")
+
+
+def _user_law():
+    spec = importlib.util.spec_from_file_location("custom_controller", ROOT / "examples" / "custom_controller.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module.IntegralSlidingPD
+
+
+def law_sets():
+    sta = load_scenario(PAPER_SCENARIO_DIR / "repro_circle_super_twisting.toml").with_overrides({"duration_s": 1.0})
+    do = load_scenario(PAPER_SCENARIO_DIR / "repro_circle_do_ctc.toml").with_overrides({"duration_s": 1.0})
+    out = []
+    for name, scenario in (("super-twisting + Levant", sta), ("DO-CTC + velocity sensor", do)):
+        b = scenario.build()
+        out.append((name, b, b.observer, b.controller, scenario.spec))
+    law = _user_law()
+    b = sta.build()
+    out.append(("user law (integral sliding PD) + Levant", b, b.observer, law(b.robot, sta.spec.Ts_s), sta.spec))
+    return out
+
+
+def measure(name, built, observer, controller, spec, lanes_list, repeat, folder):
+    h, m = spec.h_s, steps_per_sample(spec.h_s, spec.Ts_s)
+    start = time.perf_counter()
+    fn, layout = build_sample_function(built.plant, observer, controller, h, m)
+    trace_s = time.perf_counter() - start
+    prep = prepare_run(built.plant, observer, controller, built.reference, spec.duration_s, h, None, built.q0, None, 1)
+    U1 = sample_inputs(prep, built.plant)
+    nq, nv = built.robot.nq, built.robot.nv
+    a, b = layout["x.plant_inertias"]
+    rows = []
+    for lanes in lanes_list:
+        start = time.perf_counter()
+        source = batched_c.generate(fn, lanes)
+        gen_s = time.perf_counter() - start
+        c_file = folder / f"r{lanes}.c"
+        c_file.write_text(source)
+        x = np.zeros((fn.size1_in(0), lanes))
+        for i in range(lanes):
+            x[:nq, i], x[nq : nq + nv, i] = prep.q0, prep.v0
+            x[a:b, i] = model_inertias(built.plant.robot.with_payload(0.0))
+        U = np.repeat(U1[:, :, None], lanes, axis=2)
+        ends = {}
+        for level in LEVELS:
+            flags = [level if f.startswith("-O") else f for f in batched_c.compile_flags()]
+            compile_s = run_s = float("inf")
+            for r in range(repeat):
+                lib = folder / f"lib{lanes}{level}{r}.so"
+                t0 = time.perf_counter()
+                subprocess.run(
+                    [c_compiler(), *flags, "-shared", "-fPIC", str(c_file), "-o", str(lib), "-lm"],
+                    check=True,
+                    capture_output=True,
+                )
+                compile_s = min(compile_s, time.perf_counter() - t0)
+                rollout = _BatchedRollout(lib)
+                rollout(x, U[:50])
+                t0 = time.perf_counter()
+                x_end, _ = rollout(x, U)
+                run_s = min(run_s, time.perf_counter() - t0)
+                ends[level] = x_end
+            rows.append((lanes, level, gen_s, compile_s, 1e6 * run_s / (len(U) * lanes)))
+        default = batched_c.opt_level(lanes)
+        for level, x_end in ends.items():
+            if not np.array_equal(x_end, ends[default]):
+                raise SystemExit(f"{name}: the {level} build's end state differs from the {default} build's")
+    print(f"\n{name}: trace {trace_s:.2f} s, {fn.n_instructions()} instructions")
+    print(f"{'lanes':>5} {'level':>5} {'generate [s]':>12} {'compile [s]':>11} {'µs/run-step':>11}  default")
+    for lanes, level, gen_s, compile_s, us in rows:
+        mark = "  <-" if level == batched_c.opt_level(lanes) else ""
+        print(f"{lanes:>5} {level:>5} {gen_s:>12.2f} {compile_s:>11.2f} {us:>11.2f}{mark}")
+    return rows
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=2, help="builds and runs per option (best kept)")
+    parser.add_argument("--lanes", default="1,4,8", help="lane counts, comma-separated")
+    args = parser.parse_args(argv)
+    if c_compiler() is None:
+        print("no C compiler: nothing to measure")
+        return 1
+    lanes = [int(x) for x in args.lanes.split(",")]
+    print(f"-march={batched_c.target_isa()}; each figure the best of {args.repeat}; 1 s runs at h = Ts = 1e-4 s")
+    with tempfile.TemporaryDirectory(prefix="bench-compile-") as tmp:
+        for i, item in enumerate(law_sets()):
+            folder = Path(tmp) / str(i)
+            folder.mkdir()
+            measure(*item, lanes, args.repeat, folder)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
