@@ -15,6 +15,7 @@ nav:
   - Tuning: tuning.md
   - Engines and sweeps: scaling.md
   - Symbolic export: symbolic.md
+  - Deploying as C: deploy.md
   - API reference: api.md
   - Reproduction study: reproduction.md
   - Benchmark report: benchmark.md

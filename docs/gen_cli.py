@@ -19,6 +19,7 @@ COMMANDS = [
     "sweep",
     "tune",
     "export",
+    "deploy",
     "schema",
 ]
 
@@ -44,7 +45,7 @@ INTERRUPTIONS = [
     "  is damaged, or that belongs to other options, is run again.",
     "- `sweep` keeps each finished run in `OUT/runs/`; the same command resumes, and a damaged",
     "  record or `plan.json` is recomputed.",
-    "- `run`, `tune` and `export` build their folder as `.OUT.partial-PID` and remove it on any",
+    "- `run`, `tune`, `export` and `deploy` build their folder as `.OUT.partial-PID` and remove it on any",
     "  failure: a single run is not worth resuming.",
     "",
     "No command leaves a `.part` file: every file is written under a temporary name and renamed,",

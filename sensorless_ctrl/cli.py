@@ -332,6 +332,37 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_deploy(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.symbolic.deploy import AGREEMENT, deploy
+
+    start = time.perf_counter()
+    package = deploy(
+        args.scenario,
+        args.out,
+        record_s=None if args.no_recording else args.record_s,
+        engine=args.engine,
+        build=not args.no_build,
+        force=args.force,
+    )
+    out = Path(args.out)
+    velocity = ", v_meas" if package.reads_velocity else ""
+    print(
+        f"{package.observer} + {package.controller}: ctrl_step(t, q_meas{velocity}, q_ref, dq_ref, ddq_ref) -> tau "
+        f"every {package.Ts_s:g} s; {package.nq} coordinates, {package.nv} torques"
+    )
+    report = package.replay
+    if report is not None:
+        verdict = "agrees"
+        if report.first_sample >= 0:
+            verdict = f"{report.samples_above} samples beyond {AGREEMENT:g}, the first at sample {report.first_sample}"
+        print(
+            f"replay of recording.bin ({report.samples} samples, {args.engine} engine): max |tau_C - tau_sim| = "
+            f"{report.max_abs_nm:.2g} N·m, {report.relative:.2g} of max |tau| ({verdict})"
+        )
+    print(f"wrote {out} in {time.perf_counter() - start:.1f} s: cd {out} && make && ./replay && ./timing")
+    return 0
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from sensorless_ctrl.scenario import load_scenario
     from sensorless_ctrl.sweep import parse_vary, run_sweep
@@ -479,6 +510,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sweep(sub)
     _add_tune(sub)
     _add_export(sub)
+    _add_deploy(sub)
     _add_schema(sub)
     return parser
 
@@ -714,6 +746,30 @@ def _add_schema(sub: Any) -> None:
     p.set_defaults(func=_cmd_schema)
 
 
+def _add_deploy(sub: Any) -> None:
+    p = sub.add_parser(
+        "deploy",
+        help="a standalone C controller for the robot",
+        description="Write a self-contained C99 package of a scenario's observer and controller (ctrl_init, "
+        "ctrl_step at the sample time; no CasADi, no heap), with a recorded run, a replay harness that "
+        "checks it reproduces the simulation's torques, a timing harness, a Makefile and a README.",
+    )
+    p.add_argument("scenario", help="scenario file (.toml)")
+    p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
+    p.add_argument("--record-s", type=_positive_float, default=1.0, help="length of the recorded run [s] (default 1)")
+    p.add_argument("--no-recording", action="store_true", help="write the sources only, no recorded run")
+    p.add_argument(
+        "--engine",
+        choices=["compiled", "python"],
+        default="compiled",
+        help="engine that records the run (default compiled: the same traced laws, so the replay is exact; "
+        "python: Pinocchio's numerics)",
+    )
+    p.add_argument("--no-build", action="store_true", help="do not compile and replay (no C compiler needed)")
+    p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    p.set_defaults(func=_cmd_deploy)
+
+
 def _add_export(sub: Any) -> None:
     p = sub.add_parser(
         "export",
@@ -771,6 +827,7 @@ FLAGS = {
     "params": "--params",
     "budget": "--budget",
     "bounds": "--bounds",
+    "record_s": "--record-s",
 }
 
 

@@ -57,6 +57,7 @@ __all__ = [
     "cache_dir",
     "law_signature",
     "library_key",
+    "model_signature",
     "preferred_lanes",
     "sample_inputs",
     "simulate_compiled",
@@ -73,7 +74,8 @@ def cache_dir() -> Path:
     return cache_root() / "engines"
 
 
-def _model_signature(robot: Robot, inertias: bool = True) -> dict[str, Any]:
+def model_signature(robot: Robot, inertias: bool = True) -> dict[str, Any]:
+    """What a compiled library knows of a robot: kinematics, joints, tool, limits (and, optionally, inertias)."""
     model = robot.model
     out = {
         "name": robot.name,
@@ -280,7 +282,7 @@ def _flags(lanes: int) -> list[str]:
 
 def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int, lanes: int) -> str:
     plant_sig = {
-        "model": _model_signature(plant.robot, inertias=False),  # its inertias are an input
+        "model": model_signature(plant.robot, inertias=False),  # its inertias are an input
         "saturate": plant.saturate,
         "friction": None
         if plant.friction is None
@@ -294,8 +296,8 @@ def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m
         "plant": plant_sig,
         "observer": law_signature(observer),
         "controller": law_signature(controller),
-        "controller_model": _model_signature(controller.model),
-        "observer_model": _model_signature(observer.robot),
+        "controller_model": model_signature(controller.model),
+        "observer_model": model_signature(observer.robot),
         "saturate_ctrl": controller.saturate,
         "dt": [h_s, m, observer.dt_s],
         "lanes": lanes,
