@@ -333,7 +333,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_deploy(args: argparse.Namespace) -> int:
-    from sensorless_ctrl.symbolic.deploy import AGREEMENT, deploy
+    from sensorless_ctrl.symbolic.deployment import AGREEMENT, deploy
 
     start = time.perf_counter()
     package = deploy(

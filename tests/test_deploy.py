@@ -4,7 +4,7 @@ Two references:
 
 * the compiled engine's run (the same traced laws, evaluated by another code generator at another
   optimisation level and ``-march``): the replay is held to
-  :data:`~sensorless_ctrl.symbolic.deploy.AGREEMENT`, 1e-12 of the largest torque; measured 0.0 on
+  :data:`~sensorless_ctrl.symbolic.deployment.AGREEMENT`, 1e-12 of the largest torque; measured 0.0 on
   every sample of 10 s runs of the paper's scenarios and on the continuous-joint arm;
 * the Python engine's run (Pinocchio's numerics, a second implementation of the laws): it agrees
   to rounding until a sliding-mode law switches on a rounding difference. Measured on this
@@ -25,7 +25,7 @@ import pytest
 from sensorless_ctrl.cli import main
 from sensorless_ctrl.errors import InvalidParameterError, SensorlessCtrlError
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
-from sensorless_ctrl.symbolic.deploy import (
+from sensorless_ctrl.symbolic.deployment import (
     AGREEMENT,
     DEPLOY_FLAGS,
     build_package,

@@ -12,6 +12,7 @@ from sensorless_ctrl.controllers.base import Controller
 from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.observers.base import Observer
 from sensorless_ctrl.robot import Robot
+from sensorless_ctrl.symbolic.deployment import DeployedController, deploy, deploy_parts
 from sensorless_ctrl.symbolic.dynamics import (
     DYNAMICS_FUNCTIONS,
     SymbolicModel,
@@ -30,12 +31,15 @@ from sensorless_ctrl.symbolic.trace import TracedLaw, law_name, trace, trace_con
 
 __all__ = [
     "DYNAMICS_FUNCTIONS",
+    "DeployedController",
     "ExportedFunction",
     "SymbolicModel",
     "TracedLaw",
     "build_dynamics",
     "c_compiler",
     "compile_c",
+    "deploy",
+    "deploy_parts",
     "export_law",
     "export_robot",
     "law_name",
