@@ -20,7 +20,13 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from sensorless_ctrl.errors import InvalidParameterError, MissingDependencyError, ResultFileError
+from sensorless_ctrl.errors import (
+    InvalidParameterError,
+    MissingDependencyError,
+    ResultFileError,
+    RobotLoadError,
+    UnknownNameError,
+)
 from sensorless_ctrl.robot import Robot, load_robot
 
 #: A :class:`~sensorless_ctrl.simulate.SimulationResult` (not imported: the result imports this module).
@@ -79,15 +85,35 @@ class _Shape:
     color: tuple[float, float, float, float]
 
 
-def robot_for(result: SimulationResult) -> Robot:
-    """The robot a result was recorded on (by its source and tool frame, as stored in ``meta``)."""
+def robot_for(result: SimulationResult, tool: str | None = None) -> Robot:
+    """The robot a result was recorded on (by its source and tool frame, as stored in ``meta``).
+
+    Args:
+        result: The run.
+        tool: Another tool frame of that robot (default: the recorded one).
+
+    Raises:
+        ResultFileError: The result names no robot, or its robot cannot be found (moved, renamed):
+            the message says to pass it (``robot=`` here, ``--robot URDF`` on the command line).
+        UnknownNameError: ``tool`` is no frame of the robot.
+    """
     meta = result.meta
     name = meta.get("robot")
     if not name:
-        raise ResultFileError("the result names no robot (meta['robot'] is missing): pass the robot")
+        raise ResultFileError("the result names no robot (meta['robot'] is missing): pass it with --robot NAME|URDF")
     source = str(meta.get("robot_source", ""))
     where = source if source and not source.startswith("example-robot-data:") and Path(source).exists() else name
-    return load_robot(where, meta.get("tool_frame") or None)
+    try:
+        return load_robot(where, tool or meta.get("tool_frame") or None)
+    except UnknownNameError as exc:
+        if exc.kind == "frame":
+            raise
+        raise ResultFileError(
+            f"the result's robot {name!r} cannot be found (recorded from {source or name!r}, which is not "
+            "there any more): pass it with --robot NAME|URDF"
+        ) from None
+    except RobotLoadError as exc:
+        raise ResultFileError(f"the result's robot {name!r} cannot be loaded ({exc}): pass it with --robot") from None
 
 
 def check_robot(result: SimulationResult, robot: Robot) -> None:
@@ -237,6 +263,10 @@ def _title(result: SimulationResult) -> str:
     return f"{meta.get('controller', {}).get('name', '')} + {meta.get('observer', {}).get('name', '')}"
 
 
+#: The slowest frame rate: a GIF holds a frame at most 655 s (65535 hundredths).
+MIN_FPS = 0.01
+
+
 def _frame_indices(n: int, duration_s: float, fps: float, max_frames: int) -> np.ndarray:
     frames = int(min(max_frames, max(2, round(duration_s * fps) + 1)))
     return np.unique(np.linspace(0, n - 1, frames).round().astype(int))
@@ -281,8 +311,10 @@ class Animator:
         runs = [results] if not isinstance(results, list | tuple) else list(results)
         if not runs:
             raise InvalidParameterError("results", runs, "at least one simulation result")
-        if isinstance(fps, bool) or not (isinstance(fps, int | float) and np.isfinite(fps) and 0 < fps <= 60):
-            raise InvalidParameterError("fps", fps, "a number of frames per second in (0, 60]")
+        if isinstance(fps, bool) or not (isinstance(fps, int | float) and np.isfinite(fps) and MIN_FPS <= fps <= 60):
+            raise InvalidParameterError("fps", fps, f"a number of frames per second in [{MIN_FPS:g}, 60]")
+        if isinstance(max_frames, bool) or not isinstance(max_frames, int | np.integer) or max_frames < 2:
+            raise InvalidParameterError("max_frames", max_frames, "a whole number of frames >= 2")
         if any(len(r.t_s) != len(runs[0].t_s) for r in runs):
             raise InvalidParameterError("results", [len(r.t_s) for r in runs], "runs of the same length")
         self.robot = robot = robot or robot_for(runs[0])

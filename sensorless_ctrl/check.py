@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from sensorless_ctrl.errors import SensorlessCtrlError, UnknownNameError
+from sensorless_ctrl.errors import InvalidParameterError, RobotFileError, SensorlessCtrlError, UnknownNameError
 
 __all__ = ["LOOPS", "SERVED_RAD", "CheckReport", "check_robot"]
 
@@ -75,6 +75,10 @@ def _scenario(
     }
 
 
+#: The shortest check run [s]: the loop needs time to converge before the last quarter is judged.
+MIN_DURATION_S = 0.2
+
+
 def check_robot(
     robot: str,
     tool: str | None = None,
@@ -100,10 +104,14 @@ def check_robot(
     from sensorless_ctrl.robot import load_robot
     from sensorless_ctrl.scenario import Scenario
 
+    if isinstance(duration_s, bool) or not (isinstance(duration_s, int | float) and MIN_DURATION_S <= duration_s):
+        raise InvalidParameterError(
+            "duration_s", duration_s, f"a run of at least {MIN_DURATION_S:g} s (the payload steps at half of it)"
+        )
     report = CheckReport(robot)
     try:
         model = load_robot(robot, tool or None)
-    except UnknownNameError:  # a name that exists nowhere (a typo) is a mistake, not a verdict
+    except (UnknownNameError, RobotFileError):  # a typo or a bad path is a mistake, not a verdict on an arm
         raise
     except SensorlessCtrlError as exc:
         report.reason = str(exc)
@@ -127,6 +135,11 @@ def check_robot(
         except SensorlessCtrlError as exc:
             report.reason = str(exc)
             return report
+    from sensorless_ctrl._resources import check_memory
+    from sensorless_ctrl.simulate import run_bytes
+
+    samples = round(duration_s / 1e-4)  # the check's loops run at Ts = h = 0.1 ms
+    check_memory("duration_s", duration_s, run_bytes(samples, 1, model.nq, model.nv), "a run", "shorten it")
     late_from = 0.75 * duration_s
     cache: dict[str, Any] = {}  # the loops share the robot and the reference (its IK is solved once)
     for label, observer, controller in loops:

@@ -233,8 +233,6 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 def _cmd_animate(args: argparse.Namespace) -> int:
     from sensorless_ctrl.animation import animate
-    from sensorless_ctrl.robot import load_robot
-    from sensorless_ctrl.simulate import SimulationResult
 
     out = Path(args.out)
     if out.suffix.lower() not in (".gif", ".mp4"):
@@ -243,8 +241,7 @@ def _cmd_animate(args: argparse.Namespace) -> int:
         raise InvalidParameterError("--out", str(out), "a file, not a folder")
     if out.exists() and not args.force:
         raise InvalidParameterError("--out", str(out), "a file that does not exist yet", "pass --force to replace it")
-    results = [SimulationResult.load(path) for path in args.results]
-    robot = load_robot(args.robot, args.tool) if args.robot else None
+    results, robot = _results_and_robot(args)
     info = animate(results, out, robot=robot, fps=args.fps, max_frames=args.max_frames)
     print(
         f"wrote {info.path}: {info.frames} frames at {info.fps:g} fps, {info.bytes / 1e6:.2f} MB, "
@@ -253,13 +250,41 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_view(args: argparse.Namespace) -> int:
+def _results_and_robot(args: argparse.Namespace) -> tuple[list[Any], Any]:
+    """The results named on the command line and the robot to draw them on, each checked against it.
+
+    The robot is ``--robot`` (with ``--tool``), else the one the first result names (with
+    ``--tool`` if given); a result of another robot is refused with its file named.
+    """
+    from sensorless_ctrl.animation import check_robot, robot_for
+    from sensorless_ctrl.errors import ResultFileError
     from sensorless_ctrl.robot import load_robot
     from sensorless_ctrl.simulate import SimulationResult
-    from sensorless_ctrl.viewer import replay_html, serve, write_html
 
     results = [SimulationResult.load(path) for path in args.results]
-    robot = load_robot(args.robot, args.tool) if args.robot else None
+    if args.robot:
+        robot = load_robot(args.robot, args.tool)
+    else:
+        try:
+            robot = robot_for(results[0], args.tool)
+        except ResultFileError as exc:
+            raise ResultFileError(f"{args.results[0]}: {exc}") from None
+    for path, result in zip(args.results, results):
+        try:
+            check_robot(result, robot)
+        except ResultFileError as exc:
+            raise ResultFileError(f"{path}: {exc}") from None
+    return results, robot
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.viewer import replay_html, serve, write_html
+
+    if args.html and Path(args.html).suffix.lower() not in (".html", ".htm"):
+        raise InvalidParameterError("--html", args.html, "a file name ending in .html")
+    if not 0 <= args.port <= 65535:
+        raise InvalidParameterError("--port", args.port, "a TCP port in 0-65535 (0: any free one)")
+    results, robot = _results_and_robot(args)
     if args.html:
         out = Path(args.html)
         if out.exists() and not args.force:
@@ -402,6 +427,13 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             if stat in entry:
                 print(f"  {stat:<11}" + "".join(f"{x:10.4f}" for x in entry[stat]))
     print(f"sweep wall time {time.perf_counter() - start:.1f} s; summary in {Path(args.out) / 'summary.json'}")
+    entries = list(summary["scenarios"].values())
+    errors = [(key, e["errors"]) for key, e in summary["scenarios"].items() if e.get("errors")]
+    if entries and all(e["failed_share"] == 1.0 for e in entries):
+        key, first = errors[0] if errors else ("", {})
+        index, reason = next(iter(first.items()), ("?", "no reason recorded"))
+        print(f"sensorless-ctrl: error: every run failed; the first ({key}, run {index}): {reason}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -625,7 +657,7 @@ def _add_animate(sub: Any) -> None:
     p.add_argument("--fps", type=_positive_float, default=10.0, help="frames per second (default 10, real time)")
     p.add_argument("--max-frames", type=int, default=150, help="at most this many frames (default 150)")
     p.add_argument("--robot", default=None, help="robot name or URDF (default: the one the result names)")
-    p.add_argument("--tool", default=None, help="tool frame, with --robot")
+    p.add_argument("--tool", default=None, help="tool frame (of --robot, or of the result's robot)")
     p.add_argument("--force", action="store_true", help="replace an existing file")
     p.set_defaults(func=_cmd_animate)
 
@@ -643,7 +675,7 @@ def _add_view(sub: Any) -> None:
     p.add_argument("--port", type=int, default=0, help="port to serve on (default: any free one)")
     p.add_argument("--no-browser", action="store_true", help="do not open a browser, only print the address")
     p.add_argument("--robot", default=None, help="robot name or URDF (default: the one the result names)")
-    p.add_argument("--tool", default=None, help="tool frame, with --robot")
+    p.add_argument("--tool", default=None, help="tool frame (of --robot, or of the result's robot)")
     p.add_argument("--force", action="store_true", help="replace an existing --html file")
     p.set_defaults(func=_cmd_view)
 
@@ -828,6 +860,12 @@ FLAGS = {
     "budget": "--budget",
     "bounds": "--bounds",
     "record_s": "--record-s",
+    "duration_s": "--duration",
+    "fps": "--fps",
+    "max_frames": "--max-frames",
+    "port": "--port",
+    "dt": "--dt",
+    "format": "--format",
 }
 
 

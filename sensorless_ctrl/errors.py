@@ -58,6 +58,10 @@ class RobotLoadError(SensorlessCtrlError):
     """A robot description could not be loaded or is not a serial arm."""
 
 
+class RobotFileError(RobotLoadError):
+    """A robot's URDF path is missing, a folder, or not a URDF that parses: a bad argument, not a verdict on an arm."""
+
+
 class ScenarioError(SensorlessCtrlError, ValueError):
     """A scenario file is malformed: unknown key, wrong type or bad value.
 

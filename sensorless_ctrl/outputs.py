@@ -115,9 +115,31 @@ def prepare_output(out_dir: Path, force: bool) -> Path:
     return tmp
 
 
-def commit_output(tmp: Path, out_dir: Path) -> None:
-    """Move a completed temporary folder into place (replacing ``out_dir`` if it exists)."""
+def commit_output(tmp: Path, out_dir: Path, force: bool = True) -> None:
+    """Move a completed temporary folder into place.
+
+    With ``force``, an existing ``out_dir`` is replaced. Without it, the move refuses a folder that
+    appeared while the command ran (another command writing the same ``out_dir``): that one is
+    kept whole, and this command's output is removed.
+
+    Raises:
+        InvalidParameterError: ``out_dir`` appeared meanwhile (without ``force``).
+    """
     out_dir = Path(out_dir)
+    if not force:
+        try:
+            os.rename(tmp, out_dir)  # atomic; refuses a non-empty folder that another writer put there
+            return
+        except OSError as exc:
+            if not out_dir.exists():
+                raise
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise InvalidParameterError(
+                "out_dir",
+                str(out_dir),
+                "a folder that does not exist yet",
+                "another command wrote it while this one ran, and it is kept; pass --force to replace it",
+            ) from exc
     if out_dir.exists():
         old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
         out_dir.replace(old)
@@ -137,7 +159,7 @@ def staged_output(out_dir: str | Path, force: bool) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    commit_output(tmp, out_dir)
+    commit_output(tmp, out_dir, force)
 
 
 LOCK_FILE = ".lock"

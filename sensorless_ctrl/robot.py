@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from sensorless_ctrl.errors import InvalidParameterError, RobotLoadError, UnknownNameError
+from sensorless_ctrl.errors import InvalidParameterError, RobotFileError, RobotLoadError, UnknownNameError
 from sensorless_ctrl.presets import model_hash, preset, register_model, register_preset
 
 __all__ = [
@@ -410,7 +410,8 @@ def positional_rank(model: pin.Model, frame_id: int, seed: int = 0) -> int:
                 q[joint.idx_q] = angle
             elif joint.nq == 2:
                 q[joint.idx_q : joint.idx_q + 2] = [np.cos(angle), np.sin(angle)]
-        jac = pin.computeFrameJacobian(model, data, q, frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
+        jac = pin.computeFrameJacobian(model, data, q, frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        jac = np.asarray(jac).reshape(6, model.nv)[:3]  # one joint: Pinocchio gives a vector
         sv = np.linalg.svd(jac, compute_uv=False)
         rank = max(rank, int(np.sum(sv > 1e-9 * max(sv[0], 1e-12))) if sv.size else 0)
     return rank
@@ -492,8 +493,10 @@ def load_robot(name_or_path: str | Path = "catalyst5", tool_frame: str | None = 
         model = _build_urdf(path)
         q_ref, name, source = _BUNDLED_REST.get(key, _mid_range(model)), key, str(path)
     elif path.suffix.lower() == ".urdf" or path.exists():
+        if path.is_dir():
+            raise RobotFileError(f"{str(path)!r} is a folder, not a URDF file (give a path to a .urdf file)")
         if not path.is_file():
-            raise RobotLoadError(f"URDF file {str(path)!r} does not exist (give a path to a .urdf file)")
+            raise RobotFileError(f"URDF file {str(path)!r} does not exist (give a path to a .urdf file)")
         model = _build_urdf(path)
         q_ref, name, source = _mid_range(model), model.name or path.stem, str(path)
     else:
@@ -514,6 +517,7 @@ def load_robot(name_or_path: str | Path = "catalyst5", tool_frame: str | None = 
     kept = {model.names[j] for j in range(1, model.njoints)}
     locked = tuple(n for n in full_names if n not in kept)
     q_rest = _inside_limits(model, q_ref)
+    _check_inertia(model, q_rest, name)
     robot = Robot(name=name, model=model, tool_frame=tool_frame, q_rest=q_rest, source=source, locked_joints=locked)
     if key not in _BUNDLED:  # a copy of a known arm (another file, other names) gets its rest posture
         rest = preset(robot, "rest")
@@ -523,6 +527,42 @@ def load_robot(name_or_path: str | Path = "catalyst5", tool_frame: str | None = 
 
 
 register_model("catalyst5", lambda: load_robot("catalyst5"))
+
+
+def _check_inertia(model: pin.Model, q: np.ndarray, name: str) -> None:
+    """Refuse a chain whose joint-space inertia M(q) is singular (links without ``<inertial>``), naming them.
+
+    Raises:
+        RobotLoadError: Some joint moves no mass or inertia.
+    """
+    M = pin.crba(model, model.createData(), q)
+    M = np.triu(M) + np.triu(M, 1).T
+    eig = np.linalg.eigvalsh(M)
+    if eig.size and np.isfinite(eig).all() and eig[0] > 1e-12 * max(eig[-1], 1e-300):
+        return
+    massless = []
+    for j in range(1, model.njoints):
+        subtree = [k for k in range(j, model.njoints) if j in _ancestors(model, k)]
+        if all(float(model.inertias[k].mass) <= 0.0 for k in subtree):
+            bodies = [f.name for f in model.frames if f.parentJoint == j and f.type == pin.FrameType.BODY]
+            massless.append(f"{model.names[j]} (link {', '.join(bodies) or '?'})")
+    which = (
+        f"joint(s) {'; '.join(massless)} move no mass"
+        if massless
+        else "its links' masses and inertias leave a direction of motion without inertia"
+    )
+    raise RobotLoadError(
+        f"robot {name!r}: the joint-space inertia M(q) is singular: {which}; every moving link needs an "
+        "<inertial> with a mass and an inertia in the URDF"
+    )
+
+
+def _ancestors(model: pin.Model, k: int) -> set[int]:
+    out = set()
+    while k > 0:
+        out.add(k)
+        k = model.parents[k]
+    return out
 
 
 def _inside_limits(model: pin.Model, q: np.ndarray) -> np.ndarray:
@@ -556,7 +596,7 @@ def _build_urdf(path: Path) -> pin.Model:
     try:
         model = pin.buildModelFromUrdf(str(path))
     except (RuntimeError, ValueError) as exc:
-        raise RobotLoadError(f"cannot parse URDF {str(path)!r}: {exc}") from exc
+        raise RobotFileError(f"cannot parse URDF {str(path)!r}: {str(exc).splitlines()[0]}") from exc
     if model.njoints <= 1:
         raise RobotLoadError(f"URDF {str(path)!r} has no movable joint: an arm needs at least one")
     return model

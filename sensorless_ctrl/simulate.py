@@ -216,6 +216,15 @@ class SimulationResult:
         """
         path = Path(path)
         try:
+            with open(path, "rb") as fh:
+                head = fh.read(4)
+            if head != b"PK\x03\x04":  # every .npz is a zip archive
+                text = bool(head) and all(32 <= b < 127 or b in (9, 10, 13) for b in head)
+                kind = "a text file (a CSV? a run writes result.npz beside result.csv)" if text else "not one"
+                raise ResultFileError(
+                    f"{str(path)!r} is not a result file of sensorless_ctrl: a result is an .npz archive, and this is "
+                    + kind
+                )
             with np.load(path, allow_pickle=False) as data:
                 missing = [f.name for f in fields(cls) if f.name not in data.files and f.name not in cls.OPTIONAL]
                 if missing:
@@ -224,11 +233,14 @@ class SimulationResult:
                 meta = json.loads(str(data["meta"]))
         except FileNotFoundError:
             raise ResultFileError(f"result file {str(path)!r} does not exist") from None
+        except IsADirectoryError:
+            raise ResultFileError(f"{str(path)!r} is a folder, not a result file (.npz)") from None
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
             if isinstance(exc, ResultFileError):
                 raise
-            message = f"{str(path)!r} is not a readable result file (truncated or not .npz): {exc}"
+            message = f"{str(path)!r} is not a readable result file (truncated or damaged .npz: {exc})"
             raise ResultFileError(message) from exc
+        _check_loaded(path, arrays, meta)
         return cls(**arrays, meta=meta)
 
     def animate(self, out: str | Path, robot: Robot | None = None, **options: Any) -> Any:
@@ -236,6 +248,35 @@ class SimulationResult:
         from sensorless_ctrl.animation import animate
 
         return animate(self, out, robot=robot, **options)
+
+
+def _check_loaded(path: Path, arrays: Mapping[str, np.ndarray], meta: Any) -> None:
+    """A loaded result's histories fit each other: one row per sample time, finite times and states.
+
+    Raises:
+        ResultFileError: They do not (the message names the file and the history).
+    """
+    where = repr(str(path))
+    if not isinstance(meta, dict):
+        raise ResultFileError(f"{where} is damaged: its metadata is a JSON {type(meta).__name__}, not an object")
+    t = np.asarray(arrays["t_s"])
+    if t.ndim != 1 or t.size == 0:
+        raise ResultFileError(f"{where} is damaged: t_s has shape {t.shape}, not (K,) with K >= 1")
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        raise ResultFileError(f"{where} is damaged: its sample times t_s are not finite and increasing")
+    k = len(t)
+    for name, a in arrays.items():
+        a = np.asarray(a)
+        if a.ndim == 0 or a.shape[0] != k:
+            raise ResultFileError(
+                f"{where} is damaged: {name} has {a.shape[0] if a.ndim else 0} rows for {k} sample times"
+            )
+    q, v = np.asarray(arrays["q"]), np.asarray(arrays["v"])
+    if q.ndim != 2 or v.ndim != 2 or q.shape[1] < v.shape[1]:
+        raise ResultFileError(f"{where} is damaged: q has shape {q.shape} and v {v.shape}")
+    for name in ("q", "qd", "v", "tau"):
+        if not np.all(np.isfinite(arrays[name])):
+            raise ResultFileError(f"{where} holds non-finite values in {name}: it cannot be drawn or scored")
 
 
 def json_default(obj: Any) -> Any:

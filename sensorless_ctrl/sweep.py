@@ -304,6 +304,24 @@ def run_sweep(
         "vary": [v.__dict__ for v in variations],
         "seed": seed,
     }
+    if histories_every:
+        samples = min(max(1, round(sc.spec.duration_s / sc.spec.Ts_s)) + 1 for sc in scenarios)
+        if histories_every > samples:
+            raise InvalidParameterError(
+                "histories_every",
+                histories_every,
+                f"at most the {samples} samples of a run (a larger step stores only a run's first sample)",
+            )
+    if out.is_dir() and not (out / "plan.json").exists():
+        foreign = sorted(p.name for p in out.iterdir() if p.name != LOCK_FILE)
+        if foreign:
+            shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+            raise InvalidParameterError(
+                "out_dir",
+                str(out),
+                "a new folder, or one holding this very sweep",
+                f"it holds other files ({shown}) and no sweep plan",
+            )
     out.mkdir(parents=True, exist_ok=True)
     lock = lock_folder(out)
     try:

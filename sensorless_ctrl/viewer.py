@@ -210,7 +210,14 @@ def serve(page: str, port: int = 0, open_browser: bool = True) -> None:
         def log_message(self, *args: Any) -> None:
             pass
 
-    server = http.server.ThreadingHTTPServer(("127.0.0.1", port), Handler)
+    try:
+        server = http.server.ThreadingHTTPServer(("127.0.0.1", port), Handler)
+    except OverflowError:
+        raise InvalidParameterError("port", port, "a TCP port in 0-65535 (0: any free one)") from None
+    except OSError as exc:
+        raise InvalidParameterError(
+            "port", port, "a free port", f"port {port} on 127.0.0.1 is in use ({exc.strerror}): choose another, or 0"
+        ) from None
     url = f"http://127.0.0.1:{server.server_address[1]}/"
     print(f"replay at {url} (Ctrl-C to stop)", flush=True)
     if open_browser:

@@ -399,3 +399,210 @@ def test_bad_call(case, tmp_path):
         call(tmp_path)
     assert fragment in str(info.value)
     assert not [p for p in tmp_path.rglob("*") if re.search(r"\.part", p.name)]
+
+
+# ------------------------------------------------ the newer commands: damaged results, degenerate arms
+ONE_REVOLUTE_URDF = """<robot name="one_rev">
+  <link name="base"/>
+  <link name="l1"><inertial><origin xyz="0.2 0 0"/><mass value="1.0"/>
+    <inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" effort="50" velocity="3"/></joint>
+</robot>
+"""
+ONE_PRISMATIC_URDF = ONE_REVOLUTE_URDF.replace('type="revolute"', 'type="prismatic"').replace("one_rev", "one_pri")
+DATA = Path(__file__).parent / "data"
+
+
+@pytest.fixture(scope="module")
+def damaged(tmp_path_factory):
+    """A saved run and damaged copies of it, URDFs of degenerate arms, and a run of another robot."""
+    import json
+
+    folder = tmp_path_factory.mktemp("damaged")
+    assert main(["run", str(STA), "--out", str(folder / "run"), "--duration", "0.05", "--quiet"]) == 0
+    good = folder / "run" / "result.npz"
+    with np.load(good, allow_pickle=False) as z:
+        data = dict(z)
+    meta = json.loads(str(data["meta"]))
+
+    def save(name, **changes):
+        np.savez(folder / name, **{**data, **changes})
+
+    save("nan.npz", q=np.full_like(data["q"], np.nan))
+    save("meta_list.npz", meta=np.array(json.dumps([1, 2, 3])))
+    save("short_t.npz", t_s=data["t_s"][:10])
+    save("moved.npz", meta=np.array(json.dumps({**meta, "robot": "mycat", "robot_source": "/nowhere/mycat.urdf"})))
+    (folder / "csv.npz").write_text("t,q1\n0,0.1\n")
+    (folder / "one_rev.urdf").write_text(ONE_REVOLUTE_URDF)
+    (folder / "one_pri.urdf").write_text(ONE_PRISMATIC_URDF)
+    text = (DATA / "arm3_revolute.urdf").read_text()
+    (folder / "no_inertia.urdf").write_text(re.sub(r"<inertial>.*?</inertial>", "", text, flags=re.S))
+    arm3 = DATA / "arm3_revolute.urdf"
+    other = f'duration_s = 0.05\n[robot]\nname = "{arm3}"\n[observer]\nname = "levant"\n'
+    other += '[controller]\nname = "super_twisting"\n'
+    (folder / "arm3.toml").write_text(other)
+    assert main(["run", str(folder / "arm3.toml"), "--out", str(folder / "arm3"), "--duration", "0.05", "--quiet"]) == 0
+    diverging = _edit(DO_TEXT, 'name = "velocity_sensor"', 'name = "levant"')
+    diverging = _edit(diverging, "duration_s = 10.0", "duration_s = 0.3")
+    (folder / "diverging.toml").write_text(diverging)  # DO-CTC's Kv = 900 on the differentiator diverges
+    (folder / "foreign").mkdir()
+    (folder / "foreign" / "thesis.tex").write_text("mine")
+    return folder
+
+
+def _in(d: Path, name: str) -> str:
+    return str(d / name)
+
+
+# (id, argv builder, exit code, fragment of the output)
+NEWER_CASES = [
+    ("animate-nan", lambda d: ["animate", _in(d, "nan.npz"), "--out", _in(d, "a.gif")], 2, "non-finite values in q"),
+    ("view-nan", lambda d: ["view", _in(d, "nan.npz"), "--html", _in(d, "a.html")], 2, "non-finite values in q"),
+    ("animate-meta-list", lambda d: ["animate", _in(d, "meta_list.npz"), "--out", _in(d, "a.gif")], 2, "JSON list"),
+    ("animate-short-t", lambda d: ["animate", _in(d, "short_t.npz"), "--out", _in(d, "a.gif")], 2, "rows for 10"),
+    ("animate-csv", lambda d: ["animate", _in(d, "csv.npz"), "--out", _in(d, "a.gif")], 2, "a text file (a CSV?"),
+    ("animate-folder", lambda d: ["animate", str(d), "--out", _in(d, "a.gif")], 2, "is a folder"),
+    ("animate-moved", lambda d: ["animate", _in(d, "moved.npz"), "--out", _in(d, "a.gif")], 2, "--robot NAME|URDF"),
+    (
+        "animate-two-robots",
+        lambda d: ["animate", _in(d, "run/result.npz"), _in(d, "arm3/result.npz"), "--out", _in(d, "a.gif")],
+        2,
+        "arm3/result.npz: the result",
+    ),
+    (
+        "animate-fps",
+        lambda d: ["animate", _in(d, "run/result.npz"), "--out", _in(d, "a.gif"), "--fps", "0.001"],
+        2,
+        "--fps = 0.001",
+    ),
+    (
+        "animate-max-frames-0",
+        lambda d: ["animate", _in(d, "run/result.npz"), "--out", _in(d, "a.gif"), "--max-frames", "0"],
+        2,
+        "--max-frames = 0",
+    ),
+    (
+        "animate-max-frames-neg",
+        lambda d: ["animate", _in(d, "run/result.npz"), "--out", _in(d, "a.gif"), "--max-frames", "-1"],
+        2,
+        "--max-frames = -1",
+    ),
+    (
+        "animate-tool-alone",
+        lambda d: ["animate", _in(d, "run/result.npz"), "--out", _in(d, "a.gif"), "--tool", "nosuchframe"],
+        2,
+        "unknown frame 'nosuchframe'",
+    ),
+    (
+        "view-tool-alone",
+        lambda d: ["view", _in(d, "run/result.npz"), "--html", _in(d, "a.html"), "--tool", "nosuchframe"],
+        2,
+        "unknown frame 'nosuchframe'",
+    ),
+    ("view-port-high", lambda d: ["view", _in(d, "run/result.npz"), "--port", "70000"], 2, "--port = 70000"),
+    ("view-port-negative", lambda d: ["view", _in(d, "run/result.npz"), "--port", "-1"], 2, "--port = -1"),
+    ("view-html-suffix", lambda d: ["view", _in(d, "run/result.npz"), "--html", _in(d, "x.txt")], 2, "--html ="),
+    ("check-one-revolute", lambda d: ["check", _in(d, "one_rev.urdf")], 1, "positional rank 1"),
+    ("check-one-prismatic", lambda d: ["check", _in(d, "one_pri.urdf")], 1, "positional rank 1"),
+    ("check-tool-on-link1", lambda d: ["check", "catalyst5", "--tool", "link1"], 1, "positional rank 0"),
+    (
+        "reference-tool-on-link1",
+        lambda d: ["reference", "--robot", "catalyst5", "--tool", "link1", "--path", "circle", "--out", _in(d, "r")],
+        2,
+        "positional rank 0",
+    ),
+    ("check-no-inertia", lambda d: ["check", _in(d, "no_inertia.urdf")], 1, "move no mass"),
+    ("check-folder", lambda d: ["check", str(d)], 2, "is a folder, not a URDF"),
+    ("check-missing-urdf", lambda d: ["check", _in(d, "missing.urdf")], 2, "does not exist"),
+    ("check-duration-huge", lambda d: ["check", "catalyst5", "--duration", "1e9"], 2, "--duration = 1000000000.0"),
+    ("check-duration-tiny", lambda d: ["check", "catalyst5", "--duration", "1e-6"], 2, "a run of at least 0.2 s"),
+    ("export-dt", lambda d: ["export", "--dt", "1e9", "--out", _in(d, "e")], 2, "--dt = 1000000000.0"),
+    (
+        "sweep-histories",
+        lambda d: ["sweep", str(STA), "--n", "1", "--duration", "0.01", "--histories", "1000000", "--out", _in(d, "s")],
+        2,
+        "at most the 101 samples",
+    ),
+    (
+        "sweep-foreign-folder",
+        lambda d: ["sweep", str(STA), "--n", "1", "--duration", "0.01", "--out", _in(d, "foreign")],
+        2,
+        "it holds other files (thesis.tex)",
+    ),
+    (
+        "sweep-all-failed",
+        lambda d: ["sweep", _in(d, "diverging.toml"), "--n", "2", "--workers", "1", "--quiet", "--out", _in(d, "sf")],
+        1,
+        "every run failed; the first",
+    ),
+]
+
+
+@pytest.mark.parametrize("case", NEWER_CASES, ids=[c[0] for c in NEWER_CASES])
+def test_newer_commands_refuse_clearly(case, damaged, capsys):
+    _, build, code, fragment = case
+    got, output = _cli(build(damaged), capsys)
+    assert got == code, output
+    assert fragment in output, output
+    assert "Traceback" not in output
+    assert not (damaged / "a.gif").exists() and not (damaged / "a.html").exists()
+    assert (damaged / "foreign" / "thesis.tex").read_text() == "mine"  # nothing written into a stranger's folder
+
+
+def test_export_refuses_bad_formats_and_a_file_as_its_folder(tmp_path):
+    from sensorless_ctrl.controllers import SuperTwisting
+    from sensorless_ctrl.robot import load_robot
+    from sensorless_ctrl.symbolic import export_law
+
+    law = SuperTwisting(load_robot("catalyst5"), 1e-4)
+    with pytest.raises(errors.InvalidParameterError, match="format"):
+        export_law(law, tmp_path / "x", formats=("pdf",))
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(errors.InvalidParameterError, match="a folder; this is a file"):
+        export_law(law, tmp_path / "afile", formats=("casadi",))
+    assert not (tmp_path / "x").exists() or not list((tmp_path / "x").iterdir())
+
+
+@pytest.mark.parametrize("command", ["run", "deploy"])
+def test_two_writers_of_one_output_folder(command, tmp_path):
+    """Two one-shot commands started together on one ``--out``: one fails clearly, the other's output is whole."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "sensorless_ctrl.cli", command, str(STA), "--out", str(out)]
+    argv += ["--duration", "0.05", "--quiet"] if command == "run" else ["--record-s", "0.05", "--no-build"]
+    procs = [subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    results = [(p.wait(timeout=300), p.stderr.read()) for p in procs]
+    codes = sorted(code for code, _ in results)
+    assert codes == [0, 2], results
+    message = next(err for code, err in results if code == 2)
+    assert "--out" in message and "pass --force" in message and "Traceback" not in message
+    if command == "run":
+        from sensorless_ctrl.simulate import SimulationResult
+
+        assert len(SimulationResult.load(out / "result.npz").t_s) == 501
+    else:
+        assert (out / "controller.c").is_file() and (out / "recording.bin").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no staging folder left
+
+
+def test_a_commit_refuses_a_folder_that_appeared_meanwhile(tmp_path):
+    from sensorless_ctrl.outputs import staged_output
+
+    out = tmp_path / "out"
+
+    def race():
+        with staged_output(out, force=False) as tmp:
+            (tmp / "mine.txt").write_text("this run")
+            out.mkdir()  # another command's output appears while this one works
+            (out / "theirs.txt").write_text("the other run")
+
+    with pytest.raises(errors.InvalidParameterError, match="another command wrote it"):
+        race()
+    assert [p.name for p in out.iterdir()] == ["theirs.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    with staged_output(out, force=True) as tmp:  # --force replaces it
+        (tmp / "mine.txt").write_text("this run")
+    assert [p.name for p in out.iterdir()] == ["mine.txt"]

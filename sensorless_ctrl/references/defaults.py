@@ -149,13 +149,18 @@ def search_workspace(robot: Robot, kind: str, n_candidates: int = 24, seed: int 
     from sensorless_ctrl.errors import SensorlessCtrlError, WorkspaceError
     from sensorless_ctrl.references.ik import solve_path_ik
     from sensorless_ctrl.references.paths import timed
-
-    normal = _least_mobile_direction(robot)
-    planar = normal != (0.0, 0.0, 1.0)
     from sensorless_ctrl.robot import positional_rank
 
     rank = positional_rank(robot.model, robot.tool_frame_id)
-    if rank < 2 or (rank == 2 and not planar):
+    if rank < 2:
+        moves = "does not move the tool's position" if rank == 0 else "moves the tool along a curve only"
+        raise WorkspaceError(
+            f"positional rank {rank}: the chain of {robot.name!r} to frame {robot.tool_frame!r} ({robot.nv} "
+            f"joint(s)) {moves}, so no {kind} in a plane can be traced (choose a tool frame further out)"
+        )
+    normal = _least_mobile_direction(robot)
+    planar = normal != (0.0, 0.0, 1.0)
+    if rank == 2 and not planar:
         raise WorkspaceError(
             f"the tool of {robot.name!r} (frame {robot.tool_frame!r}) moves in {rank} direction(s) at a time"
             + ("" if rank < 2 else ", on a curved surface rather than in a plane")
@@ -177,7 +182,7 @@ def search_workspace(robot: Robot, kind: str, n_candidates: int = 24, seed: int 
         q = robot.from_coordinates(theta)
         jac = pin.computeFrameJacobian(
             robot.model, data, q, robot.tool_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        )
+        ).reshape(6, robot.nv)  # one joint: Pinocchio gives a vector
         sv = np.linalg.svd(jac[:3], compute_uv=False)
         manip = float(np.prod(sv[:rank])) if sv.size >= rank else 0.0
         bounded = np.isfinite(robot.lower) & np.isfinite(robot.upper)
@@ -234,6 +239,7 @@ def _near_singularity(robot: Robot, theta: np.ndarray, rank: int, centre: float)
     worst = np.inf
     for row in theta:
         jac = pin.computeFrameJacobian(robot.model, data, robot.from_coordinates(row), robot.tool_frame_id, frame)
+        jac = jac.reshape(6, robot.nv)
         worst = min(worst, float(np.prod(np.linalg.svd(jac[:3], compute_uv=False)[:rank])))
     if worst < SINGULARITY_SHARE * centre:
         return f"the path comes close to a singularity (manipulability {worst:.3g} against {centre:.3g} at its centre)"
@@ -308,7 +314,7 @@ def _least_mobile_direction(robot: Robot) -> tuple[float, float, float]:
         jac = pin.computeFrameJacobian(
             robot.model, data, q, robot.tool_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )
-        columns.append(jac[:3])
+        columns.append(jac.reshape(6, robot.nv)[:3])
     # The directions the tool moves along, over all the configurations together: a planar arm's
     # never leave its plane, whose normal is then the one direction they do not span.
     u, s, _ = np.linalg.svd(np.hstack(columns))

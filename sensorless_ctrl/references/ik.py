@@ -193,7 +193,7 @@ def _solve_sample(
         q = robot.from_coordinates(theta)
         pin.computeJointJacobians(model, data, q)
         placement = pin.updateFramePlacement(model, data, fid)
-        jac = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        jac = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED).reshape(6, model.nv)
         e1 = target - placement.translation
         err_norm = float(np.linalg.norm(e1))
         free = ~locked

@@ -66,13 +66,13 @@ def export_robot(
     from sensorless_ctrl.controllers import DisturbanceObserverCTC, SuperTwisting
     from sensorless_ctrl.observers import LevantDifferentiator
 
-    what, formats = tuple(what), tuple(formats)
+    what, formats = tuple(what), _formats(formats)
     bad = [w for w in what if w not in ("dynamics", "controllers")] or not what
     if bad:
         raise InvalidParameterError("what", ",".join(what), "a comma-separated subset of dynamics,controllers")
-    bad = [f for f in formats if f not in ("casadi", "c")] or not formats
-    if bad:
-        raise InvalidParameterError("format", ",".join(formats), "casadi, c or both")
+    if isinstance(dt_s, bool) or not (isinstance(dt_s, int | float) and 1e-6 <= dt_s <= 0.1):
+        raise InvalidParameterError("dt", dt_s, "a sample time in [1e-6, 0.1] s")
+    out_dir = _folder(out_dir)
     functions = []
     if "dynamics" in what:
         dyn = build_dynamics(robot)
@@ -97,7 +97,7 @@ def export_robot(
 def export_law(
     part: Observer | Controller, out_dir: Path, formats: Sequence[str] = ("casadi", "c")
 ) -> list[ExportedFunction]:
-    """Export an observer's or a controller's law (any, a user's included) into ``out_dir``.
+    """Export an observer's or a controller's law (any, a user's included) into ``out_dir`` (created if missing).
 
     The law is traced from its own code (:func:`trace`) into ``NAME_start`` and ``NAME_step``;
     each is written as ``NAME.casadi`` and/or C with its compiled library, checked against the
@@ -105,6 +105,25 @@ def export_law(
 
     Raises:
         NotCompilableError: The law's code calls numpy or Pinocchio directly.
+        InvalidParameterError: An unknown format, or ``out_dir`` is a file.
     """
+    formats = _formats(formats)
+    folder = _folder(out_dir)
     traced = trace(part)
-    return [export_function(f, Path(out_dir), tuple(formats)) for f in (traced.start, traced.step)]
+    return [export_function(f, folder, formats) for f in (traced.start, traced.step)]
+
+
+def _formats(formats: Sequence[str]) -> tuple[str, ...]:
+    out = (formats,) if isinstance(formats, str) else tuple(formats)
+    if not out or any(f not in ("casadi", "c") for f in out):
+        raise InvalidParameterError("format", ",".join(map(str, out)), "casadi, c or both")
+    return out
+
+
+def _folder(out_dir: str | Path) -> Path:
+    """An existing folder to export into (created if missing); a file there is refused."""
+    folder = Path(out_dir)
+    if folder.exists() and not folder.is_dir():
+        raise InvalidParameterError("out_dir", str(folder), "a folder; this is a file")
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
