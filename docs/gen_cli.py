@@ -30,8 +30,10 @@ INTERRUPTIONS = [
     "| exit code | meaning |",
     "|---|---|",
     "| 0 | done |",
-    "| 1 | done, but a run failed (`bench`), or the arm is not served (`check`) |",
-    "| 2 | a bad argument, scenario file or path: one line says which key or path and what is allowed |",
+    "| 1 | done, but a run failed (`bench`), every run failed (`sweep`, which prints the first reason), "
+    "or the arm is not served (`check`) |",
+    "| 2 | a bad argument, scenario file, result file or path (a URDF that is missing or does not parse, "
+    "an output folder that another command wrote meanwhile): one line says which and what is allowed |",
     "| 130 | stopped by Ctrl-C (SIGINT) |",
     "| 143 | stopped by SIGTERM |",
     "",

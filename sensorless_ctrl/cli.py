@@ -305,6 +305,9 @@ def _cmd_reference(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.is_dir():  # checked before the IK, not after it
         raise InvalidParameterError("--out", str(out), "a file name; this is a folder")
+    if args.dt > 0.5 * args.duration:
+        half = 0.5 * args.duration
+        raise InvalidParameterError("--dt", args.dt, f"at most half the duration, {half:g} s (3 samples)")
     out.parent.mkdir(parents=True, exist_ok=True)
     robot = load_robot(args.robot, args.tool)
     bar = ProgressBar(f"reference {args.path}: IK", enabled=not args.quiet)
@@ -866,6 +869,7 @@ FLAGS = {
     "port": "--port",
     "dt": "--dt",
     "format": "--format",
+    "what": "--what",
 }
 
 

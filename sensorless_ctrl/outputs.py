@@ -45,6 +45,10 @@ def atomic_file(path: str | Path) -> Iterator[Path]:
     path = Path(path)
     if path.is_dir():
         raise InvalidParameterError("path", str(path), "a file name; this is a folder")
+    parent = path.parent
+    if not parent.is_dir():
+        why = "is a file" if parent.exists() else "does not exist"
+        raise InvalidParameterError("path", str(path), "a file in an existing folder", f"{str(parent)!r} {why}")
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.part{path.suffix}")
     try:
         yield tmp

@@ -97,8 +97,21 @@ def _per_joint(
         ax.grid(True, alpha=0.3)
     axes[0].legend(loc="upper right", fontsize="small")
     axes[-1].set_xlabel("time [s]")
-    fig.tight_layout()
+    _margins(fig)
     return fig
+
+
+def _margins(fig: Figure, left_in: float = 1.0, right_in: float = 0.2, top_in: float = 0.5) -> None:
+    """Fixed margins [inch] for a column of time plots: the room tight_layout would find, without its cost.
+
+    (tight_layout measures every tick label, which took about half of a figure's time.)
+    """
+    for ax in fig.axes:  # short tick labels (a power of ten above the axis), so that the margin holds them
+        ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 4), useOffset=False)
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(
+        left=left_in / w, right=1 - right_in / w, top=1 - top_in / h, bottom=0.55 / h, hspace=0.15, wspace=0.35
+    )
 
 
 def plot_joints(results: Sequence[RunHistories], title: str = "Joint angles and references") -> Figure:
@@ -137,7 +150,7 @@ def plot_estimation_errors(result: RunHistories, title: str = "Differentiator es
             ax.grid(True, alpha=0.3)
     axes[-1, 0].set_xlabel("time [s]")
     axes[-1, 1].set_xlabel("time [s]")
-    fig.tight_layout()
+    _margins(fig)
     return fig
 
 

@@ -518,6 +518,14 @@ NEWER_CASES = [
     ("check-duration-huge", lambda d: ["check", "catalyst5", "--duration", "1e9"], 2, "--duration = 1000000000.0"),
     ("check-duration-tiny", lambda d: ["check", "catalyst5", "--duration", "1e-6"], 2, "a run of at least 0.2 s"),
     ("export-dt", lambda d: ["export", "--dt", "1e9", "--out", _in(d, "e")], 2, "--dt = 1000000000.0"),
+    ("export-what", lambda d: ["export", "--what", "nothing", "--out", _in(d, "e")], 2, "--what = 'nothing'"),
+    ("schema-no-folder", lambda d: ["schema", "--out", _in(d, "no/such/s.json")], 2, "a file in an existing folder"),
+    (
+        "reference-dt",
+        lambda d: ["reference", "--path", "circle", "--duration", "1", "--dt", "1e9", "--out", _in(d, "r.csv")],
+        2,
+        "at most half the duration",
+    ),
     (
         "sweep-histories",
         lambda d: ["sweep", str(STA), "--n", "1", "--duration", "0.01", "--histories", "1000000", "--out", _in(d, "s")],
@@ -564,27 +572,27 @@ def test_export_refuses_bad_formats_and_a_file_as_its_folder(tmp_path):
     assert not (tmp_path / "x").exists() or not list((tmp_path / "x").iterdir())
 
 
-@pytest.mark.parametrize("command", ["run", "deploy"])
-def test_two_writers_of_one_output_folder(command, tmp_path):
-    """Two one-shot commands started together on one ``--out``: one fails clearly, the other's output is whole."""
+def test_two_writers_of_one_output_folder(tmp_path):
+    """Two ``run`` started together on one ``--out``: one fails clearly, the other's output is whole.
+
+    ``tune``, ``export`` and ``deploy`` share the staging code (``staged_output``), whose refusal of
+    a folder that appeared meanwhile is tested on its own below.
+    """
     import subprocess
     import sys
 
+    from sensorless_ctrl.simulate import SimulationResult
+
     out = tmp_path / "out"
-    argv = [sys.executable, "-m", "sensorless_ctrl.cli", command, str(STA), "--out", str(out)]
-    argv += ["--duration", "0.05", "--quiet"] if command == "run" else ["--record-s", "0.05", "--no-build"]
-    procs = [subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    argv = [sys.executable, "-m", "sensorless_ctrl.cli", "run", str(STA), "--out", str(out), "--duration", "0.05"]
+    procs = [subprocess.Popen([*argv, "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)]
+    procs.append(subprocess.Popen([*argv, "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
     results = [(p.wait(timeout=300), p.stderr.read()) for p in procs]
     codes = sorted(code for code, _ in results)
     assert codes == [0, 2], results
     message = next(err for code, err in results if code == 2)
     assert "--out" in message and "pass --force" in message and "Traceback" not in message
-    if command == "run":
-        from sensorless_ctrl.simulate import SimulationResult
-
-        assert len(SimulationResult.load(out / "result.npz").t_s) == 501
-    else:
-        assert (out / "controller.c").is_file() and (out / "recording.bin").is_file()
+    assert len(SimulationResult.load(out / "result.npz").t_s) == 501
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no staging folder left
 
 
