@@ -173,7 +173,10 @@ def plot_disturbance(result: RunHistories, title: str = "External joint torque d
             axes[0].plot(*envelope(result.t_s, result.tau_d[:, j]), lw=1.0, label=result.joint_names[j])
     axes[0].set_ylabel("τd [N·m]")
     axes[0].set_xlabel("time [s]")
-    axes[0].legend(loc="upper right", fontsize="small")
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(loc="upper right", fontsize="small")
+    else:
+        axes[0].text(0.5, 0.5, "no disturbance", transform=axes[0].transAxes, ha="center", va="center")
     axes[0].grid(True, alpha=0.3)
     fig.tight_layout()
     return fig
