@@ -401,20 +401,57 @@ class Animator:
         if suffix == ".mp4" and not mpl_animation.writers.is_available("ffmpeg"):
             raise MissingDependencyError("writing .mp4 needs ffmpeg on the PATH (apt install ffmpeg), or write a .gif")
         start = time.perf_counter()
-        anim = mpl_animation.FuncAnimation(self.fig, self.draw, frames=len(self.samples), blit=False)
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = out.with_name(f".{out.stem}.part{out.suffix}")
         try:
-            make = mpl_animation.PillowWriter if suffix == ".gif" else mpl_animation.FFMpegWriter
-            # matplotlib's stubs say int; both writers take any positive rate (a frame lasts 1000 / fps ms).
-            writer = make(fps=self.fps)  # type: ignore[arg-type]
-            anim.save(str(tmp), writer=writer, dpi=dpi)
+            if suffix == ".gif":
+                self._save_gif(tmp, dpi)
+            else:
+                anim = mpl_animation.FuncAnimation(self.fig, self.draw, frames=len(self.samples), blit=False)
+                # matplotlib's stubs say int; the writer takes any positive rate (a frame lasts 1000 / fps ms).
+                anim.save(str(tmp), writer=mpl_animation.FFMpegWriter(fps=self.fps), dpi=dpi)  # type: ignore[arg-type]
             tmp.replace(out)
         finally:
             tmp.unlink(missing_ok=True)
             plt.close(self.fig)
         seconds = time.perf_counter() - start
         return AnimationInfo(out, len(self.samples), self.fps, seconds, out.stat().st_size, self.geometry)
+
+    def _save_gif(self, path: Path, dpi: int) -> None:
+        """The frames blitted over a still background, then one GIF (pillow) of one shared palette.
+
+        matplotlib's animation loop draws the whole figure three times a frame (the frame, the idle
+        redraw, the grab's savefig), about 100 ms here, most of it the 3D axes' text; here the still
+        parts are drawn once and each frame draws only the arm, its trace, the tip and the readout.
+        """
+        from PIL import Image
+
+        fig = self.fig
+        fig.set_dpi(dpi)
+        canvas: Any = fig.canvas
+        moving = ("mesh", "stick", "trace", "tip", "readout")  # drawn in this order over the still background
+        for p in self.panels:
+            for name in moving:
+                p[name].set_animated(True)
+        canvas.draw()  # the still parts once: panes, ticks, labels, the reference path, legends, titles
+        background = canvas.copy_from_bbox(fig.bbox)
+        frames = []
+        for frame in range(len(self.samples)):
+            self.draw(frame)
+            canvas.restore_region(background)
+            for p in self.panels:
+                ax = p["ax"]
+                p["mesh"].do_3d_projection()  # its faces' depth order, as Axes3D.draw does
+                for name in moving:
+                    ax.draw_artist(p[name])
+            frames.append(np.asarray(canvas.buffer_rgba())[..., :3].copy())
+        # One palette for every frame, of the first, middle and last frames together (the same artists
+        # and colours throughout; the last has the whole trace): quantizing is then a lookup, and the
+        # file some 2.5 times smaller than with a palette per frame.
+        sample = np.concatenate([frames[0], frames[len(frames) // 2], frames[-1]], axis=0)
+        palette = Image.fromarray(sample, "RGB").quantize(colors=255)
+        images = [Image.fromarray(f, "RGB").quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
+        images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / self.fps), loop=0)
 
 
 def animate(
