@@ -6,7 +6,8 @@ sample function, to generate its C, to compile it with ``-O1``, ``-O2`` and ``-O
 flags as the engine's: ``-march``, no FMA contraction), and the µs per run-step of a 1 s run of
 each build, measured side by side in one run (best of ``--repeat``). The engine's default
 (:data:`sensorless_ctrl.engine.batched_c.OPT_LEVELS`) is marked: it is the level that this table
-chose, per lane count.
+chose, per lane count. The engine builds it split into one unit per core, compiled side by side
+(``generate_units``, ``compile_units``); that row gives its wall time, and the same end state.
 
 Every build computes the same numbers (``-ffp-contract=off``): the script checks that the end
 state of each build equals the default build's bit for bit.
@@ -33,7 +34,7 @@ from sensorless_ctrl.engine import batched_c
 from sensorless_ctrl.engine.compiled import _BatchedRollout, build_sample_function, model_inertias, sample_inputs
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
 from sensorless_ctrl.simulate import prepare_run, steps_per_sample
-from sensorless_ctrl.symbolic.export import c_compiler
+from sensorless_ctrl.symbolic.export import c_compiler, compile_units
 
 ROOT = Path(__file__).resolve().parents[1]
 LEVELS = ("-O1", "-O2", "-O3")
@@ -102,14 +103,29 @@ def measure(name, built, observer, controller, spec, lanes_list, repeat, folder)
                 ends[level] = x_end
             rows.append((lanes, level, gen_s, compile_s, 1e6 * run_s / (len(U) * lanes)))
         default = batched_c.opt_level(lanes)
+        split_s = float("inf")  # the engine's own build: the parts in one unit per core, compiled side by side
+        for r in range(repeat):
+            units = batched_c.generate_units(fn, lanes, 1 + (os.cpu_count() or 1))
+            files = []
+            for i, text in enumerate(units):
+                files.append(folder / f"u{lanes}_{r}_{i}.c")
+                files[-1].write_text(text)
+            t0 = time.perf_counter()
+            lib = compile_units(files, folder / f"libsplit{lanes}{r}.so", batched_c.compile_flags(lanes))
+            split_s = min(split_s, time.perf_counter() - t0)
+            x_split, _ = _BatchedRollout(lib)(x, U)
+            if not np.array_equal(x_split, ends[default]):
+                raise SystemExit(f"{name}: the split build's end state differs from the one-unit build's")
+        rows.append((lanes, f"{default} split", gen_s, split_s, float("nan")))
         for level, x_end in ends.items():
             if not np.array_equal(x_end, ends[default]):
                 raise SystemExit(f"{name}: the {level} build's end state differs from the {default} build's")
     print(f"\n{name}: trace {trace_s:.2f} s, {fn.n_instructions()} instructions")
-    print(f"{'lanes':>5} {'level':>5} {'generate [s]':>12} {'compile [s]':>11} {'µs/run-step':>11}  default")
+    print(f"{'lanes':>5} {'level':>9} {'generate [s]':>12} {'compile [s]':>11} {'µs/run-step':>11}  default")
     for lanes, level, gen_s, compile_s, us in rows:
-        mark = "  <-" if level == batched_c.opt_level(lanes) else ""
-        print(f"{lanes:>5} {level:>5} {gen_s:>12.2f} {compile_s:>11.2f} {us:>11.2f}{mark}")
+        mark = "  <-" if level == batched_c.opt_level(lanes) else "  <- the engine's build" if "split" in level else ""
+        speed = "(same code)" if np.isnan(us) else f"{us:.2f}"
+        print(f"{lanes:>5} {level:>9} {gen_s:>12.2f} {compile_s:>11.2f} {speed:>11}{mark}")
     return rows
 
 

@@ -64,7 +64,7 @@ __all__ = [
     "simulate_compiled_batch",
 ]
 
-_VERSION = "4"
+_VERSION = "5"
 
 
 def cache_dir() -> Path:
@@ -408,20 +408,23 @@ def _compile_engine(
     """Generate and compile the rollout into ``folder`` (see :func:`get_engine`)."""
     import time
 
-    from sensorless_ctrl.engine.batched_c import compile_flags, generate
-    from sensorless_ctrl.symbolic.export import compile_c
+    from sensorless_ctrl.engine.batched_c import compile_flags, generate_units
+    from sensorless_ctrl.symbolic.export import compile_units
 
     library = folder / "librollout.so"
     meta_file = folder / "meta.json"
     start = time.perf_counter()
     fn, layout = build_sample_function(plant, observer, controller, h_s, m)
-    source = generate(fn, lanes)
+    sources = generate_units(fn, lanes, 1 + (os.cpu_count() or 1))  # the loop, and the parts split per core
     remove_dead_folders(folder.parent, f"{folder.name}.part-")  # builds of processes killed while compiling
     tmp = folder.with_name(folder.name + f".part-{os.getpid()}")
     tmp.mkdir(parents=True, exist_ok=True)
     try:
-        (tmp / "rollout.c").write_text(source, encoding="utf-8")
-        compile_c(tmp / "rollout.c", tmp / "librollout.so", optimize=compile_flags(lanes))
+        files = []
+        for i, source in enumerate(sources):
+            files.append(tmp / ("rollout.c" if i == 0 else f"rollout_parts{i}.c"))
+            files[-1].write_text(source, encoding="utf-8")
+        compile_units(files, tmp / "librollout.so", optimize=compile_flags(lanes))
     except MissingDependencyError:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -437,7 +440,8 @@ def _compile_engine(
     meta = {"n_state": n_state, "n_u": int(fn.size1_in(1)), "n_out": n_out, "layout": layout}
     (tmp / "meta.json").write_text(json.dumps(meta))
     (tmp / "meta.json").replace(meta_file)
-    (tmp / "rollout.c").replace(folder / "rollout.c")
+    for f in files:  # the sources stay beside the library, to read
+        f.replace(folder / f.name)
     tmp.rmdir()
     engine = CompiledEngine(
         _BatchedRollout(library), n_state, n_out, layout, lanes, library, time.perf_counter() - start

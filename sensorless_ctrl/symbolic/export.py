@@ -19,7 +19,15 @@ import numpy as np
 
 from sensorless_ctrl.errors import MissingDependencyError, SensorlessCtrlError
 
-__all__ = ["UNITS", "ExportedFunction", "c_compiler", "compile_c", "export_function", "load_compiled"]
+__all__ = [
+    "UNITS",
+    "ExportedFunction",
+    "c_compiler",
+    "compile_c",
+    "compile_units",
+    "export_function",
+    "load_compiled",
+]
 
 #: Units of the named inputs and outputs, for the README written beside the exports.
 UNITS = {
@@ -92,6 +100,47 @@ def compile_c(c_file: Path, library: Path, optimize: tuple[str, ...] = ("-O2",))
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise SensorlessCtrlError(f"compiling {c_file} failed: {proc.stderr.strip()[:2000]}")
+    return library
+
+
+def compile_units(c_files: list[Path], library: Path, optimize: tuple[str, ...] = ("-O2",), jobs: int = 0) -> Path:
+    """Compile C translation units side by side (``jobs`` at once; 0: one per core) and link one shared library.
+
+    Raises:
+        MissingDependencyError: No C compiler.
+        SensorlessCtrlError: The compiler or the linker failed.
+    """
+    cc = c_compiler()
+    if cc is None:
+        raise MissingDependencyError(
+            f"no C compiler found (looked for {os.environ.get('CC', 'cc')!r}): install one (e.g. apt-get install gcc) "
+            "or set $CC; --format casadi needs none"
+        )
+    jobs = jobs or max(1, min(len(c_files), os.cpu_count() or 1))
+    objects = [f.with_suffix(".o") for f in c_files]
+    pending = list(zip(c_files, objects))
+    running: list[tuple[Path, subprocess.Popen[str]]] = []
+    try:
+        while pending or running:
+            while pending and len(running) < jobs:
+                src, obj = pending.pop(0)
+                cmd = [cc, *optimize, "-fPIC", "-c", str(src), "-o", str(obj)]
+                proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                running.append((src, proc))
+            src, proc = running.pop(0)
+            _, err = proc.communicate()
+            if proc.returncode != 0:
+                raise SensorlessCtrlError(f"compiling {src} failed: {err.strip()[:2000]}")
+        cmd = [cc, *optimize, "-shared", *map(str, objects), "-o", str(library), "-lm"]
+        done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if done.returncode != 0:
+            raise SensorlessCtrlError(f"linking {library} failed: {done.stderr.strip()[:2000]}")
+    finally:
+        for _, proc in running:  # an error or an interruption: no compiler is left running
+            proc.kill()
+            proc.wait()
+        for obj in objects:
+            obj.unlink(missing_ok=True)
     return library
 
 
