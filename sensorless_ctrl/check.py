@@ -94,7 +94,7 @@ def check_robot(
         duration_s: Length of each run [s].
         loops: (label, observer, controller) of the runs; the first one decides.
         engine: The engine of the runs. The Python engine by default: each loop on an arm not seen
-            before would compile a library of its own (about 9 s for a 7-joint arm at -O3), against
+            before would compile a library of its own (several seconds for a 7-joint arm), against
             under 2 s for a 2 s run in Python, and the verdict does not depend on the engine.
 
     Raises:
