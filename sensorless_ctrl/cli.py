@@ -387,7 +387,10 @@ def _cmd_deploy(args: argparse.Namespace) -> int:
             f"replay of recording.bin ({report.samples} samples, {args.engine} engine): max |tau_C - tau_sim| = "
             f"{report.max_abs_nm:.2g} N·m, {report.relative:.2g} of max |tau| ({verdict})"
         )
-    print(f"wrote {out} in {time.perf_counter() - start:.1f} s: cd {out} && make && ./replay && ./timing")
+    then = "make && ./replay && ./timing"
+    if args.no_recording:
+        then = "make (no recording.bin: replay and timing take one, see write_recording)"
+    print(f"wrote {out} in {time.perf_counter() - start:.1f} s: cd {out} && {then}")
     return 0
 
 
