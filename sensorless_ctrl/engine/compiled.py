@@ -610,7 +610,11 @@ def _run_group(
     n_samples = [p.K + 1 for p in preps]
     total = max(n_samples)  # the library takes any number of samples: no padding to whole chunks
     n_chunks = -(-total // chunk)
-    inputs = [sample_inputs(prep, run.plant, total) for run, prep in zip(runs, preps)]  # (total, n_u) each
+    made: dict[int, np.ndarray] = {}  # (total, n_u) per run; padding lanes repeat a run, made once
+    for run, prep in zip(runs, preps):
+        if id(prep) not in made:
+            made[id(prep)] = sample_inputs(prep, run.plant, total)
+    inputs = [made[id(prep)] for prep in preps]
     x = np.zeros((engine.n_state, B))
     a, b = engine.layout["x.plant_inertias"]
     for i, (run, prep) in enumerate(zip(runs, preps)):
