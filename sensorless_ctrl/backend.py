@@ -35,7 +35,7 @@ from typing import Any, ClassVar
 import numpy as np
 import pinocchio as pin
 
-from sensorless_ctrl.errors import UndeclaredReadError
+from sensorless_ctrl.errors import UndeclaredReadError, UnknownNameError
 from sensorless_ctrl.robot import Robot, add_point_mass
 
 __all__ = [
@@ -69,9 +69,17 @@ class Backend:
 
     Model operations of :attr:`robot` (the controller's own model for a controller):
     ``rnea(q, v, a)`` = M(q) a + C(q, v) v + g(q), :meth:`mass` (M(q), full and symmetric),
-    ``nle(q, v)`` = C(q, v) v + g(q), ``gravity(q)`` = g(q), ``aba(q, v, tau)`` (forward
-    dynamics), and the configuration maps ``integrate(q, dv)`` = q ⊕ dv and
-    ``difference(q0, q1)`` = q1 ⊖ q0.
+    :meth:`mass_inverse` (M(q)⁻¹), :meth:`coriolis` (the matrix C(q, v), Christoffel symbols as
+    Pinocchio's ``computeCoriolisMatrix``: Ṁ − 2C is skew-symmetric), ``nle(q, v)`` =
+    C(q, v) v + g(q), ``gravity(q)`` = g(q), ``aba(q, v, tau)`` (forward dynamics), and the
+    configuration maps ``integrate(q, dv)`` = q ⊕ dv and ``difference(q0, q1)`` = q1 ⊖ q0.
+
+    Kinematics of a frame (the tool's by default, or any frame of the model by name):
+    :meth:`frame_position` (p [3] in the world), :meth:`frame_placement` ((p, R)),
+    :meth:`frame_jacobian` (J [6 × nv], world-aligned, linear rows first: (ṗ, ω) = J v) and
+    :meth:`frame_jdot_v` (J̇(q, v) v [6], so that (p̈, ω̇) = J a + J̇ v).
+
+    Matrices: ``eye(n)``, ``dot(a, b)`` (of two vectors), ``A.T`` and ``A @ B`` as in numpy.
 
     Attributes:
         robot: The model the model operations use.
@@ -97,9 +105,11 @@ class Backend:
     where: Callable[..., Any]
     maximum: Callable[..., Any]
     minimum: Callable[..., Any]
-    # (A, b) ↦ x with A x = b; n ↦ n zeros.
+    # (A, b) ↦ x with A x = b; n ↦ n zeros; n ↦ the n × n identity; (a, b) ↦ a · b.
     solve: Callable[..., Any]
     zeros: Callable[..., Any]
+    eye: Callable[..., Any]
+    dot: Callable[..., Any]
     # Model operations (see the class docstring).
     rnea: Callable[..., Any]
     nle: Callable[..., Any]
@@ -112,6 +122,7 @@ class Backend:
         self.robot = robot
         self.is_vector_space = robot.is_vector_space
         self.nq, self.nv = robot.nq, robot.nv
+        self._frame_ids: dict[str, int] = {}
 
     def clip(self, x: Any, lower: Any, upper: Any) -> Any:
         """X clipped to [lower, upper] elementwise."""
@@ -124,6 +135,46 @@ class Backend:
     def mass(self, q: Any) -> Any:
         """The joint-space inertia M(q), full and symmetric [nv × nv]."""
         raise NotImplementedError
+
+    def mass_inverse(self, q: Any) -> Any:
+        """M(q)⁻¹ [nv × nv]."""
+        raise NotImplementedError
+
+    def coriolis(self, q: Any, v: Any) -> Any:
+        """The Coriolis matrix C(q, v) [nv × nv], with C(q, v) v the Coriolis and centrifugal torques."""
+        raise NotImplementedError
+
+    def frame_placement(self, q: Any, frame: str | None = None) -> tuple[Any, Any]:
+        """(p [3], R [3 × 3]): the frame's position and orientation in the world (default frame: the tool's)."""
+        raise NotImplementedError
+
+    def frame_position(self, q: Any, frame: str | None = None) -> Any:
+        """The frame's position in the world [3] (default frame: the tool's)."""
+        return self.frame_placement(q, frame)[0]
+
+    def frame_jacobian(self, q: Any, frame: str | None = None) -> Any:
+        """The frame's Jacobian [6 × nv], world-aligned (LOCAL_WORLD_ALIGNED), linear rows first."""
+        raise NotImplementedError
+
+    def frame_jdot_v(self, q: Any, v: Any, frame: str | None = None) -> Any:
+        """J̇(q, v) v [6]: the frame's classical acceleration (linear first) when the joints do not accelerate."""
+        raise NotImplementedError
+
+    def frame_id(self, frame: str | None) -> int:
+        """The model's index of a frame by name (None: the tool frame).
+
+        Raises:
+            UnknownNameError: The model has no frame of that name.
+        """
+        if frame is None:
+            return self.robot.tool_frame_id
+        ids = self._frame_ids
+        if frame not in ids:
+            model = self.robot.model
+            if not isinstance(frame, str) or not model.existFrame(frame):
+                raise UnknownNameError("frame", str(frame), [f.name for f in model.frames])
+            ids[frame] = model.getFrameId(frame)
+        return ids[frame]
 
     def forward_dynamics(self, payload_kg: Any) -> Any:
         """The forward dynamics (q, v, τ) → q̈ with ``payload_kg`` at the tool frame (a plant backend only)."""
@@ -153,6 +204,8 @@ class NumpyBackend(Backend):
     minimum = staticmethod(np.minimum)
     solve = staticmethod(np.linalg.solve)
     zeros = staticmethod(np.zeros)
+    eye = staticmethod(np.eye)
+    dot = staticmethod(np.dot)
 
     def __init__(self, robot: Robot, payload: bool = False) -> None:
         super().__init__(robot)
@@ -184,6 +237,32 @@ class NumpyBackend(Backend):
         full: np.ndarray = np.triu(M) + np.triu(M, 1).T
         return full
 
+    def mass_inverse(self, q: np.ndarray) -> np.ndarray:
+        Mi: np.ndarray = pin.computeMinverse(self._model, self._data, q)
+        full: np.ndarray = np.triu(Mi) + np.triu(Mi, 1).T
+        return full
+
+    def coriolis(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        C: np.ndarray = pin.computeCoriolisMatrix(self._model, self._data, q, v).copy()
+        return C
+
+    def frame_placement(self, q: np.ndarray, frame: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+        fid = self.frame_id(frame)
+        pin.forwardKinematics(self._model, self._data, q)
+        X = pin.updateFramePlacement(self._model, self._data, fid)
+        return X.translation.copy(), X.rotation.copy()
+
+    def frame_jacobian(self, q: np.ndarray, frame: str | None = None) -> np.ndarray:
+        fid = self.frame_id(frame)
+        J: np.ndarray = pin.computeFrameJacobian(self._model, self._data, q, fid, _WORLD_ALIGNED)
+        return J
+
+    def frame_jdot_v(self, q: np.ndarray, v: np.ndarray, frame: str | None = None) -> np.ndarray:
+        fid = self.frame_id(frame)
+        pin.forwardKinematics(self._model, self._data, q, v, np.zeros(self.nv))
+        a: np.ndarray = pin.getFrameClassicalAcceleration(self._model, self._data, fid, _WORLD_ALIGNED).vector
+        return a
+
     def forward_dynamics(self, payload_kg: float) -> Any:
         if payload_kg != self._payload:
             self._model.inertias[self._joint] = self._base_inertia.copy()
@@ -191,6 +270,9 @@ class NumpyBackend(Backend):
                 add_point_mass(self._model, self._frame, float(payload_kg))
             self._payload = payload_kg
         return self.aba
+
+
+_WORLD_ALIGNED = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 def _vector_difference(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:

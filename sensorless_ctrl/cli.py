@@ -346,13 +346,22 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from sensorless_ctrl.robot import load_robot
     from sensorless_ctrl.symbolic import export_robot
 
-    robot = load_robot(args.robot)
-    if args.payload:
-        robot = robot.with_payload(args.payload)
     formats = ("casadi", "c") if args.format == "both" else (args.format,)
+    what = [w.strip() for w in args.what.split(",") if w.strip()]
     out = Path(args.out)
-    with staged_output(out, args.force) as tmp:
-        exported = export_robot(robot, tmp, [w.strip() for w in args.what.split(",") if w.strip()], formats, args.dt)
+    if args.scenario:
+        from sensorless_ctrl.scenario import load_scenario
+        from sensorless_ctrl.symbolic import export_scenario
+
+        scenario = load_scenario(args.scenario)
+        with staged_output(out, args.force) as tmp:
+            exported = export_scenario(scenario, tmp, what, formats)
+    else:
+        robot = load_robot(args.robot)
+        if args.payload:
+            robot = robot.with_payload(args.payload)
+        with staged_output(out, args.force) as tmp:
+            exported = export_robot(robot, tmp, what, formats, args.dt)
     for e in exported:
         files = [p.name for p in (e.casadi_file, e.c_file, e.library) if p is not None]
         print(f"{e.name:<22} {' '.join(files)}")
@@ -553,6 +562,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_plugin(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--plugin",
+        action="append",
+        default=[],
+        metavar="FILE|MODULE",
+        help="import a module that registers laws (a .py file or a module name; repeat for several)",
+    )
+
+
 def _add_run(sub: Any) -> None:
     p = sub.add_parser("run", help="simulate one scenario file", description="Simulate one scenario (TOML) file.")
     p.add_argument("scenario", help="scenario file (.toml)")
@@ -561,6 +580,7 @@ def _add_run(sub: Any) -> None:
     p.add_argument("--engine", choices=ENGINES, help="override the scenario's engine (auto: compiled if it compiles)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_plugin(p)
     p.set_defaults(func=_cmd_run)
 
 
@@ -605,6 +625,7 @@ def _add_bench(sub: Any) -> None:
     )
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_plugin(p)
     p.set_defaults(func=_cmd_bench)
 
 
@@ -633,6 +654,7 @@ def _add_reproduce(sub: Any) -> None:
 
 def _add_list(sub: Any) -> None:
     p = sub.add_parser("list", help="robots, paths, observers and controllers", description="List what is registered.")
+    _add_plugin(p)
     p.set_defaults(func=_cmd_list)
 
 
@@ -702,6 +724,7 @@ def _add_check(sub: Any) -> None:
         default="python",
         help="engine of the runs (default python: short runs of a new arm cost less than compiling them)",
     )
+    _add_plugin(p)
     p.set_defaults(func=_cmd_check)
 
 
@@ -743,6 +766,7 @@ def _add_sweep(sub: Any) -> None:
     p.add_argument("--engine", choices=ENGINES, help="override every scenario's engine (auto: compiled if it compiles)")
     p.add_argument("--out", required=True, help="output folder (an existing one of the same sweep is resumed)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_plugin(p)
     p.set_defaults(func=_cmd_sweep)
 
 
@@ -769,6 +793,7 @@ def _add_tune(sub: Any) -> None:
     p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_plugin(p)
     p.set_defaults(func=_cmd_tune)
 
 
@@ -805,6 +830,7 @@ def _add_deploy(sub: Any) -> None:
     )
     p.add_argument("--no-build", action="store_true", help="do not compile and replay (no C compiler needed)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    _add_plugin(p)
     p.set_defaults(func=_cmd_deploy)
 
 
@@ -814,6 +840,12 @@ def _add_export(sub: Any) -> None:
         help="CasADi export of the dynamics and control laws",
         description="Write CasADi functions (.casadi) and/or compiled C (.c, .so) of a robot's dynamics and laws.",
     )
+    p.add_argument(
+        "--scenario",
+        default=None,
+        help="export this scenario's own observer and controller (plugin laws included), with its robot, "
+        "gains and sample time, instead of the paper's laws on --robot",
+    )
     p.add_argument("--robot", default="catalyst5", help="robot name or URDF path (default: catalyst5)")
     p.add_argument("--payload", type=_nonnegative_float, default=0.0, help="payload at the tool [kg]")
     p.add_argument("--what", default="dynamics,controllers", help="dynamics, controllers or both (comma-separated)")
@@ -821,6 +853,7 @@ def _add_export(sub: Any) -> None:
     p.add_argument("--dt", type=_positive_float, default=1e-4, help="sample time of the control laws [s]")
     p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    _add_plugin(p)
     p.set_defaults(func=_cmd_export)
 
 
@@ -830,6 +863,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         with interruptible():  # SIGTERM unwinds like Ctrl-C: finished work is kept, workers stopped
+            if getattr(args, "plugin", None):
+                from sensorless_ctrl.plugins import load_plugins
+
+                load_plugins(args.plugin)
             return int(args.func(args))
     except SensorlessCtrlError as exc:
         ProgressBar.end_line()
@@ -873,6 +910,7 @@ FLAGS = {
     "dt": "--dt",
     "format": "--format",
     "what": "--what",
+    "plugin": "--plugin",
 }
 
 

@@ -62,6 +62,10 @@ class RobotFileError(RobotLoadError):
     """A robot's URDF path is missing, a folder, or not a URDF that parses: a bad argument, not a verdict on an arm."""
 
 
+class PluginError(SensorlessCtrlError):
+    """A plugin (a module that registers laws) is missing or fails to import; the message names it."""
+
+
 class ScenarioError(SensorlessCtrlError, ValueError):
     """A scenario file is malformed: unknown key, wrong type or bad value.
 

@@ -1,7 +1,9 @@
 """Name → class registries for observers, controllers and paths.
 
 Classes register themselves with a decorator; the command line, scenario
-files and :func:`sensorless_ctrl.list_components` read the registries.
+files and :func:`sensorless_ctrl.list_components` read the registries. The first
+read imports the plugins installed packages declare
+(:func:`~sensorless_ctrl.plugins.load_entry_points`).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from collections.abc import Callable
 from typing import Generic, TypeVar
 
 from sensorless_ctrl.errors import UnknownNameError
+from sensorless_ctrl.plugins import load_entry_points
 
 __all__ = ["BOUND_PARAMETERS", "Registry", "user_parameters"]
 
@@ -47,6 +50,7 @@ class Registry(Generic[T]):
 
     def get(self, name: str) -> type[T]:
         """The class registered under ``name``."""
+        load_entry_points()
         try:
             return self._items[name]
         except KeyError:
@@ -54,7 +58,9 @@ class Registry(Generic[T]):
 
     def names(self) -> list[str]:
         """Registered names, sorted."""
+        load_entry_points()
         return sorted(self._items)
 
     def __contains__(self, name: object) -> bool:
+        load_entry_points()
         return name in self._items

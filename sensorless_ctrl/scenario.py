@@ -24,7 +24,13 @@ from pydantic import BaseModel
 from sensorless_ctrl._resources import check_memory
 from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
 from sensorless_ctrl.engine.select import run_on_engine
-from sensorless_ctrl.errors import InvalidParameterError, ScenarioError, SensorlessCtrlError, UnknownNameError
+from sensorless_ctrl.errors import (
+    InvalidParameterError,
+    PluginError,
+    ScenarioError,
+    SensorlessCtrlError,
+    UnknownNameError,
+)
 from sensorless_ctrl.metrics import Metrics, compute_metrics
 from sensorless_ctrl.observers.base import OBSERVERS, Observer
 from sensorless_ctrl.plant import (
@@ -38,6 +44,7 @@ from sensorless_ctrl.plant import (
     Sinusoid,
     Step,
 )
+from sensorless_ctrl.plugins import load_plugins
 from sensorless_ctrl.presets import model_key
 from sensorless_ctrl.references.defaults import default_path
 from sensorless_ctrl.references.ik import IKOptions
@@ -111,7 +118,10 @@ class Scenario:
     @property
     def data(self) -> dict[str, Any]:
         """The validated content as plain data (a new copy at each call), as a TOML file would hold it."""
-        return self.spec.model_dump()
+        out = self.spec.model_dump()
+        if not out["plugins"]:
+            del out["plugins"]  # the same data, and so the same keys of stored work, as before plugins existed
+        return out
 
     @property
     def name(self) -> str:
@@ -146,6 +156,11 @@ class Scenario:
 
     def _check_semantics(self) -> None:
         spec = self.spec
+        if spec.plugins:
+            try:
+                load_plugins(spec.plugins, Path(self.source).parent if self.source else None)
+            except PluginError as exc:
+                raise ScenarioError(f"plugins: {exc}", key="plugins", value=spec.plugins) from exc
         try:
             steps_per_sample(spec.h_s, spec.Ts_s)
         except InvalidParameterError as exc:
@@ -518,6 +533,36 @@ def load_scenario(path: str | Path) -> Scenario:
     return _parse_scenario(text, str(path))
 
 
+def _is_path(name: str) -> bool:
+    """Whether a robot name is a file path (a URDF), not a bundled or example-robot-data name."""
+    return name.lower().endswith(".urdf") or "/" in name or "\\" in name
+
+
+def resolve_paths(raw: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """The file's contents with every relative path in it made absolute against ``folder``, the file's own.
+
+    The paths of a scenario are the robot's URDF (``robot.name``, when it is a path) and the
+    plugins; stored resolved, a result later finds its robot from any directory.
+    """
+    out = dict(raw)
+    robot = out.get("robot")
+    if isinstance(robot, dict) and isinstance(robot.get("name"), str) and _is_path(robot["name"]):
+        name = Path(robot["name"]).expanduser()
+        if not name.is_absolute():
+            out["robot"] = {**robot, "name": str((folder / name).resolve())}
+    plugins = out.get("plugins")
+    if isinstance(plugins, list):
+        out["plugins"] = [_resolve_plugin(p, folder) for p in plugins]
+    return out
+
+
+def _resolve_plugin(entry: Any, folder: Path) -> Any:
+    if not isinstance(entry, str) or not entry.endswith(".py"):
+        return entry  # a module name (or a bad value, which validation reports)
+    path = Path(entry).expanduser()
+    return str(path if path.is_absolute() else (folder / path).resolve())
+
+
 @functools.lru_cache(maxsize=256)
 def _parse_scenario(text: str, source: str) -> Scenario:
     """The scenario of a file's text (parsed once per process and text: a study reads its files often)."""
@@ -526,6 +571,7 @@ def _parse_scenario(text: str, source: str) -> Scenario:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{str(path)!r} is not valid TOML: {exc}") from None
+    raw = resolve_paths(raw, path.parent)
     try:
         scenario = Scenario.from_dict(raw, source=str(path))
     except ScenarioError as exc:  # say which file: a sweep or a benchmark reads several

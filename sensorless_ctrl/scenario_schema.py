@@ -281,6 +281,11 @@ class ScenarioFile(_Table):
 
     name: str = Field("scenario", description="The scenario's name, used in labels and folders.")
     description: str = Field("", description="Free text.")
+    plugins: list[str] = Field(
+        default_factory=list,
+        description="Modules that register laws, imported before the laws are looked up: .py files "
+        "(relative to the scenario file's folder) or module names.",
+    )
     duration_s: Number = Field(10.0, gt=0, description="Simulated time [s].")
     h_s: Number = Field(default_of(simulate, "h_s"), gt=0, description="RK4 step of the plant [s].")
     Ts_s: Number = Field(1e-4, gt=0, description="Sample time of controller and observer [s], a multiple of h_s.")
@@ -458,6 +463,17 @@ def _field(loc: Sequence[str | int]) -> tuple[type[BaseModel], FieldInfo | None,
     return model, info, depth
 
 
+def _table(loc: Sequence[str | int]) -> type[BaseModel]:
+    """The model of the table at ``loc`` (the file itself for an empty ``loc``)."""
+    if not loc:
+        return ScenarioFile
+    model, info, depth = _field(loc)
+    if info is None or depth < len(loc) or isinstance(loc[-1], int):
+        return model  # past the models, or an item of a list of tables: the model reached
+    inner = _unwrap(info.annotation)
+    return inner if isinstance(inner, type) and issubclass(inner, BaseModel) else model
+
+
 def _unwrap(annotation: Any) -> Any:
     """``X | None`` → X; ``Annotated[X, ...]`` → X."""
     while True:
@@ -570,7 +586,7 @@ def _message(error: ErrorDetails, raw: Any) -> tuple[str, str, Any, str]:
     loc = [p for p in error["loc"] if p not in _TAGS]
     kind = error["type"]
     if kind == "extra_forbidden":
-        model, _, _ = _field(loc[:-1]) if len(loc) > 1 else (ScenarioFile, None, 0)
+        model = _table(loc[:-1])
         parent = _path(loc[:-1])
         allowed = ", ".join(sorted(model.model_fields))
         where = _path(loc)

@@ -37,6 +37,7 @@ from sensorless_ctrl.errors import (
     SensorlessCtrlError,
 )
 from sensorless_ctrl.outputs import LOCK_FILE, lock_folder, remove_partial_files
+from sensorless_ctrl.plugins import load_plugins, loaded_plugins
 from sensorless_ctrl.progress import Progress, reporter
 from sensorless_ctrl.scenario import Scenario
 
@@ -142,13 +143,14 @@ def plan_sweep(
 _BUILD_CACHE: dict[str, Any] = {}
 
 
-def _run_batch(cases: list[tuple[Any, ...]], lanes: int = 8) -> list[dict[str, Any]]:
-    """Run several cases in one task.
+def _run_batch(cases: list[tuple[Any, ...]], lanes: int = 8, plugins: Sequence[str] = ()) -> list[dict[str, Any]]:
+    """Run several cases in one task, after importing ``plugins`` (the parent's: a Dask worker has none of them).
 
     The cases on the compiled engine that share a library advance ``lanes`` at a time
     (:func:`~sensorless_ctrl.engine.compiled.simulate_compiled_batch`), the others one by one.
     A case's record does not depend on the batch it ran in.
     """
+    load_plugins(plugins)
     records: list[dict[str, Any] | None] = [None] * len(cases)
     groups: dict[str, list[tuple[int, Scenario, Any, float]]] = {}
     for i, (data, overrides, *_) in enumerate(cases):
@@ -466,7 +468,8 @@ def _run_local(
                 store(case, record)
         return
     with WorkerPool(n_workers) as pool:
-        futures = {pool.submit(_run_batch, [task(c) for c in batch], lanes): batch for batch in batches}
+        plugins = loaded_plugins()
+        futures = {pool.submit(_run_batch, [task(c) for c in batch], lanes, plugins): batch for batch in batches}
         pending = set(futures)
         while pending:
             finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
@@ -498,7 +501,10 @@ def _run_dask(
     with client:
         n_workers = max(1, len(client.scheduler_info().get("workers", {})))
         batches = _batches(scenarios, todo, n_workers, lanes)
-        futures = {client.submit(_run_batch, [task(c) for c in batch], lanes, pure=False): batch for batch in batches}
+        plugins = loaded_plugins()
+        futures = {
+            client.submit(_run_batch, [task(c) for c in batch], lanes, plugins, pure=False): batch for batch in batches
+        }
         try:
             for fut in as_completed(list(futures)):  # type: ignore[no-untyped-call]  # distributed: unannotated
                 for case, record in zip(futures[fut], fut.result()):

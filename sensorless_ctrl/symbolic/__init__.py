@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from sensorless_ctrl.controllers.base import Controller
 from sensorless_ctrl.errors import InvalidParameterError
@@ -29,6 +30,9 @@ from sensorless_ctrl.symbolic.export import (
 )
 from sensorless_ctrl.symbolic.trace import TracedLaw, law_name, trace, trace_controller, trace_observer
 
+if TYPE_CHECKING:
+    from sensorless_ctrl.scenario import Scenario
+
 __all__ = [
     "DYNAMICS_FUNCTIONS",
     "DeployedController",
@@ -42,6 +46,7 @@ __all__ = [
     "deploy_parts",
     "export_law",
     "export_robot",
+    "export_scenario",
     "law_name",
     "load_compiled",
     "pinocchio_casadi_available",
@@ -86,6 +91,50 @@ def export_robot(
         f"# Exported functions of {robot.name}",
         "",
         f"Payload at the tool: {robot.payload_kg:g} kg. Control laws sampled at Ts = {dt_s:g} s.",
+        "Load a `.casadi` file with `casadi.Function.load(path)`; a `libNAME.so` with `casadi.external(NAME, path)`.",
+        "",
+    ]
+    lines += [describe(f) + "\n" for f in functions]
+    (out_dir / "README.md").write_text("\n".join(lines), encoding="utf-8")
+    return out
+
+
+def export_scenario(
+    scenario: Scenario,
+    out_dir: Path,
+    what: Sequence[str] = ("dynamics", "controllers"),
+    formats: Sequence[str] = ("casadi", "c"),
+) -> list[ExportedFunction]:
+    """Export a scenario's own laws (its observer and controller, as it builds them) and/or its robot's dynamics.
+
+    The laws are the scenario's, whatever they are (a plugin's included), with its gains and
+    sample time; the dynamics are those of its (nominal) robot. A ``README.md`` lists every
+    function's inputs and outputs.
+
+    Raises:
+        NotCompilableError: A law calls numpy or Pinocchio directly.
+        InvalidParameterError: ``what`` or a format is unknown.
+    """
+    what, formats = tuple(what), _formats(formats)
+    bad = [w for w in what if w not in ("dynamics", "controllers")] or not what
+    if bad:
+        raise InvalidParameterError("what", ",".join(what), "a comma-separated subset of dynamics,controllers")
+    built = scenario.build()
+    out_dir = _folder(out_dir)
+    functions = []
+    if "dynamics" in what:
+        dyn = build_dynamics(built.robot)
+        functions += [dyn[name] for name in DYNAMICS_FUNCTIONS]
+    if "controllers" in what:
+        for law in (built.observer, built.controller):
+            traced = trace(law)
+            functions += [traced.start, traced.step]
+    out = [export_function(f, out_dir, formats) for f in functions]
+    spec = scenario.spec
+    lines = [
+        f"# Exported functions of scenario {spec.name!r} ({built.robot.name})",
+        "",
+        f"Observer {spec.observer.name!r}, controller {spec.controller.name!r}, sampled at Ts = {spec.Ts_s:g} s.",
         "Load a `.casadi` file with `casadi.Function.load(path)`; a `libNAME.so` with `casadi.external(NAME, path)`.",
         "",
     ]

@@ -16,7 +16,7 @@ import casadi as ca
 
 from sensorless_ctrl.backend import Backend
 from sensorless_ctrl.robot import Robot
-from sensorless_ctrl.symbolic.dynamics import dynamics_function
+from sensorless_ctrl.symbolic.dynamics import dynamics_function, frame_function
 
 __all__ = ["CasadiBackend", "sym_difference", "sym_integrate"]
 
@@ -80,6 +80,7 @@ class CasadiBackend(Backend):
     maximum = staticmethod(ca.fmax)
     minimum = staticmethod(ca.fmin)
     solve = staticmethod(ca.solve)
+    dot = staticmethod(ca.dot)
 
     def __init__(self, robot: Robot, payload: bool = False, inertias: ca.SX | None = None) -> None:
         super().__init__(robot.with_payload(0.0) if payload else robot)
@@ -100,6 +101,9 @@ class CasadiBackend(Backend):
     def zeros(self, n: int) -> ca.SX:
         return ca.SX.zeros(n)
 
+    def eye(self, n: int) -> ca.SX:
+        return ca.SX.eye(n)
+
     def concat(self, *parts: Any) -> ca.SX:
         return ca.vertcat(*(_sx(p) for p in parts))
 
@@ -108,6 +112,31 @@ class CasadiBackend(Backend):
 
     def mass(self, q: Any) -> ca.SX:
         return self._call("crba", q)
+
+    def mass_inverse(self, q: Any) -> ca.SX:
+        M = self._call("crba", q)
+        return ca.solve(M, ca.SX.eye(self.nv))
+
+    def coriolis(self, q: Any, v: Any) -> ca.SX:
+        return self._call("coriolis", q, v)
+
+    def _frame_fn(self, name: str, frame: str | None) -> ca.Function:
+        fid = self.frame_id(frame)
+        key = f"{name}:{fid}"
+        fn = self._functions.get(key)
+        if fn is None:
+            fn = self._functions[key] = frame_function(self.robot, name, fid)
+        return fn
+
+    def frame_placement(self, q: Any, frame: str | None = None) -> tuple[ca.SX, ca.SX]:
+        p, R = self._frame_fn("frame_placement", frame)(_sx(q))
+        return p, R
+
+    def frame_jacobian(self, q: Any, frame: str | None = None) -> ca.SX:
+        return self._frame_fn("frame_jacobian", frame)(_sx(q))
+
+    def frame_jdot_v(self, q: Any, v: Any, frame: str | None = None) -> ca.SX:
+        return self._frame_fn("frame_jdot_v", frame)(_sx(q), _sx(v))
 
     def nle(self, q: Any, v: Any) -> ca.SX:
         return self._call("nle", q, v)

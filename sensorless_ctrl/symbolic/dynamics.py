@@ -11,7 +11,8 @@ with spatial algebra on CasADi SX:
   ``computeCoriolisMatrix`` (Ṁ − 2C is skew-symmetric);
 * ``gravity(q) -> g``, ``nle(q, v) -> h``;
 * ``aba(q, v, tau) -> a``: forward dynamics, M⁻¹(τ − h) by a symbolic linear solve;
-* ``fk_tool(q) -> (p, R)`` and ``jacobian_tool(q) -> J`` (6 × nv, LOCAL_WORLD_ALIGNED, linear rows first).
+* ``fk_tool(q) -> (p, R)`` and ``jacobian_tool(q) -> J`` (6 × nv, LOCAL_WORLD_ALIGNED, linear rows first);
+* of any frame (:func:`frame_function`): its placement, its Jacobian and J̇(q, v) v.
 
 Supported joints: revolute about X, Y, Z or any axis, prismatic along X, Y, Z or any axis,
 and continuous (unbounded) revolute joints, whose configuration is (cos θ, sin θ).
@@ -45,9 +46,11 @@ from sensorless_ctrl.symbolic.spatial import (
 
 __all__ = [
     "DYNAMICS_FUNCTIONS",
+    "FRAME_FUNCTIONS",
     "SymbolicModel",
     "build_dynamics",
     "dynamics_function",
+    "frame_function",
     "model_inertias",
     "pinocchio_casadi_available",
     "point_mass_parameters",
@@ -196,16 +199,20 @@ class _Builder:
             out[j] = (Rp @ R, pp + Rp @ p)
         return out
 
-    def tool_placement(self) -> tuple[ca.SX, ca.SX]:
+    def tool_placement(self, frame_id: int | None = None) -> tuple[ca.SX, ca.SX]:
+        """(R, p) of a frame (default the tool's) in the world."""
+        frame = self.tool if frame_id is None else self.model.frames[frame_id]
         oMi = self.placements()
-        R, p = oMi[self.tool.parentJoint]
-        F = self.tool.placement
+        R, p = oMi[frame.parentJoint]
+        F = frame.placement
         return R @ ca.SX(F.rotation), p + R @ ca.SX(F.translation)
 
-    def tool_jacobian(self) -> ca.SX:
+    def tool_jacobian(self, frame_id: int | None = None) -> ca.SX:
+        """The frame's (default the tool's) Jacobian, LOCAL_WORLD_ALIGNED, linear rows first [6 × nv]."""
+        frame = self.tool if frame_id is None else self.model.frames[frame_id]
         oMi = self.placements()
-        _, p_tool = self.tool_placement()
-        support = set(self.model.supports[self.tool.parentJoint])
+        _, p_tool = self.tool_placement(frame_id)
+        support = set(self.model.supports[frame.parentJoint])
         cols = []
         for j, _parent, _iq, _iv, kind, axis in self.joints:
             if j not in support:
@@ -286,6 +293,40 @@ def _native(
         ins, in_names, outs, out_names = io[name]()
         out[name] = ca.Function(name, ins + extra, outs, in_names + extra_names, out_names)
     return out
+
+
+#: The kinematic functions of one frame, by name: :func:`frame_function` builds them.
+FRAME_FUNCTIONS = ("frame_placement", "frame_jacobian", "frame_jdot_v")
+
+
+def frame_function(robot: Robot, name: str, frame_id: int) -> ca.Function:
+    """A kinematic function of the frame ``frame_id`` of the robot's model.
+
+    * ``frame_placement(q) -> (p, R)``: the frame's position and rotation in the world;
+    * ``frame_jacobian(q) -> J`` [6 × nv]: LOCAL_WORLD_ALIGNED, linear rows first (Pinocchio's
+      ``getFrameJacobian``), so that (ṗ, ω) = J v;
+    * ``frame_jdot_v(q, v) -> Jdv`` [6]: J̇(q, v) v, the frame's classical acceleration at zero joint
+      acceleration (Pinocchio's ``getFrameClassicalAcceleration`` with a = 0), so that
+      (p̈, ω̇) = J a + J̇ v. It is the derivative of J(q) v along v (v held), by the chain rule
+      through the joint coordinates: exact, on continuous joints too.
+    """
+    if name not in FRAME_FUNCTIONS:
+        raise UnknownNameError("frame function", name, list(FRAME_FUNCTIONS))
+    model = robot.model
+    if not 0 <= frame_id < model.nframes:
+        raise UnknownNameError("frame", str(frame_id), [f.name for f in model.frames])
+    q, v = ca.SX.sym("q", model.nq), ca.SX.sym("v", model.nv)
+    b = _Builder(robot, q, None)
+    if name == "frame_placement":
+        R, p = b.tool_placement(frame_id)
+        return ca.Function(name, [q], [p, R], ["q"], ["p", "R"])
+    J = b.tool_jacobian(frame_id)
+    if name == "frame_jacobian":
+        return ca.Function(name, [q], [J], ["q"], ["J"])
+    Jv = J @ v
+    dJv = _tangent_derivatives(robot, Jv, q)
+    jdot_v = sum((dJv[i] * v[i] for i in range(model.nv)), ca.SX.zeros(6))
+    return ca.Function(name, [q, v], [jdot_v], ["q", "v"], ["Jdv"])
 
 
 def dynamics_function(robot: Robot, name: str, payload_input: bool = False, inertia_input: bool = False) -> ca.Function:
