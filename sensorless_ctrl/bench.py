@@ -112,6 +112,9 @@ def bench_cases(
                 ("computed_torque+velocity_sensor", _variant(do, controller="computed_torque")),
                 ("pd_gravity+velocity_sensor", _variant(do, controller="pd_gravity")),
                 ("smc+levant", _variant(sta, controller="smc")),
+                ("slotine_li+levant", _variant(sta, controller="slotine_li")),
+                ("operational_space+levant", _variant(sta, controller="operational_space")),
+                ("task_super_twisting+levant", _variant(sta, controller="task_super_twisting")),
                 ("super_twisting+levant@Ts=1ms", _variant(sta, overrides={"Ts_s": 1e-3})),
                 ("do_ctc+velocity_sensor@Ts=1ms", _variant(do, overrides={"Ts_s": 1e-3})),
             ]

@@ -56,7 +56,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         result = result.with_meta(label=label)
         result.save(tmp / "result.npz")
         result.save_csv(tmp / "result.csv")
-        metrics = scenario.metrics_of(result)
+        metrics = scenario.metrics_of(result, warn=False)  # the table below says it
         write_text_atomic(
             tmp / "metrics.json",
             json.dumps({"scenario": scenario.data, "wall_s": wall, "metrics": metrics.to_dict()}, indent=1),
@@ -75,6 +75,16 @@ def _metrics_table(joint_names: Sequence[str], metrics: Metrics) -> str:
     rows = [f"{'metric':<20}" + "".join(f"{name[:10]:>12}" for name in joint_names)]
     for key in ("iae", "ise", "rms_after", "peak_after", "convergence_time_s", "effort", "rms_est_v_after"):
         rows.append(f"{key:<20}" + "".join(f"{'-' if v is None else format(v, '.4g'):>12}" for v in d[key]))
+    if metrics.tool_iae_mm_s is not None:
+        rows.append(
+            f"tool position error: IAE {metrics.tool_iae_mm_s:.4g} mm·s, after {metrics.t_settle_s:g} s "
+            f"RMS {metrics.tool_rms_after_mm:.4g} mm, peak {metrics.tool_peak_after_mm:.4g} mm"
+        )
+    if not metrics.window_ok:
+        rows.append(
+            f"note: the 'after' window is {metrics.window_s:.3g} s long (from t_settle = {metrics.t_settle_s:g} s): "
+            "too short for its RMS and peak to mean much; run longer or lower [metrics] t_settle_s"
+        )
     return "\n".join(rows)
 
 

@@ -1,26 +1,54 @@
-"""Tracking metrics of SPEC §8, per joint.
+"""Tracking metrics of SPEC §8, per joint, and of the tool's position.
 
 All integrals use the trapezoidal rule on the recorded samples.
+
+The "after convergence" metrics (RMS and peak after t_settle) are taken over the window from
+t_settle to the end of the run. A window shorter than :data:`MIN_WINDOW_S` or than
+:data:`MIN_WINDOW_SAMPLES` samples says little (one sample: RMS = peak), so the metrics then flag
+it (``window_ok`` False, with the window's length) and :func:`compute_metrics` warns
+(:class:`ShortWindowWarning`); the values are kept, to be read with that caveat.
+
+Given the robot, the metrics include the tool's position error e_x = p(q_d) − p(q) [mm], its norm
+taken at every sample (p is the tool frame's position by the model's forward kinematics, the
+reference's p(q_d) being the path the inverse kinematics followed): ∫|e_x| dt, and its RMS and
+peak after t_settle.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.histories import RunHistories
+from sensorless_ctrl.kinematics import frame_positions
+from sensorless_ctrl.robot import Robot
 
 __all__ = [
+    "MIN_WINDOW_S",
+    "MIN_WINDOW_SAMPLES",
     "Metrics",
+    "ShortWindowWarning",
     "compute_metrics",
     "convergence_time",
     "iae",
     "ise",
     "itae",
+    "tool_error_mm",
     "total_variation",
 ]
+
+
+#: The shortest "after convergence" window that the metrics take as meaningful [s] ...
+MIN_WINDOW_S = 0.5
+#: ... and in samples.
+MIN_WINDOW_SAMPLES = 100
+
+
+class ShortWindowWarning(UserWarning):
+    """The "after convergence" window of a run's metrics is too short to mean much."""
 
 
 def _check(t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -91,6 +119,12 @@ class Metrics:
         peak_est_v_after: max |velocity estimation error| for t >= t_settle [rad/s].
         band_rad: The band used for the convergence time [rad].
         t_settle_s: Start of the "after convergence" window [s].
+        window_s: Length of the "after convergence" window [s].
+        window_ok: Whether that window is at least :data:`MIN_WINDOW_S` and
+            :data:`MIN_WINDOW_SAMPLES` samples long (else the "after" metrics say little).
+        tool_iae_mm_s: ∫|e_x| dt of the tool's position error [mm·s] (None without the robot).
+        tool_rms_after_mm: RMS of |e_x| for t >= t_settle [mm].
+        tool_peak_after_mm: max |e_x| for t >= t_settle [mm].
     """
 
     iae: list[float]
@@ -107,6 +141,11 @@ class Metrics:
     peak_est_v_after: list[float]
     band_rad: float
     t_settle_s: float
+    window_s: float = float("nan")
+    window_ok: bool = True
+    tool_iae_mm_s: float | None = None
+    tool_rms_after_mm: float | None = None
+    tool_peak_after_mm: float | None = None
 
     def to_dict(self) -> dict[str, object]:
         """A JSON-ready dictionary (nan becomes None)."""
@@ -114,23 +153,60 @@ class Metrics:
         for key, value in out.items():
             if isinstance(value, list):
                 out[key] = [None if not np.isfinite(x) else float(x) for x in value]
+            elif isinstance(value, float) and not np.isfinite(value):
+                out[key] = None
         return out
 
 
-def compute_metrics(result: RunHistories, band_rad: float = 5e-3, t_settle_s: float = 2.0) -> Metrics:
-    """Every metric of SPEC §8 for a run.
+def tool_error_mm(result: RunHistories, robot: Robot) -> np.ndarray:
+    """|p(q_d) − p(q)| of the tool frame at every sample [mm], (N,)."""
+    d = frame_positions(robot, result.qd) - frame_positions(robot, result.q)
+    out: np.ndarray = 1e3 * np.sqrt(np.einsum("ij,ij->i", d, d))
+    return out
+
+
+def compute_metrics(
+    result: RunHistories,
+    band_rad: float = 5e-3,
+    t_settle_s: float = 2.0,
+    robot: Robot | None = None,
+    warn: bool = True,
+) -> Metrics:
+    """Every metric of SPEC §8 for a run, and the tool's position error's given the robot.
 
     Args:
         result: A simulation result.
         band_rad: Error band of the convergence time [rad].
         t_settle_s: Start of the window of the "after convergence" metrics [s]
             (clipped to the run's duration).
+        robot: The robot the run was recorded on: adds the tool-position metrics.
+        warn: Warn (:class:`ShortWindowWarning`) when the "after" window is too short.
     """
     if not band_rad > 0:
         raise InvalidParameterError("band_rad", band_rad, "a number > 0 [rad]")
     t, e = result.t_s, result.e
-    after = t >= min(t_settle_s, t[-1])
+    start = min(t_settle_s, t[-1])
+    after = t >= start
+    window_s = float(t[-1] - start)
+    window_ok = bool(window_s >= MIN_WINDOW_S and int(after.sum()) >= MIN_WINDOW_SAMPLES)
+    if not window_ok and warn:
+        warnings.warn(
+            f"the 'after convergence' window is {window_s:.3g} s ({int(after.sum())} samples) from "
+            f"t_settle = {start:g} s to the end at {t[-1]:g} s: shorter than {MIN_WINDOW_S:g} s or "
+            f"{MIN_WINDOW_SAMPLES} samples, so RMS and peak after convergence say little (run longer, "
+            "or lower t_settle_s)",
+            ShortWindowWarning,
+            stacklevel=2,
+        )
     est_q, est_v = result.e_hat_q[after], result.e_hat_v[after]
+    tool: dict[str, float | None] = {}
+    if robot is not None:
+        ex = tool_error_mm(result, robot)
+        tool = {
+            "tool_iae_mm_s": float(iae(t, ex)),
+            "tool_rms_after_mm": float(np.sqrt(np.mean(ex[after] ** 2))),
+            "tool_peak_after_mm": float(ex[after].max()),
+        }
 
     def rms(x: np.ndarray) -> list[float]:
         return [float(r) for r in np.sqrt(np.mean(x * x, axis=0))]
@@ -149,5 +225,8 @@ def compute_metrics(result: RunHistories, band_rad: float = 5e-3, t_settle_s: fl
         rms_est_v_after=rms(est_v),
         peak_est_v_after=np.abs(est_v).max(axis=0).tolist(),
         band_rad=float(band_rad),
-        t_settle_s=float(min(t_settle_s, t[-1])),
+        t_settle_s=float(start),
+        window_s=window_s,
+        window_ok=window_ok,
+        **tool,
     )

@@ -180,19 +180,24 @@ def bench_sections(
     lines += ["", "IAE in rad·s. Every run:", "", "```", iae_table(runs), "```", ""]
     lines += [
         "| path | controller | conv. time max [s] | RMS e after [rad] max | peak e after [rad] max | "
+        "tool IAE [mm·s] | tool RMS after [mm] | tool peak after [mm] | "
         "effort [N²m²s] | TV(τ) [N·m] | wall [s] | engine |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in runs:
         if r.error:
             error = r.error.replace("|", "\\|")
-            lines.append(f"| {r.case.path} | {r.case.label} | failed: {error} | | | | | | |")
+            lines.append(f"| {r.case.path} | {r.case.label} | failed: {error} | | | | | | | | | |")
             continue
         m = r.metrics
+        tool = " | ".join(
+            "-" if m.get(k) is None else f"{m[k]:.3g}"
+            for k in ("tool_iae_mm_s", "tool_rms_after_mm", "tool_peak_after_mm")
+        )
         lines.append(
             f"| {r.case.path} | {r.case.label} | {_worst(m['convergence_time_s']):.3f} | {max(m['rms_after']):.2e} | "
-            f"{max(m['peak_after']):.2e} | {sum(m['effort']):.4g} | {sum(m['tv_tau']):.4g} | {r.wall_s:.1f} | "
-            f"{r.engine or '-'} |"
+            f"{max(m['peak_after']):.2e} | {tool} | {sum(m['effort']):.4g} | {sum(m['tv_tau']):.4g} | "
+            f"{r.wall_s:.1f} | {r.engine or '-'} |"
         )
     limited = next((r for r in runs if r.effort_limit_nm), None)
     if limited is not None:

@@ -13,7 +13,7 @@ import copy
 import functools
 import inspect
 import tomllib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -128,10 +128,13 @@ class Scenario:
         """The scenario's name."""
         return self.spec.name
 
-    def metrics_of(self, result: SimulationResult) -> Metrics:
-        """A run's :class:`~sensorless_ctrl.metrics.Metrics` as this scenario scores it (its ``[metrics]`` table)."""
+    def metrics_of(self, result: SimulationResult, warn: bool = True) -> Metrics:
+        """A run's :class:`~sensorless_ctrl.metrics.Metrics` as this scenario scores it (its ``[metrics]`` table).
+
+        The tool-position metrics come with them, on the scenario's robot (loaded once per process).
+        """
         m = self.spec.metrics
-        return compute_metrics(result, m.band_rad, m.t_settle_s)
+        return compute_metrics(result, m.band_rad, m.t_settle_s, robot=self.robot(_ROBOTS), warn=warn)
 
     def with_overrides(self, overrides: Mapping[str, Any]) -> Scenario:
         """A copy with dotted keys replaced, e.g. ``{"duration_s": 1.0, "plant.payload.masses_kg": [0, 1]}``."""
@@ -266,46 +269,20 @@ class Scenario:
         disturbance bound and the reference.
         """
         spec = self.spec
-        name = spec.controller.name
-        given = set(spec.controller.params)
-        wants = {
-            "controller": (name == "super_twisting" and not {"a", "b"} & given)
-            or (name == "computed_torque" and not {"kp", "kd"} & given)
-            or (name == "do_ctc" and not {"kp", "kv"} & given),
-            "observer": spec.observer.name == "levant" and "L" not in spec.observer.params,
-        }
+        wants = _wanted(spec.controller.name, set(spec.controller.params), spec.observer.name, spec.observer.params)
         if not any(wants.values()) or model_key(robot) == "catalyst5":  # the paper's tables stand
             return {}
-        from sensorless_ctrl.gains import payload_allowance, scaled_gains
-
-        payload = payload_allowance(plant.payload.max_kg)
-        offset = spec.initial.offset_rad
+        payload = plant.payload.max_kg
+        offset = float(np.max(np.abs(spec.initial.offset_rad)))
         key = "gains:" + repr(
             (spec.robot, spec.reference, spec.duration_s, payload, plant.disturbance_bound_nm.tolist(), offset)
         )
         gains = None if cache is None else cache.get(key)
         if gains is None:
-            t = np.linspace(0.0, spec.duration_s, 201)
-            samples = reference.sample(t)
-            gains = scaled_gains(
-                robot,
-                samples.q[::8],
-                payload,
-                plant.disturbance_bound_nm,
-                np.abs(samples.a).max(axis=0),
-                float(np.max(np.abs(offset))),
-            )
+            gains = _design_gains(robot, reference, spec.duration_s, payload, plant.disturbance_bound_nm, offset)
             if cache is not None:
                 cache[key] = gains
-        out: dict[str, dict[str, Any]] = {}
-        if wants["controller"] and name == "super_twisting":
-            out["controller"] = {"a": tuple(gains.a.tolist()), "b": tuple(gains.b.tolist())}
-        elif wants["controller"]:
-            damping = "kv" if name == "do_ctc" else "kd"
-            out["controller"] = {"kp": tuple(gains.kp.tolist()), damping: tuple(gains.kd.tolist())}
-        if wants["observer"]:
-            out["observer"] = {"L": tuple(gains.L.tolist())}
-        return out
+        return _scaled_parameters(gains, spec.controller.name, wants)
 
     @staticmethod
     def _wrap(where: str, fn: Callable[[], T]) -> T:
@@ -515,6 +492,114 @@ def _ik_share(spec: ScenarioFile) -> float:
     ik = spec.duration_s / spec.reference.dt_ik_s * _IK_S_PER_SAMPLE
     sim = spec.duration_s / spec.h_s * _STEP_S.get(spec.engine, _STEP_S["compiled"])
     return float(ik / (ik + sim)) if ik + sim > 0 else 0.0
+
+
+def _wanted(controller: str, given: set[str], observer: str, observer_params: Mapping[str, Any]) -> dict[str, bool]:
+    """Which parts get model-scaled defaults: those whose scaled parameters are all left out."""
+    return {
+        "controller": (controller == "super_twisting" and not {"a", "b"} & given)
+        or (controller == "computed_torque" and not {"kp", "kd"} & given)
+        or (controller == "do_ctc" and not {"kp", "kv"} & given),
+        "observer": observer == "levant" and "L" not in observer_params,
+    }
+
+
+def _design_gains(
+    robot: Robot,
+    reference: TaskSpaceReference,
+    duration_s: float,
+    payload_kg: float,
+    disturbance_bound_nm: np.ndarray,
+    offset_rad: float,
+) -> Any:
+    from sensorless_ctrl.gains import payload_allowance, scaled_gains
+
+    t = np.linspace(0.0, duration_s, 201)
+    samples = reference.sample(t)
+    return scaled_gains(
+        robot,
+        samples.q[::8],
+        payload_allowance(payload_kg),
+        disturbance_bound_nm,
+        np.abs(samples.a).max(axis=0),
+        offset_rad,
+    )
+
+
+def _scaled_parameters(gains: Any, controller: str, wants: Mapping[str, bool]) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    if wants["controller"] and controller == "super_twisting":
+        out["controller"] = {"a": tuple(gains.a.tolist()), "b": tuple(gains.b.tolist())}
+    elif wants["controller"]:
+        damping = "kv" if controller == "do_ctc" else "kd"
+        out["controller"] = {"kp": tuple(gains.kp.tolist()), damping: tuple(gains.kd.tolist())}
+    if wants["observer"]:
+        out["observer"] = {"L": tuple(gains.L.tolist())}
+    return out
+
+
+#: The design conditions' gains already computed in this process, by model, payload and disturbance bound.
+_DESIGNS: dict[str, Any] = {}
+
+
+def default_parameters(
+    robot: Robot,
+    law: str,
+    payload_kg: float | None = None,
+    disturbance_bound_nm: float | Sequence[float] | None = None,
+) -> dict[str, tuple[float, ...]]:
+    """The model-scaled parameters a scenario file gives a law on ``robot`` when it leaves them out.
+
+    This is what the laws' constructors use for the parameters left at None (``SuperTwisting(robot,
+    dt_s)``: its a and b; computed torque's Kp, Kd; DO-CTC's Kp, Kv; Levant's L), so that Python and
+    scenario files give the same gains: those of a scenario with the defaults of every section, the
+    robot, this law, and the given payload and disturbance bound (scenario defaults: no payload, which
+    the gains size for 0.5 kg, and no disturbance). On the Catalyst, empty: the paper's tables stand.
+
+    Args:
+        robot: The law's (nominal) robot.
+        law: "super_twisting", "computed_torque", "do_ctc" or "levant".
+        payload_kg: The largest payload the loop must carry [kg].
+        disturbance_bound_nm: The joint torque disturbance's bound [N·m], one or one per joint.
+
+    Returns:
+        Parameter name → value per joint; empty on the Catalyst, for a law with no scaled
+        parameters, or when the default path cannot be built on this arm (then the laws' fixed
+        defaults apply, as a warning says).
+    """
+    from sensorless_ctrl.presets import model_hash
+
+    if model_key(robot) == "catalyst5" or law not in ("super_twisting", "computed_torque", "do_ctc", "levant"):
+        return {}
+    bound = np.zeros(robot.nv) if disturbance_bound_nm is None else np.abs(np.asarray(disturbance_bound_nm, float))
+    bound = np.broadcast_to(bound, (robot.nv,)).astype(float)
+    spec = ScenarioFile()
+    payload = float(max(spec.plant.payload.masses_kg) if payload_kg is None else payload_kg)
+    key = repr((model_hash(robot), payload, bound.tolist()))
+    gains = _DESIGNS.get(key)
+    if gains is None:
+        scenario = Scenario(spec=spec)
+        try:
+            reference = scenario._build_reference(robot)
+        except SensorlessCtrlError as exc:
+            import warnings
+
+            warnings.warn(
+                f"no model-scaled default gains for {robot.name!r}: the scenario's default path cannot be "
+                f"built on it ({exc}); the laws keep their fixed defaults",
+                stacklevel=3,
+            )
+            return {}
+        offset = float(np.max(np.abs(spec.initial.offset_rad)))
+        gains = _DESIGNS[key] = _design_gains(robot, reference, spec.duration_s, payload, bound, offset)
+    controller = law if law != "levant" else ""
+    wants = {"controller": bool(controller), "observer": law == "levant"}
+    out = _scaled_parameters(gains, controller, wants)
+    return dict(out.get("observer" if law == "levant" else "controller", {}))
+
+
+#: Robots the scenarios of this process have scored runs on (robots are never modified: sharing is safe).
+_ROBOTS: dict[str, Any] = {}
 
 
 def load_scenario(path: str | Path) -> Scenario:

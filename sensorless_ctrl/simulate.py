@@ -140,11 +140,14 @@ class SimulationResult:
         """Names of the joints."""
         return list(self.meta.get("joint_names", [f"j{i + 1}" for i in range(self.v.shape[1])]))
 
-    def metrics(self, band_rad: float = 5e-3, t_settle_s: float = 2.0) -> Any:
-        """The run's :class:`~sensorless_ctrl.metrics.Metrics`, by :func:`~sensorless_ctrl.metrics.compute_metrics`."""
+    def metrics(self, band_rad: float = 5e-3, t_settle_s: float = 2.0, robot: Any = None) -> Any:
+        """The run's :class:`~sensorless_ctrl.metrics.Metrics`, by :func:`~sensorless_ctrl.metrics.compute_metrics`.
+
+        With ``robot`` (the one it was recorded on) the tool-position metrics are included.
+        """
         from sensorless_ctrl.metrics import compute_metrics
 
-        return compute_metrics(self, band_rad, t_settle_s)
+        return compute_metrics(self, band_rad, t_settle_s, robot=robot)
 
     #: The figures :meth:`plot` draws, by name.
     PLOTS = ("joints", "errors", "torques", "estimation", "payload", "disturbance")

@@ -20,6 +20,7 @@ import re
 import socket
 import time
 import uuid
+import warnings
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass
@@ -409,6 +410,7 @@ def _sweep_locked(
     summary = summarize(out, plan, variations)
     _write_json(out / "summary.json", summary)
     _write_summary_csv(out / "summary.csv", summary)
+    write_runs_csv(out / "runs.csv", _load_records(out, plan), variations)
     _plots(out, plan, variations)
     return summary
 
@@ -538,8 +540,59 @@ def _load_records(out: Path, plan: Sequence[dict[str, Any]]) -> list[dict[str, A
     return [r for r in (_read_record(out, c) for c in plan) if r is not None]
 
 
+#: The metrics a sweep summarises (each per joint, the tool's as one value), in this order.
+SUMMARIZED = (
+    "iae",
+    "ise",
+    "itae",
+    "rms_after",
+    "peak_after",
+    "convergence_time_s",
+    "effort",
+    "tv_tau",
+    "peak_tau",
+    "rms_est_q_after",
+    "rms_est_v_after",
+    "peak_est_v_after",
+    "tool_iae_mm_s",
+    "tool_rms_after_mm",
+    "tool_peak_after_mm",
+)
+#: The statistics of each, over a scenario's runs that finished.
+STATISTICS = ("mean", "median", "p95", "worst")
+
+
+def _statistics(values: list[Any]) -> dict[str, Any]:
+    """Mean, median, 95th percentile and worst (largest) over runs, per joint.
+
+    Missing values (None: a time never reached, or a metric a run has not) are left out;
+    ``missing`` counts them per joint.
+    """
+    if all(v is None for v in values):
+        return {}
+    rows = [np.atleast_1d(np.asarray(v if v is not None else np.nan, dtype=float)) for v in values]
+    width = max(len(r) for r in rows)
+    x = np.array([np.broadcast_to(r, (width,)) for r in rows])
+    missing = np.isnan(x).sum(axis=0)
+    out: dict[str, Any] = {"missing": missing.tolist()}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a joint with no value at all gives nan
+        stats = {
+            "mean": np.nanmean(x, axis=0),
+            "median": np.nanmedian(x, axis=0),
+            "p95": np.nanpercentile(x, 95, axis=0),
+            "worst": np.nanmax(x, axis=0),
+        }
+    for name, value in stats.items():
+        out[name] = [None if not np.isfinite(v) else float(v) for v in value]
+    return out
+
+
 def summarize(out: Path, plan: Sequence[dict[str, Any]], variations: Sequence[Variation]) -> dict[str, Any]:
-    """Per scenario (controller) and joint: mean, median, 95th percentile and worst IAE, failure shares."""
+    """Per scenario (controller): every metric's mean, median, 95th percentile and worst per joint, failure shares.
+
+    The IAE's statistics are also kept under their first names (``iae_mean`` ...).
+    """
     records = _load_records(out, plan)
     by_scenario: dict[str, list[dict[str, Any]]] = {}
     for r in records:
@@ -569,9 +622,59 @@ def summarize(out: Path, plan: Sequence[dict[str, Any]], variations: Sequence[Va
                     "iae_worst": iae.max(axis=0).tolist(),
                 }
             )
+        if ok:
+            entry["metrics"] = {name: _statistics([r["metrics"].get(name) for r in ok]) for name in SUMMARIZED}
         groups[key] = entry
     summary["scenarios"] = groups
     return summary
+
+
+def write_runs_csv(path: Path, records: Sequence[dict[str, Any]], variations: Sequence[Variation]) -> None:
+    """``runs.csv``: one row per run, its sampled parameters and every metric (per joint, and the tool's).
+
+    Columns: scenario, name, index, seed, error, diverged, the sampled values (by key), then
+    ``METRIC_jN`` per joint and the tool's metrics; a missing value (a run that failed, a time
+    never reached) is an empty cell.
+    """
+    import csv
+    import io
+
+    records = sorted(records, key=lambda r: (r["scenario"], r["index"]))
+    n = max((len(r["metrics"]["iae"]) for r in records if r.get("metrics")), default=0)
+    metric_cols = []
+    for name in SUMMARIZED:
+        metric_cols += [name] if name.startswith("tool_") else [f"{name}_j{j + 1}" for j in range(n)]
+    keys = [v.key for v in variations]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["scenario", "name", "index", "seed", "error", "diverged", *keys, *metric_cols])
+
+    def cell(x: Any) -> str:
+        return "" if x is None else format(float(x), ".9g")
+
+    for r in records:
+        m = r.get("metrics") or {}
+        seed = r.get("overrides", {}).get("seed", "")
+        row = [r["scenario"], r["name"], r["index"], seed, r.get("error", ""), bool(r.get("diverged"))]
+        row += [cell(r.get("values", {}).get(k)) for k in keys]
+        for name in SUMMARIZED:
+            value = m.get(name)
+            if name.startswith("tool_"):
+                row.append(cell(value))
+            else:
+                values = list(value) if value is not None else [None] * n
+                row += [cell(x) for x in values + [None] * (n - len(values))]
+        w.writerow(row)
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(buf.getvalue(), encoding="utf-8")
+    tmp.replace(path)
+
+
+def _label(name: str, width: int = 16) -> str:
+    """A scenario's full name for a figure, wrapped on several lines rather than cut."""
+    import textwrap
+
+    return "\n".join(textwrap.wrap(name, width, break_on_hyphens=True, break_long_words=True)) or name
 
 
 def _write_summary_csv(path: Path, summary: dict[str, Any]) -> None:
@@ -580,6 +683,14 @@ def _write_summary_csv(path: Path, summary: dict[str, Any]) -> None:
         for stat in ("iae_mean", "iae_median", "iae_p95", "iae_worst"):
             for j, value in enumerate(entry.get(stat, [])):
                 lines.append(f"{key},{stat},j{j + 1},{value:.9g}")
+        for name, stats in entry.get("metrics", {}).items():
+            if name == "iae" or not stats:
+                continue  # the IAE's rows are above
+            for stat in STATISTICS:
+                values = stats[stat]
+                joints = ["tool"] if name.startswith("tool_") else [f"j{j + 1}" for j in range(len(values))]
+                for joint, value in zip(joints, values):
+                    lines.append(f"{key},{name}_{stat},{joint},{'' if value is None else format(value, '.9g')}")
         for stat in ("diverged_share", "failed_share", "left_band_share"):
             lines.append(f"{key},{stat},,{entry[stat]:.6g}")
     tmp = path.with_name(path.name + ".part")
@@ -606,7 +717,7 @@ def _plots(out: Path, plan: Sequence[dict[str, Any]], variations: Sequence[Varia
     for j, ax in enumerate(axes[0]):
         data = [[r["metrics"]["iae"][j] for r in records if f"{r['scenario']:02d}_{r['name']}" == nm] for nm in names]
         ax.boxplot(data)
-        ax.set_xticks(range(1, len(names) + 1), [nm[3:][:18] for nm in names], rotation=30, ha="right", fontsize=7)
+        ax.set_xticks(range(1, len(names) + 1), [_label(nm[3:]) for nm in names], rotation=30, ha="right", fontsize=7)
         ax.set_title(f"joint {j + 1}")
         ax.set_ylabel("IAE [rad·s]")
     fig.suptitle("IAE distributions over the sweep")
@@ -622,7 +733,7 @@ def _plots(out: Path, plan: Sequence[dict[str, Any]], variations: Sequence[Varia
                     if f"{r['scenario']:02d}_{r['name']}" == nm
                 ]
                 xs, ys = zip(*pts)
-                ax.plot(xs, ys, "o", ms=3, label=nm[3:][:18])
+                ax.plot(xs, ys, "o", ms=3, label=nm[3:])
             ax.set_xlabel(v.key)
             ax.set_title(f"joint {j + 1}")
             ax.set_ylabel("IAE [rad·s]")

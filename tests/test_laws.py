@@ -63,14 +63,24 @@ CONTROLLER_CASES = {
     "pd_gravity": lambda r, h: sc.PDGravity(r, h),
     "smc": lambda r, h: sc.SlidingModeBoundaryLayer(r, h),
     "user: IntegralSlidingPD": lambda r, h: IntegralSlidingPD(r, h),
+    "slotine_li": lambda r, h: sc.SlotineLi(r, h, saturate=True),
+    "operational_space": lambda r, h: sc.OperationalSpace(r, h),
+    "task_super_twisting": lambda r, h: sc.TaskSpaceSuperTwisting(r, h),
 }
+#: The task-space and passivity laws are paired with one observer (every observer is paired with the others).
+NEWER = ("slotine_li", "operational_space", "task_super_twisting")
+
+
+def _builtin(registry):
+    """The package's own laws (a plugin a test imported registers in the same registry)."""
+    return {n for n in registry.names() if registry.get(n).__module__.startswith("sensorless_ctrl.")}
 
 
 def test_every_registered_law_is_covered():
     observers = {k.split(" ")[0] for k in OBSERVER_CASES}
     controllers = set(CONTROLLER_CASES)
-    assert set(sc.OBSERVERS.names()) <= observers
-    assert set(sc.CONTROLLERS.names()) <= controllers
+    assert _builtin(sc.OBSERVERS) <= observers
+    assert _builtin(sc.CONTROLLERS) <= controllers
 
 
 def robots():
@@ -112,7 +122,8 @@ def flat(state):
     return np.atleast_1d(np.asarray(state, dtype=float))
 
 
-PAIRS = [(o, c, "catalyst5") for o in OBSERVER_CASES for c in CONTROLLER_CASES]
+PAIRS = [(o, c, "catalyst5") for o in OBSERVER_CASES for c in CONTROLLER_CASES if c not in NEWER]
+PAIRS += [("levant", c, "catalyst5") for c in NEWER]
 PAIRS += [(o, "super_twisting", "continuous") for o in OBSERVER_CASES]
 PAIRS += [("levant", c, "continuous") for c in CONTROLLER_CASES if c != "super_twisting"]
 
@@ -206,8 +217,14 @@ def test_traced_controller_matches_the_numeric_update(name, robot_name):
         state = rng.normal(0, 1, law.n_state) if law.n_state else None
         s1, tau = controller.update(ops, state, t, qh, vh, qd, dqd, ddqd)
         got = law.step(flat(state), t, qh, vh, qd, dqd, ddqd)
-        close(got[0], flat(s1))
-        close(got[1], tau)
+        tol = 1e-12
+        if isinstance(controller, sc.TaskSpaceController):
+            # A task law solves with Λ⁻¹ = J M⁻¹ Jᵀ, which a random posture can make ill-conditioned:
+            # numpy's LAPACK and CasADi's symbolic solve then differ by round-off times its condition.
+            J = ops.frame_jacobian(qh)[:3]
+            tol *= max(1.0, np.linalg.cond(J @ np.linalg.solve(ops.mass(qh), J.T)))
+        close(got[0], flat(s1), tol)
+        close(got[1], tau, tol)
 
 
 def test_sensorless_loop_ignores_the_true_velocity(catalyst):

@@ -167,7 +167,8 @@ def test_compiled_sweep_records_do_not_depend_on_workers_or_lanes(tmp_path):
         alone = scenario.with_overrides(case["overrides"])
         result = alone.run()
         m = alone.data["metrics"]
-        expected = json.loads(json.dumps(compute_metrics(result, m["band_rad"], m["t_settle_s"]).to_dict()))
+        metrics = compute_metrics(result, m["band_rad"], m["t_settle_s"], robot=alone.robot())
+        expected = json.loads(json.dumps(metrics.to_dict()))
         assert seen[0][f"run_{case['index']:05d}.json"] == expected
 
 

@@ -61,6 +61,12 @@ class PDGravity(Controller):
         return {"name": self.registered_name, "kp": self.kp.tolist(), "kd": self.kd.tolist()}
 
 
+def _scaled(robot: Robot, law: str) -> dict[str, Any]:
+    from sensorless_ctrl.scenario import default_parameters
+
+    return default_parameters(robot, law)
+
+
 @CONTROLLERS.register("computed_torque")
 class ComputedTorque(Controller):
     """τ = M̂(q̂)(q̈d + Kd ė + Kp e) + Ĉ(q̂, q̂̇) q̂̇ + ĝ(q̂).
@@ -70,8 +76,9 @@ class ComputedTorque(Controller):
     Args:
         robot: The controller's robot model.
         dt_s: Sample time [s].
-        kp: Kp per joint [1/s²].
-        kd: Kd per joint [1/s].
+        kp: Kp per joint [1/s²]. Left out with kd: the model-scaled ones a scenario file gives
+            (:func:`~sensorless_ctrl.scenario.default_parameters`; 100 on the Catalyst), else 100.
+        kd: Kd per joint [1/s] (as kp; 20 when kp alone is given).
         saturate: Clip the torque at the model's effort limits.
     """
 
@@ -79,13 +86,14 @@ class ComputedTorque(Controller):
         self,
         robot: Robot,
         dt_s: float,
-        kp: float | tuple[float, ...] = 100.0,
-        kd: float | tuple[float, ...] = 20.0,
+        kp: float | tuple[float, ...] | None = None,
+        kd: float | tuple[float, ...] | None = None,
         saturate: bool = False,
     ) -> None:
         super().__init__(robot, dt_s, saturate)
-        self.kp = per_joint("kp", kp, self.n)
-        self.kd = per_joint("kd", kd, self.n)
+        scaled = _scaled(robot, "computed_torque") if kp is None and kd is None else {}
+        self.kp = per_joint("kp", scaled.get("kp", 100.0) if kp is None else kp, self.n)
+        self.kd = per_joint("kd", scaled.get("kd", 20.0) if kd is None else kd, self.n)
 
     def update(
         self, ops: Backend, state: Any, t_s: Any, q_hat: Any, v_hat: Any, qd: Any, dqd: Any, ddqd: Any

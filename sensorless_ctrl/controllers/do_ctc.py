@@ -40,6 +40,12 @@ PAPER_DOCTC_GAINS = {"kp": (375.0, 2375.0, 2375.0, 1375.0, 1125.0), "kv": (300.0
 register_preset("catalyst5", "do_ctc", PAPER_DOCTC_GAINS)
 
 
+def _scaled(robot: Robot, law: str) -> dict[str, Any]:
+    from sensorless_ctrl.scenario import default_parameters
+
+    return default_parameters(robot, law)
+
+
 @CONTROLLERS.register("do_ctc")
 class DisturbanceObserverCTC(Controller):
     """Computed torque with Chen's nonlinear disturbance observer.
@@ -47,8 +53,10 @@ class DisturbanceObserverCTC(Controller):
     Args:
         robot: The controller's robot model.
         dt_s: Sample time Ts [s].
-        kp: Kp per joint [1/s²]. Default: the paper's on the Catalyst, 100 elsewhere.
-        kv: Kv per joint [1/s]. Default: the paper's on the Catalyst, 20 elsewhere.
+        kp: Kp per joint [1/s²]. Default: the paper's on the Catalyst; elsewhere, when kp and kv
+            are both left out, the model-scaled ones a scenario file gives
+            (:func:`~sensorless_ctrl.scenario.default_parameters`), else 100.
+        kv: Kv per joint [1/s]. Default: as kp (20 when kp alone is given).
         observer_bandwidth_rad_s: ωo [rad/s] of the default observer gain.
         observer_gain: K per joint [kg·m²/s] (overrides ωo).
         saturate: Clip the torque at the model's effort limits.
@@ -66,6 +74,8 @@ class DisturbanceObserverCTC(Controller):
     ) -> None:
         super().__init__(robot, dt_s, saturate)
         gains = preset(robot, "do_ctc", {"kp": 100.0, "kv": 20.0})  # the paper's on the Catalyst
+        if kp is None and kv is None:  # a scenario file's model-scaled defaults (none on the Catalyst)
+            gains = {**gains, **_scaled(robot, "do_ctc")}
         self.kp = per_joint("kp", gains["kp"] if kp is None else kp, self.n)
         self.kv = per_joint("kv", gains["kv"] if kv is None else kv, self.n)
         self.observer_bandwidth_rad_s = positive_scalar("observer_bandwidth_rad_s", observer_bandwidth_rad_s)

@@ -31,6 +31,12 @@ __all__ = ["PAPER_TABLE3", "SuperTwisting"]
 PAPER_TABLE3 = {"a": 40.0, "b": 150.0, "c": 5.0}
 
 
+def _scaled(robot: Robot, law: str) -> dict[str, Any]:
+    from sensorless_ctrl.scenario import default_parameters
+
+    return default_parameters(robot, law)
+
+
 @CONTROLLERS.register("super_twisting")
 class SuperTwisting(Controller):
     """Super-twisting sliding-mode controller with computed-torque terms.
@@ -39,7 +45,9 @@ class SuperTwisting(Controller):
         robot: The controller's robot model (nominal: it never sees the payload or mass errors).
         dt_s: Sample time Ts [s].
         a: Gain of |σ|^(1/2) sign σ per joint [rad^(1/2)/s^(3/2)] (> 0).
-        b: Gain of ∫ sign σ per joint [rad/s³] (> 0).
+        b: Gain of ∫ sign σ per joint [rad/s³] (> 0). When a and b are both left out they are
+            the model-scaled ones a scenario file gives (:func:`~sensorless_ctrl.scenario.default_parameters`):
+            Table 3 on the Catalyst; when one is given, the other is Table 3's.
         c: Slope of the sliding surface per joint [1/s] (> 0).
         saturate: Clip the torque at the model's effort limits.
     """
@@ -48,14 +56,15 @@ class SuperTwisting(Controller):
         self,
         robot: Robot,
         dt_s: float,
-        a: float | tuple[float, ...] = PAPER_TABLE3["a"],
-        b: float | tuple[float, ...] = PAPER_TABLE3["b"],
+        a: float | tuple[float, ...] | None = None,
+        b: float | tuple[float, ...] | None = None,
         c: float | tuple[float, ...] = PAPER_TABLE3["c"],
         saturate: bool = False,
     ) -> None:
         super().__init__(robot, dt_s, saturate)
-        self.a = per_joint("a", a, self.n)
-        self.b = per_joint("b", b, self.n)
+        scaled = _scaled(robot, "super_twisting") if a is None and b is None else {}
+        self.a = per_joint("a", scaled.get("a", PAPER_TABLE3["a"]) if a is None else a, self.n)
+        self.b = per_joint("b", scaled.get("b", PAPER_TABLE3["b"]) if b is None else b, self.n)
         self.c = per_joint("c", c, self.n)
         self._tsb = self.dt_s * self.b
 

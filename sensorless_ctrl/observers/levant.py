@@ -121,8 +121,9 @@ class LevantDifferentiator(Observer):
         lambda0: λ0 per joint (> 1). Default: Table 2 on the Catalyst, 1.1 elsewhere.
         lambda1: λ1 per joint (> 0). Default: Table 2 on the Catalyst, 1.5 elsewhere.
         L: Bound of |α̈| per joint [rad/s²] (> 0). Default: Table 2 on the Catalyst; elsewhere
-            300 rad/s², which covers the accelerations of a super-twisting controller's reaching
-            phase (a smaller L gives less noise but loses track of a fast transient).
+            the model-scaled L a scenario file gives (:func:`~sensorless_ctrl.scenario.default_parameters`,
+            at least 300 rad/s², which covers the accelerations of a super-twisting controller's
+            reaching phase; a smaller L gives less noise but loses track of a fast transient).
         scheme: ``"implicit"`` (default) or ``"explicit"``.
     """
 
@@ -142,7 +143,11 @@ class LevantDifferentiator(Observer):
         self.lambda1 = per_joint(
             "lambda1", _default_table(robot, "lambda1", 1.5) if lambda1 is None else lambda1, self.n
         )
-        self.L = per_joint("L", _default_table(robot, "L", DEFAULT_L) if L is None else L, self.n, positive=True)
+        if L is None:  # Table 2 on the Catalyst, else a scenario file's model-scaled L
+            from sensorless_ctrl.scenario import default_parameters
+
+            L = default_parameters(robot, "levant").get("L", _default_table(robot, "L", DEFAULT_L))
+        self.L = per_joint("L", L, self.n, positive=True)
         if scheme not in ("implicit", "explicit"):
             raise InvalidParameterError("scheme", scheme, '"implicit" or "explicit"')
         self.scheme = scheme
