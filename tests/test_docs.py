@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import sensorless_ctrl as sc
+
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = sorted((ROOT / "docs").glob("*.md")) + [ROOT / "README.md"]
 BLOCK = re.compile(r"```python\n(.*?)```", re.DOTALL)
@@ -134,3 +136,23 @@ def test_shell_blocks_run(page, tmp_path):
             ["bash", "-e", "-c", shortened(block)], cwd=tmp_path, env=env, capture_output=True, text=True, check=False
         )
         assert proc.returncode == 0, f"{page.name}:\n{block}\n{proc.stderr[-2000:]}"
+
+
+@pytest.mark.parametrize(("script", "law"), [("slotine_li.py", "UserSlotineLi"), ("task_space.py", "UserTaskSpace")])
+def test_user_examples_on_the_design_api_run_sensorless_on_both_engines_and_export(script, law, capsys, monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / "examples"))
+    namespace = runpy.run_path(str(ROOT / "examples" / script))
+    from _compare import run_both_engines
+
+    runs = run_both_engines(namespace[law], duration_s=1.0)
+    assert runs["compiled"].meta["engine"] == "compiled"
+    early = runs["python"].t_s <= 0.02
+    assert np.abs(runs["python"].q[early] - runs["compiled"].q[early]).max() < 1e-8
+    robot = sc.load_robot("catalyst5")
+    metrics = sc.compute_metrics(runs["python"], t_settle_s=0.5, robot=robot)
+    assert metrics.tool_peak_after_mm < 10.0  # the tool tracks the circle within 1 cm (measured: 7.3 and 1.9 mm)
+    out = capsys.readouterr().out
+    assert "engines' largest |Δq|" in out and f"exported {law}_step" in out and "tool error" in out
+    tree = ast.parse((ROOT / "examples" / script).read_text())
+    cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == law)
+    assert cls.end_lineno - cls.lineno + 1 < 30  # the law itself is short
