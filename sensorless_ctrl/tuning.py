@@ -90,6 +90,9 @@ def _defaults(scenario: Scenario, name: str) -> Any:
         raise InvalidParameterError("params", name, f"a parameter of the {section}: {', '.join(allowed)}")
     value = getattr(part, key, None)
     if isinstance(value, np.ndarray):
+        flat = value.ravel()
+        if flat.size and np.all(flat == flat[0]):
+            return float(flat[0])  # one value on every joint (Table 3's a, say) is tuned as one number
         return value.tolist()
     if not isinstance(value, int | float):
         raise InvalidParameterError(f"params[{name!r}]", value, "a numeric gain")

@@ -219,14 +219,23 @@ def test_new_laws_export(tmp_path):
         assert np.allclose(np.array(out[-1]).ravel(), tau, rtol=1e-9, atol=1e-9), law
 
 
-def test_bench_all_has_the_new_laws_and_they_trace(tmp_path):
+def test_bench_all_has_the_new_laws_and_they_trace():
+    from types import SimpleNamespace
+
     from sensorless_ctrl.bench import bench_cases
     from sensorless_ctrl.study import run_study
     from sensorless_ctrl.symbolic import trace
 
+    from .conftest import shared_output
     from .test_reproduction import TINY
 
-    study = run_study(tmp_path / "study", TINY, workers=1, figures=False)
+    # The session's TINY study (built once, shared with the reproduction tests), as bench_cases reads it.
+    out = shared_output("study", lambda folder: run_study(folder, TINY, workers=1, show_progress=False))
+    study = SimpleNamespace(
+        identification=json.loads((out / "identification.json").read_text()),
+        calibration=json.loads((out / "calibration.json").read_text()),
+        config=TINY,
+    )
     cases = bench_cases(study, 0.5, include_all=True)
     for law in ("slotine_li", "operational_space", "task_super_twisting"):
         mine = [c for c in cases if c.label == f"{law}+levant"]
@@ -386,7 +395,7 @@ def _project(folder, urdf=True):
     return folder / "s.toml"
 
 
-def test_a_scenario_names_its_plugin_and_urdf_relative_to_itself(tmp_path):
+def test_a_scenario_names_its_plugin_and_urdf_relative_to_itself_and_its_result_finds_the_robot(tmp_path):
     scenario = _project(tmp_path / "project")
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
@@ -399,14 +408,10 @@ def test_a_scenario_names_its_plugin_and_urdf_relative_to_itself(tmp_path):
     # the result finds its robot later, from yet another folder
     anim = _cli("animate", elsewhere / "run-out" / "result.npz", "--out", "a.gif", "--max-frames", "5", cwd=tmp_path)
     assert anim.returncode == 0, anim.stderr
-
-
-def test_a_result_whose_robot_moved_says_robot_urdf(tmp_path):
-    scenario = _project(tmp_path / "p")
-    assert _cli("run", scenario, "--out", tmp_path / "o", cwd=tmp_path).returncode == 0
-    (tmp_path / "p" / "arm.urdf").rename(tmp_path / "p" / "moved.urdf")
-    out = _cli("animate", tmp_path / "o" / "result.npz", "--out", tmp_path / "a.gif", cwd=tmp_path)
-    assert out.returncode != 0 and "--robot" in out.stderr and "URDF" in out.stderr
+    # once the robot has moved, the message says how to give it
+    (tmp_path / "project" / "arm.urdf").rename(tmp_path / "project" / "moved.urdf")
+    lost = _cli("animate", elsewhere / "run-out" / "result.npz", "--out", "b.gif", cwd=tmp_path)
+    assert lost.returncode != 0 and "--robot" in lost.stderr and "URDF" in lost.stderr
 
 
 def test_plugin_on_the_command_line_list_export_and_errors(tmp_path):
