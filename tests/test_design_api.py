@@ -287,7 +287,7 @@ def test_the_readme_example_has_a_meaningful_window():
 
 
 # ----------------------------------------------------------------------------- defaults
-ARMS = ["ur5", "panda", "kinova", DATA / "arm3_continuous.urdf", DATA / "arm3_revolute.urdf"]
+ARMS = ["ur5", "kinova", "z1", DATA / "arm3_continuous.urdf", DATA / "arm3_revolute.urdf"]
 
 
 @pytest.mark.parametrize("name", ARMS, ids=lambda a: str(a).rsplit("/", 1)[-1])
