@@ -213,6 +213,7 @@ class NumpyBackend(Backend):
         model = pin.Model(base.model) if payload else base.model
         data = model.createData()
         self._model, self._data = model, data
+        self._lower = np.tril_indices(model.nv, -1)
         self.rnea = partial(pin.rnea, model, data)
         self.nle = partial(pin.nonLinearEffects, model, data)
         self.gravity = partial(pin.computeGeneralizedGravity, model, data)
@@ -233,14 +234,16 @@ class NumpyBackend(Backend):
         return np.concatenate([np.atleast_1d(p) for p in parts])
 
     def mass(self, q: np.ndarray) -> np.ndarray:
-        M: np.ndarray = pin.crba(self._model, self._data, q)
-        full: np.ndarray = np.triu(M) + np.triu(M, 1).T
-        return full
+        # Pinocchio fills the upper triangle; the lower one is mirrored by index (np.triu builds masks
+        # at each call, a tenth of a Python-engine sample of a law that uses M).
+        M: np.ndarray = pin.crba(self._model, self._data, q).copy()
+        M[self._lower] = M.T[self._lower]
+        return M
 
     def mass_inverse(self, q: np.ndarray) -> np.ndarray:
-        Mi: np.ndarray = pin.computeMinverse(self._model, self._data, q)
-        full: np.ndarray = np.triu(Mi) + np.triu(Mi, 1).T
-        return full
+        Mi: np.ndarray = pin.computeMinverse(self._model, self._data, q).copy()
+        Mi[self._lower] = Mi.T[self._lower]
+        return Mi
 
     def coriolis(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         C: np.ndarray = pin.computeCoriolisMatrix(self._model, self._data, q, v).copy()
