@@ -223,18 +223,15 @@ def test_bench_all_has_the_new_laws_and_they_trace():
     from types import SimpleNamespace
 
     from sensorless_ctrl.bench import bench_cases
-    from sensorless_ctrl.study import run_study
+    from sensorless_ctrl.study import StudyConfig
     from sensorless_ctrl.symbolic import trace
 
-    from .conftest import shared_output
-    from .test_reproduction import TINY
-
-    # The session's TINY study (built once, shared with the reproduction tests), as bench_cases reads it.
-    out = shared_output("study", lambda folder: run_study(folder, TINY, workers=1, show_progress=False))
+    # The documented study's identification and calibration (docs/study), as bench_cases reads a study.
+    docs = DATA.parent.parent / "docs" / "study"
     study = SimpleNamespace(
-        identification=json.loads((out / "identification.json").read_text()),
-        calibration=json.loads((out / "calibration.json").read_text()),
-        config=TINY,
+        identification=json.loads((docs / "identification.json").read_text()),
+        calibration=json.loads((docs / "calibration.json").read_text()),
+        config=StudyConfig(),
     )
     cases = bench_cases(study, 0.5, include_all=True)
     for law in ("slotine_li", "operational_space", "task_super_twisting"):

@@ -144,12 +144,12 @@ def test_user_examples_on_the_design_api_run_sensorless_on_both_engines_and_expo
     namespace = runpy.run_path(str(ROOT / "examples" / script))
     from _compare import run_both_engines
 
-    runs = run_both_engines(namespace[law], duration_s=1.0)
+    runs = run_both_engines(namespace[law], duration_s=0.7)
     assert runs["compiled"].meta["engine"] == "compiled"
     early = runs["python"].t_s <= 0.02
     assert np.abs(runs["python"].q[early] - runs["compiled"].q[early]).max() < 1e-8
     robot = sc.load_robot("catalyst5")
-    metrics = sc.compute_metrics(runs["python"], t_settle_s=0.5, robot=robot)
+    metrics = sc.compute_metrics(runs["python"], t_settle_s=0.2, robot=robot)
     assert metrics.tool_peak_after_mm < 10.0  # the tool tracks the circle within 1 cm (measured: 7.3 and 1.9 mm)
     out = capsys.readouterr().out
     assert "engines' largest |Δq|" in out and f"exported {law}_step" in out and "tool error" in out
