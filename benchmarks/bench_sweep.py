@@ -15,7 +15,11 @@ Prints, measured side by side on this machine:
 
 The one-time compilations are done first and reported apart (they are cached on disk).
 
-    python benchmarks/bench_sweep.py [--runs 48] [--duration 10]
+    python benchmarks/bench_sweep.py [--runs 48] [--duration 10] [--sections 1,2,3,4]
+
+Sweeps without histories accumulate their metrics inside the rollout
+(:func:`~sensorless_ctrl.engine.compiled.streamed_metrics_batch`); section 2 prints that rate
+beside the rollout's, and the time a run takes besides its rollout.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from sensorless_ctrl.engine.compiled import (
     sample_inputs,
     simulate_compiled,
     simulate_compiled_batch,
+    streamed_metrics_batch,
 )
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
 from sensorless_ctrl.simulate import prepare_run, simulate
@@ -60,7 +65,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=48, help="runs per sweep measurement (default 48)")
     parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run (default 10)")
+    parser.add_argument(
+        "--sections", default="1,2,3,4", help="which measurements to make, comma-separated (default all: 1,2,3,4)"
+    )
     args = parser.parse_args()
+    sections = {int(x) for x in args.sections.split(",") if x.strip()}
     cache = tempfile.mkdtemp(prefix="sc-engine-cache-")
     os.environ["SENSORLESS_CTRL_CACHE"] = cache
     scen = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml").with_overrides(
@@ -80,7 +89,7 @@ def main() -> None:
     print(f"\n1. sweep of {args.runs} runs, compiled engine, 8 lanes, payload and J2 mass varied")
     vary = [parse_vary(v) for v in VARY]
     rates = {}
-    for workers in (1, 2):
+    for workers in (1, 2) if 1 in sections else ():
         with tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()
             run_sweep([scen], Path(tmp) / "s", args.runs, vary, 0, workers, show_progress=False, lanes=8)
@@ -90,7 +99,8 @@ def main() -> None:
             f"  {workers} worker(s): {wall:6.2f} s, {rates[workers]:6.1f} runs/min; "
             f"1000 runs would take {1000 / rates[workers]:.2f} min (extrapolated from {args.runs})"
         )
-    print(f"  scaling 1 -> 2 workers: {rates[2] / rates[1]:.2f}x   (targets: >= 250 runs/min, >= 1.8x)")
+    if rates:
+        print(f"  scaling 1 -> 2 workers: {rates[2] / rates[1]:.2f}x   (targets: >= 250 runs/min, >= 1.8x)")
 
     print("\n2. batched rollouts, one core: 8 runs of the paper circle (rollout alone; whole runs)")
     runs = [CompiledRun(b.plant, b.observer, b.controller, b.reference, args.duration, b.q0, None, s) for s in range(8)]
@@ -98,8 +108,9 @@ def main() -> None:
         b.plant, b.observer, b.controller, b.reference, args.duration, d["h_s"], d["Ts_s"], b.q0, None, 0
     )
     inputs = sample_inputs(prep, b.plant)
-    rollout_rate, run_rate = {}, {}
-    for lanes in LANES:
+    rollout_rate, run_rate, streamed_rate = {}, {}, {}
+    scoring = [(scen.spec.metrics.band_rad, scen.spec.metrics.t_settle_s)] * len(runs)
+    for lanes in LANES if 2 in sections else ():
         engine = get_engine(b.plant, b.observer, b.controller, d["h_s"], prep.m, lanes)
         U = np.repeat(inputs[:, :, None], lanes, axis=2)
         x0 = np.zeros((engine.n_state, lanes))
@@ -107,19 +118,28 @@ def main() -> None:
         rollout_rate[lanes] = lanes / rollout_wall
         wall = best_of(lambda lanes=lanes: simulate_compiled_batch(runs, h_s=d["h_s"], lanes=lanes), 2)
         run_rate[lanes] = len(runs) / wall
+        wall = best_of(lambda lanes=lanes: streamed_metrics_batch(runs, scoring, h_s=d["h_s"], lanes=lanes), 2)
+        streamed_rate[lanes] = len(runs) / wall
+        overhead_ms = 1e3 * (1 / streamed_rate[lanes] - 1 / rollout_rate[lanes])
         print(
             f"  {lanes} lane(s): rollout {rollout_rate[lanes]:6.2f} runs/s "
-            f"({1e6 / (rollout_rate[lanes] * steps):.3f} µs/run-step); whole runs {run_rate[lanes]:6.2f} runs/s"
+            f"({1e6 / (rollout_rate[lanes] * steps):.3f} µs/run-step); whole runs {run_rate[lanes]:6.2f} runs/s "
+            f"with histories, {streamed_rate[lanes]:6.2f} runs/s with the metrics streamed "
+            f"({100 * streamed_rate[lanes] / rollout_rate[lanes]:.0f} % of the rollout's rate; "
+            f"{overhead_ms:.1f} ms a run besides the rollout)"
         )
-    best = max(rollout_rate, key=rollout_rate.get)
-    print(
-        f"  best rollout: {best} lanes, {rollout_rate[best] / rollout_rate[1]:.2f}x over 1 lane "
-        f"(whole runs: {run_rate[best] / run_rate[1]:.2f}x; the rest is Python: inputs, results, metrics)"
-    )
+    if rollout_rate:
+        best = max(rollout_rate, key=rollout_rate.get)
+        print(
+            f"  best rollout: {best} lanes, {rollout_rate[best] / rollout_rate[1]:.2f}x over 1 lane "
+            f"(whole runs: {run_rate[best] / run_rate[1]:.2f}x; the rest is Python: inputs, results, metrics); "
+            f"on 2 cores the streamed runs would reach {2 * 60 * streamed_rate[best]:.0f} runs/min "
+            f"and the rollout alone {2 * 60 * rollout_rate[best]:.0f} (target: 2000)"
+        )
 
     print("\n3. the main job: bench (the reduced study + 4 runs with figures and animations), reproduce --quick")
     env = {**os.environ, "MPLBACKEND": "Agg"}
-    for command, target in ((["bench"], 30), (["reproduce", "--quick"], 20)):
+    for command, target in ((["bench"], 30), (["reproduce", "--quick"], 20)) if 3 in sections else ():
         for label, cache_dir in (
             ("cold engine cache", tempfile.mkdtemp(prefix="sc-cold-")),
             ("warm engine cache", cache),
@@ -136,6 +156,8 @@ def main() -> None:
                     f"   (target <= {target} s){'; ' + parts[0] if parts else ''}"
                 )
 
+    if 4 not in sections:
+        return
     print("\n4. both engines on the same 10 s run (one core)")
     call = (b.plant, b.observer, b.controller, b.reference, 10.0)
     kw = {"h_s": d["h_s"], "Ts_s": d["Ts_s"], "q0": b.q0, "seed": d["seed"]}

@@ -158,7 +158,7 @@ def _run_batch(cases: list[tuple[Any, ...]], lanes: int = 8, plugins: Sequence[s
         start = time.perf_counter()
         try:
             scenario = Scenario.from_dict(data).with_overrides(overrides)
-            if scenario.spec.engine != "python" and lanes > 1:
+            if scenario.spec.engine != "python":  # one lane too: the same streamed metrics, whatever the lanes
                 built = scenario.build(cache=_BUILD_CACHE)
                 key = scenario.library_key(built)
                 if key is not None:
@@ -175,13 +175,20 @@ def _run_batch(cases: list[tuple[Any, ...]], lanes: int = 8, plugins: Sequence[s
 def _run_compiled_group(
     members: list[tuple[int, Scenario, Any, float]], cases: list[Any], records: list[Any], lanes: int
 ) -> None:
-    from sensorless_ctrl.engine.compiled import simulate_compiled_batch
+    from sensorless_ctrl.engine.compiled import simulate_compiled_batch, streamed_metrics_batch
 
     first = members[0][1].spec
     runs = [s.compiled_run(b) for _, s, b, _ in members]
     start = time.perf_counter()
+    # Without histories to store, the metrics are accumulated inside the rollout (no outputs kept).
+    streamed = not any(len(cases[i]) > 2 and cases[i][2] for i, *_ in members)
+    n_lanes = min(lanes, _lanes_for(len(runs)))
     try:
-        outs = simulate_compiled_batch(runs, h_s=first.h_s, Ts_s=first.Ts_s, lanes=min(lanes, _lanes_for(len(runs))))
+        if streamed:
+            scoring = [(s.spec.metrics.band_rad, s.spec.metrics.t_settle_s) for _, s, _, _ in members]
+            outs: list[Any] = streamed_metrics_batch(runs, scoring, h_s=first.h_s, Ts_s=first.Ts_s, lanes=n_lanes)
+        else:
+            outs = simulate_compiled_batch(runs, h_s=first.h_s, Ts_s=first.Ts_s, lanes=n_lanes)
     except SensorlessCtrlError:
         # Not compilable, no compiler, or a case the batch cannot take: each case then runs alone,
         # where "auto" falls back to Python and any other error is recorded against its own case.
@@ -193,6 +200,8 @@ def _run_compiled_group(
         record: dict[str, Any] = {"token": uuid.uuid4().hex, "pid": os.getpid()}
         if isinstance(out, SensorlessCtrlError):
             record.update(metrics=None, error=f"{type(out).__name__}: {out}", diverged=True)
+        elif streamed:
+            record.update(metrics=out.to_dict(), error="", diverged=False)
         else:
             record.update(metrics=scenario.metrics_of(out).to_dict(), error="", diverged=False)
             _save_history(out, cases[i])

@@ -149,13 +149,23 @@ def test_compiled_sample_takes_the_python_step(observer_name, controller_name, r
         x_next, out = (np.array(z).ravel() for z in fn(x, U[k]))
         q1, v1, ostate, cstate, tau, y, qh, vh, c_before = sample(k, q, v, ostate, cstate)
         expected_x = np.concatenate([q1, v1, flat(ostate), flat(cstate), pi])
-        expected_out = np.concatenate([q, v, tau, y, qh, vh, c_before])
+        # what the rollout's metrics read: qd ⊖ q, q ⊖ q̂ and the tool at q and qd (Pinocchio's own)
+        qd_k = prep.ref.q[k]
+        tool = [_tool(robot, x) for x in (q, qd_k)]
+        metric_outs = [pin.difference(robot.model, q, qd_k), pin.difference(robot.model, qh, q), *tool]
+        expected_out = np.concatenate([q, v, tau, y, qh, vh, c_before, *metric_outs])
         scale = np.maximum(1.0, np.abs(expected_x))
         worst = max(worst, (np.abs(x_next - expected_x) / scale).max())
         np.testing.assert_allclose(out, expected_out, rtol=1e-9, atol=1e-9)
         q, v = q1, v1
     assert worst < 1e-9, worst
     assert nq + nv + n_o + n_c + pi.size == fn.size1_in(0)
+
+
+def _tool(robot, q):
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, q)
+    return data.oMf[robot.tool_frame_id].translation.copy()
 
 
 def random_configuration(robot, rng):

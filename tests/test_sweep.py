@@ -169,7 +169,15 @@ def test_compiled_sweep_records_do_not_depend_on_workers_or_lanes(tmp_path):
         m = alone.data["metrics"]
         metrics = compute_metrics(result, m["band_rad"], m["t_settle_s"], robot=alone.robot())
         expected = json.loads(json.dumps(metrics.to_dict()))
-        assert seen[0][f"run_{case['index']:05d}.json"] == expected
+        got = seen[0][f"run_{case['index']:05d}.json"]
+        # the sweep's metrics are accumulated inside the rollout: the joint metrics are the same
+        # bits, the tool's (another forward kinematics, another summation order) within 1e-12
+        assert got.keys() == expected.keys()
+        for key, value in expected.items():
+            if key.startswith("tool_"):
+                assert got[key] == pytest.approx(value, rel=1e-12), key
+            else:
+                assert got[key] == value, key
 
 
 @pytest.mark.skipif(c_compiler() is None, reason="the compiled engine needs a C compiler")

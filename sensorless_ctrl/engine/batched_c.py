@@ -25,9 +25,11 @@ import casadi as ca
 from sensorless_ctrl.errors import InvalidParameterError, NotCompilableError
 
 __all__ = [
+    "ACC_SLOTS",
     "COMPILE_FLAGS",
     "OPT_LEVELS",
     "SUPPORTED_OPERATIONS",
+    "acc_offsets",
     "compile_flags",
     "generate",
     "generate_units",
@@ -187,13 +189,135 @@ def generate(fn: ca.Function, lanes: int) -> str:
     return "\n".join(generate_units(fn, lanes, 1))
 
 
-def generate_units(fn: ca.Function, lanes: int, units: int) -> list[str]:
+#: The accumulators of the streamed metrics, per lane: slot name → number of entries (nv: one per joint).
+#: ``S_*`` are sums, ``P_*`` the previous sample's values (for the trapezoids), ``R_*`` sums of squares
+#: over the "after" window, ``K_*`` peaks.
+ACC_SLOTS = (
+    ("S_IAE", "nv"), ("S_ISE", "nv"), ("S_ITAE", "nv"), ("S_EFF", "nv"), ("S_TV", "nv"),
+    ("P_ABS", "nv"), ("P_SQ", "nv"), ("P_TABS", "nv"), ("P_TAU2", "nv"), ("P_TAU", "nv"),
+    ("R_E", "nv"), ("K_E", "nv"), ("CONV", "nv"), ("OUT_LAST", "nv"), ("EVER_OUT", "nv"),
+    ("K_TAU", "nv"), ("R_EQ", "nv"), ("R_EV", "nv"), ("K_EV", "nv"),
+    ("T_IAE", 1), ("T_PREV", 1), ("T_R", 1), ("T_K", 1),
+    ("N_AFTER", 1), ("PREV_T", 1), ("BAD_K", 1), ("BAD_J", 1), ("BAD_WHY", 1), ("BAD_V", 1),
+)  # fmt: skip
+
+
+def acc_offsets(nv: int) -> dict[str, tuple[int, int]]:
+    """Slot name → (first, end) row of the accumulator array ``acc[rows][B]`` (see :data:`ACC_SLOTS`)."""
+    out, row = {}, 0
+    for name, size in ACC_SLOTS:
+        n = nv if size == "nv" else int(size)
+        out[name] = (row, row + n)
+        row += n
+    return out
+
+
+def _accumulator(layout: dict[str, tuple[int, int]], n_y: int, n_u: int) -> list[str]:
+    """C of ``accumulate``: one sample's contribution to every lane's metrics, as numpy computes them.
+
+    Each sum runs sample after sample, as numpy's reductions along the samples axis do, each term
+    written as :func:`~sensorless_ctrl.metrics.compute_metrics` writes it (trapezoid terms
+    ``d * (y1 + y0) / 2.0``), so that the streamed metrics equal the Python ones (a test holds them
+    to 1e-12). The first non-finite output or speed above the bound stops a lane (BAD_K, BAD_J).
+    """
+    nv = layout["y.e"][1] - layout["y.e"][0]
+    off = acc_offsets(nv)
+    lines = [f"#define NV {nv}", f"#define NY {n_y}", f"#define NU {n_u}"]
+    lines += [f"#define {name} {a}" for name, (a, _) in off.items()]
+    lines.append(f"#define N_ACC {sum(b - a for a, b in off.values())}")
+    y = {name: layout[name][0] for name in ("y.q", "y.v", "y.tau", "y.v_hat", "y.e", "y.e_hat_q", "y.p", "y.pd")}
+    t_col = layout["u.t"][0]
+    lines += [
+        "#define A(slot, j) acc[((slot) + (j)) * B + i]",
+        "static void accumulate(const double* y, const double* u, double* acc, long long k,",
+        "                       const long long* n_valid, const double* par) {",
+        "  for (int i = 0; i < B; ++i) {",
+        "    if (k >= n_valid[i] || A(BAD_K, 0) >= 0.0) continue;",
+        "    const double band = par[i], start = par[B + i], vb2 = par[2 * B + i];",
+        f"    const double t = u[{t_col} * B + i];",
+        "    double vv = 0.0; int finite = 1, jbad = -1;",
+        "    for (int r = 0; r < NY; ++r) if (!isfinite(y[r * B + i])) { finite = 0; if (jbad < 0) jbad = r; }",
+        f"    for (int j = 0; j < NV; ++j) vv += y[({y['y.v']} + j) * B + i] * y[({y['y.v']} + j) * B + i];",
+        "    if (!finite || !(vv < vb2)) {",
+        "      A(BAD_K, 0) = (double)k; A(BAD_WHY, 0) = finite ? 1.0 : 2.0; A(BAD_V, 0) = sqrt(vv);",
+        "      int jmax = 0; double vmax = -1.0;",
+        f"      for (int j = 0; j < NV; ++j) {{ double w = fabs(y[({y['y.v']} + j) * B + i]);"
+        " if (!(w <= vmax)) { vmax = w; jmax = j; } }",
+        "      A(BAD_J, 0) = finite ? (double)jmax : (double)jbad;",
+        "      continue;",
+        "    }",
+        "    const int after = t >= start;",
+        "    const double d = t - A(PREV_T, 0);",
+        "    for (int j = 0; j < NV; ++j) {",
+        f"      const double e = y[({y['y.e']} + j) * B + i], a = fabs(e), sq = e * e, ta = t * a;",
+        f"      const double tau = y[({y['y.tau']} + j) * B + i], tau2 = tau * tau;",
+        f"      const double eq = y[({y['y.e_hat_q']} + j) * B + i];",
+        f"      const double ev = y[({y['y.v']} + j) * B + i] - y[({y['y.v_hat']} + j) * B + i];",
+        "      if (k > 0) {",
+        "        A(S_IAE, j) = A(S_IAE, j) + d * (a + A(P_ABS, j)) / 2.0;",
+        "        A(S_ISE, j) = A(S_ISE, j) + d * (sq + A(P_SQ, j)) / 2.0;",
+        "        A(S_ITAE, j) = A(S_ITAE, j) + d * (ta + A(P_TABS, j)) / 2.0;",
+        "        A(S_EFF, j) = A(S_EFF, j) + d * (tau2 + A(P_TAU2, j)) / 2.0;",
+        "        A(S_TV, j) = A(S_TV, j) + fabs(tau - A(P_TAU, j));",
+        "      }",
+        "      A(P_ABS, j) = a; A(P_SQ, j) = sq; A(P_TABS, j) = ta; A(P_TAU2, j) = tau2; A(P_TAU, j) = tau;",
+        "      if (!(fabs(tau) <= A(K_TAU, j))) A(K_TAU, j) = fabs(tau);",
+        "      if (a > band) { A(OUT_LAST, j) = 1.0; A(EVER_OUT, j) = 1.0; }",
+        "      else if (A(OUT_LAST, j) != 0.0) { A(OUT_LAST, j) = 0.0; A(CONV, j) = t; }",
+        "      if (k == 0) A(CONV, j) = t;",
+        "      if (after) {",
+        "        A(R_E, j) = A(R_E, j) + sq; if (!(a <= A(K_E, j))) A(K_E, j) = a;",
+        "        A(R_EQ, j) = A(R_EQ, j) + eq * eq; A(R_EV, j) = A(R_EV, j) + ev * ev;",
+        "        if (!(fabs(ev) <= A(K_EV, j))) A(K_EV, j) = fabs(ev);",
+        "      }",
+        "    }",
+        "    double dx = 0.0;",
+        "    for (int c = 0; c < 3; ++c) {",
+        f"      const double dc = y[({y['y.pd']} + c) * B + i] - y[({y['y.p']} + c) * B + i];",
+        "      dx = dx + dc * dc;",
+        "    }",
+        "    const double ex = 1e3 * sqrt(dx);",
+        "    if (k > 0) A(T_IAE, 0) = A(T_IAE, 0) + d * (ex + A(T_PREV, 0)) / 2.0;",
+        "    A(T_PREV, 0) = ex;",
+        "    if (after) { A(T_R, 0) = A(T_R, 0) + ex * ex; if (!(ex <= A(T_K, 0))) A(T_K, 0) = ex;"
+        " A(N_AFTER, 0) = A(N_AFTER, 0) + 1.0; }",
+        "    A(PREV_T, 0) = t;",
+        "  }",
+        "}",
+        "#undef A",
+        "",
+        "/* rollout with every lane's metrics accumulated (acc[N_ACC][B], zeroed but BAD_K = -1 before the",
+        "   first call); Y holds n_steps rows when store, else one row reused. k0: the first row's sample. */",
+        "int rollout_metrics(const double* x0, const double* U, double* x_end, double* Y, long long n_steps,",
+        "                    int store, long long k0, const long long* n_valid, const double* par, double* acc) {",
+        "  double xa[NX * B], xb[NX * B];",
+        "  memcpy(xa, x0, sizeof(xa));",
+        "  double* cur = xa;",
+        "  double* nxt = xb;",
+        "  for (long long k = 0; k < n_steps; ++k) {",
+        "    double* yk = store ? Y + k * NY * B : Y;",
+        "    sample(cur, U + k * NU * B, nxt, yk);",
+        "    accumulate(yk, U + k * NU * B, acc, k0 + k, n_valid, par);",
+        "    double* t = cur; cur = nxt; nxt = t;",
+        "  }",
+        "  memcpy(x_end, cur, sizeof(xa));",
+        "  return 0;",
+        "}",
+        "int rollout_acc_size(void) { return N_ACC; }",
+    ]
+    return lines
+
+
+def generate_units(
+    fn: ca.Function, lanes: int, units: int, metrics: dict[str, tuple[int, int]] | None = None
+) -> list[str]:
     """The source of :func:`generate` as ``units`` translation units (≥ 1), to compile side by side.
 
-    The first unit holds ``rollout`` and the loop; the others hold the instruction parts, spread
-    evenly. Every statement is the same as in one unit and each value passes through ``w[]`` as a
-    double (no contraction across statements), so the library computes the same numbers however
-    it is split (``-ffp-contract=off``; no link-time optimisation).
+    The first unit holds ``rollout`` and the loop (and, given the sample function's ``metrics``
+    layout, ``rollout_metrics``, which accumulates the metrics as it goes: :func:`_accumulator`);
+    the others hold the instruction parts, spread evenly. Every statement is the same as in one
+    unit and each value passes through ``w[]`` as a double (no contraction across statements), so
+    the library computes the same numbers however it is split (``-ffp-contract=off``; no link-time optimisation).
     """
     if not fn.is_a("SXFunction") or fn.n_in() != 2 or fn.n_out() != 2 or fn.size1_out(0) != fn.size1_in(0):
         raise NotCompilableError(fn, "the batched generator takes an SX function (x, u) -> (x_next, y)")
@@ -273,6 +397,8 @@ def generate_units(fn: ca.Function, lanes: int, units: int) -> list[str]:
         "  return 0;",
         "}",
     ]
+    if metrics is not None:
+        main += [f"#define NX {n_x}", *_accumulator(metrics, n_y, n_u)]
     sources = ["\n".join(main) + "\n"]
     sources += ["\n".join([*head, *unit_parts]) + "\n" for unit_parts in parts[1:] if unit_parts]
     return sources

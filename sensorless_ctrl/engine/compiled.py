@@ -42,6 +42,7 @@ from sensorless_ctrl.errors import (
     SensorlessCtrlError,
     SimulationDivergedError,
 )
+from sensorless_ctrl.metrics import MIN_WINDOW_S, MIN_WINDOW_SAMPLES, Metrics
 from sensorless_ctrl.observers.base import Observer
 from sensorless_ctrl.outputs import remove_dead_folders
 from sensorless_ctrl.plant import Plant
@@ -63,9 +64,10 @@ __all__ = [
     "sample_inputs",
     "simulate_compiled",
     "simulate_compiled_batch",
+    "streamed_metrics_batch",
 ]
 
-_VERSION = "5"
+_VERSION = "6"
 
 
 def cache_dir() -> Path:
@@ -114,6 +116,12 @@ class _BatchedRollout:
         dp = ctypes.POINTER(ctypes.c_double)
         self.lib.rollout.argtypes = [dp, dp, dp, dp, ll]
         self.lib.rollout.restype = ctypes.c_int
+        self.n_acc = 0
+        if hasattr(self.lib, "rollout_metrics"):
+            lp = ctypes.POINTER(ll)
+            self.lib.rollout_metrics.argtypes = [dp, dp, dp, dp, ll, ctypes.c_int, ll, lp, dp, dp]
+            self.lib.rollout_metrics.restype = ctypes.c_int
+            self.n_acc = int(self.lib.rollout_acc_size())
 
     def __call__(self, x0: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Advance the lanes: x0 (n_state, B), U (steps, n_u, B) → x_end (n_state, B), Y (steps, n_out, B)."""
@@ -125,6 +133,47 @@ class _BatchedRollout:
         Y = np.empty((U.shape[0], self.n_out, B))
         status = self.lib.rollout(
             x0.ctypes.data_as(dp), U.ctypes.data_as(dp), x_end.ctypes.data_as(dp), Y.ctypes.data_as(dp), U.shape[0]
+        )
+        if status != 0:
+            raise RuntimeError(f"the compiled rollout returned {status}")
+        return x_end, Y
+
+    def with_metrics(
+        self,
+        x0: np.ndarray,
+        U: np.ndarray,
+        acc: np.ndarray,
+        k0: int,
+        n_valid: np.ndarray,
+        par: np.ndarray,
+        store: bool,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`__call__`, every lane's metrics accumulated into ``acc`` (n_acc, B) in place.
+
+        ``k0`` is the index of U's first row in the run, ``n_valid`` (B,) each lane's number of
+        samples, ``par`` (3, B) each lane's band, start of the "after" window and squared speed
+        bound; without ``store`` the outputs are not kept (Y is one row).
+        """
+        ct = self._ct
+        dp, lp = ct.POINTER(ct.c_double), ct.POINTER(ct.c_longlong)
+        B = self.lanes
+        x0 = np.ascontiguousarray(x0, dtype=float).reshape(self.n_state, B)
+        U = np.ascontiguousarray(U, dtype=float).reshape(-1, self.n_u, B)
+        x_end = np.empty((self.n_state, B))
+        Y = np.empty((U.shape[0] if store else 1, self.n_out, B))
+        n_valid = np.ascontiguousarray(n_valid, dtype=np.int64)
+        par = np.ascontiguousarray(par, dtype=float)
+        status = self.lib.rollout_metrics(
+            x0.ctypes.data_as(dp),
+            U.ctypes.data_as(dp),
+            x_end.ctypes.data_as(dp),
+            Y.ctypes.data_as(dp),
+            U.shape[0],
+            int(store),
+            int(k0),
+            n_valid.ctypes.data_as(lp),
+            par.ctypes.data_as(dp),
+            acc.ctypes.data_as(dp),
         )
         if status != 0:
             raise RuntimeError(f"the compiled rollout returned {status}")
@@ -172,6 +221,7 @@ def build_sample_function(
         NotCompilableError: A part's code does not run on CasADi symbols.
     """
     from sensorless_ctrl.symbolic.backend import CasadiBackend
+    from sensorless_ctrl.symbolic.dynamics import frame_function
     from sensorless_ctrl.symbolic.trace import trace_controller, trace_observer
 
     robot = plant.robot
@@ -207,7 +257,10 @@ def build_sample_function(
         d0, d1, d2 = (tau_d[(2 * j + i) * nv : (2 * j + i + 1) * nv] for i in range(3))
         qk, vk = plant.rk4(ops, qk, vk, tau, d0, d1, d2, payload[j], h_s)
     x_next = ca.vertcat(qk, vk, o_next, c_next, inertias)
-    out = ca.vertcat(q, v, tau, y, qh, vh, c_before)
+    # For the metrics the rollout accumulates (batched_c): e = qd ⊖ q, q ⊖ q̂, the tool at q and at qd.
+    tool = frame_function(robot, "frame_placement", robot.tool_frame_id)
+    e, e_hat_q = ops.difference(q, qd), ops.difference(qh, q)
+    out = ca.vertcat(q, v, tau, y, qh, vh, c_before, e, e_hat_q, tool(q)[0], tool(qd)[0])
     layout = {
         "x.q": (0, nq),
         "x.v": (nq, nq + nv),
@@ -221,7 +274,12 @@ def build_sample_function(
         "y.q_hat": (2 * nq + 2 * nv, 3 * nq + 2 * nv),
         "y.v_hat": (3 * nq + 2 * nv, 3 * nq + 3 * nv),
         "y.c": (3 * nq + 3 * nv, 3 * nq + 3 * nv + n_c),
+        "y.e": (3 * nq + 3 * nv + n_c, 3 * nq + 4 * nv + n_c),
+        "y.e_hat_q": (3 * nq + 4 * nv + n_c, 3 * nq + 5 * nv + n_c),
+        "y.p": (3 * nq + 5 * nv + n_c, 3 * nq + 5 * nv + n_c + 3),
+        "y.pd": (3 * nq + 5 * nv + n_c + 3, 3 * nq + 5 * nv + n_c + 6),
         "u": (0, u.size1()),
+        "u.t": (1, 2),
     }
     fn = ca.Function("sample", [x, u], [x_next, out], ["x", "u"], ["x_next", "out"])
     return fn, layout
@@ -417,7 +475,8 @@ def _compile_engine(
     meta_file = folder / "meta.json"
     start = time.perf_counter()
     fn, layout = build_sample_function(plant, observer, controller, h_s, m)
-    sources = generate_units(fn, lanes, 1 + (os.cpu_count() or 1))  # the loop, and the parts split per core
+    # the loop, and the parts split per core; the loop accumulates the metrics too
+    sources = generate_units(fn, lanes, 1 + (os.cpu_count() or 1), metrics=layout)
     remove_dead_folders(folder.parent, f"{folder.name}.part-")  # builds of processes killed while compiling
     tmp = folder.with_name(folder.name + f".part-{os.getpid()}")
     tmp.mkdir(parents=True, exist_ok=True)
@@ -669,3 +728,135 @@ def _result(
     }
     names = ("y.q", "y.v", "y.tau", "y.y", "y.q_hat", "y.v_hat", "y.c")
     return Recording(*(part(n) for n in names)).result(k, prep, plant, meta)
+
+
+def streamed_metrics_batch(
+    runs: Sequence[CompiledRun],
+    scoring: Sequence[tuple[float, float]],
+    *,
+    h_s: float = 1e-4,
+    Ts_s: float | None = None,
+    velocity_bound: float = 1e3,
+    chunk: int = 10_000,
+    lanes: int | None = None,
+) -> list[Metrics | SimulationDivergedError]:
+    """The runs' metrics, accumulated inside the compiled rollout: no history is kept.
+
+    The same runs as :func:`simulate_compiled_batch`, scored each as
+    :func:`~sensorless_ctrl.metrics.compute_metrics` scores its result (with the robot: the
+    tool-position metrics too), but the metrics are summed in the generated C as the loop runs
+    (:func:`~sensorless_ctrl.engine.batched_c.acc_offsets`), so a run's outputs never leave the
+    library: its memory is that of its inputs. A divergence (a speed above the bound, or a
+    non-finite output) is detected there too, with its time and joint.
+
+    Args:
+        runs: The runs (sharing one library).
+        scoring: Per run, (band [rad], t_settle [s]) as :func:`compute_metrics` takes them.
+        h_s: RK4 step [s].
+        Ts_s: Sample time [s] (default: the observers').
+        velocity_bound: A joint speed above this [rad/s] (or a non-finite output) stops a run.
+        chunk: Samples per call of the rollout.
+        lanes: Runs advanced together (as for :func:`simulate_compiled_batch`).
+
+    Returns:
+        Per run, its :class:`~sensorless_ctrl.metrics.Metrics`, or the
+        :class:`SimulationDivergedError` it met (without a partial result).
+    """
+    from sensorless_ctrl.engine.batched_c import acc_offsets
+
+    runs = list(runs)
+    if len(scoring) != len(runs):
+        raise InvalidParameterError("scoring", len(scoring), f"one (band, t_settle) per run ({len(runs)})")
+    if not runs:
+        return []
+    preps = [
+        prepare_run(r.plant, r.observer, r.controller, r.reference, r.duration_s, h_s, Ts_s, r.q0, r.v0, r.seed)
+        for r in runs
+    ]
+    m = preps[0].m
+    if len({_key(r.plant, r.observer, r.controller, h_s, m, 1) for r in runs}) > 1:
+        raise InvalidParameterError(
+            "runs", f"{len(runs)} runs", "runs that differ only in inputs (one compiled library); group them first"
+        )
+    if lanes is None:
+        lanes = next(b for b in LANES if b >= min(len(runs), preferred_lanes()))
+    engine = get_engine(runs[0].plant, runs[0].observer, runs[0].controller, h_s, m, lanes)
+    rollout = engine.rollout
+    if not rollout.n_acc:
+        raise NotCompilableError(runs[0].controller, "this compiled library has no streamed metrics")
+    robot = runs[0].plant.robot
+    nq, nv = robot.nq, robot.nv
+    off = acc_offsets(nv)
+    out: list[Metrics | SimulationDivergedError] = []
+    chunk = max(1, int(chunk))
+    for g in range(0, len(runs), lanes):
+        group = list(range(g, min(g + lanes, len(runs))))
+        members = group + [group[-1]] * (lanes - len(group))
+        n_samples = np.array([preps[i].K + 1 for i in members], dtype=np.int64)
+        total = int(n_samples.max())
+        made: dict[int, np.ndarray] = {}
+        for i in members:
+            if i not in made:
+                made[i] = sample_inputs(preps[i], runs[i].plant, total)
+        x = np.zeros((engine.n_state, lanes))
+        a, b = engine.layout["x.plant_inertias"]
+        for lane, i in enumerate(members):
+            x[:nq, lane], x[nq : nq + nv, lane] = preps[i].q0, preps[i].v0
+            x[a:b, lane] = model_inertias(runs[i].plant.robot.with_payload(0.0))
+        par = np.empty((3, lanes))
+        for lane, i in enumerate(members):
+            band, t_settle = scoring[i]
+            par[:, lane] = (band, min(t_settle, float(preps[i].t[-1])), velocity_bound**2)
+        acc = np.zeros((rollout.n_acc, lanes))
+        acc[off["BAD_K"][0]] = -1.0
+        for c in range(0, total, chunk):
+            rows = slice(c, min(c + chunk, total))
+            U = np.stack([made[i][rows] for i in members], axis=2)
+            x, _ = rollout.with_metrics(x, U, acc, c, n_samples, par, store=False)
+        for lane, i in enumerate(group):
+            out.append(_streamed(acc[:, lane], off, preps[i], par[:, lane], scoring[i][0], velocity_bound))
+    return out
+
+
+def _streamed(
+    acc: np.ndarray, off: dict[str, tuple[int, int]], prep: PreparedRun, par: np.ndarray, band: float, bound: float
+) -> Metrics | SimulationDivergedError:
+    def slot(name: str) -> np.ndarray:
+        a, b = off[name]
+        return acc[a:b]
+
+    if slot("BAD_K")[0] >= 0:
+        k = int(slot("BAD_K")[0])
+        j = int(slot("BAD_J")[0])
+        reason = (
+            f"|v| = {slot('BAD_V')[0]:.3g} rad/s exceeds the bound {bound:g} rad/s (fastest joint j{j + 1})"
+            if slot("BAD_WHY")[0] == 1.0
+            else f"the state or the torque became non-finite (output {j})"
+        )
+        return SimulationDivergedError(float(prep.t[min(k, prep.K)]), reason, None)
+    n = slot("N_AFTER")[0]
+    start = float(par[1])
+    t = prep.t
+    conv = np.where(slot("EVER_OUT") == 0.0, t[0], np.where(slot("OUT_LAST") != 0.0, np.nan, slot("CONV")))
+    window_s = float(t[-1] - start)
+    return Metrics(
+        iae=slot("S_IAE").tolist(),
+        ise=slot("S_ISE").tolist(),
+        itae=slot("S_ITAE").tolist(),
+        rms_after=np.sqrt(slot("R_E") / n).tolist(),
+        peak_after=slot("K_E").tolist(),
+        convergence_time_s=conv.tolist(),
+        effort=slot("S_EFF").tolist(),
+        tv_tau=slot("S_TV").tolist(),
+        peak_tau=slot("K_TAU").tolist(),
+        rms_est_q_after=np.sqrt(slot("R_EQ") / n).tolist(),
+        rms_est_v_after=np.sqrt(slot("R_EV") / n).tolist(),
+        peak_est_v_after=slot("K_EV").tolist(),
+        band_rad=float(band),
+        t_settle_s=start,
+        window_s=window_s,
+        window_ok=bool(window_s >= MIN_WINDOW_S and n >= MIN_WINDOW_SAMPLES),
+        tool_iae_mm_s=float(slot("T_IAE")[0]),
+        tool_rms_after_mm=float(np.sqrt(slot("T_R")[0] / n)),
+        tool_peak_after_mm=float(slot("T_K")[0]),
+    )

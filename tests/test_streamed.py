@@ -1,0 +1,70 @@
+"""Metrics accumulated inside the compiled rollout equal compute_metrics on the recorded histories."""
+
+import numpy as np
+import pytest
+
+import sensorless_ctrl as sc
+from sensorless_ctrl.engine.compiled import CompiledRun, simulate_compiled_batch, streamed_metrics_batch
+from sensorless_ctrl.errors import SimulationDivergedError
+from sensorless_ctrl.metrics import compute_metrics
+from sensorless_ctrl.symbolic.export import c_compiler
+
+from .conftest import DATA
+
+pytestmark = pytest.mark.skipif(c_compiler() is None, reason="the compiled engine needs a C compiler")
+
+
+def _runs(robot, n=3):
+    ref = sc.make_reference(robot, "circle", 0.8)
+    out = []
+    for i in range(n):
+        plant = sc.Plant.from_nominal(
+            robot,
+            1.0 + 0.03 * i,
+            payload=sc.PayloadProfile((0.0, 0.3), (0.0, 0.5)),
+            position_noise=sc.MeasurementNoise("uniform", 1e-4),
+        )
+        q0 = robot.integrate(ref.sample(np.zeros(1)).q[0], np.full(robot.nv, 0.02 * (i + 1)))
+        obs, ctl = sc.LevantDifferentiator(robot, 1e-4), sc.SuperTwisting(robot, 1e-4)
+        out.append(CompiledRun(plant, obs, ctl, ref, 0.8 - 0.15 * i, q0, np.zeros(robot.nv), seed=i))
+    return out
+
+
+def _close(reference, streamed, rel=1e-12, floor=0.0):
+    """Every metric within ``rel`` of the Python one (or ``floor`` absolute, for values of round-off size)."""
+    want, got = reference.to_dict(), streamed.to_dict()
+    assert want.keys() == got.keys()
+    for key, value in want.items():
+        a = np.atleast_1d(np.array(value, dtype=float))
+        b = np.atleast_1d(np.array(got[key], dtype=float))
+        assert np.array_equal(np.isnan(a), np.isnan(b)), key
+        ok = np.isnan(a) | (np.abs(a - b) <= np.maximum(rel * np.abs(a), floor))
+        assert ok.all(), (key, a, b)
+
+
+@pytest.mark.parametrize("name", ["catalyst5", "continuous"])
+def test_streamed_metrics_are_compute_metrics_single_and_batched(name):
+    robot = sc.load_robot(DATA / "arm3_continuous.urdf" if name == "continuous" else name)
+    runs = _runs(robot)
+    scoring = [(5e-3, 0.3), (2e-3, 0.2), (5e-3, 10.0)]  # the last window is clipped to the run's end
+    for lanes in (1, 4):
+        results = simulate_compiled_batch(runs, lanes=lanes)
+        streamed = streamed_metrics_batch(runs, scoring, lanes=lanes)
+        for result, m, (band, settle) in zip(results, streamed, scoring):
+            want = compute_metrics(result, band, settle, robot=robot, warn=False)
+            # q ⊖ q̂ of a continuous joint comes from two formulas (Pinocchio's difference, the symbolic
+            # one on (cos, sin)); its RMS, 3e-5 rad, then agrees to 1e-13 rad (measured), not 1e-12 of it.
+            _close(want, m, floor=1e-12 if name == "continuous" else 0.0)
+    # the joint metrics of a vector-space arm are sums in numpy's own order: the same bits
+    if name == "catalyst5":
+        assert streamed[0].iae == compute_metrics(results[0], 5e-3, 0.3).iae
+
+
+def test_a_divergence_is_found_in_the_rollout_with_its_time():
+    robot = sc.load_robot("catalyst5")
+    runs = _runs(robot, 2)
+    histories = simulate_compiled_batch(runs, velocity_bound=0.05, lanes=4)
+    streamed = streamed_metrics_batch(runs, [(5e-3, 0.3)] * 2, velocity_bound=0.05, lanes=4)
+    for h, s in zip(histories, streamed):
+        assert isinstance(h, SimulationDivergedError) and isinstance(s, SimulationDivergedError)
+        assert s.time_s == h.time_s and "exceeds the bound 0.05 rad/s" in str(s)
