@@ -193,9 +193,10 @@ def test_each_new_law_converges_on_the_exact_model(law):
 
 
 @pytest.mark.parametrize("law", ["slotine_li", "operational_space", "task_super_twisting"])
-@pytest.mark.parametrize("name", ["catalyst5", "continuous"])
-def test_each_new_law_runs_sensorless_on_both_engines_alike(law, name):
-    robot = sc.load_robot(DATA / "arm3_continuous.urdf" if name == "continuous" else name)
+def test_each_new_law_runs_sensorless_on_both_engines_alike(law):
+    """End to end on the Catalyst (the compiled sample's step is the Python one's on the continuous
+    arm too: tests/test_laws.py)."""
+    robot = sc.load_robot("catalyst5")
     runs = [_loop(robot, sc.CONTROLLERS.get(law)(robot, 1e-4), "levant", 0.02, 0.5, e) for e in ("python", "compiled")]
     assert runs[1].meta.engine == "compiled"
     # 200 samples of a chattering loop: the engines agree to round-off amplified a little
@@ -392,7 +393,17 @@ def _project(folder, urdf=True):
     return folder / "s.toml"
 
 
-def test_a_scenario_names_its_plugin_and_urdf_relative_to_itself_and_its_result_finds_the_robot(tmp_path):
+def _main(capsys, *args):
+    """The command line in this process (for commands that register no plugin law here): (code, stdout, stderr)."""
+    from sensorless_ctrl.cli import main
+
+    capsys.readouterr()
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_a_scenario_names_its_plugin_and_urdf_relative_to_itself_and_its_result_finds_the_robot(tmp_path, capsys):
     scenario = _project(tmp_path / "project")
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
@@ -403,15 +414,16 @@ def test_a_scenario_names_its_plugin_and_urdf_relative_to_itself_and_its_result_
     assert metrics["scenario"]["plugins"] == [str(tmp_path / "project" / "laws" / "user_pd.py")]
     assert metrics["metrics"]["tool_rms_after_mm"] is not None
     # the result finds its robot later, from yet another folder
-    anim = _cli("animate", elsewhere / "run-out" / "result.npz", "--out", "a.gif", "--max-frames", "5", cwd=tmp_path)
-    assert anim.returncode == 0, anim.stderr
+    code, _, err = _main(capsys, "animate", elsewhere / "run-out" / "result.npz", "--out", tmp_path / "a.gif",
+                         "--max-frames", "5")  # fmt: skip
+    assert code == 0, err
     # once the robot has moved, the message says how to give it
     (tmp_path / "project" / "arm.urdf").rename(tmp_path / "project" / "moved.urdf")
-    lost = _cli("animate", elsewhere / "run-out" / "result.npz", "--out", "b.gif", cwd=tmp_path)
-    assert lost.returncode != 0 and "--robot" in lost.stderr and "URDF" in lost.stderr
+    code, _, err = _main(capsys, "animate", elsewhere / "run-out" / "result.npz", "--out", tmp_path / "b.gif")
+    assert code != 0 and "--robot" in err and "URDF" in err
 
 
-def test_plugin_on_the_command_line_list_export_and_errors(tmp_path):
+def test_plugin_on_the_command_line_list_export_and_errors(tmp_path, capsys, monkeypatch):
     scenario = _project(tmp_path / "p")
     plugin = tmp_path / "p" / "laws" / "user_pd.py"
     listed = _cli("list", "--plugin", plugin, cwd=tmp_path)
@@ -421,15 +433,17 @@ def test_plugin_on_the_command_line_list_export_and_errors(tmp_path):
     )
     assert exported.returncode == 0, exported.stderr
     assert (tmp_path / "e" / "user_pd_step.casadi").is_file() and (tmp_path / "e" / "levant_step.casadi").is_file()
+    # the failures register nothing: they run in this process
+    monkeypatch.chdir(tmp_path)
     (tmp_path / "bad.py").write_text("import sensorless_ctrl\nraise RuntimeError('broken on purpose')\n")
-    bad = _cli("list", "--plugin", "bad.py", cwd=tmp_path)
-    assert bad.returncode == 2 and "bad.py" in bad.stderr and "broken on purpose" in bad.stderr
-    missing = _cli("run", scenario, "--out", "x", "--plugin", "no_such_module_here", cwd=tmp_path)
-    assert missing.returncode == 2 and "no_such_module_here" in missing.stderr and not (tmp_path / "x").exists()
+    code, _, err = _main(capsys, "list", "--plugin", "bad.py")
+    assert code == 2 and "bad.py" in err and "broken on purpose" in err
+    code, _, err = _main(capsys, "run", scenario, "--out", "x", "--plugin", "no_such_module_here")
+    assert code == 2 and "no_such_module_here" in err and not (tmp_path / "x").exists()
     toml = scenario.read_text().replace("laws/user_pd.py", "laws/absent.py")
     (tmp_path / "p" / "t.toml").write_text(toml)
-    absent = _cli("run", tmp_path / "p" / "t.toml", "--out", "y", cwd=tmp_path)
-    assert absent.returncode == 2 and "absent.py" in absent.stderr and "plugins" in absent.stderr
+    code, _, err = _main(capsys, "run", tmp_path / "p" / "t.toml", "--out", "y")
+    assert code == 2 and "absent.py" in err and "plugins" in err
 
 
 def test_a_plugin_scenario_sweeps_on_two_workers(tmp_path):

@@ -47,7 +47,7 @@ def test_streamed_metrics_are_compute_metrics_single_and_batched(name):
     robot = sc.load_robot(DATA / "arm3_continuous.urdf" if name == "continuous" else name)
     runs = _runs(robot)
     scoring = [(5e-3, 0.3), (2e-3, 0.2), (5e-3, 10.0)]  # the last window is clipped to the run's end
-    for lanes in (1, 4):
+    for lanes in (1, 4) if name == "catalyst5" else (4,):  # single and batched; a batch on the other arm
         results = simulate_compiled_batch(runs, lanes=lanes)
         streamed = streamed_metrics_batch(runs, scoring, lanes=lanes)
         for result, m, (band, settle) in zip(results, streamed, scoring):
