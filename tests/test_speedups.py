@@ -73,3 +73,17 @@ def test_a_scenario_file_is_parsed_again_when_its_text_changes(tmp_path):
     path.write_text(text.replace("duration_s = 10.0", "duration_s = 3.0"), encoding="utf-8")
     assert load_scenario(path).spec.duration_s == 3.0
     assert load_scenario(str(path)).source == str(path)
+
+
+def test_the_iks_pseudo_inverse_is_numpys_bit_for_bit():
+    from sensorless_ctrl.references.ik import _pinv
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3, 5, 7):
+        for trial in range(300):
+            a = rng.normal(size=(3, n))
+            if trial % 5 == 0:
+                a[:, 0] = 0.0  # a locked joint
+            if trial % 7 == 0:
+                a[2] = a[1]  # rank-deficient
+            assert np.array_equal(_pinv(a), np.linalg.pinv(a, rcond=1e-6))

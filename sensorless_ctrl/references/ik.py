@@ -123,7 +123,17 @@ def _reach(robot: Robot, target: np.ndarray) -> tuple[float, float, str]:
 
 
 def _pinv(a: np.ndarray) -> np.ndarray:
-    return np.linalg.pinv(a, rcond=1e-6)
+    """``np.linalg.pinv(a, rcond=1e-6)``, bit for bit, without its wrapping (the IK calls it 25 times a sample).
+
+    The same SVD, cutoff and products as numpy's own pinv, in its order; tested equal on random and
+    rank-deficient matrices.
+    """
+    u, s, vt = np.linalg.svd(a, full_matrices=False)
+    large = s > 1e-6 * s.max()
+    inverse = np.zeros_like(s)
+    np.divide(1.0, s, out=inverse, where=large)
+    out: np.ndarray = vt.T @ (inverse[:, None] * u.T)
+    return out
 
 
 def _damped_pinv(a: np.ndarray, damping: float = 1e-4) -> np.ndarray:
