@@ -68,3 +68,24 @@ def test_a_divergence_is_found_in_the_rollout_with_its_time():
     for h, s in zip(histories, streamed):
         assert isinstance(h, SimulationDivergedError) and isinstance(s, SimulationDivergedError)
         assert s.time_s == h.time_s and "exceeds the bound 0.05 rad/s" in str(s)
+
+
+def test_the_studys_streamed_records_are_the_records_of_the_histories():
+    """The study's runner accumulates its records in the rollout: they equal those _record makes from histories."""
+    from sensorless_ctrl.paper import DO, STA
+    from sensorless_ctrl.study.runner import _record, _scenario_of, case, run_cases
+
+    cases = [
+        case("t", "circle", STA, {"duration_s": 3.6, "seed": 4}),
+        case("t", "circle", STA, {"duration_s": 3.2, "seed": 5, "plant.noise.amplitude": 3e-5}),
+        case("t", "rose", DO, {"duration_s": 3.4, "seed": 6}),
+    ]
+    streamed = {r["key"]: r for r in run_cases(cases)}
+    for c in cases:
+        scenario = _scenario_of(c)
+        built = scenario.build()
+        (result,) = simulate_compiled_batch([scenario.compiled_run(built)], h_s=scenario.spec.h_s, lanes=1)
+        want = _record(c, result, None, 0.0)
+        got = dict(streamed[c["key"]])
+        got["wall_s"] = 0.0
+        assert got == want

@@ -27,7 +27,10 @@ from sensorless_ctrl.errors import InvalidParameterError, NotCompilableError
 __all__ = [
     "ACC_SLOTS",
     "COMPILE_FLAGS",
+    "MAX_BANDS",
+    "N_PAR",
     "OPT_LEVELS",
+    "PAR_ROWS",
     "SUPPORTED_OPERATIONS",
     "acc_offsets",
     "compile_flags",
@@ -199,14 +202,22 @@ ACC_SLOTS = (
     ("K_TAU", "nv"), ("R_EQ", "nv"), ("R_EV", "nv"), ("K_EV", "nv"),
     ("T_IAE", 1), ("T_PREV", 1), ("T_R", 1), ("T_K", 1),
     ("N_AFTER", 1), ("PREV_T", 1), ("BAD_K", 1), ("BAD_J", 1), ("BAD_WHY", 1), ("BAD_V", 1),
+    ("BC_CONV", "bands"), ("BC_OUT", "bands"), ("BC_EVER", "bands"), ("K_HELD", 1), ("N_HELD", 1),
 )  # fmt: skip
+#: Convergence times at up to this many more bands (each nv entries per slot above).
+MAX_BANDS = 8
+#: Rows of the per-lane parameters ``par[N_PAR][B]``: band, start of the "after" window, squared speed
+#: bound, start of the "held" peak, number of extra bands, envelope window [samples], envelope rows,
+#: then the extra bands.
+PAR_ROWS = ("band", "start", "vb2", "held_start", "n_bands", "env_step", "env_rows")
+N_PAR = len(PAR_ROWS) + MAX_BANDS
 
 
 def acc_offsets(nv: int) -> dict[str, tuple[int, int]]:
     """Slot name → (first, end) row of the accumulator array ``acc[rows][B]`` (see :data:`ACC_SLOTS`)."""
     out, row = {}, 0
     for name, size in ACC_SLOTS:
-        n = nv if size == "nv" else int(size)
+        n = nv if size == "nv" else MAX_BANDS * nv if size == "bands" else int(size)
         out[name] = (row, row + n)
         row += n
     return out
@@ -222,7 +233,7 @@ def _accumulator(layout: dict[str, tuple[int, int]], n_y: int, n_u: int) -> list
     """
     nv = layout["y.e"][1] - layout["y.e"][0]
     off = acc_offsets(nv)
-    lines = [f"#define NV {nv}", f"#define NY {n_y}", f"#define NU {n_u}"]
+    lines = [f"#define NV {nv}", f"#define NY {n_y}", f"#define NU {n_u}", f"#define NPAR0 {len(PAR_ROWS)}"]
     lines += [f"#define {name} {a}" for name, (a, _) in off.items()]
     lines.append(f"#define N_ACC {sum(b - a for a, b in off.values())}")
     y = {name: layout[name][0] for name in ("y.q", "y.v", "y.tau", "y.v_hat", "y.e", "y.e_hat_q", "y.p", "y.pd")}
@@ -230,10 +241,14 @@ def _accumulator(layout: dict[str, tuple[int, int]], n_y: int, n_u: int) -> list
     lines += [
         "#define A(slot, j) acc[((slot) + (j)) * B + i]",
         "static void accumulate(const double* y, const double* u, double* acc, long long k,",
-        "                       const long long* n_valid, const double* par) {",
+        "                       const long long* n_valid, const double* par, double* env) {",
         "  for (int i = 0; i < B; ++i) {",
         "    if (k >= n_valid[i] || A(BAD_K, 0) >= 0.0) continue;",
         "    const double band = par[i], start = par[B + i], vb2 = par[2 * B + i];",
+        "    const double held_start = par[3 * B + i];",
+        "    const int n_bands = (int)par[4 * B + i];",
+        "    const long long env_step = (long long)par[5 * B + i], env_rows = (long long)par[6 * B + i];",
+        "    const long long env_row = env_step <= 0 ? -1 : (k == 0 ? 0 : 1 + (k - 1) / env_step);",
         f"    const double t = u[{t_col} * B + i];",
         "    double vv = 0.0; int finite = 1, jbad = -1;",
         "    for (int r = 0; r < NY; ++r) if (!isfinite(y[r * B + i])) { finite = 0; if (jbad < 0) jbad = r; }",
@@ -265,6 +280,17 @@ def _accumulator(layout: dict[str, tuple[int, int]], n_y: int, n_u: int) -> list
         "      if (a > band) { A(OUT_LAST, j) = 1.0; A(EVER_OUT, j) = 1.0; }",
         "      else if (A(OUT_LAST, j) != 0.0) { A(OUT_LAST, j) = 0.0; A(CONV, j) = t; }",
         "      if (k == 0) A(CONV, j) = t;",
+        "      for (int b = 0; b < n_bands; ++b) {",
+        "        const int jb = b * NV + j;",
+        "        if (a > par[(NPAR0 + b) * B + i]) { A(BC_OUT, jb) = 1.0; A(BC_EVER, jb) = 1.0; }",
+        "        else if (A(BC_OUT, jb) != 0.0) { A(BC_OUT, jb) = 0.0; A(BC_CONV, jb) = t; }",
+        "        if (k == 0) A(BC_CONV, jb) = t;",
+        "      }",
+        "      if (t >= held_start) { if (!(a <= A(K_HELD, 0))) A(K_HELD, 0) = a; }",
+        "      if (env != 0 && env_row >= 0 && env_row < env_rows) {",
+        "        double* cell = &env[(env_row * NV + j) * B + i];",
+        "        if (k == 0 || (k - 1) % env_step == 0 || !(a <= *cell)) *cell = a;",
+        "      }",
         "      if (after) {",
         "        A(R_E, j) = A(R_E, j) + sq; if (!(a <= A(K_E, j))) A(K_E, j) = a;",
         "        A(R_EQ, j) = A(R_EQ, j) + eq * eq; A(R_EV, j) = A(R_EV, j) + ev * ev;",
@@ -281,6 +307,7 @@ def _accumulator(layout: dict[str, tuple[int, int]], n_y: int, n_u: int) -> list
         "    A(T_PREV, 0) = ex;",
         "    if (after) { A(T_R, 0) = A(T_R, 0) + ex * ex; if (!(ex <= A(T_K, 0))) A(T_K, 0) = ex;"
         " A(N_AFTER, 0) = A(N_AFTER, 0) + 1.0; }",
+        "    if (t >= held_start) A(N_HELD, 0) = A(N_HELD, 0) + 1.0;",
         "    A(PREV_T, 0) = t;",
         "  }",
         "}",
@@ -289,7 +316,8 @@ def _accumulator(layout: dict[str, tuple[int, int]], n_y: int, n_u: int) -> list
         "/* rollout with every lane's metrics accumulated (acc[N_ACC][B], zeroed but BAD_K = -1 before the",
         "   first call); Y holds n_steps rows when store, else one row reused. k0: the first row's sample. */",
         "int rollout_metrics(const double* x0, const double* U, double* x_end, double* Y, long long n_steps,",
-        "                    int store, long long k0, const long long* n_valid, const double* par, double* acc) {",
+        "                    int store, long long k0, const long long* n_valid, const double* par, double* acc,",
+        "                    double* env) {",
         "  double xa[NX * B], xb[NX * B];",
         "  memcpy(xa, x0, sizeof(xa));",
         "  double* cur = xa;",
@@ -297,7 +325,7 @@ def _accumulator(layout: dict[str, tuple[int, int]], n_y: int, n_u: int) -> list
         "  for (long long k = 0; k < n_steps; ++k) {",
         "    double* yk = store ? Y + k * NY * B : Y;",
         "    sample(cur, U + k * NU * B, nxt, yk);",
-        "    accumulate(yk, U + k * NU * B, acc, k0 + k, n_valid, par);",
+        "    accumulate(yk, U + k * NU * B, acc, k0 + k, n_valid, par, env);",
         "    double* t = cur; cur = nxt; nxt = t;",
         "  }",
         "  memcpy(x_end, cur, sizeof(xa));",

@@ -55,6 +55,7 @@ __all__ = [
     "LANES",
     "CompiledEngine",
     "CompiledRun",
+    "StreamedRun",
     "build_sample_function",
     "cache_dir",
     "law_signature",
@@ -65,9 +66,10 @@ __all__ = [
     "simulate_compiled",
     "simulate_compiled_batch",
     "streamed_metrics_batch",
+    "streamed_runs_batch",
 ]
 
-_VERSION = "6"
+_VERSION = "7"
 
 
 def cache_dir() -> Path:
@@ -119,7 +121,7 @@ class _BatchedRollout:
         self.n_acc = 0
         if hasattr(self.lib, "rollout_metrics"):
             lp = ctypes.POINTER(ll)
-            self.lib.rollout_metrics.argtypes = [dp, dp, dp, dp, ll, ctypes.c_int, ll, lp, dp, dp]
+            self.lib.rollout_metrics.argtypes = [dp, dp, dp, dp, ll, ctypes.c_int, ll, lp, dp, dp, dp]
             self.lib.rollout_metrics.restype = ctypes.c_int
             self.n_acc = int(self.lib.rollout_acc_size())
 
@@ -147,12 +149,14 @@ class _BatchedRollout:
         n_valid: np.ndarray,
         par: np.ndarray,
         store: bool,
+        env: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """As :meth:`__call__`, every lane's metrics accumulated into ``acc`` (n_acc, B) in place.
 
         ``k0`` is the index of U's first row in the run, ``n_valid`` (B,) each lane's number of
-        samples, ``par`` (3, B) each lane's band, start of the "after" window and squared speed
-        bound; without ``store`` the outputs are not kept (Y is one row).
+        samples, ``par`` (N_PAR, B) each lane's parameters (:data:`~sensorless_ctrl.engine.batched_c.PAR_ROWS`);
+        ``env`` (rows, nv, B), if given, receives the max |e| over each envelope window; without
+        ``store`` the outputs are not kept (Y is one row).
         """
         ct = self._ct
         dp, lp = ct.POINTER(ct.c_double), ct.POINTER(ct.c_longlong)
@@ -174,6 +178,7 @@ class _BatchedRollout:
             n_valid.ctypes.data_as(lp),
             par.ctypes.data_as(dp),
             acc.ctypes.data_as(dp),
+            None if env is None else env.ctypes.data_as(dp),
         )
         if status != 0:
             raise RuntimeError(f"the compiled rollout returned {status}")
@@ -730,6 +735,28 @@ def _result(
     return Recording(*(part(n) for n in names)).result(k, prep, plant, meta)
 
 
+@dataclass(frozen=True)
+class StreamedRun:
+    """What :func:`streamed_runs_batch` accumulates for one run.
+
+    Attributes:
+        metrics: Its :class:`~sensorless_ctrl.metrics.Metrics`.
+        convergence_by_band: Band [rad] → the convergence time per joint at that band [s] (nan: never).
+        held_peak: max |e| over the joints and the samples from ``held_from_s`` on [rad] (None: none).
+        envelope: max |e| over each envelope window, (windows + 1, nv), the first row |e| at t = 0
+            (None without windows).
+        envelope_t: The time of each envelope row: t = 0, then each window's last sample [s].
+        qd0: The reference configuration at t = 0.
+    """
+
+    metrics: Metrics
+    convergence_by_band: dict[float, list[float]]
+    held_peak: float | None
+    envelope: np.ndarray | None
+    envelope_t: np.ndarray | None
+    qd0: np.ndarray
+
+
 def streamed_metrics_batch(
     runs: Sequence[CompiledRun],
     scoring: Sequence[tuple[float, float]],
@@ -747,7 +774,7 @@ def streamed_metrics_batch(
     tool-position metrics too), but the metrics are summed in the generated C as the loop runs
     (:func:`~sensorless_ctrl.engine.batched_c.acc_offsets`), so a run's outputs never leave the
     library: its memory is that of its inputs. A divergence (a speed above the bound, or a
-    non-finite output) is detected there too, with its time and joint.
+    non-finite output) is detected there too, with its time and joint (the error's ``joint``).
 
     Args:
         runs: The runs (sharing one library).
@@ -762,11 +789,48 @@ def streamed_metrics_batch(
         Per run, its :class:`~sensorless_ctrl.metrics.Metrics`, or the
         :class:`SimulationDivergedError` it met (without a partial result).
     """
-    from sensorless_ctrl.engine.batched_c import acc_offsets
+    outs = streamed_runs_batch(
+        runs, scoring, h_s=h_s, Ts_s=Ts_s, velocity_bound=velocity_bound, chunk=chunk, lanes=lanes
+    )
+    return [o.metrics if isinstance(o, StreamedRun) else o for o in outs]
+
+
+def streamed_runs_batch(
+    runs: Sequence[CompiledRun],
+    scoring: Sequence[tuple[float, float]],
+    *,
+    bands: Sequence[float] = (),
+    held_from_s: float = float("inf"),
+    envelope_s: float = 0.0,
+    h_s: float = 1e-4,
+    Ts_s: float | None = None,
+    velocity_bound: float = 1e3,
+    chunk: int = 10_000,
+    lanes: int | None = None,
+) -> list[StreamedRun | SimulationDivergedError]:
+    """:func:`streamed_metrics_batch`, with more accumulated per run (see :class:`StreamedRun`).
+
+    Args:
+        runs: The runs (sharing one library).
+        scoring: Per run, (band [rad], t_settle [s]).
+        bands: More bands [rad] (at most :data:`~sensorless_ctrl.engine.batched_c.MAX_BANDS`) to
+            give the convergence time at, as :func:`~sensorless_ctrl.metrics.convergence_time`.
+        held_from_s: Start of the window of :attr:`StreamedRun.held_peak` [s].
+        envelope_s: Length of the envelope's windows [s] (0: no envelope); a window is
+            ``round(envelope_s / Ts)`` samples, from the second sample on, whole windows only.
+        h_s: RK4 step [s].
+        Ts_s: Sample time [s] (default: the observers').
+        velocity_bound: A joint speed above this [rad/s] (or a non-finite output) stops a run.
+        chunk: Samples per call of the rollout.
+        lanes: Runs advanced together (as for :func:`simulate_compiled_batch`).
+    """
+    from sensorless_ctrl.engine.batched_c import MAX_BANDS, N_PAR, PAR_ROWS, acc_offsets
 
     runs = list(runs)
     if len(scoring) != len(runs):
         raise InvalidParameterError("scoring", len(scoring), f"one (band, t_settle) per run ({len(runs)})")
+    if len(bands) > MAX_BANDS:
+        raise InvalidParameterError("bands", list(bands), f"at most {MAX_BANDS} bands")
     if not runs:
         return []
     preps = [
@@ -787,7 +851,10 @@ def streamed_metrics_batch(
     robot = runs[0].plant.robot
     nq, nv = robot.nq, robot.nv
     off = acc_offsets(nv)
-    out: list[Metrics | SimulationDivergedError] = []
+    if rollout.n_acc != max(b for _, b in off.values()):  # a library of another layout: the key missed it
+        raise NotCompilableError(runs[0].controller, "the compiled library's accumulators are of another version")
+    row = {name: i for i, name in enumerate(PAR_ROWS)}
+    out: list[StreamedRun | SimulationDivergedError] = []
     chunk = max(1, int(chunk))
     for g in range(0, len(runs), lanes):
         group = list(range(g, min(g + lanes, len(runs))))
@@ -803,19 +870,67 @@ def streamed_metrics_batch(
         for lane, i in enumerate(members):
             x[:nq, lane], x[nq : nq + nv, lane] = preps[i].q0, preps[i].v0
             x[a:b, lane] = model_inertias(runs[i].plant.robot.with_payload(0.0))
-        par = np.empty((3, lanes))
+        par = np.zeros((N_PAR, lanes))
+        steps = np.zeros(lanes, dtype=np.int64)
         for lane, i in enumerate(members):
             band, t_settle = scoring[i]
-            par[:, lane] = (band, min(t_settle, float(preps[i].t[-1])), velocity_bound**2)
+            t = preps[i].t
+            par[row["band"], lane] = band
+            par[row["start"], lane] = min(t_settle, float(t[-1]))
+            par[row["vb2"], lane] = velocity_bound**2
+            par[row["held_start"], lane] = held_from_s
+            par[row["n_bands"], lane] = len(bands)
+            if envelope_s > 0 and len(t) > 1:
+                steps[lane] = max(1, round(envelope_s / (t[1] - t[0])))
+                par[row["env_step"], lane] = steps[lane]
+                par[row["env_rows"], lane] = (len(t) - 1) // steps[lane] + 1
+            par[len(PAR_ROWS) : len(PAR_ROWS) + len(bands), lane] = bands
+        env = None
+        if envelope_s > 0:
+            env = np.zeros((int(par[row["env_rows"]].max()), nv, lanes))
         acc = np.zeros((rollout.n_acc, lanes))
         acc[off["BAD_K"][0]] = -1.0
         for c in range(0, total, chunk):
             rows = slice(c, min(c + chunk, total))
             U = np.stack([made[i][rows] for i in members], axis=2)
-            x, _ = rollout.with_metrics(x, U, acc, c, n_samples, par, store=False)
+            x, _ = rollout.with_metrics(x, U, acc, c, n_samples, par, store=False, env=env)
         for lane, i in enumerate(group):
-            out.append(_streamed(acc[:, lane], off, preps[i], par[:, lane], scoring[i][0], velocity_bound))
+            metrics = _streamed(acc[:, lane], off, preps[i], par[:, lane], scoring[i][0], velocity_bound)
+            if isinstance(metrics, SimulationDivergedError):
+                out.append(metrics)
+                continue
+            envelope = envelope_t = None
+            if env is not None:
+                n_rows, step = int(par[row["env_rows"], lane]), int(steps[lane])
+                envelope = env[:n_rows, :, lane].copy()
+                t = preps[i].t
+                envelope_t = np.append(t[0], t[step : 1 + (n_rows - 1) * step : step])
+            out.append(_extras(acc[:, lane], off, preps[i], metrics, bands, nv, envelope, envelope_t))
     return out
+
+
+def _extras(
+    acc: np.ndarray,
+    off: dict[str, tuple[int, int]],
+    prep: PreparedRun,
+    metrics: Metrics,
+    bands: Sequence[float],
+    nv: int,
+    envelope: np.ndarray | None,
+    envelope_t: np.ndarray | None,
+) -> StreamedRun:
+    def slot(name: str) -> np.ndarray:
+        a, b = off[name]
+        return acc[a:b]
+
+    t0 = prep.t[0]
+    by_band = {}
+    for k, band in enumerate(bands):
+        part = slice(k * nv, (k + 1) * nv)
+        ever, last, conv = slot("BC_EVER")[part], slot("BC_OUT")[part], slot("BC_CONV")[part]
+        by_band[float(band)] = np.where(ever == 0.0, t0, np.where(last != 0.0, np.nan, conv)).tolist()
+    held = float(slot("K_HELD")[0]) if slot("N_HELD")[0] > 0 else None
+    return StreamedRun(metrics, by_band, held, envelope, envelope_t, prep.ref.q[0].copy())
 
 
 def _streamed(
@@ -828,12 +943,15 @@ def _streamed(
     if slot("BAD_K")[0] >= 0:
         k = int(slot("BAD_K")[0])
         j = int(slot("BAD_J")[0])
+        # The history path's words; the joint (the fastest, or the first non-finite output) is an attribute.
         reason = (
-            f"|v| = {slot('BAD_V')[0]:.3g} rad/s exceeds the bound {bound:g} rad/s (fastest joint j{j + 1})"
+            f"|v| = {slot('BAD_V')[0]:.3g} rad/s exceeds the bound {bound:g} rad/s"
             if slot("BAD_WHY")[0] == 1.0
-            else f"the state or the torque became non-finite (output {j})"
+            else "the state or the torque became non-finite"
         )
-        return SimulationDivergedError(float(prep.t[min(k, prep.K)]), reason, None)
+        error = SimulationDivergedError(float(prep.t[min(k, prep.K)]), reason, None)
+        error.joint = j  # type: ignore[attr-defined]  # the fastest joint, or the first bad output
+        return error
     n = slot("N_AFTER")[0]
     start = float(par[1])
     t = prep.t

@@ -2,11 +2,13 @@
 
 A case is one scenario change of a ``repro_*`` scenario (path, controller label, overrides); its
 record holds the metrics, the convergence time per band and the |e| envelope from which every
-verdict is recomputed. Cases that share one compiled library (same laws and gains, any noise, seed,
-masses, offsets, disturbances) advance together in one batched rollout, as many as the machine's
-vector registers hold (:func:`~sensorless_ctrl.engine.compiled.preferred_lanes`; one or two alone)
-(:func:`~sensorless_ctrl.engine.compiled.simulate_compiled_batch`); a lane computes exactly what
-a single run computes, so a record does not depend on the batch it ran in.
+verdict is recomputed, all accumulated inside the compiled rollout
+(:func:`~sensorless_ctrl.engine.compiled.streamed_runs_batch`; the same record as :func:`_record`
+makes from the histories, which a test checks). Cases that share one compiled library (same laws
+and gains, any noise, seed, masses, offsets, disturbances) advance together in one batched
+rollout, as many as the machine's vector registers hold
+(:func:`~sensorless_ctrl.engine.compiled.preferred_lanes`; one or two alone); a lane computes
+exactly what a single run computes, so a record does not depend on the batch it ran in.
 """
 
 from __future__ import annotations
@@ -85,6 +87,27 @@ def _record(c: dict[str, Any], result: Any, error: BaseException | None, wall_s:
     return record
 
 
+def _record_streamed(c: dict[str, Any], run: Any, wall_s: float) -> dict[str, Any]:
+    """:func:`_record` of a run whose record was accumulated inside the rollout (the same record)."""
+    import dataclasses
+
+    record: dict[str, Any] = {k: c[k] for k in ("key", "group", "path", "label", "info")}
+    record.update(diverged=False, diverged_at_s=None, error="", metrics=None)
+    # compute_metrics without the robot, as _record scores a result: no tool-position metrics
+    metrics = dataclasses.replace(run.metrics, tool_iae_mm_s=None, tool_rms_after_mm=None, tool_peak_after_mm=None)
+    m = metrics.to_dict()
+    m["convergence_by_band"] = {
+        f"{b:g}": [None if not np.isfinite(x) else float(x) for x in run.convergence_by_band[b]] for b in BANDS_RAD
+    }
+    m["band_held_after_2s"] = run.held_peak
+    m["theta0_d"] = run.qd0.tolist()
+    record["envelope"] = run.envelope.round(8).tolist()
+    record["envelope_t"] = run.envelope_t.round(6).tolist()
+    record["metrics"] = m
+    record["wall_s"] = wall_s
+    return record
+
+
 _CACHE: dict[str, Any] = {}
 
 
@@ -94,7 +117,7 @@ def _scenario_of(c: dict[str, Any]) -> Scenario:
 
 def run_cases(cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """Records of ``cases`` (in a worker or in-process): those sharing a library run batched."""
-    from sensorless_ctrl.engine.compiled import preferred_lanes, simulate_compiled_batch
+    from sensorless_ctrl.engine.compiled import StreamedRun, preferred_lanes, streamed_runs_batch
 
     records: list[dict[str, Any] | None] = [None] * len(cases)
     groups: dict[str, list[tuple[int, Scenario, Any, float]]] = {}
@@ -122,15 +145,25 @@ def run_cases(cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         # preferred width; a lane computes exactly what a single run computes, so a record does not change.
         lanes = 1 if len(runs) <= 2 else preferred_lanes()
         try:
-            outs: list[Any] = simulate_compiled_batch(runs, h_s=spec.h_s, Ts_s=spec.Ts_s, lanes=lanes)
+            # The records are accumulated inside the rollout (metrics, per-band times, envelope): no history.
+            outs: list[Any] = streamed_runs_batch(
+                runs,
+                [(BANDS_RAD[-1], T_STEADY_S)] * len(runs),
+                bands=BANDS_RAD,
+                held_from_s=2.0,
+                envelope_s=ENVELOPE_WINDOW_S,
+                h_s=spec.h_s,
+                Ts_s=spec.Ts_s,
+                lanes=lanes,
+            )
         except SensorlessCtrlError as exc:  # e.g. no C compiler: every member records why
             outs = [exc] * len(members)
         share = (time.perf_counter() - start) / len(members)
         for (i, _, _, build_s), out in zip(members, outs):
-            if isinstance(out, BaseException):
-                records[i] = _record(cases[i], None, out, build_s + share)
+            if isinstance(out, StreamedRun):
+                records[i] = _record_streamed(cases[i], out, build_s + share)
             else:
-                records[i] = _record(cases[i], out, None, build_s + share)
+                records[i] = _record(cases[i], None, out, build_s + share)
     return [r for r in records if r is not None]
 
 
