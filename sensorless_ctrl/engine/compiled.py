@@ -624,20 +624,8 @@ def simulate_compiled_batch(
     runs = list(runs)
     if not runs:
         return []
-    preps = [
-        prepare_run(r.plant, r.observer, r.controller, r.reference, r.duration_s, h_s, Ts_s, r.q0, r.v0, r.seed)
-        for r in runs
-    ]
-    m = preps[0].m
-    keys = {_key(r.plant, r.observer, r.controller, h_s, m, 1) for r in runs}
-    if len(keys) > 1:
-        raise InvalidParameterError(
-            "runs", f"{len(runs)} runs", "runs that differ only in inputs (one compiled library); group them first"
-        )
-    if lanes is None:
-        lanes = next(b for b in LANES if b >= min(len(runs), preferred_lanes()))
-    first = runs[0]
-    engine = get_engine(first.plant, first.observer, first.controller, h_s, m, lanes)
+    preps, engine = _batch(runs, h_s, Ts_s, lanes)
+    lanes = engine.lanes
     chunk = max(1, int(chunk))
     out: list[SimulationResult | SimulationDivergedError] = []
     groups = [list(range(i, min(i + lanes, len(runs)))) for i in range(0, len(runs), lanes)]
@@ -656,6 +644,41 @@ def simulate_compiled_batch(
         )[: len(group)]
         done += sum(preps[i].K + 1 for i in group)
     return out
+
+
+def _batch(
+    runs: Sequence[CompiledRun], h_s: float, Ts_s: float | None, lanes: int | None
+) -> tuple[list[PreparedRun], CompiledEngine]:
+    """The runs prepared, and the one library they share at ``lanes`` (default: as many as fit a register).
+
+    Raises:
+        InvalidParameterError: The runs do not share one library.
+    """
+    preps = [
+        prepare_run(r.plant, r.observer, r.controller, r.reference, r.duration_s, h_s, Ts_s, r.q0, r.v0, r.seed)
+        for r in runs
+    ]
+    m = preps[0].m
+    if len({_key(r.plant, r.observer, r.controller, h_s, m, 1) for r in runs}) > 1:
+        raise InvalidParameterError(
+            "runs", f"{len(runs)} runs", "runs that differ only in inputs (one compiled library); group them first"
+        )
+    if lanes is None:
+        lanes = next(b for b in LANES if b >= min(len(runs), preferred_lanes()))
+    first = runs[0]
+    return preps, get_engine(first.plant, first.observer, first.controller, h_s, m, lanes)
+
+
+def _initial_states(engine: CompiledEngine, runs: Sequence[CompiledRun], preps: Sequence[PreparedRun]) -> np.ndarray:
+    """x0 of each lane, (n_state, B): its initial q and v, its plant's link inertias (the rest zero)."""
+    robot = runs[0].plant.robot
+    nq, nv = robot.nq, robot.nv
+    x = np.zeros((engine.n_state, engine.lanes))
+    a, b = engine.layout["x.plant_inertias"]
+    for i, (run, prep) in enumerate(zip(runs, preps)):
+        x[:nq, i], x[nq : nq + nv, i] = prep.q0, prep.v0
+        x[a:b, i] = model_inertias(run.plant.robot.with_payload(0.0))
+    return x
 
 
 def _run_group(
@@ -679,11 +702,7 @@ def _run_group(
         if id(prep) not in made:
             made[id(prep)] = sample_inputs(prep, run.plant, total)
     inputs = [made[id(prep)] for prep in preps]
-    x = np.zeros((engine.n_state, B))
-    a, b = engine.layout["x.plant_inertias"]
-    for i, (run, prep) in enumerate(zip(runs, preps)):
-        x[:nq, i], x[nq : nq + nv, i] = prep.q0, prep.v0
-        x[a:b, i] = model_inertias(run.plant.robot.with_payload(0.0))
+    x = _initial_states(engine, runs, preps)
     outs = [np.empty((total, engine.n_out)) for _ in range(B)]  # one contiguous history per lane
     vb2 = velocity_bound**2
     stopped: dict[int, tuple[int, str]] = {}
@@ -833,23 +852,13 @@ def streamed_runs_batch(
         raise InvalidParameterError("bands", list(bands), f"at most {MAX_BANDS} bands")
     if not runs:
         return []
-    preps = [
-        prepare_run(r.plant, r.observer, r.controller, r.reference, r.duration_s, h_s, Ts_s, r.q0, r.v0, r.seed)
-        for r in runs
-    ]
-    m = preps[0].m
-    if len({_key(r.plant, r.observer, r.controller, h_s, m, 1) for r in runs}) > 1:
-        raise InvalidParameterError(
-            "runs", f"{len(runs)} runs", "runs that differ only in inputs (one compiled library); group them first"
-        )
-    if lanes is None:
-        lanes = next(b for b in LANES if b >= min(len(runs), preferred_lanes()))
-    engine = get_engine(runs[0].plant, runs[0].observer, runs[0].controller, h_s, m, lanes)
+    preps, engine = _batch(runs, h_s, Ts_s, lanes)
+    lanes = engine.lanes
     rollout = engine.rollout
     if not rollout.n_acc:
         raise NotCompilableError(runs[0].controller, "this compiled library has no streamed metrics")
     robot = runs[0].plant.robot
-    nq, nv = robot.nq, robot.nv
+    nv = robot.nv
     off = acc_offsets(nv)
     if rollout.n_acc != max(b for _, b in off.values()):  # a library of another layout: the key missed it
         raise NotCompilableError(runs[0].controller, "the compiled library's accumulators are of another version")
@@ -865,11 +874,7 @@ def streamed_runs_batch(
         for i in members:
             if i not in made:
                 made[i] = sample_inputs(preps[i], runs[i].plant, total)
-        x = np.zeros((engine.n_state, lanes))
-        a, b = engine.layout["x.plant_inertias"]
-        for lane, i in enumerate(members):
-            x[:nq, lane], x[nq : nq + nv, lane] = preps[i].q0, preps[i].v0
-            x[a:b, lane] = model_inertias(runs[i].plant.robot.with_payload(0.0))
+        x = _initial_states(engine, [runs[i] for i in members], [preps[i] for i in members])
         par = np.zeros((N_PAR, lanes))
         steps = np.zeros(lanes, dtype=np.int64)
         for lane, i in enumerate(members):

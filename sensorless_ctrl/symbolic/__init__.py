@@ -31,6 +31,8 @@ from sensorless_ctrl.symbolic.export import (
 from sensorless_ctrl.symbolic.trace import TracedLaw, law_name, trace, trace_controller, trace_observer
 
 if TYPE_CHECKING:
+    import casadi as ca
+
     from sensorless_ctrl.scenario import Scenario
 
 __all__ = [
@@ -71,10 +73,7 @@ def export_robot(
     from sensorless_ctrl.controllers import DisturbanceObserverCTC, SuperTwisting
     from sensorless_ctrl.observers import LevantDifferentiator
 
-    what, formats = tuple(what), _formats(formats)
-    bad = [w for w in what if w not in ("dynamics", "controllers")] or not what
-    if bad:
-        raise InvalidParameterError("what", ",".join(what), "a comma-separated subset of dynamics,controllers")
+    what, formats = _what(what), _formats(formats)
     if isinstance(dt_s, bool) or not (isinstance(dt_s, int | float) and 1e-6 <= dt_s <= 0.1):
         raise InvalidParameterError("dt", dt_s, "a sample time in [1e-6, 0.1] s")
     out_dir = _folder(out_dir)
@@ -86,17 +85,9 @@ def export_robot(
         for law in (LevantDifferentiator(robot, dt_s), SuperTwisting(robot, dt_s), DisturbanceObserverCTC(robot, dt_s)):
             traced = trace(law)
             functions += [traced.start, traced.step]
-    out = [export_function(f, out_dir, formats) for f in functions]
-    lines = [
-        f"# Exported functions of {robot.name}",
-        "",
-        f"Payload at the tool: {robot.payload_kg:g} kg. Control laws sampled at Ts = {dt_s:g} s.",
-        "Load a `.casadi` file with `casadi.Function.load(path)`; a `libNAME.so` with `casadi.external(NAME, path)`.",
-        "",
-    ]
-    lines += [describe(f) + "\n" for f in functions]
-    (out_dir / "README.md").write_text("\n".join(lines), encoding="utf-8")
-    return out
+    title = f"# Exported functions of {robot.name}"
+    about = f"Payload at the tool: {robot.payload_kg:g} kg. Control laws sampled at Ts = {dt_s:g} s."
+    return _write(functions, out_dir, formats, title, about)
 
 
 def export_scenario(
@@ -115,10 +106,7 @@ def export_scenario(
         NotCompilableError: A law calls numpy or Pinocchio directly.
         InvalidParameterError: ``what`` or a format is unknown.
     """
-    what, formats = tuple(what), _formats(formats)
-    bad = [w for w in what if w not in ("dynamics", "controllers")] or not what
-    if bad:
-        raise InvalidParameterError("what", ",".join(what), "a comma-separated subset of dynamics,controllers")
+    what, formats = _what(what), _formats(formats)
     built = scenario.build()
     out_dir = _folder(out_dir)
     functions = []
@@ -129,18 +117,10 @@ def export_scenario(
         for law in (built.observer, built.controller):
             traced = trace(law)
             functions += [traced.start, traced.step]
-    out = [export_function(f, out_dir, formats) for f in functions]
     spec = scenario.spec
-    lines = [
-        f"# Exported functions of scenario {spec.name!r} ({built.robot.name})",
-        "",
-        f"Observer {spec.observer.name!r}, controller {spec.controller.name!r}, sampled at Ts = {spec.Ts_s:g} s.",
-        "Load a `.casadi` file with `casadi.Function.load(path)`; a `libNAME.so` with `casadi.external(NAME, path)`.",
-        "",
-    ]
-    lines += [describe(f) + "\n" for f in functions]
-    (out_dir / "README.md").write_text("\n".join(lines), encoding="utf-8")
-    return out
+    title = f"# Exported functions of scenario {spec.name!r} ({built.robot.name})"
+    about = f"Observer {spec.observer.name!r}, controller {spec.controller.name!r}, sampled at Ts = {spec.Ts_s:g} s."
+    return _write(functions, out_dir, formats, title, about)
 
 
 def export_law(
@@ -160,6 +140,30 @@ def export_law(
     folder = _folder(out_dir)
     traced = trace(part)
     return [export_function(f, folder, formats) for f in (traced.start, traced.step)]
+
+
+def _what(what: Sequence[str]) -> tuple[str, ...]:
+    out = tuple(what)
+    if not out or any(w not in ("dynamics", "controllers") for w in out):
+        raise InvalidParameterError("what", ",".join(out), "a comma-separated subset of dynamics,controllers")
+    return out
+
+
+def _write(
+    functions: Sequence[ca.Function], out_dir: Path, formats: tuple[str, ...], title: str, about: str
+) -> list[ExportedFunction]:
+    """Export ``functions`` into ``out_dir`` with a ``README.md`` listing each one's inputs and outputs."""
+    out = [export_function(f, out_dir, formats) for f in functions]
+    lines = [
+        title,
+        "",
+        about,
+        "Load a `.casadi` file with `casadi.Function.load(path)`; a `libNAME.so` with `casadi.external(NAME, path)`.",
+        "",
+    ]
+    lines += [describe(f) + "\n" for f in functions]
+    (out_dir / "README.md").write_text("\n".join(lines), encoding="utf-8")
+    return out
 
 
 def _formats(formats: Sequence[str]) -> tuple[str, ...]:
