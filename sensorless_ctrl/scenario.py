@@ -576,6 +576,8 @@ def default_parameters(
     spec = ScenarioFile()
     payload = float(max(spec.plant.payload.masses_kg) if payload_kg is None else payload_kg)
     key = repr((model_hash(robot), payload, bound.tolist()))
+    if key in _DESIGNS and _DESIGNS[key] is None:
+        return {}  # its default path could not be built (said once, when it was tried)
     gains = _DESIGNS.get(key)
     if gains is None:
         scenario = Scenario(spec=spec)
@@ -584,6 +586,7 @@ def default_parameters(
         except SensorlessCtrlError as exc:
             import warnings
 
+            _DESIGNS[key] = None
             warnings.warn(
                 f"no model-scaled default gains for {robot.name!r}: the scenario's default path cannot be "
                 f"built on it ({exc}); the laws keep their fixed defaults",

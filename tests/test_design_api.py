@@ -496,3 +496,13 @@ def test_plugins_are_imported_once(tmp_path):
 def test_scenario_file_loads_with_relative_urdf(tmp_path):
     scenario = load_scenario(_project(tmp_path / "q"))
     assert scenario.spec.robot.name == str(tmp_path / "q" / "arm.urdf")
+
+
+def test_an_arm_without_a_default_path_keeps_the_fixed_defaults_and_is_told_once():
+    robot = sc.load_robot("asr_twodof")  # its tool moves on a sphere: no plane path (check says so)
+    with pytest.warns(UserWarning, match="default path cannot be built"):
+        first = sc.SuperTwisting(robot, 1e-4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        again = sc.SuperTwisting(robot, 1e-4)  # the failure is remembered: no second search, no warning
+    assert first.a.tolist() == again.a.tolist() == [40.0, 40.0]
