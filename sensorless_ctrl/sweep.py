@@ -14,6 +14,7 @@ existing Dask distributed cluster (``pip install 'sensorless-ctrl[cluster]'``).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import re
@@ -37,6 +38,7 @@ from sensorless_ctrl.errors import (
     ScenarioError,
     SensorlessCtrlError,
 )
+from sensorless_ctrl.metrics import Metrics
 from sensorless_ctrl.outputs import LOCK_FILE, lock_folder, remove_partial_files
 from sensorless_ctrl.plugins import load_plugins, loaded_plugins
 from sensorless_ctrl.progress import Progress, reporter
@@ -549,23 +551,9 @@ def _load_records(out: Path, plan: Sequence[dict[str, Any]]) -> list[dict[str, A
     return [r for r in (_read_record(out, c) for c in plan) if r is not None]
 
 
-#: The metrics a sweep summarises (each per joint, the tool's as one value), in this order.
-SUMMARIZED = (
-    "iae",
-    "ise",
-    "itae",
-    "rms_after",
-    "peak_after",
-    "convergence_time_s",
-    "effort",
-    "tv_tau",
-    "peak_tau",
-    "rms_est_q_after",
-    "rms_est_v_after",
-    "peak_est_v_after",
-    "tool_iae_mm_s",
-    "tool_rms_after_mm",
-    "tool_peak_after_mm",
+#: The metrics a sweep summarises, in Metrics' order: every per-joint one, and the tool's (one value each).
+SUMMARIZED = tuple(
+    f.name for f in dataclasses.fields(Metrics) if f.name.startswith("tool_") or str(f.type).startswith("list")
 )
 #: The statistics of each, over a scenario's runs that finished.
 STATISTICS = ("mean", "median", "p95", "worst")
