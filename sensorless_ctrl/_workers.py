@@ -113,6 +113,7 @@ class WorkerPool:
         # ProcessPoolExecutor has no public way to stop running tasks; its process table is the
         # only handle on them.
         procs = list((getattr(self.executor, "_processes", None) or {}).values())
+        manager = getattr(self.executor, "_executor_manager_thread", None)  # shutdown() forgets it
         for proc in procs:
             with contextlib.suppress(Exception):
                 proc.kill()
@@ -120,6 +121,13 @@ class WorkerPool:
         for proc in procs:
             with contextlib.suppress(Exception):
                 proc.join(timeout=2.0)
+        # The executor's manager thread closes its wake-up pipe as it ends; if the interpreter
+        # exits while it is ending, the exit hook of concurrent.futures can write to the pipe just
+        # closed (CPython < 3.12: "OSError: Bad file descriptor" at exit). Waiting for the thread
+        # here leaves the pipe closed and marked so before the hook runs.
+        if manager is not None:
+            with contextlib.suppress(Exception):
+                manager.join(timeout=2.0)
 
 
 def signal_of(exc: BaseException) -> int:

@@ -222,3 +222,30 @@ def test_a_killed_run_leaves_a_staging_folder_that_the_next_run_removes(tmp_path
     run_cli([*argv[len(CLI) :], "--duration", "0.05", "--out", str(out)])
     assert (out / "result.npz").is_file()
     assert not list(tmp_path.glob(".run.partial-*"))
+
+
+def _sleep(seconds: float) -> float:
+    time.sleep(seconds)
+    return seconds
+
+
+def test_a_stopped_pool_leaves_no_pipe_for_the_exit_hook_to_write_to():
+    """After ``stop``, the executor's manager thread has ended and closed its wake-up pipe.
+
+    Otherwise the interpreter's exit hook of concurrent.futures may write to the pipe as the
+    thread closes it, and an interrupted command ends with "OSError: Bad file descriptor".
+    """
+    from concurrent.futures import process
+
+    from sensorless_ctrl._workers import WorkerPool
+
+    pool = WorkerPool(2)
+    futures = [pool.submit(_sleep, 5.0) for _ in range(4)]
+    while not any(f.running() for f in futures):
+        time.sleep(0.01)
+    manager = pool.executor._executor_manager_thread
+    assert manager is not None and manager.is_alive()
+    pool.stop()
+    assert not manager.is_alive()
+    wakeup = process._threads_wakeups.get(manager)
+    assert wakeup is None or wakeup._closed
