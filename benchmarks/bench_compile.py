@@ -12,7 +12,14 @@ chose, per lane count. The engine builds it split into one unit per core, compil
 Every build computes the same numbers (``-ffp-contract=off``): the script checks that the end
 state of each build equals the default build's bit for bit.
 
-    python benchmarks/bench_compile.py [--repeat 2] [--lanes 1,4,8]
+Then the engine's own build, the wait of a design loop: the plant's part of the sample is
+compiled once per plant and linked into every law's library (``build_sample_parts``), so the
+first run of a new law compiles only the law. For each law set (the paper's two, the
+Slotine–Li example) it prints, on a cold cache and on a cache that holds the plant, the time
+to trace, to generate the C, to compile and link, and to load: the whole wait before the first
+sample.
+
+    python benchmarks/bench_compile.py [--repeat 2] [--lanes 1,4,8] [--sections levels,engine]
 """
 
 from __future__ import annotations
@@ -40,12 +47,79 @@ ROOT = Path(__file__).resolve().parents[1]
 LEVELS = ("-O1", "-O2", "-O3")
 
 
-def _user_law():
-    spec = importlib.util.spec_from_file_location("custom_controller", ROOT / "examples" / "custom_controller.py")
+def _example(name, law):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
     spec.loader.exec_module(module)
-    return module.IntegralSlidingPD
+    return getattr(module, law)
+
+
+def _build(plant, observer, controller, lanes, cores, folder, stored):
+    """One engine build in ``folder``: (trace, generate, compile + link, load) [s]; ``stored``: the plant's objects."""
+    from sensorless_ctrl.engine.compiled import _BatchedRollout, build_sample_parts
+    from sensorless_ctrl.symbolic.export import compile_objects, link_objects
+
+    t0 = time.perf_counter()
+    parts = build_sample_parts(plant, observer, controller, 1e-4, 1)
+    t1 = time.perf_counter()
+    sources = batched_c.engine_sources(parts.law, parts.plant, lanes, 1 + cores, parts.layout)
+    if stored is None:
+        sources += batched_c.plant_sources(parts.plant, lanes, cores)
+    files = []
+    for i, text in enumerate(sources):
+        files.append(folder / f"unit{i}.c")
+        files[-1].write_text(text)
+    t2 = time.perf_counter()
+    flags = batched_c.compile_flags(lanes)
+    objects = compile_objects(files, flags)
+    link_objects(objects + (stored or []), folder / "lib.so", flags)
+    t3 = time.perf_counter()
+    _BatchedRollout(folder / "lib.so")
+    t4 = time.perf_counter()
+    return (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0)
+
+
+def engine_builds(lanes_list, repeat):
+    """The engine's build of each law set: cold, then with the plant's part compiled by an earlier law."""
+    from sensorless_ctrl.engine.compiled import build_sample_parts
+    from sensorless_ctrl.symbolic.export import compile_objects
+
+    sta = load_scenario(PAPER_SCENARIO_DIR / "repro_circle_super_twisting.toml").with_overrides({"duration_s": 1.0})
+    do = load_scenario(PAPER_SCENARIO_DIR / "repro_circle_do_ctc.toml").with_overrides({"duration_s": 1.0})
+    b, d = sta.build(), do.build()
+    slotine_li = _example("slotine_li", "UserSlotineLi")(b.robot, 1e-4)
+    sets = [
+        ("super-twisting + Levant", b.plant, b.observer, b.controller),
+        ("DO-CTC + velocity sensor", d.plant, d.observer, d.controller),
+        ("Slotine-Li example + Levant", b.plant, b.observer, slotine_li),
+    ]
+    cores = os.cpu_count() or 1
+    print(f"\nthe engine's build: the first run of a law set waits this long [s] (best of {repeat}, {cores} cores)")
+    head = ("law set", "lanes", "cache", "trace", "generate", "compile", "load", "total")
+    widths = (28, 5, 14, 6, 8, 7, 5, 6)
+    print(" ".join(f"{h:>{w}}" for h, w in zip(head, widths)))
+    for name, plant, observer, controller in sets:
+        for lanes in lanes_list:
+            with tempfile.TemporaryDirectory(prefix="bench-engine-") as tmp:
+                plant_dir = Path(tmp) / "plant"
+                plant_dir.mkdir()
+                parts = build_sample_parts(plant, observer, controller, 1e-4, 1)
+                plant_files = []
+                for i, text in enumerate(batched_c.plant_sources(parts.plant, lanes, cores)):
+                    plant_files.append(plant_dir / f"plant{i}.c")
+                    plant_files[-1].write_text(text)
+                stored = compile_objects(plant_files, batched_c.compile_flags(lanes))  # an earlier law's
+                for cache, objects in (("cold", None), ("plant compiled", stored)):
+                    best = None
+                    for r in range(repeat):
+                        folder = Path(tmp) / f"{cache[0]}{r}"
+                        folder.mkdir()
+                        row = _build(plant, observer, controller, lanes, cores, folder, objects)
+                        best = row if best is None or row[-1] < best[-1] else best
+                    cells = [f"{name:>28}", f"{lanes:>5}", f"{cache:>14}"]
+                    cells += [f"{v:>{w}.2f}" for v, w in zip(best, widths[3:])]
+                    print(" ".join(cells))
 
 
 def law_sets():
@@ -55,7 +129,7 @@ def law_sets():
     for name, scenario in (("super-twisting + Levant", sta), ("DO-CTC + velocity sensor", do)):
         b = scenario.build()
         out.append((name, b, b.observer, b.controller, scenario.spec))
-    law = _user_law()
+    law = _example("custom_controller", "IntegralSlidingPD")
     b = sta.build()
     out.append(("user law (integral sliding PD) + Levant", b, b.observer, law(b.robot, sta.spec.Ts_s), sta.spec))
     return out
@@ -133,17 +207,22 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=2, help="builds and runs per option (best kept)")
     parser.add_argument("--lanes", default="1,4,8", help="lane counts, comma-separated")
+    parser.add_argument("--sections", default="levels,engine", help="levels (the -O table), engine (its build)")
     args = parser.parse_args(argv)
+    sections = set(args.sections.split(","))
     if c_compiler() is None:
         print("no C compiler: nothing to measure")
         return 1
     lanes = [int(x) for x in args.lanes.split(",")]
     print(f"-march={batched_c.target_isa()}; each figure the best of {args.repeat}; 1 s runs at h = Ts = 1e-4 s")
-    with tempfile.TemporaryDirectory(prefix="bench-compile-") as tmp:
-        for i, item in enumerate(law_sets()):
-            folder = Path(tmp) / str(i)
-            folder.mkdir()
-            measure(*item, lanes, args.repeat, folder)
+    if "levels" in sections:
+        with tempfile.TemporaryDirectory(prefix="bench-compile-") as tmp:
+            for i, item in enumerate(law_sets()):
+                folder = Path(tmp) / str(i)
+                folder.mkdir()
+                measure(*item, lanes, args.repeat, folder)
+    if "engine" in sections:
+        engine_builds(lanes, args.repeat)
     return 0
 
 

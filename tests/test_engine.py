@@ -222,3 +222,51 @@ def test_processes_that_want_one_library_at_once_compile_it_once(tmp_path):
     assert sorted(s > 0 for s, _ in got) == [False, True], got  # one compile, one load
     assert got[0][1] == got[1][1]
     assert len(list((tmp_path / "engines").glob("*/librollout.so"))) == 1
+
+
+def test_a_new_law_on_a_compiled_plant_compiles_only_its_own_part(tmp_path, monkeypatch, arm_revolute):
+    """The plant's part is compiled once and linked into every law's library; the linked library
+    computes what the single function of both parts, compiled as one unit, computes: bit for bit."""
+    import sensorless_ctrl as sc
+    from sensorless_ctrl.engine.batched_c import compile_flags, generate
+    from sensorless_ctrl.engine.compiled import (
+        CompiledRun,
+        _BatchedRollout,
+        _initial_states,
+        build_sample_function,
+        sample_inputs,
+    )
+    from sensorless_ctrl.references.joint import SinusoidalJointReference
+    from sensorless_ctrl.simulate import prepare_run
+    from sensorless_ctrl.symbolic.export import compile_c
+
+    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path))
+    robot = arm_revolute
+    plant = sc.Plant(robot.perturbed(1.2), position_noise=sc.MeasurementNoise("uniform", 1e-4))
+    first = get_engine(plant, sc.TrueState(robot, 1e-4), sc.PDGravity(robot, 1e-4), 1e-4, 1, 2)
+    plants = [p for p in (tmp_path / "engines").glob("plant-*") if p.is_dir()]
+    (plant_folder,) = plants
+    objects = sorted(plant_folder.glob("*.o"))
+    assert objects and first.compile_s > 0
+    stamps = [o.stat().st_mtime_ns for o in objects]
+    observer, controller = sc.LevantDifferentiator(robot, 1e-4), sc.SuperTwisting(robot, 1e-4)
+    second = get_engine(plant, observer, controller, 1e-4, 1, 2)
+    assert second.library != first.library
+    assert [o.stat().st_mtime_ns for o in sorted(plant_folder.glob("*.o"))] == stamps  # not compiled again
+    assert [p for p in (tmp_path / "engines").glob("plant-*") if p.is_dir()] == plants
+    assert not list(second.library.parent.glob("plant*.c"))  # the law's folder holds its own sources only
+
+    fn, layout = build_sample_function(plant, observer, controller, 1e-4, 1)
+    assert layout == second.layout
+    (tmp_path / "one.c").write_text(generate(fn, 2))
+    whole = _BatchedRollout(compile_c(tmp_path / "one.c", tmp_path / "libone.so", optimize=compile_flags(2)))
+    theta0 = robot.to_coordinates(robot.q_rest)
+    reference = SinusoidalJointReference(robot, theta0, 0.2, 3.0)
+    runs = [CompiledRun(plant, observer, controller, reference, 0.05, seed=s) for s in (1, 2)]
+    preps = [prepare_run(plant, observer, controller, reference, 0.05, 1e-4, None, None, None, r.seed) for r in runs]
+    x0 = _initial_states(second, runs, preps)
+    U = np.stack([sample_inputs(p, plant) for p in preps], axis=2)
+    x_split, y_split = second.rollout(x0, U)
+    x_one, y_one = whole(x0, U)
+    assert np.array_equal(x_split, x_one) and np.array_equal(y_split, y_one)
+    assert np.abs(y_one[:, layout["y.tau"][0], :]).max() > 0

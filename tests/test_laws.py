@@ -113,6 +113,16 @@ def loop_parts(robot, observer_name, controller_name, m=1, duration_s=0.004):
     return plant, observer, controller, prep
 
 
+def pack(layout, kind, **parts):
+    """A state or an output vector from its named parts, each where the layout puts it (all of it covered)."""
+    out = np.full(layout[kind][1], np.nan)
+    for name, value in parts.items():
+        a, b = layout[f"{kind}.{name}"]
+        out[a:b] = value
+    assert not np.isnan(out).any(), f"the layout has more parts of {kind} than {sorted(parts)}"
+    return out
+
+
 def flat(state):
     """A state's vectors one after the other (written here, independently of the package's flatten_state)."""
     if state is None:
@@ -145,15 +155,17 @@ def test_compiled_sample_takes_the_python_step(observer_name, controller_name, r
     q, v, ostate, cstate = prep.q0, prep.v0, None, None
     worst = 0.0
     for k in range(prep.K):
-        x = np.concatenate([q, v, flat(ostate) if k else np.zeros(n_o), flat(cstate) if k else np.zeros(n_c), pi])
+        x = pack(layout, "x", q=q, v=v, observer=flat(ostate) if k else np.zeros(n_o),
+                 controller=flat(cstate) if k else np.zeros(n_c), plant_inertias=pi)  # fmt: skip
         x_next, out = (np.array(z).ravel() for z in fn(x, U[k]))
         q1, v1, ostate, cstate, tau, y, qh, vh, c_before = sample(k, q, v, ostate, cstate)
-        expected_x = np.concatenate([q1, v1, flat(ostate), flat(cstate), pi])
+        expected_x = pack(layout, "x", q=q1, v=v1, observer=flat(ostate), controller=flat(cstate), plant_inertias=pi)
         # what the rollout's metrics read: qd ⊖ q, q ⊖ q̂ and the tool at q and qd (Pinocchio's own)
         qd_k = prep.ref.q[k]
-        tool = [_tool(robot, x) for x in (q, qd_k)]
-        metric_outs = [pin.difference(robot.model, q, qd_k), pin.difference(robot.model, qh, q), *tool]
-        expected_out = np.concatenate([q, v, tau, y, qh, vh, c_before, *metric_outs])
+        p, pd = (_tool(robot, x) for x in (q, qd_k))
+        e, e_hat_q = pin.difference(robot.model, q, qd_k), pin.difference(robot.model, qh, q)
+        expected_out = pack(layout, "y", q=q, v=v, tau=tau, y=y, q_hat=qh, v_hat=vh, c=c_before, e=e,
+                            e_hat_q=e_hat_q, p=p, pd=pd)  # fmt: skip
         scale = np.maximum(1.0, np.abs(expected_x))
         worst = max(worst, (np.abs(x_next - expected_x) / scale).max())
         np.testing.assert_allclose(out, expected_out, rtol=1e-9, atol=1e-9)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 import re
+from collections.abc import Sequence
 
 import casadi as ca
 
@@ -34,9 +35,11 @@ __all__ = [
     "SUPPORTED_OPERATIONS",
     "acc_offsets",
     "compile_flags",
+    "engine_sources",
     "generate",
     "generate_units",
     "opt_level",
+    "plant_sources",
     "target_isa",
 ]
 
@@ -336,21 +339,23 @@ def _accumulator(layout: dict[str, tuple[int, int]], n_y: int, n_u: int) -> list
     return lines
 
 
-def generate_units(
-    fn: ca.Function, lanes: int, units: int, metrics: dict[str, tuple[int, int]] | None = None
-) -> list[str]:
-    """The source of :func:`generate` as ``units`` translation units (≥ 1), to compile side by side.
+#: The arguments of every generated part: its work array, then the arrays of one sample.
+_PART_ARGS = (
+    "(vd* restrict w, const double* restrict x, const double* restrict u, double* restrict tb,"
+    " double* restrict xn, double* restrict y)"
+)
 
-    The first unit holds ``rollout`` and the loop (and, given the sample function's ``metrics``
-    layout, ``rollout_metrics``, which accumulates the metrics as it goes: :func:`_accumulator`);
-    the others hold the instruction parts, spread evenly. Every statement is the same as in one
-    unit and each value passes through ``w[]`` as a double (no contraction across statements), so
-    the library computes the same numbers however it is split (``-ffp-contract=off``; no link-time optimisation).
+
+def _body(fn: ca.Function, lanes: int, inputs: Sequence[str], outputs: Sequence[tuple[str, int]]) -> list[str]:
+    """One C statement per instruction of ``fn``, as the lines of a function body.
+
+    Input i is read from the array ``inputs[i]``, output o written to the array ``outputs[o][0]``
+    from its row ``outputs[o][1]`` on (rows of B lanes).
+
+    Raises:
+        NotCompilableError: ``fn`` uses an operation the generator does not write.
     """
-    if not fn.is_a("SXFunction") or fn.n_in() != 2 or fn.n_out() != 2 or fn.size1_out(0) != fn.size1_in(0):
-        raise NotCompilableError(fn, "the batched generator takes an SX function (x, u) -> (x_next, y)")
     names = {_op(n): n for n in SUPPORTED_OPERATIONS}
-    n_x, n_u, n_y, n_w = fn.size1_in(0), fn.size1_in(1), fn.size1_out(1), fn.sz_w()
     body = []
     for k in range(fn.n_instructions()):
         code = fn.instruction_id(k)
@@ -359,11 +364,10 @@ def generate_units(
             raise NotCompilableError(fn, f"operation {code} is not written by the batched generator")
         ins, outs = fn.instruction_input(k), fn.instruction_output(k)
         if name == "OP_INPUT":
-            src = "x" if ins[0] == 0 else "u"
-            body.append(f"memcpy(&w[{outs[0]}], {src} + {ins[1] * lanes}, sizeof(vd));")
+            body.append(f"memcpy(&w[{outs[0]}], {inputs[ins[0]]} + {ins[1] * lanes}, sizeof(vd));")
         elif name == "OP_OUTPUT":
-            dst = "xn" if outs[0] == 0 else "y"
-            body.append(f"memcpy({dst} + {outs[1] * lanes}, &w[{ins[0]}], sizeof(vd));")
+            array, row = outputs[outs[0]]
+            body.append(f"memcpy({array} + {(row + outs[1]) * lanes}, &w[{ins[0]}], sizeof(vd));")
         elif name == "OP_CONST":
             c = repr(float(fn.instruction_constant(k)))
             c = {"inf": "INFINITY", "-inf": "-INFINITY", "nan": "NAN"}.get(c, c)
@@ -372,42 +376,44 @@ def generate_units(
             body.append(f"w[{outs[0]}] = " + _UNARY[name].format(a=f"w[{ins[0]}]") + ";")
         else:
             body.append(f"w[{outs[0]}] = " + _BINARY[name].format(a=f"w[{ins[0]}]", b=f"w[{ins[1]}]") + ";")
-    # The instructions go into parts of CHUNK each, called in order on one work array: the
-    # compiler's time grows faster than the size of a function, so parts compile several times
-    # faster than one function of them all, and each instruction computes what it did (every
-    # value passes through w[] as a double; no contraction across statements, -ffp-contract=off).
+    return body
+
+
+def _parts(body: list[str], prefix: str, units: int, static: bool) -> list[list[str]]:
+    """The statements in functions ``{prefix}{i}`` of :data:`CHUNK` each, spread evenly over ``units`` units.
+
+    The compiler's time grows faster than the size of a function, so parts compile several times
+    faster than one function of them all, and each statement computes what it did (every value
+    passes through w[] as a double; no contraction across statements, -ffp-contract=off).
+    """
     n_parts = max(1, -(-len(body) // CHUNK))
-    units = max(1, min(int(units), n_parts + 1))
-    signature = (
-        "(vd* restrict w, const double* restrict x, const double* restrict u, double* restrict xn, double* restrict y)"
-    )
-    parts: list[list[str]] = [[] for _ in range(units)]
+    out: list[list[str]] = [[] for _ in range(units)]
     for i in range(n_parts):
-        start = i * CHUNK
-        unit = 0 if units == 1 else 1 + i * (units - 1) // n_parts
-        parts[unit] += [
-            f"{'static ' if units == 1 else ''}__attribute__((noinline)) void part{i}{signature} {{",
-            "  (void)x; (void)u; (void)xn; (void)y;",
-            *("  " + line for line in body[start : start + CHUNK]),
+        unit = i * units // n_parts
+        out[unit] += [
+            f"{'static ' if static else ''}__attribute__((noinline)) void {prefix}{i}{_PART_ARGS} {{",
+            "  (void)x; (void)u; (void)tb; (void)xn; (void)y;",
+            *("  " + line for line in body[i * CHUNK : (i + 1) * CHUNK]),
             "}",
         ]
-    head = [
+    return out
+
+
+def _n_parts(fn: ca.Function) -> int:
+    return max(1, -(-fn.n_instructions() // CHUNK))
+
+
+def _head(lanes: int) -> list[str]:
+    return [
         "/* Generated by sensorless_ctrl.engine.batched_c: one sample of B runs, lane-minor. */",
         "#include <math.h>",
         "#include <string.h>",
         *_prelude(lanes),
     ]
-    declarations = [] if units == 1 else [f"extern void part{i}{signature};" for i in range(n_parts)]
-    main = [
-        *head,
-        *declarations,
-        *parts[0],
-        "static void sample(const double* restrict x, const double* restrict u, double* restrict xn,",
-        "                   double* restrict y) {",
-        f"  vd w[{max(n_w, 1)}];",
-        *(f"  part{i}(w, x, u, xn, y);" for i in range(n_parts)),
-        "}",
-        "",
+
+
+def _loop(n_x: int, n_u: int, n_y: int) -> list[str]:
+    return [
         "int rollout_batch(void) { return B; }",
         f"int rollout_sizes(long long* nx, long long* nu, long long* ny) {{ *nx = {n_x}; *nu = {n_u}; "
         f"*ny = {n_y}; return 0; }}",
@@ -425,8 +431,124 @@ def generate_units(
         "  return 0;",
         "}",
     ]
+
+
+def generate_units(
+    fn: ca.Function, lanes: int, units: int, metrics: dict[str, tuple[int, int]] | None = None
+) -> list[str]:
+    """The source of :func:`generate` as ``units`` translation units (≥ 1), to compile side by side.
+
+    The first unit holds ``rollout`` and the loop (and, given the sample function's ``metrics``
+    layout, ``rollout_metrics``, which accumulates the metrics as it goes: :func:`_accumulator`);
+    the others hold the instruction parts, spread evenly. Every statement is the same as in one
+    unit and each value passes through ``w[]`` as a double (no contraction across statements), so
+    the library computes the same numbers however it is split (``-ffp-contract=off``; no link-time optimisation).
+    """
+    if not fn.is_a("SXFunction") or fn.n_in() != 2 or fn.n_out() != 2 or fn.size1_out(0) != fn.size1_in(0):
+        raise NotCompilableError(fn, "the batched generator takes an SX function (x, u) -> (x_next, y)")
+    n_x, n_u, n_y = fn.size1_in(0), fn.size1_in(1), fn.size1_out(1)
+    body = _body(fn, lanes, ("x", "u"), (("xn", 0), ("y", 0)))
+    n_parts = _n_parts(fn)
+    units = max(1, min(int(units), n_parts + 1))
+    parts: list[list[str]] = (
+        [[]] + _parts(body, "part", units - 1, False) if units > 1 else _parts(body, "part", 1, True)
+    )
+    declarations = [] if units == 1 else [f"extern void part{i}{_PART_ARGS};" for i in range(n_parts)]
+    main = [
+        *_head(lanes),
+        *declarations,
+        *parts[0],
+        "static void sample(const double* restrict x, const double* restrict u, double* restrict xn,",
+        "                   double* restrict y) {",
+        f"  vd w[{max(fn.sz_w(), 1)}];",
+        *(f"  part{i}(w, x, u, 0, xn, y);" for i in range(n_parts)),
+        "}",
+        "",
+        *_loop(n_x, n_u, n_y),
+    ]
     if metrics is not None:
         main += [f"#define NX {n_x}", *_accumulator(metrics, n_y, n_u)]
     sources = ["\n".join(main) + "\n"]
-    sources += ["\n".join([*head, *unit_parts]) + "\n" for unit_parts in parts[1:] if unit_parts]
+    sources += ["\n".join([*_head(lanes), *unit_parts]) + "\n" for unit_parts in parts[1:] if unit_parts]
+    return sources
+
+
+def plant_sources(plant: ca.Function, lanes: int, units: int) -> list[str]:
+    """The plant's part of the sample (:func:`engine_sources`) as ``units`` translation units.
+
+    ``plant: (x_plant, u, tau) → (x_plant_next, y_plant)`` reads the first rows of the state
+    and writes the first rows of the next state and of the outputs: the rows every law's layout
+    gives the plant, so that one compiled plant serves every law. The first unit defines
+    ``plant_sample(x, u, tb, xn, y)``.
+    """
+    if not plant.is_a("SXFunction") or plant.n_in() != 3 or plant.n_out() != 2:
+        raise NotCompilableError(plant, "the plant's part is an SX function (x, u, tau) -> (x_next, y)")
+    body = _body(plant, lanes, ("x", "u", "tb"), (("xn", 0), ("y", 0)))
+    n_parts = _n_parts(plant)
+    units = max(1, min(int(units), n_parts))
+    parts = _parts(body, "plant_part", units, False)
+    sample = [
+        *(f"extern void plant_part{i}{_PART_ARGS};" for i in range(n_parts)),
+        "void plant_sample(const double* restrict x, const double* restrict u, double* restrict tb,",
+        "                  double* restrict xn, double* restrict y) {",
+        f"  vd w[{max(plant.sz_w(), 1)}];",
+        *(f"  plant_part{i}(w, x, u, tb, xn, y);" for i in range(n_parts)),
+        "}",
+    ]
+    parts[0] += sample
+    return ["\n".join([*_head(lanes), *unit]) + "\n" for unit in parts if unit]
+
+
+def engine_sources(
+    law: ca.Function,
+    plant: ca.Function,
+    lanes: int,
+    units: int,
+    layout: dict[str, tuple[int, int]],
+    metrics: bool = True,
+) -> list[str]:
+    """The law's part of the sample, the loop and the metrics, as ``units`` translation units (≥ 1).
+
+    A sample is the law's part, ``law: (x, u) → (x_law_next, y_law, tau)`` (measurement,
+    observer, controller), then the plant's (:func:`plant_sources`, compiled on its own and
+    linked in): the torque passes from one to the other through a buffer of doubles, so the
+    sample computes what the single function of both computes, bit for bit. The first unit
+    holds ``rollout``, ``rollout_metrics`` and the loop; the law's parts are spread over the
+    others when it is large.
+    """
+    if not law.is_a("SXFunction") or law.n_in() != 2 or law.n_out() != 3:
+        raise NotCompilableError(law, "the law's part is an SX function (x, u) -> (x_law_next, y_law, tau)")
+    n_x, n_u = layout["x"][1], layout["u"][1]
+    n_y = layout["y"][1]
+    x_law, y_law = layout["x.law"][0], layout["y.law"][0]
+    body = _body(law, lanes, ("x", "u"), (("xn", x_law), ("y", y_law), ("tb", 0)))
+    n_parts = _n_parts(law)
+    units = max(1, min(int(units), 1 + n_parts)) if n_parts > 2 else 1
+    parts: list[list[str]] = (
+        [[]] + _parts(body, "law_part", units - 1, False) if units > 1 else _parts(body, "law_part", 1, True)
+    )
+    declarations = [] if units == 1 else [f"extern void law_part{i}{_PART_ARGS};" for i in range(n_parts)]
+    n_tau = law.size1_out(2)
+    main = [
+        *_head(lanes),
+        *declarations,
+        "extern void plant_sample(const double* restrict x, const double* restrict u, double* restrict tb,",
+        "                         double* restrict xn, double* restrict y);",
+        *parts[0],
+        "static void sample(const double* restrict x, const double* restrict u, double* restrict xn,",
+        "                   double* restrict y) {",
+        f"  double tb[{max(n_tau, 1)} * B];",
+        "  {",
+        f"    vd w[{max(law.sz_w(), 1)}];",
+        *(f"    law_part{i}(w, x, u, tb, xn, y);" for i in range(n_parts)),
+        "  }",
+        "  plant_sample(x, u, tb, xn, y);",
+        "}",
+        "",
+        *_loop(n_x, n_u, n_y),
+    ]
+    if metrics:
+        main += [f"#define NX {n_x}", *_accumulator(layout, n_y, n_u)]
+    sources = ["\n".join(main) + "\n"]
+    sources += ["\n".join([*_head(lanes), *unit_parts]) + "\n" for unit_parts in parts[1:] if unit_parts]
     return sources

@@ -55,8 +55,10 @@ __all__ = [
     "LANES",
     "CompiledEngine",
     "CompiledRun",
+    "SampleParts",
     "StreamedRun",
     "build_sample_function",
+    "build_sample_parts",
     "cache_dir",
     "law_signature",
     "library_key",
@@ -69,7 +71,7 @@ __all__ = [
     "streamed_runs_batch",
 ]
 
-_VERSION = "7"
+_VERSION = "8"
 
 
 def cache_dir() -> Path:
@@ -208,19 +210,32 @@ class CompiledEngine:
     compile_s: float
 
 
-def build_sample_function(
-    plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int
-) -> tuple[ca.Function, dict[str, tuple[int, int]]]:
-    """The CasADi function of one control sample: (x, u) → (x_next, outputs), and its layout.
+@dataclass(frozen=True)
+class SampleParts:
+    """One control sample as two CasADi functions, the law's part then the plant's.
 
-    The state x is (q, v, observer state, controller state, the plant's link inertias); the
+    Attributes:
+        law: (x, u) → (x_law_next, y_law, tau): the measurement, the observer and the controller;
+            ``x_law_next`` is the observer's and the controller's next state (``layout["x.law"]``),
+            ``y_law`` the outputs ``layout["y.law"]``, ``tau`` the commanded torque.
+        plant: (x_plant, u, tau) → (x_plant_next, y_plant): saturation, then ``m`` RK4 steps;
+            ``x_plant`` is (q, v, the link inertias), the first rows of every law's state, and
+            ``y_plant`` (q, v, applied τ, e = qd ⊖ q, the tool at q and at qd) the first rows of
+            its outputs, so that one compiled plant serves every law.
+        layout: Offsets of the parts of x, u and of the outputs.
+    """
+
+    law: ca.Function
+    plant: ca.Function
+    layout: dict[str, tuple[int, int]]
+
+
+def build_sample_parts(plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int) -> SampleParts:
+    """The sample function of :func:`build_sample_function` in its two parts (see :class:`SampleParts`).
+
+    The state x is (q, v, the plant's link inertias, observer state, controller state); the
     inertias (:func:`~sensorless_ctrl.symbolic.dynamics.model_inertias`) are carried unchanged,
     so that one compiled function serves every mass perturbation of the plant.
-
-    It is the Python engine's sample (:func:`sensorless_ctrl.simulate.sample_function`) traced
-    on the CasADi backend: the plant's :meth:`~sensorless_ctrl.plant.Plant.measure`,
-    :meth:`~sensorless_ctrl.plant.Plant.applied_torque` and :meth:`~sensorless_ctrl.plant.Plant.rk4`,
-    the observer's and the controller's own methods.
 
     Raises:
         NotCompilableError: A part's code does not run on CasADi symbols.
@@ -233,11 +248,7 @@ def build_sample_function(
     nq, nv = robot.nq, robot.nv
     obs, ctl = trace_observer(observer), trace_controller(controller)
     n_o, n_c, n_p = obs.n_state, ctl.n_state, 10 * nv
-    x = ca.SX.sym("x", nq + nv + n_o + n_c + n_p)
-    q, v = x[:nq], x[nq : nq + nv]
-    o_state, c_state = x[nq + nv : nq + nv + n_o], x[nq + nv + n_o : nq + nv + n_o + n_c]
-    inertias = x[nq + nv + n_o + n_c :]  # the plant's link inertias: carried along, never changed
-    ops = CasadiBackend(robot, payload=True, inertias=inertias)
+    n_plant = nq + nv + n_p
     first, t = ca.SX.sym("first"), ca.SX.sym("t")
     noise_q, noise_v = ca.SX.sym("noise_q", nv), ca.SX.sym("noise_v", nv)
     qd, dqd, ddqd = ca.SX.sym("qd", nq), ca.SX.sym("dqd", nv), ca.SX.sym("ddqd", nv)
@@ -245,8 +256,13 @@ def build_sample_function(
     tau_d = ca.SX.sym("tau_d", (2 * m + 1) * nv)
     u = ca.vertcat(first, t, noise_q, noise_v, qd, dqd, ddqd, payload, tau_d)
 
+    # The law: measurement, observer, controller.
+    x = ca.SX.sym("x", n_plant + n_o + n_c)
+    q, v = x[:nq], x[nq : nq + nv]
+    o_state, c_state = x[n_plant : n_plant + n_o], x[n_plant + n_o :]
+    law_ops = CasadiBackend(robot, payload=True)
     sensor = "velocity_sensor" in observer.reads
-    y, yv = plant.measure(ops, q, v, noise_q, noise_v if sensor else None)
+    y, yv = plant.measure(law_ops, q, v, noise_q, noise_v if sensor else None)
     given = {"y": y, "y_v": yv, "q": q, "v": v}
     args = {name: given[name] for name in obs.start.name_in()}
     start = obs.start.call(args)
@@ -255,38 +271,89 @@ def build_sample_function(
     qh = ca.if_else(first, start["q_hat"], update["q_hat"])
     vh = ca.if_else(first, start["v_hat"], update["v_hat"])
     c_before = ca.if_else(first, ctl.start(qh, vh), c_state) if n_c else ca.SX.zeros(0)
-    c_next, tau = ctl.step(c_before, t, qh, vh, qd, dqd, ddqd)
-    tau = plant.applied_torque(ops, tau)
+    c_next, tau_cmd = ctl.step(c_before, t, qh, vh, qd, dqd, ddqd)
+    e_hat_q = law_ops.difference(qh, q)  # q ⊖ q̂, for the metrics the rollout accumulates
+    law = ca.Function(
+        "law",
+        [x, u],
+        [ca.vertcat(o_next, c_next), ca.vertcat(y, qh, vh, e_hat_q, c_before), tau_cmd],
+        ["x", "u"],
+        ["x_law_next", "y_law", "tau"],
+    )
+
+    # The plant: saturation, m RK4 steps; e = qd ⊖ q and the tool at q and at qd for the metrics.
+    xp, tau_in = ca.SX.sym("x_plant", n_plant), ca.SX.sym("tau", nv)
+    q, v, inertias = xp[:nq], xp[nq : nq + nv], xp[nq + nv :]  # the inertias: carried along, never changed
+    ops = CasadiBackend(robot, payload=True, inertias=inertias)
+    tau = plant.applied_torque(ops, tau_in)
     qk, vk = q, v
     for j in range(m):
         d0, d1, d2 = (tau_d[(2 * j + i) * nv : (2 * j + i + 1) * nv] for i in range(3))
         qk, vk = plant.rk4(ops, qk, vk, tau, d0, d1, d2, payload[j], h_s)
-    x_next = ca.vertcat(qk, vk, o_next, c_next, inertias)
-    # For the metrics the rollout accumulates (batched_c): e = qd ⊖ q, q ⊖ q̂, the tool at q and at qd.
     tool = frame_function(robot, "frame_placement", robot.tool_frame_id)
-    e, e_hat_q = ops.difference(q, qd), ops.difference(qh, q)
-    out = ca.vertcat(q, v, tau, y, qh, vh, c_before, e, e_hat_q, tool(q)[0], tool(qd)[0])
+    y_plant = ca.vertcat(q, v, tau, ops.difference(q, qd), tool(q)[0], tool(qd)[0])
+    plant_fn = ca.Function(
+        "plant", [xp, u, tau_in], [ca.vertcat(qk, vk, inertias), y_plant], ["x", "u", "tau"], ["x_next", "y"]
+    )
+
+    n_yp = nq + 3 * nv + 6
+    n_y = n_yp + 2 * nq + 2 * nv + n_c
     layout = {
+        "x": (0, n_plant + n_o + n_c),
+        "x.plant": (0, n_plant),
         "x.q": (0, nq),
         "x.v": (nq, nq + nv),
-        "x.observer": (nq + nv, nq + nv + n_o),
-        "x.controller": (nq + nv + n_o, nq + nv + n_o + n_c),
-        "x.plant_inertias": (nq + nv + n_o + n_c, nq + nv + n_o + n_c + n_p),
+        "x.plant_inertias": (nq + nv, n_plant),
+        "x.law": (n_plant, n_plant + n_o + n_c),
+        "x.observer": (n_plant, n_plant + n_o),
+        "x.controller": (n_plant + n_o, n_plant + n_o + n_c),
+        "y": (0, n_y),
+        "y.plant": (0, n_yp),
         "y.q": (0, nq),
         "y.v": (nq, nq + nv),
         "y.tau": (nq + nv, nq + 2 * nv),
-        "y.y": (nq + 2 * nv, 2 * nq + 2 * nv),
-        "y.q_hat": (2 * nq + 2 * nv, 3 * nq + 2 * nv),
-        "y.v_hat": (3 * nq + 2 * nv, 3 * nq + 3 * nv),
-        "y.c": (3 * nq + 3 * nv, 3 * nq + 3 * nv + n_c),
-        "y.e": (3 * nq + 3 * nv + n_c, 3 * nq + 4 * nv + n_c),
-        "y.e_hat_q": (3 * nq + 4 * nv + n_c, 3 * nq + 5 * nv + n_c),
-        "y.p": (3 * nq + 5 * nv + n_c, 3 * nq + 5 * nv + n_c + 3),
-        "y.pd": (3 * nq + 5 * nv + n_c + 3, 3 * nq + 5 * nv + n_c + 6),
+        "y.e": (nq + 2 * nv, nq + 3 * nv),
+        "y.p": (nq + 3 * nv, nq + 3 * nv + 3),
+        "y.pd": (nq + 3 * nv + 3, n_yp),
+        "y.law": (n_yp, n_y),
+        "y.y": (n_yp, n_yp + nq),
+        "y.q_hat": (n_yp + nq, n_yp + 2 * nq),
+        "y.v_hat": (n_yp + 2 * nq, n_yp + 2 * nq + nv),
+        "y.e_hat_q": (n_yp + 2 * nq + nv, n_yp + 2 * nq + 2 * nv),
+        "y.c": (n_yp + 2 * nq + 2 * nv, n_y),
         "u": (0, u.size1()),
         "u.t": (1, 2),
     }
-    fn = ca.Function("sample", [x, u], [x_next, out], ["x", "u"], ["x_next", "out"])
+    return SampleParts(law, plant_fn, layout)
+
+
+def build_sample_function(
+    plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int
+) -> tuple[ca.Function, dict[str, tuple[int, int]]]:
+    """The CasADi function of one control sample: (x, u) → (x_next, outputs), and its layout.
+
+    The state x is (q, v, the plant's link inertias, observer state, controller state); the
+    inertias (:func:`~sensorless_ctrl.symbolic.dynamics.model_inertias`) are carried unchanged,
+    so that one compiled function serves every mass perturbation of the plant.
+
+    It is the Python engine's sample (:func:`sensorless_ctrl.simulate.sample_function`) traced
+    on the CasADi backend: the plant's :meth:`~sensorless_ctrl.plant.Plant.measure`,
+    :meth:`~sensorless_ctrl.plant.Plant.applied_torque` and :meth:`~sensorless_ctrl.plant.Plant.rk4`,
+    the observer's and the controller's own methods. It is :func:`build_sample_parts`' two
+    functions in one; the compiled engine compiles them apart (the plant once for every law).
+
+    Raises:
+        NotCompilableError: A part's code does not run on CasADi symbols.
+    """
+    parts = build_sample_parts(plant, observer, controller, h_s, m)
+    layout = parts.layout
+    x = ca.SX.sym("x", layout["x"][1])
+    u = ca.SX.sym("u", layout["u"][1])
+    x_law, y_law, tau = parts.law(x, u)
+    x_plant, y_plant = parts.plant(x[: layout["x.plant"][1]], u, tau)
+    fn = ca.Function(
+        "sample", [x, u], [ca.vertcat(x_plant, x_law), ca.vertcat(y_plant, y_law)], ["x", "u"], ["x_next", "out"]
+    )
     return fn, layout
 
 
@@ -344,8 +411,8 @@ def _flags(lanes: int) -> list[str]:
     return list(compile_flags(lanes))
 
 
-def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int, lanes: int) -> str:
-    plant_sig = {
+def _plant_signature(plant: Plant) -> dict[str, Any]:
+    return {
         "model": model_signature(plant.robot, inertias=False),  # its inertias are an input
         "saturate": plant.saturate,
         "friction": None
@@ -354,21 +421,40 @@ def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m
         + [plant.friction.smoothing_rad_s],
         "quant": [plant.position_noise.quantization, plant.velocity_noise.quantization],
     }
-    sig = {
+
+
+def _build_signature(lanes: int) -> dict[str, Any]:
+    return {
         "version": _VERSION,
         "casadi": getattr(ca, "__version__", ""),  # (not in casadi's type stubs)
-        "plant": plant_sig,
-        "observer": law_signature(observer),
-        "controller": law_signature(controller),
-        "controller_model": model_signature(controller.model),
-        "observer_model": model_signature(observer.robot),
-        "saturate_ctrl": controller.saturate,
-        "dt": [h_s, m, observer.dt_s],
         "lanes": lanes,
         "cpu": _cpu_signature(),
         "flags": _flags(lanes),
     }
+
+
+def _hash(sig: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(sig, sort_keys=True, default=str).encode()).hexdigest()[:24]
+
+
+def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int, lanes: int) -> str:
+    return _hash(
+        {
+            **_build_signature(lanes),
+            "plant": _plant_signature(plant),
+            "observer": law_signature(observer),
+            "controller": law_signature(controller),
+            "controller_model": model_signature(controller.model),
+            "observer_model": model_signature(observer.robot),
+            "saturate_ctrl": controller.saturate,
+            "dt": [h_s, m, observer.dt_s],
+        }
+    )
+
+
+def _plant_key(plant: Plant, h_s: float, m: int, lanes: int) -> str:
+    """The key of the plant's compiled part: every law on this plant, steps and lane count links it."""
+    return _hash({**_build_signature(lanes), "plant": _plant_signature(plant), "dt": [h_s, m]})
 
 
 def library_key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int) -> str:
@@ -470,50 +556,106 @@ def _exclusive(lock_file: Path) -> Iterator[None]:
 def _compile_engine(
     plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int, lanes: int, folder: Path
 ) -> CompiledEngine:
-    """Generate and compile the rollout into ``folder`` (see :func:`get_engine`)."""
+    """Generate and compile the rollout into ``folder`` (see :func:`get_engine`).
+
+    The plant's part (:class:`SampleParts`) is compiled once per plant, steps and lane count, and
+    its objects kept in the cache (``plant-<key>``): a new law compiles only its own part and the
+    loop, and links the plant's objects in.
+    """
     import time
 
-    from sensorless_ctrl.engine.batched_c import compile_flags, generate_units
-    from sensorless_ctrl.symbolic.export import compile_units
+    from sensorless_ctrl.engine.batched_c import compile_flags, engine_sources, plant_sources
 
-    library = folder / "librollout.so"
-    meta_file = folder / "meta.json"
     start = time.perf_counter()
-    fn, layout = build_sample_function(plant, observer, controller, h_s, m)
-    # the loop, and the parts split per core; the loop accumulates the metrics too
-    sources = generate_units(fn, lanes, 1 + (os.cpu_count() or 1), metrics=layout)
+    parts = build_sample_parts(plant, observer, controller, h_s, m)
+    cores = os.cpu_count() or 1
+    sources = engine_sources(parts.law, parts.plant, lanes, 1 + cores, parts.layout)
     remove_dead_folders(folder.parent, f"{folder.name}.part-")  # builds of processes killed while compiling
+    plant_folder = folder.with_name(f"plant-{_plant_key(plant, h_s, m, lanes)}")
     tmp = folder.with_name(folder.name + f".part-{os.getpid()}")
+    flags = compile_flags(lanes)
     tmp.mkdir(parents=True, exist_ok=True)
     try:
         files = []
         for i, source in enumerate(sources):
-            files.append(tmp / ("rollout.c" if i == 0 else f"rollout_parts{i}.c"))
+            files.append(tmp / ("rollout.c" if i == 0 else f"rollout_law{i}.c"))
             files[-1].write_text(source, encoding="utf-8")
-        compile_units(files, tmp / "librollout.so", optimize=compile_flags(lanes))
-    except MissingDependencyError:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    except (SensorlessCtrlError, OSError) as exc:  # e.g. a compiler without GCC's vector extensions
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise NotCompilableError(controller, f"the generated C does not compile here ({exc})") from exc
+        stored = _plant_objects(plant_folder)
+        if stored is None:  # the first law on this plant compiles the plant's part too, beside its own
+            with _exclusive(plant_folder.with_name(plant_folder.name + ".lock")):
+                stored = _plant_objects(plant_folder)  # another process may have compiled it meanwhile
+                if stored is None:
+                    plant_files = []
+                    for i, source in enumerate(plant_sources(parts.plant, lanes, cores)):
+                        plant_files.append(tmp / f"plant{i}.c")
+                        plant_files[-1].write_text(source, encoding="utf-8")
+                    _compile_and_link(files, plant_files, None, tmp / "librollout.so", flags, controller)
+                    _store_plant(plant_folder, plant_files)
+        if stored is not None:
+            _compile_and_link(files, [], stored, tmp / "librollout.so", flags, controller)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    library = folder / "librollout.so"
     folder.mkdir(parents=True, exist_ok=True)  # only once there is a library to put in it
     (tmp / "librollout.so").replace(library)
-    n_state, n_out = int(fn.size1_in(0)), int(fn.size1_out(1))
-    meta = {"n_state": n_state, "n_u": int(fn.size1_in(1)), "n_out": n_out, "layout": layout}
+    layout = parts.layout
+    n_state, n_out = layout["x"][1], layout["y"][1]
+    meta = {"n_state": n_state, "n_u": layout["u"][1], "n_out": n_out, "layout": layout}
     (tmp / "meta.json").write_text(json.dumps(meta))
-    (tmp / "meta.json").replace(meta_file)
     for f in files:  # the sources stay beside the library, to read
         f.replace(folder / f.name)
-    tmp.rmdir()
+        f.with_suffix(".o").unlink(missing_ok=True)
+    (tmp / "meta.json").replace(folder / "meta.json")
+    shutil.rmtree(tmp, ignore_errors=True)
     engine = CompiledEngine(
         _BatchedRollout(library), n_state, n_out, layout, lanes, library, time.perf_counter() - start
     )
     _LOADED[str(folder)] = dataclasses.replace(engine, compile_s=0.0)  # later calls find it compiled
     return engine
+
+
+def _compile_and_link(
+    files: list[Path],
+    plant_files: list[Path],
+    stored: list[Path] | None,
+    library: Path,
+    flags: tuple[str, ...],
+    controller: Controller,
+) -> None:
+    """Compile the law's units (and the plant's, when not stored) side by side, and link them."""
+    from sensorless_ctrl.symbolic.export import compile_objects, link_objects
+
+    try:
+        objects = compile_objects([*files, *plant_files], flags)
+        link_objects(objects if stored is None else [*objects, *stored], library, flags)
+    except MissingDependencyError:
+        raise
+    except (SensorlessCtrlError, OSError) as exc:  # e.g. a compiler without GCC's vector extensions
+        raise NotCompilableError(controller, f"the generated C does not compile here ({exc})") from exc
+
+
+def _plant_objects(folder: Path) -> list[Path] | None:
+    """The object files of a compiled plant part, or None when it has not been compiled."""
+    try:
+        names = json.loads((folder / "objects.json").read_text())
+    except (OSError, ValueError):
+        return None
+    objects = [folder / name for name in names]
+    return objects if objects and all(o.is_file() for o in objects) else None
+
+
+def _store_plant(folder: Path, plant_files: list[Path]) -> None:
+    """Keep a freshly compiled plant part (its sources and objects) in ``folder``, whole or not at all."""
+    tmp = folder.with_name(folder.name + f".part-{os.getpid()}")
+    remove_dead_folders(folder.parent, f"{folder.name}.part-")
+    shutil.rmtree(folder, ignore_errors=True)  # an incomplete one (its objects.json is written last)
+    tmp.mkdir(parents=True, exist_ok=True)
+    for f in plant_files:
+        f.replace(tmp / f.name)
+        f.with_suffix(".o").replace(tmp / f.with_suffix(".o").name)
+    (tmp / "objects.json").write_text(json.dumps([f.with_suffix(".o").name for f in plant_files]))
+    tmp.replace(folder)
 
 
 def sample_inputs(prep: PreparedRun, plant: Plant, rows: int | None = None) -> np.ndarray:

@@ -24,8 +24,10 @@ __all__ = [
     "ExportedFunction",
     "c_compiler",
     "compile_c",
+    "compile_objects",
     "compile_units",
     "export_function",
+    "link_objects",
     "load_compiled",
 ]
 
@@ -110,12 +112,34 @@ def compile_units(c_files: list[Path], library: Path, optimize: tuple[str, ...] 
         MissingDependencyError: No C compiler.
         SensorlessCtrlError: The compiler or the linker failed.
     """
+    objects = [f.with_suffix(".o") for f in c_files]
+    try:
+        compile_objects(c_files, optimize, jobs)
+        link_objects(objects, library, optimize)
+    finally:
+        for obj in objects:
+            obj.unlink(missing_ok=True)
+    return library
+
+
+def _compiler() -> str:
     cc = c_compiler()
     if cc is None:
         raise MissingDependencyError(
             f"no C compiler found (looked for {os.environ.get('CC', 'cc')!r}): install one (e.g. apt-get install gcc) "
             "or set $CC; --format casadi needs none"
         )
+    return cc
+
+
+def compile_objects(c_files: list[Path], optimize: tuple[str, ...] = ("-O2",), jobs: int = 0) -> list[Path]:
+    """Compile C translation units into object files beside them (``name.o``), ``jobs`` at once (0: one per core).
+
+    Raises:
+        MissingDependencyError: No C compiler.
+        SensorlessCtrlError: The compiler failed (no compiler is left running, nor a partial object).
+    """
+    cc = _compiler()
     jobs = jobs or max(1, min(len(c_files), os.cpu_count() or 1))
     objects = [f.with_suffix(".o") for f in c_files]
     pending = list(zip(c_files, objects))
@@ -131,16 +155,27 @@ def compile_units(c_files: list[Path], library: Path, optimize: tuple[str, ...] 
             _, err = proc.communicate()
             if proc.returncode != 0:
                 raise SensorlessCtrlError(f"compiling {src} failed: {err.strip()[:2000]}")
-        cmd = [cc, *optimize, "-shared", *map(str, objects), "-o", str(library), "-lm"]
-        done = subprocess.run(cmd, capture_output=True, text=True, check=False)
-        if done.returncode != 0:
-            raise SensorlessCtrlError(f"linking {library} failed: {done.stderr.strip()[:2000]}")
-    finally:
+    except BaseException:
         for _, proc in running:  # an error or an interruption: no compiler is left running
             proc.kill()
             proc.wait()
         for obj in objects:
             obj.unlink(missing_ok=True)
+        raise
+    return objects
+
+
+def link_objects(objects: list[Path], library: Path, optimize: tuple[str, ...] = ("-O2",)) -> Path:
+    """Link object files into one shared library.
+
+    Raises:
+        MissingDependencyError: No C compiler.
+        SensorlessCtrlError: The linker failed.
+    """
+    cmd = [_compiler(), *optimize, "-shared", *map(str, objects), "-o", str(library), "-lm"]
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        raise SensorlessCtrlError(f"linking {library} failed: {done.stderr.strip()[:2000]}")
     return library
 
 
