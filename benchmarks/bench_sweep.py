@@ -17,9 +17,10 @@ The one-time compilations are done first and reported apart (they are cached on 
 
     python benchmarks/bench_sweep.py [--runs 48] [--duration 10] [--sections 1,2,3,4]
 
-Sweeps without histories accumulate their metrics inside the rollout
-(:func:`~sensorless_ctrl.engine.compiled.streamed_metrics_batch`); section 2 prints that rate
-beside the rollout's, and the time a run takes besides its rollout.
+Sweeps without histories accumulate their metrics inside the rollout, each sample's inputs
+made in C (:func:`~sensorless_ctrl.engine.compiled.streamed_metrics_batch`); section 2 prints
+that rate beside the bare rollout's, the time a run takes besides the bare rollout, and the
+Python part of it (measured on runs of 10 samples).
 """
 
 from __future__ import annotations
@@ -108,6 +109,9 @@ def main() -> None:
         b.plant, b.observer, b.controller, b.reference, args.duration, d["h_s"], d["Ts_s"], b.q0, None, 0
     )
     inputs = sample_inputs(prep, b.plant)
+    tiny = [
+        CompiledRun(b.plant, b.observer, b.controller, b.reference, 10 * d["Ts_s"], b.q0, None, s) for s in range(8)
+    ]
     rollout_rate, run_rate, streamed_rate = {}, {}, {}
     scoring = [(scen.spec.metrics.band_rad, scen.spec.metrics.t_settle_s)] * len(runs)
     for lanes in LANES if 2 in sections else ():
@@ -120,13 +124,16 @@ def main() -> None:
         run_rate[lanes] = len(runs) / wall
         wall = best_of(lambda lanes=lanes: streamed_metrics_batch(runs, scoring, h_s=d["h_s"], lanes=lanes), 2)
         streamed_rate[lanes] = len(runs) / wall
+        # The Python of a streamed run (planning, its lane's inputs, the metrics): runs of 10 samples.
+        python_ms = 1e3 * best_of(lambda lanes=lanes: streamed_metrics_batch(tiny, scoring, lanes=lanes), 3) / len(tiny)
         overhead_ms = 1e3 * (1 / streamed_rate[lanes] - 1 / rollout_rate[lanes])
         print(
             f"  {lanes} lane(s): rollout {rollout_rate[lanes]:6.2f} runs/s "
             f"({1e6 / (rollout_rate[lanes] * steps):.3f} µs/run-step); whole runs {run_rate[lanes]:6.2f} runs/s "
             f"with histories, {streamed_rate[lanes]:6.2f} runs/s with the metrics streamed "
-            f"({100 * streamed_rate[lanes] / rollout_rate[lanes]:.0f} % of the rollout's rate; "
-            f"{overhead_ms:.1f} ms a run besides the rollout)"
+            f"({100 * streamed_rate[lanes] / rollout_rate[lanes]:.0f} % of the rollout's rate; {overhead_ms:.1f} ms "
+            f"a run besides the bare rollout, of which {python_ms:.2f} ms of Python per run (target <= 3 ms), "
+            "the rest the inputs made and the metrics summed in C)"
         )
     if rollout_rate:
         best = max(rollout_rate, key=rollout_rate.get)

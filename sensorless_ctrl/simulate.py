@@ -40,9 +40,14 @@ from sensorless_ctrl.runinfo import RunInfo
 __all__ = [
     "PreparedRun",
     "Recording",
+    "RunPlan",
     "SimulationResult",
+    "disturbance_grid",
     "json_default",
+    "noise_generators",
+    "plan_run",
     "prepare_run",
+    "reference_samples",
     "sample_function",
     "simulate",
     "steps_per_sample",
@@ -372,7 +377,32 @@ class PreparedRun:
         return self.payload_per_step(initial_kg)[:: self.m].copy()
 
 
-def prepare_run(
+@dataclass(frozen=True, eq=False)
+class RunPlan:
+    """A run's parts checked against each other, and what of its inputs is not an array.
+
+    Attributes:
+        K: Number of control samples (K + 1 are recorded, the last one at the end).
+        m: Integration steps per control sample.
+        Ts_s: Control sample time [s]; sample k is at t = k Ts.
+        q0: Initial configuration.
+        v0: Initial velocity.
+        qd0: The reference configuration at t = 0.
+        switches: (step index, mass) of each payload switch after the start.
+        velocity_sensor: Whether the observer reads the velocity sensor (its noise is drawn).
+    """
+
+    K: int
+    m: int
+    Ts_s: float
+    q0: np.ndarray
+    v0: np.ndarray
+    qd0: np.ndarray
+    switches: tuple[tuple[int, float], ...]
+    velocity_sensor: bool
+
+
+def plan_run(
     plant: Plant,
     observer: Observer,
     controller: Controller,
@@ -382,9 +412,8 @@ def prepare_run(
     Ts_s: float | None,
     q0: np.ndarray | None,
     v0: np.ndarray | None,
-    seed: int,
-) -> PreparedRun:
-    """Check the parts against each other and compute the state-independent inputs of a run."""
+) -> RunPlan:
+    """Check the parts against each other and plan a run (no input array is made: see :func:`prepare_run`)."""
     robot = plant.robot
     nq, nv = robot.nq, robot.nv
     if Ts_s is None:
@@ -399,23 +428,20 @@ def prepare_run(
             raise InvalidParameterError(f"{type(part).__name__} size", part.n, f"the plant's {nv} joints")
     duration_s = positive_scalar("duration_s", duration_s)
     K = max(1, round(duration_s / Ts_s))
-    n_steps = K * m
-    _check_memory(duration_s, K, m, nq, nv)
-    t = np.arange(K + 1) * Ts_s
     span = getattr(reference, "duration_s", None)
-    if span is not None and t[-1] > span + 0.5 * Ts_s + 1e-12:
+    if span is not None and K * Ts_s > span + 0.5 * Ts_s + 1e-12:
         raise InvalidParameterError(
             "duration_s",
             duration_s,
             f"at most the reference's duration, {span:g} s",
             "build the reference for the run's duration; past it, its spline would only extrapolate",
         )
-    ref = _reference_samples(reference, t)
-    if ref.q.shape != (K + 1, nq) or ref.v.shape != (K + 1, nv):
+    ref0 = reference.sample(np.zeros(1))
+    if ref0.q.shape != (1, nq) or ref0.v.shape != (1, nv):
         raise InvalidParameterError("reference", type(reference).__name__, f"samples of size nq = {nq}, nv = {nv}")
-    q = np.array(ref.q[0] if q0 is None else q0, dtype=float)
+    q = np.array(ref0.q[0] if q0 is None else q0, dtype=float)
     if v0 is None:
-        v = np.array(ref.v[0], dtype=float) if q0 is None else np.zeros(nv)
+        v = np.array(ref0.v[0], dtype=float) if q0 is None else np.zeros(nv)
     else:
         v = np.array(v0, dtype=float)
     if q.shape != (nq,) or v.shape != (nv,):
@@ -431,13 +457,44 @@ def prepare_run(
             "a configuration of the model: each continuous joint's (cos, sin) pair of unit norm",
             "pinocchio.normalize(model, q) gives the nearest one",
         )
-    tau_d_half = _disturbance_grid(plant, n_steps, h_s)
-    rng_q, rng_v = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-    noise_q = plant.position_noise.sample(rng_q, (K + 1, nv))
-    noise_v = plant.velocity_noise.sample(rng_v, (K + 1, nv)) if "velocity_sensor" in observer.reads else None
     payload = plant.payload
     switches = tuple((math.ceil(ts / h_s - 1e-9), mk) for ts, mk in zip(payload.times_s[1:], payload.masses_kg[1:]))
-    return PreparedRun(K, m, float(Ts_s), t, ref, q, v, tau_d_half, noise_q, noise_v, switches)
+    sensor = "velocity_sensor" in observer.reads
+    return RunPlan(K, m, float(Ts_s), q, v, np.array(ref0.q[0], dtype=float), switches, sensor)
+
+
+def noise_generators(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """The generators of a run's position noise and velocity-sensor noise, from its seed."""
+    rng_q, rng_v = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+    return rng_q, rng_v
+
+
+def prepare_run(
+    plant: Plant,
+    observer: Observer,
+    controller: Controller,
+    reference: JointReference,
+    duration_s: float,
+    h_s: float,
+    Ts_s: float | None,
+    q0: np.ndarray | None,
+    v0: np.ndarray | None,
+    seed: int,
+) -> PreparedRun:
+    """Check the parts against each other and compute the state-independent inputs of a run."""
+    plan = plan_run(plant, observer, controller, reference, duration_s, h_s, Ts_s, q0, v0)
+    nq, nv = plant.robot.nq, plant.robot.nv
+    K, m = plan.K, plan.m
+    t = np.arange(K + 1) * plan.Ts_s
+    _check_memory(float(duration_s), K, m, nq, nv)
+    ref = reference_samples(reference, t)
+    if ref.q.shape != (K + 1, nq) or ref.v.shape != (K + 1, nv):
+        raise InvalidParameterError("reference", type(reference).__name__, f"samples of size nq = {nq}, nv = {nv}")
+    tau_d_half = disturbance_grid(plant, K * m, h_s)
+    rng_q, rng_v = noise_generators(seed)
+    noise_q = plant.position_noise.sample(rng_q, (K + 1, nv))
+    noise_v = plant.velocity_noise.sample(rng_v, (K + 1, nv)) if plan.velocity_sensor else None
+    return PreparedRun(K, m, plan.Ts_s, t, ref, plan.q0, plan.v0, tau_d_half, noise_q, noise_v, plan.switches)
 
 
 def run_bytes(K: int, m: int, nq: int, nv: int) -> int:
@@ -457,7 +514,8 @@ _SAMPLES: weakref.WeakKeyDictionary[Any, dict[tuple[int, float], Any]] = weakref
 _GRIDS: dict[Any, np.ndarray] = {}
 
 
-def _reference_samples(reference: JointReference, t: np.ndarray) -> Any:
+def reference_samples(reference: JointReference, t: np.ndarray) -> Any:
+    """The reference's samples at ``t``, shared (read-only) by every run of that reference and grid."""
     key = (len(t), float(t[-1]))
     try:
         per_reference = _SAMPLES.setdefault(reference, {})
@@ -474,8 +532,8 @@ def _reference_samples(reference: JointReference, t: np.ndarray) -> Any:
     return samples
 
 
-def _disturbance_grid(plant: Plant, n_steps: int, h_s: float) -> np.ndarray:
-    """τd on the half-step grid (cached per disturbance and grid: every run of a sweep uses the same)."""
+def disturbance_grid(plant: Plant, n_steps: int, h_s: float) -> np.ndarray:
+    """τd on the half-step grid (cached per disturbance and grid: every run of a sweep uses the same; read-only)."""
     nv = plant.robot.nv
     try:
         key = (plant.disturbance, n_steps, float(h_s), nv)

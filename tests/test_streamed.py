@@ -7,6 +7,8 @@ import sensorless_ctrl as sc
 from sensorless_ctrl.engine.compiled import CompiledRun, simulate_compiled_batch, streamed_metrics_batch
 from sensorless_ctrl.errors import SimulationDivergedError
 from sensorless_ctrl.metrics import compute_metrics
+from sensorless_ctrl.plant import DisturbanceTerm, Step
+from sensorless_ctrl.simulate import plan_run
 from sensorless_ctrl.symbolic.export import c_compiler
 
 from .conftest import DATA
@@ -89,3 +91,79 @@ def test_the_studys_streamed_records_are_the_records_of_the_histories():
         got = dict(streamed[c["key"]])
         got["wall_s"] = 0.0
         assert got == want
+
+
+class _Chirp(DisturbanceTerm):
+    """A term of one's own that computes its torque itself: the rollout reads τd from its grid."""
+
+    def __init__(self):
+        object.__setattr__(self, "joints", (1, 3))
+        object.__setattr__(self, "amplitude_nm", 0.3)
+
+    def shape(self, t_s):
+        return np.sin(40.0 * t_s * t_s)
+
+    def evaluate(self, t_s, nv):
+        return np.outer(self.shape(np.asarray(t_s, dtype=float)), self.amplitudes(nv)) * 1.0
+
+
+class _Triangular(sc.MeasurementNoise):
+    """A noise of one's own: its samples come from Python, and the rollout is fed whole-run arrays."""
+
+    def sample(self, rng, shape):
+        return self.amplitude * (rng.random(shape) - rng.random(shape))
+
+
+def _rich_runs(robot, disturbance, noise, velocity_noise, n=3):
+    """Runs with everything the rollout makes in C: noise, a velocity sensor, payload switches, τd."""
+    ref = sc.make_reference(robot, "circle", 0.8)
+    out = []
+    for i in range(n):
+        plant = sc.Plant.from_nominal(
+            robot,
+            1.0 + 0.05 * i,
+            payload=sc.PayloadProfile((0.0, 0.2 + 0.01 * i, 0.45), (0.1, 0.6, 0.0)),
+            disturbance=disturbance,
+            position_noise=noise,
+            velocity_noise=velocity_noise,
+        )
+        obs, ctl = sc.VelocitySensor(robot, 1e-4), sc.DisturbanceObserverCTC(robot, 1e-4)
+        out.append(CompiledRun(plant, obs, ctl, ref, 0.8 - 0.1 * i, seed=10 + i))
+    return out
+
+
+TERMS = sc.Disturbance(
+    (sc.Sinusoid(joints=(1, 2), amplitude_nm=0.4, frequency_hz=7.0), Step(joints=(4,), amplitude_nm=0.2, start_s=0.3))
+)
+
+
+@pytest.mark.parametrize(
+    ("what", "disturbance", "noise"),
+    [
+        ("terms", TERMS, sc.MeasurementNoise("uniform", 1e-4)),
+        ("grid", sc.Disturbance((_Chirp(),)), sc.MeasurementNoise("gaussian", 3e-5, 1e-5)),
+        ("python noise", TERMS, _Triangular("uniform", 1e-4)),
+    ],
+)
+def test_inputs_made_in_the_rollout_are_the_whole_run_arrays(what, disturbance, noise, monkeypatch):
+    """Streamed with its inputs made in C (whole-run reference rows, then blocks of 700 samples), a
+    run's metrics are those of its histories, whose inputs are prepare_run's arrays: the same bits."""
+    from sensorless_ctrl.engine import feed
+    from sensorless_ctrl.engine.compiled import _engine_for
+
+    robot = sc.load_robot("catalyst5")
+    runs = _rich_runs(robot, disturbance, noise, sc.MeasurementNoise("gaussian", 1e-3))
+    engine = _engine_for(runs, 1e-4, 1, 4)
+    assert engine.rollout.streams and engine.rollout.gaussian  # numpy's npyrandom is linked in
+    r = runs[0]
+    plan = plan_run(r.plant, r.observer, r.controller, r.reference, 0.8, 1e-4, None, None, None)
+    assert feed.supported(runs[0].plant, plan, True) == (what != "python noise")
+    scoring = [(5e-3, 0.3)] * len(runs)
+    histories = simulate_compiled_batch(runs, lanes=4)
+    want = [compute_metrics(r, 5e-3, 0.3, robot=robot, warn=False).to_dict() for r in histories]
+    whole = streamed_metrics_batch(runs, scoring, lanes=4)
+    monkeypatch.setattr(feed, "WHOLE_SAMPLES", 1000)  # longer runs are fed a block at a time
+    blocks = streamed_metrics_batch(runs, scoring, lanes=4, chunk=700)
+    for w, a, b in zip(want, whole, blocks):
+        _close(sc.Metrics(**w), a)
+        assert a.to_dict() == b.to_dict()

@@ -29,17 +29,24 @@ __all__ = [
     "ACC_SLOTS",
     "COMPILE_FLAGS",
     "MAX_BANDS",
+    "MAX_SWITCHES",
+    "MAX_TERMS",
+    "NOISE_KINDS",
     "N_PAR",
     "OPT_LEVELS",
     "PAR_ROWS",
+    "STREAM_I",
+    "STREAM_P",
     "SUPPORTED_OPERATIONS",
     "acc_offsets",
     "compile_flags",
     "engine_sources",
     "generate",
     "generate_units",
+    "npyrandom_library",
     "opt_level",
     "plant_sources",
+    "stream_f_rows",
     "target_isa",
 ]
 
@@ -76,6 +83,18 @@ def compile_flags(lanes: int | None = None) -> tuple[str, ...]:
     if lanes is not None:
         flags = tuple(opt_level(lanes) if flag.startswith("-O") else flag for flag in flags)
     return flags
+
+
+def npyrandom_library() -> str | None:
+    """Numpy's static library of its distributions (``numpy/random/lib/libnpyrandom.a``), or None.
+
+    numpy ships it for C code that draws from its generators (numpy's "C API for random"); the
+    streamed rollout links it to draw Gaussian noise exactly as ``Generator.normal`` does.
+    """
+    import numpy as np
+
+    path = os.path.join(os.path.dirname(np.random.__file__), "lib", "libnpyrandom.a")
+    return path if os.path.isfile(path) else None
 
 
 #: Instructions per generated C function (see :func:`generate`).
@@ -209,6 +228,28 @@ ACC_SLOTS = (
 )  # fmt: skip
 #: Convergence times at up to this many more bands (each nv entries per slot above).
 MAX_BANDS = 8
+#: The inputs that ``rollout_stream`` makes itself, per lane (see :func:`_stream`): rows of its
+#: pointer, integer and real arrays ``P[..][B]``, ``I[..][B]``, ``F[..][B]``. A disturbance of up
+#: to MAX_TERMS terms amplitude × shape(t) is summed in C from the terms' shapes; a payload of up
+#: to MAX_SWITCHES switches is held in C; the noise is drawn in C from the run's own numpy generators.
+MAX_TERMS = 8
+MAX_SWITCHES = 16
+STREAM_P = ("qd", "dqd", "ddqd", "bitgen_q", "bitgen_v", "grid", *(f"shape{i}" for i in range(MAX_TERMS)))
+STREAM_I = ("n_valid", "ref0", "ref_rows", "h0", "h_rows", "n_terms", "q_kind", "v_kind", "n_switches",
+            *(f"switch_step{i}" for i in range(MAX_SWITCHES)))  # fmt: skip
+#: Noise kinds of ``q_kind``, ``v_kind``: none, uniform (lo + range × U[0, 1)), Gaussian (lo + range × N(0, 1)).
+NOISE_KINDS = {"none": 0, "uniform": 1, "gaussian": 2}
+
+
+def stream_f_rows(nv: int) -> tuple[str, ...]:
+    """The rows of ``rollout_stream``'s real array: sample time, noise, payload, switch masses, term amplitudes."""
+    return (
+        "Ts", "q_lo", "q_range", "v_lo", "v_range", "payload0",
+        *(f"switch_mass{i}" for i in range(MAX_SWITCHES)),
+        *(f"amp{t}_{j}" for t in range(MAX_TERMS) for j in range(nv)),
+    )  # fmt: skip
+
+
 #: Rows of the per-lane parameters ``par[N_PAR][B]``: band, start of the "after" window, squared speed
 #: bound, start of the "held" peak, number of extra bands, envelope window [samples], envelope rows,
 #: then the extra bands.
@@ -335,6 +376,127 @@ def _accumulator(layout: dict[str, tuple[int, int]], n_y: int, n_u: int) -> list
         "  return 0;",
         "}",
         "int rollout_acc_size(void) { return N_ACC; }",
+    ]
+    return lines + _stream(layout, n_y, n_u)
+
+
+def _stream(layout: dict[str, tuple[int, int]], n_y: int, n_u: int) -> list[str]:
+    """C of ``rollout_stream``: :func:`_accumulator`'s rollout, each sample's inputs made in C.
+
+    Per lane and sample, the input row of the sample function is what
+    :func:`~sensorless_ctrl.engine.compiled.sample_inputs` writes, value for value: the reference
+    rows (from arrays, fed a block at a time), t = k Ts, the noise drawn from the run's numpy
+    generators in numpy's own order (``random_standard_normal`` from numpy's ``npyrandom``; a
+    uniform as numpy's ``lower + range * next_double``), the payload from its switches, and τd on
+    the half-step grid as ``Disturbance.evaluate`` sums it (0.0 + a₁ s₁ + a₂ s₂ …), or from a grid.
+    Past its samples a lane repeats its last inputs (it is never scored), drawing no noise.
+    """
+    nq = layout["u.qd"][1] - layout["u.qd"][0]
+    nv = layout["u.noise_q"][1] - layout["u.noise_q"][0]
+    m = layout["u.payload"][1] - layout["u.payload"][0]
+    col = {
+        name: layout[f"u.{name}"][0]
+        for name in ("first", "t", "noise_q", "noise_v", "qd", "dqd", "ddqd", "payload", "tau_d")
+    }
+    p_row = {name: i for i, name in enumerate(STREAM_P)}
+    i_row = {name: i for i, name in enumerate(STREAM_I)}
+    f_row = {name: i for i, name in enumerate(stream_f_rows(nv))}
+    lines = [
+        "#include <stdint.h>",
+        "typedef struct bitgen { void* state; uint64_t (*next_uint64)(void*); uint32_t (*next_uint32)(void*);",
+        "                        double (*next_double)(void*); uint64_t (*next_raw)(void*); } bitgen_t;",
+        "#ifdef WITH_NPYRANDOM",
+        "double random_standard_normal(bitgen_t* bitgen_state);  /* numpy's own, from libnpyrandom */",
+        "int rollout_gaussian(void) { return 1; }",
+        "#else",
+        "static double random_standard_normal(bitgen_t* b) { (void)b; return NAN; }",
+        "int rollout_gaussian(void) { return 0; }",
+        "#endif",
+        f"#define SNQ {nq}",
+        f"#define SM {m}",
+        "#define PP(n) P[(n) * B + i]",
+        "#define II(n) I[(n) * B + i]",
+        "#define FF(n) F[(n) * B + i]",
+        "static inline double draw(int kind, bitgen_t* g, double lo, double range) {",
+        "  if (kind == 1) return lo + range * g->next_double(g->state);",
+        "  if (kind == 2) return lo + range * random_standard_normal(g);",
+        "  return 0.0;",
+        "}",
+        "static void gather(double* restrict ub, long long k, const void* const* P, const long long* I,",
+        "                   const double* F) {",
+        "  for (int i = 0; i < B; ++i) {",
+        f"    const long long last = II({i_row['n_valid']}) - 1;",
+        "    const int live = k <= last;",
+        "    const long long kc = live ? k : last;",
+        f"    long long r = kc - II({i_row['ref0']});",
+        f"    if (r > II({i_row['ref_rows']}) - 1) r = II({i_row['ref_rows']}) - 1;",
+        "    if (r < 0) r = 0;",
+        f"    ub[{col['first']} * B + i] = k == 0 ? 1.0 : 0.0;",
+        f"    ub[{col['t']} * B + i] = (double)kc * FF({f_row['Ts']});",
+        f"    const double* qd = (const double*)PP({p_row['qd']});",
+        f"    const double* dqd = (const double*)PP({p_row['dqd']});",
+        f"    const double* ddqd = (const double*)PP({p_row['ddqd']});",
+        f"    for (int j = 0; j < SNQ; ++j) ub[({col['qd']} + j) * B + i] = qd[r * SNQ + j];",
+        "    for (int j = 0; j < NV; ++j) {",
+        f"      ub[({col['dqd']} + j) * B + i] = dqd[r * NV + j];",
+        f"      ub[({col['ddqd']} + j) * B + i] = ddqd[r * NV + j];",
+        "    }",
+        f"    const int qk = live ? (int)II({i_row['q_kind']}) : 0, vk = live ? (int)II({i_row['v_kind']}) : 0;",
+        f"    bitgen_t* gq = (bitgen_t*)PP({p_row['bitgen_q']});",
+        f"    bitgen_t* gv = (bitgen_t*)PP({p_row['bitgen_v']});",
+        "    for (int j = 0; j < NV; ++j)",
+        f"      ub[({col['noise_q']} + j) * B + i] = draw(qk, gq, FF({f_row['q_lo']}), FF({f_row['q_range']}));",
+        "    for (int j = 0; j < NV; ++j)",
+        f"      ub[({col['noise_v']} + j) * B + i] = draw(vk, gv, FF({f_row['v_lo']}), FF({f_row['v_range']}));",
+        "    for (int j = 0; j < SM; ++j) {",
+        "      const long long step = kc * SM + j;",
+        f"      double mass = FF({f_row['payload0']});",
+        f"      for (int w = 0; w < (int)II({i_row['n_switches']}); ++w)",
+        f"        if (step >= II({i_row['switch_step0']} + w)) mass = FF({f_row['switch_mass0']} + w);",
+        f"      ub[({col['payload']} + j) * B + i] = mass;",
+        "    }",
+        f"    const double* grid = (const double*)PP({p_row['grid']});",
+        f"    const int n_terms = (int)II({i_row['n_terms']});",
+        "    for (int h = 0; h <= 2 * SM; ++h) {",
+        f"      long long rr = 2 * SM * kc + h - II({i_row['h0']});",
+        f"      if (rr > II({i_row['h_rows']}) - 1) rr = II({i_row['h_rows']}) - 1;",
+        "      if (rr < 0) rr = 0;",
+        "      for (int j = 0; j < NV; ++j) {",
+        "        double d = grid ? grid[rr * NV + j] : 0.0;",
+        "        for (int s = 0; s < n_terms; ++s)",
+        f"          d = d + FF({f_row['amp0_0']} + s * NV + j) * ((const double*)PP({p_row['shape0']} + s))[rr];",
+        f"        ub[({col['tau_d']} + h * NV + j) * B + i] = d;",
+        "      }",
+        "    }",
+        "  }",
+        "}",
+        "#undef PP",
+        "#undef II",
+        "#undef FF",
+        "",
+        "/* rollout_metrics, each sample's inputs made by gather(); k0 is the first sample's index in the run,",
+        "   the blocks' row offsets are in I. Y (when not NULL) receives every `every`-th sample's outputs",
+        "   (those whose index is a multiple of it), from the block's first one on. */",
+        "int rollout_stream(const double* x0, double* x_end, long long k0, long long n_steps, const void* const* P,",
+        "                   const long long* I, const double* F, const double* par, double* acc, double* env,",
+        "                   double* Y, long long every) {",
+        "  double xa[NX * B], xb[NX * B], ub[NU * B], yb[NY * B];",
+        "  memcpy(xa, x0, sizeof(xa));",
+        "  double* cur = xa;",
+        "  double* nxt = xb;",
+        f"  const long long* n_valid = I + {i_row['n_valid']} * B;",
+        "  long long stored = 0;",
+        "  for (long long kk = 0; kk < n_steps; ++kk) {",
+        "    const long long k = k0 + kk;",
+        "    gather(ub, k, P, I, F);",
+        "    sample(cur, ub, nxt, yb);",
+        "    accumulate(yb, ub, acc, k, n_valid, par, env);",
+        "    if (Y && k % every == 0) { memcpy(Y + stored * NY * B, yb, sizeof(yb)); ++stored; }",
+        "    double* t = cur; cur = nxt; nxt = t;",
+        "  }",
+        "  memcpy(x_end, cur, sizeof(xa));",
+        "  return 0;",
+        "}",
     ]
     return lines
 
@@ -506,6 +668,7 @@ def engine_sources(
     units: int,
     layout: dict[str, tuple[int, int]],
     metrics: bool = True,
+    npyrandom: bool = False,
 ) -> list[str]:
     """The law's part of the sample, the loop and the metrics, as ``units`` translation units (≥ 1).
 
@@ -514,7 +677,8 @@ def engine_sources(
     linked in): the torque passes from one to the other through a buffer of doubles, so the
     sample computes what the single function of both computes, bit for bit. The first unit
     holds ``rollout``, ``rollout_metrics`` and the loop; the law's parts are spread over the
-    others when it is large.
+    others when it is large. With ``npyrandom`` the library is to be linked with
+    :func:`npyrandom_library` (its streamed rollout draws Gaussian noise).
     """
     if not law.is_a("SXFunction") or law.n_in() != 2 or law.n_out() != 3:
         raise NotCompilableError(law, "the law's part is an SX function (x, u) -> (x_law_next, y_law, tau)")
@@ -530,6 +694,7 @@ def engine_sources(
     declarations = [] if units == 1 else [f"extern void law_part{i}{_PART_ARGS};" for i in range(n_parts)]
     n_tau = law.size1_out(2)
     main = [
+        *(["#define WITH_NPYRANDOM 1"] if npyrandom else []),
         *_head(lanes),
         *declarations,
         "extern void plant_sample(const double* restrict x, const double* restrict u, double* restrict tb,",

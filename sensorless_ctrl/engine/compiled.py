@@ -48,7 +48,7 @@ from sensorless_ctrl.outputs import remove_dead_folders
 from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.references.base import JointReference
 from sensorless_ctrl.robot import Robot
-from sensorless_ctrl.simulate import PreparedRun, Recording, SimulationResult, prepare_run
+from sensorless_ctrl.simulate import PreparedRun, Recording, RunPlan, SimulationResult, plan_run, prepare_run
 from sensorless_ctrl.symbolic.dynamics import model_inertias
 
 __all__ = [
@@ -126,6 +126,12 @@ class _BatchedRollout:
             self.lib.rollout_metrics.argtypes = [dp, dp, dp, dp, ll, ctypes.c_int, ll, lp, dp, dp, dp]
             self.lib.rollout_metrics.restype = ctypes.c_int
             self.n_acc = int(self.lib.rollout_acc_size())
+        self.streams = hasattr(self.lib, "rollout_stream")
+        self.gaussian = self.streams and bool(self.lib.rollout_gaussian())
+        if self.streams:
+            vp = ctypes.c_void_p
+            self.lib.rollout_stream.argtypes = [dp, dp, ll, ll, vp, vp, vp, dp, dp, vp, vp, ll]
+            self.lib.rollout_stream.restype = ctypes.c_int
 
     def __call__(self, x0: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Advance the lanes: x0 (n_state, B), U (steps, n_u, B) → x_end (n_state, B), Y (steps, n_out, B)."""
@@ -185,6 +191,48 @@ class _BatchedRollout:
         if status != 0:
             raise RuntimeError(f"the compiled rollout returned {status}")
         return x_end, Y
+
+    def stream(
+        self,
+        x0: np.ndarray,
+        k0: int,
+        n_steps: int,
+        lanes: tuple[np.ndarray, np.ndarray, np.ndarray],
+        par: np.ndarray,
+        acc: np.ndarray,
+        env: np.ndarray | None = None,
+        history: tuple[np.ndarray, int] | None = None,
+    ) -> np.ndarray:
+        """Advance the lanes ``n_steps`` samples from sample ``k0``, each sample's inputs made in C.
+
+        ``lanes`` are the lanes' input arrays (P, I, F) of :func:`~sensorless_ctrl.engine.feed.lane_arrays`;
+        the metrics accumulate into ``acc`` (as :meth:`with_metrics`); ``history`` (Y, every), if
+        given, receives the outputs of the samples whose index is a multiple of ``every``. Returns x_end.
+        """
+        ct = self._ct
+        dp = ct.POINTER(ct.c_double)
+        B = self.lanes
+        x0 = np.ascontiguousarray(x0, dtype=float).reshape(self.n_state, B)
+        x_end = np.empty((self.n_state, B))
+        P, I_, F = lanes
+        Y, every = history if history is not None else (None, 1)
+        status = self.lib.rollout_stream(
+            x0.ctypes.data_as(dp),
+            x_end.ctypes.data_as(dp),
+            int(k0),
+            int(n_steps),
+            P.ctypes.data,
+            I_.ctypes.data,
+            F.ctypes.data,
+            np.ascontiguousarray(par, dtype=float).ctypes.data_as(dp),
+            acc.ctypes.data_as(dp),
+            None if env is None else env.ctypes.data,
+            None if Y is None else Y.ctypes.data,
+            int(every),
+        )
+        if status != 0:
+            raise RuntimeError(f"the compiled rollout returned {status}")
+        return x_end
 
 
 @dataclass(frozen=True, eq=False)
@@ -322,9 +370,19 @@ def build_sample_parts(plant: Plant, observer: Observer, controller: Controller,
         "y.e_hat_q": (n_yp + 2 * nq + nv, n_yp + 2 * nq + 2 * nv),
         "y.c": (n_yp + 2 * nq + 2 * nv, n_y),
         "u": (0, u.size1()),
-        "u.t": (1, 2),
+        **_u_layout(nq, nv, m),
     }
     return SampleParts(law, plant_fn, layout)
+
+
+def _u_layout(nq: int, nv: int, m: int) -> dict[str, tuple[int, int]]:
+    """Offsets of the parts of a sample's input u (see :func:`sample_inputs`)."""
+    out, row = {}, 0
+    for name, n in (("first", 1), ("t", 1), ("noise_q", nv), ("noise_v", nv), ("qd", nq), ("dqd", nv),
+                    ("ddqd", nv), ("payload", m), ("tau_d", (2 * m + 1) * nv)):  # fmt: skip
+        out[f"u.{name}"] = (row, row + n)
+        row += n
+    return out
 
 
 def build_sample_function(
@@ -448,8 +506,16 @@ def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m
             "observer_model": model_signature(observer.robot),
             "saturate_ctrl": controller.saturate,
             "dt": [h_s, m, observer.dt_s],
+            "npyrandom": _npyrandom(),
         }
     )
+
+
+@functools.lru_cache(maxsize=1)
+def _npyrandom() -> bool:
+    from sensorless_ctrl.engine.batched_c import npyrandom_library
+
+    return npyrandom_library() is not None
 
 
 def _plant_key(plant: Plant, h_s: float, m: int, lanes: int) -> str:
@@ -564,12 +630,13 @@ def _compile_engine(
     """
     import time
 
-    from sensorless_ctrl.engine.batched_c import compile_flags, engine_sources, plant_sources
+    from sensorless_ctrl.engine.batched_c import compile_flags, engine_sources, npyrandom_library, plant_sources
 
     start = time.perf_counter()
     parts = build_sample_parts(plant, observer, controller, h_s, m)
     cores = os.cpu_count() or 1
-    sources = engine_sources(parts.law, parts.plant, lanes, 1 + cores, parts.layout)
+    npyrandom = npyrandom_library()
+    sources = engine_sources(parts.law, parts.plant, lanes, 1 + cores, parts.layout, npyrandom=npyrandom is not None)
     remove_dead_folders(folder.parent, f"{folder.name}.part-")  # builds of processes killed while compiling
     plant_folder = folder.with_name(f"plant-{_plant_key(plant, h_s, m, lanes)}")
     tmp = folder.with_name(folder.name + f".part-{os.getpid()}")
@@ -589,10 +656,10 @@ def _compile_engine(
                     for i, source in enumerate(plant_sources(parts.plant, lanes, cores)):
                         plant_files.append(tmp / f"plant{i}.c")
                         plant_files[-1].write_text(source, encoding="utf-8")
-                    _compile_and_link(files, plant_files, None, tmp / "librollout.so", flags, controller)
+                    _compile_and_link(files, plant_files, None, tmp / "librollout.so", flags, controller, npyrandom)
                     _store_plant(plant_folder, plant_files)
         if stored is not None:
-            _compile_and_link(files, [], stored, tmp / "librollout.so", flags, controller)
+            _compile_and_link(files, [], stored, tmp / "librollout.so", flags, controller, npyrandom)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -622,13 +689,15 @@ def _compile_and_link(
     library: Path,
     flags: tuple[str, ...],
     controller: Controller,
+    npyrandom: str | None,
 ) -> None:
     """Compile the law's units (and the plant's, when not stored) side by side, and link them."""
     from sensorless_ctrl.symbolic.export import compile_objects, link_objects
 
     try:
         objects = compile_objects([*files, *plant_files], flags)
-        link_objects(objects if stored is None else [*objects, *stored], library, flags)
+        archives = [Path(npyrandom)] if npyrandom else []
+        link_objects([*objects, *(stored or []), *archives], library, flags)
     except MissingDependencyError:
         raise
     except (SensorlessCtrlError, OSError) as exc:  # e.g. a compiler without GCC's vector extensions
@@ -800,7 +869,15 @@ def _batch(
         prepare_run(r.plant, r.observer, r.controller, r.reference, r.duration_s, h_s, Ts_s, r.q0, r.v0, r.seed)
         for r in runs
     ]
-    m = preps[0].m
+    return preps, _engine_for(runs, h_s, preps[0].m, lanes)
+
+
+def _engine_for(runs: Sequence[CompiledRun], h_s: float, m: int, lanes: int | None) -> CompiledEngine:
+    """The one library the runs share at ``lanes`` (default: as many as fit a register).
+
+    Raises:
+        InvalidParameterError: The runs do not share one library.
+    """
     if len({_key(r.plant, r.observer, r.controller, h_s, m, 1) for r in runs}) > 1:
         raise InvalidParameterError(
             "runs", f"{len(runs)} runs", "runs that differ only in inputs (one compiled library); group them first"
@@ -808,10 +885,12 @@ def _batch(
     if lanes is None:
         lanes = next(b for b in LANES if b >= min(len(runs), preferred_lanes()))
     first = runs[0]
-    return preps, get_engine(first.plant, first.observer, first.controller, h_s, m, lanes)
+    return get_engine(first.plant, first.observer, first.controller, h_s, m, lanes)
 
 
-def _initial_states(engine: CompiledEngine, runs: Sequence[CompiledRun], preps: Sequence[PreparedRun]) -> np.ndarray:
+def _initial_states(
+    engine: CompiledEngine, runs: Sequence[CompiledRun], preps: Sequence[PreparedRun | RunPlan]
+) -> np.ndarray:
     """x0 of each lane, (n_state, B): its initial q and v, its plant's link inertias (the rest zero)."""
     robot = runs[0].plant.robot
     nq, nv = robot.nq, robot.nv
@@ -994,7 +1073,12 @@ def streamed_runs_batch(
         raise InvalidParameterError("bands", list(bands), f"at most {MAX_BANDS} bands")
     if not runs:
         return []
-    preps, engine = _batch(runs, h_s, Ts_s, lanes)
+    from sensorless_ctrl.engine.feed import LaneFeed, lane_arrays, supported
+
+    plans = [
+        plan_run(r.plant, r.observer, r.controller, r.reference, r.duration_s, h_s, Ts_s, r.q0, r.v0) for r in runs
+    ]
+    engine = _engine_for(runs, h_s, plans[0].m, lanes)
     lanes = engine.lanes
     rollout = engine.rollout
     if not rollout.n_acc:
@@ -1010,27 +1094,37 @@ def streamed_runs_batch(
     for g in range(0, len(runs), lanes):
         group = list(range(g, min(g + lanes, len(runs))))
         members = group + [group[-1]] * (lanes - len(group))
-        n_samples = np.array([preps[i].K + 1 for i in members], dtype=np.int64)
+        n_samples = np.array([plans[i].K + 1 for i in members], dtype=np.int64)
         total = int(n_samples.max())
+        # Inputs made in C, fed a block at a time (engine.feed); runs whose inputs C does not make
+        # (a noise or disturbance of one's own, many payload switches) are fed whole-run arrays.
+        streams = rollout.streams and all(supported(runs[i].plant, plans[i], rollout.gaussian) for i in group)
+        feeds: list[LaneFeed] = []
         made: dict[int, np.ndarray] = {}
-        for i in members:
-            if i not in made:
-                made[i] = sample_inputs(preps[i], runs[i].plant, total)
-        x = _initial_states(engine, [runs[i] for i in members], [preps[i] for i in members])
+        for lane, i in enumerate(members):
+            r = runs[i]
+            if streams:
+                feeds.append(LaneFeed(r.plant, r.reference, plans[i], r.seed, h_s, draws=lane < len(group)))
+            elif i not in made:
+                prep = prepare_run(
+                    r.plant, r.observer, r.controller, r.reference, r.duration_s, h_s, Ts_s, r.q0, r.v0, r.seed
+                )
+                made[i] = sample_inputs(prep, r.plant, total)
+        x = _initial_states(engine, [runs[i] for i in members], [plans[i] for i in members])
         par = np.zeros((N_PAR, lanes))
         steps = np.zeros(lanes, dtype=np.int64)
         for lane, i in enumerate(members):
             band, t_settle = scoring[i]
-            t = preps[i].t
+            plan = plans[i]
             par[row["band"], lane] = band
-            par[row["start"], lane] = min(t_settle, float(t[-1]))
+            par[row["start"], lane] = min(t_settle, plan.K * plan.Ts_s)
             par[row["vb2"], lane] = velocity_bound**2
             par[row["held_start"], lane] = held_from_s
             par[row["n_bands"], lane] = len(bands)
-            if envelope_s > 0 and len(t) > 1:
-                steps[lane] = max(1, round(envelope_s / (t[1] - t[0])))
+            if envelope_s > 0:
+                steps[lane] = max(1, round(envelope_s / plan.Ts_s))
                 par[row["env_step"], lane] = steps[lane]
-                par[row["env_rows"], lane] = (len(t) - 1) // steps[lane] + 1
+                par[row["env_rows"], lane] = plan.K // steps[lane] + 1
             par[len(PAR_ROWS) : len(PAR_ROWS) + len(bands), lane] = bands
         env = None
         if envelope_s > 0:
@@ -1038,11 +1132,17 @@ def streamed_runs_batch(
         acc = np.zeros((rollout.n_acc, lanes))
         acc[off["BAD_K"][0]] = -1.0
         for c in range(0, total, chunk):
-            rows = slice(c, min(c + chunk, total))
-            U = np.stack([made[i][rows] for i in members], axis=2)
-            x, _ = rollout.with_metrics(x, U, acc, c, n_samples, par, store=False, env=env)
+            if streams:
+                for feed in feeds:
+                    feed.block(c, c + chunk)
+                x = rollout.stream(x, c, min(chunk, total - c), lane_arrays(feeds), par, acc, env)
+            else:
+                rows = slice(c, min(c + chunk, total))
+                U = np.stack([made[i][rows] for i in members], axis=2)
+                x, _ = rollout.with_metrics(x, U, acc, c, n_samples, par, store=False, env=env)
         for lane, i in enumerate(group):
-            metrics = _streamed(acc[:, lane], off, preps[i], par[:, lane], scoring[i][0], velocity_bound)
+            plan = plans[i]
+            metrics = _streamed(acc[:, lane], off, plan, par[:, lane], scoring[i][0], velocity_bound)
             if isinstance(metrics, SimulationDivergedError):
                 out.append(metrics)
                 continue
@@ -1050,16 +1150,15 @@ def streamed_runs_batch(
             if env is not None:
                 n_rows, step = int(par[row["env_rows"], lane]), int(steps[lane])
                 envelope = env[:n_rows, :, lane].copy()
-                t = preps[i].t
-                envelope_t = np.append(t[0], t[step : 1 + (n_rows - 1) * step : step])
-            out.append(_extras(acc[:, lane], off, preps[i], metrics, bands, nv, envelope, envelope_t))
+                envelope_t = np.append(0.0, np.arange(step, 1 + (n_rows - 1) * step, step) * plan.Ts_s)
+            out.append(_extras(acc[:, lane], off, plan, metrics, bands, nv, envelope, envelope_t))
     return out
 
 
 def _extras(
     acc: np.ndarray,
     off: dict[str, tuple[int, int]],
-    prep: PreparedRun,
+    plan: RunPlan,
     metrics: Metrics,
     bands: Sequence[float],
     nv: int,
@@ -1070,18 +1169,18 @@ def _extras(
         a, b = off[name]
         return acc[a:b]
 
-    t0 = prep.t[0]
+    t0 = 0.0
     by_band = {}
     for k, band in enumerate(bands):
         part = slice(k * nv, (k + 1) * nv)
         ever, last, conv = slot("BC_EVER")[part], slot("BC_OUT")[part], slot("BC_CONV")[part]
         by_band[float(band)] = np.where(ever == 0.0, t0, np.where(last != 0.0, np.nan, conv)).tolist()
     held = float(slot("K_HELD")[0]) if slot("N_HELD")[0] > 0 else None
-    return StreamedRun(metrics, by_band, held, envelope, envelope_t, prep.ref.q[0].copy())
+    return StreamedRun(metrics, by_band, held, envelope, envelope_t, plan.qd0.copy())
 
 
 def _streamed(
-    acc: np.ndarray, off: dict[str, tuple[int, int]], prep: PreparedRun, par: np.ndarray, band: float, bound: float
+    acc: np.ndarray, off: dict[str, tuple[int, int]], plan: RunPlan, par: np.ndarray, band: float, bound: float
 ) -> Metrics | SimulationDivergedError:
     def slot(name: str) -> np.ndarray:
         a, b = off[name]
@@ -1096,14 +1195,13 @@ def _streamed(
             if slot("BAD_WHY")[0] == 1.0
             else "the state or the torque became non-finite"
         )
-        error = SimulationDivergedError(float(prep.t[min(k, prep.K)]), reason, None)
+        error = SimulationDivergedError(min(k, plan.K) * plan.Ts_s, reason, None)
         error.joint = j  # type: ignore[attr-defined]  # the fastest joint, or the first bad output
         return error
     n = slot("N_AFTER")[0]
     start = float(par[1])
-    t = prep.t
-    conv = np.where(slot("EVER_OUT") == 0.0, t[0], np.where(slot("OUT_LAST") != 0.0, np.nan, slot("CONV")))
-    window_s = float(t[-1] - start)
+    conv = np.where(slot("EVER_OUT") == 0.0, 0.0, np.where(slot("OUT_LAST") != 0.0, np.nan, slot("CONV")))
+    window_s = float(plan.K * plan.Ts_s - start)
     return Metrics(
         iae=slot("S_IAE").tolist(),
         ise=slot("S_ISE").tolist(),
