@@ -2,9 +2,11 @@
 
 One sample of the loop (measurement, observer, controller, saturation, then ``m`` RK4 steps
 of the plant with the payload and the disturbance as inputs) is a CasADi function of the
-state x = (q, v, observer state, controller state, the plant's link inertias) and of the
+state x = (q, v, the plant's link inertias, observer state, controller state) and of the
 sample's inputs (noise, reference, payload per step, disturbance on the half-step grid). It
-is traced from the very code the Python engine runs (:func:`build_sample_function`).
+is traced from the very code the Python engine runs (:func:`build_sample_function`), in two
+parts (:func:`build_sample_parts`): the law's and the plant's, whose objects are compiled once
+per plant and linked into every law's library.
 :mod:`sensorless_ctrl.engine.batched_c` writes its instructions out as C that advances B runs
 at once (one vector instruction per operation, across runs), with the time loop in C; the
 library is compiled with the system compiler and cached on disk by a hash of everything it was
@@ -14,7 +16,9 @@ between calls. :func:`simulate_compiled_batch` runs several runs that share a li
 time; a run's numbers do not depend on the batch it is computed in.
 
 The time-varying inputs are those of :func:`sensorless_ctrl.simulate.prepare_run`, the same
-arrays as the Python engine, drawn from the same seeded generators.
+arrays as the Python engine, drawn from the same seeded generators; a streamed run
+(:func:`streamed_runs_batch`) has them made inside the rollout instead, value for value
+(:mod:`sensorless_ctrl.engine.feed`).
 """
 
 from __future__ import annotations
