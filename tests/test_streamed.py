@@ -4,7 +4,12 @@ import numpy as np
 import pytest
 
 import sensorless_ctrl as sc
-from sensorless_ctrl.engine.compiled import CompiledRun, simulate_compiled_batch, streamed_metrics_batch
+from sensorless_ctrl.engine.compiled import (
+    CompiledRun,
+    simulate_compiled_batch,
+    streamed_metrics_batch,
+    streamed_runs_batch,
+)
 from sensorless_ctrl.errors import SimulationDivergedError
 from sensorless_ctrl.metrics import compute_metrics
 from sensorless_ctrl.plant import DisturbanceTerm, Step
@@ -167,3 +172,22 @@ def test_inputs_made_in_the_rollout_are_the_whole_run_arrays(what, disturbance, 
     for w, a, b in zip(want, whole, blocks):
         _close(sc.Metrics(**w), a)
         assert a.to_dict() == b.to_dict()
+
+
+@pytest.mark.parametrize("python_noise", [False, True], ids=["inputs in C", "whole-run arrays"])
+def test_decimated_histories_of_a_streamed_run_are_the_histories_rows(python_noise):
+    """history_every = N keeps the outputs of samples 0, N, 2N, …: the rows that decimated(N) keeps."""
+    robot = sc.load_robot("catalyst5")
+    noise = _Triangular("uniform", 1e-4) if python_noise else sc.MeasurementNoise("uniform", 1e-4)
+    runs = _rich_runs(robot, TERMS, noise, sc.MeasurementNoise("gaussian", 1e-3), n=2)
+    histories = simulate_compiled_batch(runs, lanes=2)
+    streamed = streamed_runs_batch(runs, [(5e-3, 0.3)] * 2, lanes=2, chunk=333, history_every=40)
+    for result, run in zip(histories, streamed):
+        want = result.decimated(40)
+        got = run.history
+        assert len(got["t_s"]) == len(want.t_s) == -(-len(result.t_s) // 40)
+        for name in ("t_s", "q", "v", "tau", "y", "q_hat", "v_hat"):
+            assert np.array_equal(got[name], getattr(want, name)), name
+        assert np.array_equal(got["e"], want.e)
+    with pytest.raises(sc.InvalidParameterError, match="history_every"):
+        streamed_runs_batch(runs, [(5e-3, 0.3)] * 2, history_every=-1)

@@ -991,6 +991,10 @@ class StreamedRun:
             (None without windows).
         envelope_t: The time of each envelope row: t = 0, then each window's last sample [s].
         qd0: The reference configuration at t = 0.
+        history: With ``history_every`` = N, the outputs at samples 0, N, 2N, … (the histories'
+            rows that :meth:`~sensorless_ctrl.simulate.SimulationResult.decimated` keeps): ``t_s``
+            and the sample function's outputs by name (``q``, ``v``, ``tau``, ``y``, ``q_hat``,
+            ``v_hat``, ``e``, ``p``, ``pd``, …; see its layout); None without.
     """
 
     metrics: Metrics
@@ -999,6 +1003,7 @@ class StreamedRun:
     envelope: np.ndarray | None
     envelope_t: np.ndarray | None
     qd0: np.ndarray
+    history: dict[str, np.ndarray] | None = None
 
 
 def streamed_metrics_batch(
@@ -1051,6 +1056,7 @@ def streamed_runs_batch(
     velocity_bound: float = 1e3,
     chunk: int = 10_000,
     lanes: int | None = None,
+    history_every: int = 0,
 ) -> list[StreamedRun | SimulationDivergedError]:
     """:func:`streamed_metrics_batch`, with more accumulated per run (see :class:`StreamedRun`).
 
@@ -1067,6 +1073,8 @@ def streamed_runs_batch(
         velocity_bound: A joint speed above this [rad/s] (or a non-finite output) stops a run.
         chunk: Samples per call of the rollout.
         lanes: Runs advanced together (as for :func:`simulate_compiled_batch`).
+        history_every: Keep the outputs of every N-th sample (0: none), :attr:`StreamedRun.history`;
+            a run's memory is then that of its kept samples.
     """
     from sensorless_ctrl.engine.batched_c import MAX_BANDS, N_PAR, PAR_ROWS, acc_offsets
 
@@ -1075,6 +1083,10 @@ def streamed_runs_batch(
         raise InvalidParameterError("scoring", len(scoring), f"one (band, t_settle) per run ({len(runs)})")
     if len(bands) > MAX_BANDS:
         raise InvalidParameterError("bands", list(bands), f"at most {MAX_BANDS} bands")
+    every = history_every
+    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 0:
+        raise InvalidParameterError("history_every", every, "a whole number of samples >= 0 (0: no history)")
+    every = int(every)
     if not runs:
         return []
     from sensorless_ctrl.engine.feed import LaneFeed, lane_arrays, supported
@@ -1135,15 +1147,22 @@ def streamed_runs_batch(
             env = np.zeros((int(par[row["env_rows"]].max()), nv, lanes))
         acc = np.zeros((rollout.n_acc, lanes))
         acc[off["BAD_K"][0]] = -1.0
+        kept: list[np.ndarray] = []  # the outputs of every `every`-th sample, chunk by chunk
         for c in range(0, total, chunk):
+            n = min(chunk, total - c)
             if streams:
                 for feed in feeds:
                     feed.block(c, c + chunk)
-                x = rollout.stream(x, c, min(chunk, total - c), lane_arrays(feeds), par, acc, env)
+                Y = np.empty((-(-(c + n) // every) - -(-c // every), engine.n_out, lanes)) if every else None
+                x = rollout.stream(x, c, n, lane_arrays(feeds), par, acc, env, None if Y is None else (Y, every))
+                if Y is not None:
+                    kept.append(Y)
             else:
-                rows = slice(c, min(c + chunk, total))
-                U = np.stack([made[i][rows] for i in members], axis=2)
-                x, _ = rollout.with_metrics(x, U, acc, c, n_samples, par, store=False, env=env)
+                U = np.stack([made[i][c : c + n] for i in members], axis=2)
+                x, Y = rollout.with_metrics(x, U, acc, c, n_samples, par, store=bool(every), env=env)
+                if every:
+                    kept.append(Y[(c + np.arange(n)) % every == 0])
+        history = np.concatenate(kept) if kept else None
         for lane, i in enumerate(group):
             plan = plans[i]
             metrics = _streamed(acc[:, lane], off, plan, par[:, lane], scoring[i][0], velocity_bound)
@@ -1155,7 +1174,20 @@ def streamed_runs_batch(
                 n_rows, step = int(par[row["env_rows"], lane]), int(steps[lane])
                 envelope = env[:n_rows, :, lane].copy()
                 envelope_t = np.append(0.0, np.arange(step, 1 + (n_rows - 1) * step, step) * plan.Ts_s)
-            out.append(_extras(acc[:, lane], off, plan, metrics, bands, nv, envelope, envelope_t))
+            run_out = _extras(acc[:, lane], off, plan, metrics, bands, nv, envelope, envelope_t)
+            if history is not None:
+                rows = plan.K // every + 1  # samples 0, every, ... up to the run's last
+                run_out = dataclasses.replace(run_out, history=_history(history[:rows, :, lane], engine, plan, every))
+            out.append(run_out)
+    return out
+
+
+def _history(Y: np.ndarray, engine: CompiledEngine, plan: RunPlan, every: int) -> dict[str, np.ndarray]:
+    """The kept samples' outputs by name (the sample function's layout), and their times."""
+    out = {"t_s": np.arange(0, plan.K + 1, every) * plan.Ts_s}
+    for name, (a, b) in engine.layout.items():
+        if name.startswith("y.") and name not in ("y.plant", "y.law"):
+            out[name[2:]] = np.ascontiguousarray(Y[:, a:b])
     return out
 
 
