@@ -191,3 +191,29 @@ def test_decimated_histories_of_a_streamed_run_are_the_histories_rows(python_noi
         assert np.array_equal(got["e"], want.e)
     with pytest.raises(sc.InvalidParameterError, match="history_every"):
         streamed_runs_batch(runs, [(5e-3, 0.3)] * 2, history_every=-1)
+
+
+def test_inputs_made_in_the_rollout_with_several_plant_steps_a_sample(monkeypatch):
+    """Ts = 4 h: the payload switches inside a sample and τd is read on each step's half-step rows."""
+    from sensorless_ctrl.engine import feed
+
+    robot = sc.load_robot("catalyst5")
+    ref = sc.make_reference(robot, "circle", 0.6)
+    runs = []
+    for i in range(2):
+        plant = sc.Plant.from_nominal(
+            robot,
+            payload=sc.PayloadProfile((0.0, 0.20005 + 1e-4 * i), (0.0, 0.7)),  # mid-sample switches
+            disturbance=TERMS,
+            position_noise=sc.MeasurementNoise("uniform", 1e-4),
+        )
+        obs, ctl = sc.LevantDifferentiator(robot, 4e-4), sc.SuperTwisting(robot, 4e-4)
+        runs.append(CompiledRun(plant, obs, ctl, ref, 0.6 - 0.1 * i, seed=3 + i))
+    histories = simulate_compiled_batch(runs, lanes=2)
+    want = [compute_metrics(r, 5e-3, 0.2, robot=robot, warn=False) for r in histories]
+    whole = streamed_metrics_batch(runs, [(5e-3, 0.2)] * 2, lanes=2)
+    monkeypatch.setattr(feed, "WHOLE_SAMPLES", 100)
+    blocks = streamed_metrics_batch(runs, [(5e-3, 0.2)] * 2, lanes=2, chunk=77)
+    for w, a, b in zip(want, whole, blocks):
+        _close(w, a)
+        assert a.to_dict() == b.to_dict()
