@@ -18,6 +18,7 @@ import re
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -605,8 +606,8 @@ def _build_urdf(path: Path) -> pin.Model:
 def _load_erd(name: str) -> tuple[pin.Model, np.ndarray]:
     """An example-robot-data arm's model and reference posture: a private copy of one load per process.
 
-    The loader builds the visual and collision geometry too (its meshes are most of its time, about
-    0.45 s for a UR5); the model does not change, so each process loads an arm once.
+    The model is read without the visual and collision geometry (:func:`_erd_model_only`): the
+    meshes were most of a load's time, 0.3 to 2 s an arm (1 ms without them).
     """
     model, q_ref = _load_erd_once(name)
     return pin.Model(model), q_ref.copy()
@@ -622,16 +623,48 @@ def _load_erd_once(name: str) -> tuple[pin.Model, np.ndarray]:
     if name not in ROBOTS:
         raise UnknownNameError("robot", name, fixed_base_robots())
     try:
-        wrapper = erd.load(name)
+        loaded = _erd_model_only(ROBOTS[name])
+        if loaded is None:
+            wrapper = erd.load(name)
+            loaded = wrapper.model, wrapper.q0
     except Exception as exc:
         raise RobotLoadError(f"example-robot-data could not load {name!r}: {exc}") from exc
-    model = wrapper.model
+    model = loaded[0]
     if model.joints[1].shortname() == "JointModelFreeFlyer":
         raise RobotLoadError(f"{name!r} is a floating-base robot; sensorless_ctrl handles fixed-base serial arms")
-    q_ref = np.asarray(wrapper.q0, dtype=float).copy()
+    q_ref = np.asarray(loaded[1], dtype=float).copy()
     if name.startswith("ur") and not np.any(q_ref):
         q_ref = _ur_rest(model)
     return model, q_ref
+
+
+def _erd_model_only(loader: Any) -> tuple[pin.Model, np.ndarray] | None:
+    """An example-robot-data arm's model and reference posture as its loader makes them, without its geometry.
+
+    The loader's own steps (``RobotLoader.__init__``): the URDF it names, read by
+    ``pinocchio.buildModelFromUrdf`` (what ``RobotWrapper.BuildFromURDF`` reads the model with), and
+    the reference posture (and rotor parameters) from its SRDF by example-robot-data's
+    ``readParamsFromSrdf``; the visual and collision meshes, most of a load's time, are not read.
+    None for a loader that does anything else (its own ``__init__``, an SDF, a free flyer): it is
+    then loaded whole.
+    """
+    from os.path import join
+
+    from example_robot_data.utils import RobotLoader, getModelPath, readParamsFromSrdf
+
+    if loader.__init__ is not RobotLoader.__init__ or not loader.urdf_filename or loader.sdf_filename:
+        return None
+    if loader.free_flyer:
+        return None
+    df_path = join(loader.path, loader.urdf_subpath, loader.urdf_filename)
+    model_path = loader.model_path if loader.model_path is not None else getModelPath(df_path, False)
+    model = pin.buildModelFromUrdf(join(model_path, df_path))
+    if loader.srdf_filename:
+        srdf = join(model_path, loader.path, loader.srdf_subpath, loader.srdf_filename)
+        q0 = readParamsFromSrdf(model, srdf, False, loader.has_rotor_parameters, loader.ref_posture)
+    else:
+        q0 = pin.neutral(model)
+    return model, np.asarray(q0, dtype=float)
 
 
 def _ur_rest(model: pin.Model) -> np.ndarray:

@@ -151,3 +151,40 @@ def test_continuous_joint_robot(arm_continuous):
     dq = np.array([0.5, 0.1, 0.0])
     q2 = arm_continuous.integrate(q, dq)
     np.testing.assert_allclose(arm_continuous.difference(q, q2), dq, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["ur5", "xarm7", "bravo7_no_ee", "talos_arm", "double_pendulum_continuous"])
+def test_an_example_arm_is_loaded_without_its_meshes_and_is_the_loaders_model(name):
+    """The model read without geometry is the one example-robot-data's loader builds: every joint,
+    body, frame and limit, its rotor parameters and its reference posture, bit for bit."""
+    import example_robot_data as erd
+    from example_robot_data.robots_loader import ROBOTS
+
+    from sensorless_ctrl.robot import _erd_model_only
+
+    fast = _erd_model_only(ROBOTS[name])
+    assert fast is not None
+    model, q0 = fast
+    wrapper = erd.load(name)
+    want = wrapper.model
+    assert list(model.names) == list(want.names) and np.array_equal(q0, wrapper.q0)
+    for a, b in zip(model.jointPlacements, want.jointPlacements):
+        assert np.array_equal(a.homogeneous, b.homogeneous)
+    for a, b in zip(model.inertias, want.inertias):
+        assert np.array_equal(a.toDynamicParameters(), b.toDynamicParameters())
+    for field in ("lowerPositionLimit", "upperPositionLimit", "velocityLimit", "effortLimit", "armature",
+                  "rotorInertia", "rotorGearRatio"):  # fmt: skip
+        assert np.array_equal(getattr(model, field), getattr(want, field)), field
+    assert [f.name for f in model.frames] == [f.name for f in want.frames]
+    for a, b in zip(model.frames, want.frames):
+        assert np.array_equal(a.placement.homogeneous, b.placement.homogeneous) and a.parentJoint == b.parentJoint
+
+
+def test_a_loader_that_does_more_is_loaded_whole():
+    from example_robot_data.robots_loader import ROBOTS
+
+    from sensorless_ctrl.robot import _erd_model_only
+
+    assert _erd_model_only(ROBOTS["panda_collision"]) is None  # its loader has its own __init__
+    robot = load_robot("panda_collision")
+    assert robot.nv == 7
