@@ -157,8 +157,77 @@ def _paper_reference(robot):
     return _REFERENCE["ref"]
 
 
+#: Samples of each open-loop run that the Python implementation also runs: its µs per sample, and
+#: its estimates against the compiled run's on them.
+PYTHON_SAMPLES = 500
+#: An estimator whose sample is longer than this runs in Python: the optimal robust exact
+#: differentiator's window work grows as its memory squared (300 000 instructions at Ts = 1e-4 s),
+#: and compiled it runs no faster than numpy's vectorized code, after a long compile.
+MAX_INSTRUCTIONS = 50_000
+_OPEN_LIBRARIES: dict[str, object] = {}
+
+
+def _compiled_estimates(obs: sc.Observer, y: np.ndarray) -> np.ndarray | None:
+    """v̂ at every sample of y (N, nq), the observer traced and compiled as C (None: it does not trace).
+
+    The sample function is the observer's own start (first sample) and update, traced on the
+    CasADi backend as the compiled engine traces it; its library is kept in the engine cache
+    under the hash of its source, so every run of one estimator and bound shares it.
+    """
+    import hashlib
+
+    import casadi as ca
+
+    from sensorless_ctrl.engine.batched_c import compile_flags, generate
+    from sensorless_ctrl.engine.compiled import _BatchedRollout, cache_dir
+    from sensorless_ctrl.symbolic.export import compile_c
+    from sensorless_ctrl.symbolic.trace import trace_observer
+
+    try:
+        traced = trace_observer(obs)
+    except SensorlessCtrlError:
+        return None
+    nq = y.shape[1]
+    x, u = ca.SX.sym("x", max(traced.n_state, 1)), ca.SX.sym("u", 1 + nq)
+    first, meas = u[0], u[1:]
+    s0, _, vh0 = traced.start(meas)
+    s1, _, vh1 = traced.step(x[: traced.n_state], meas)
+    x_next = ca.if_else(first, s0, s1) if traced.n_state else ca.SX.zeros(1)
+    fn = ca.Function("open_loop", [x, u], [x_next, ca.if_else(first, vh0, vh1)])
+    if fn.n_instructions() > MAX_INSTRUCTIONS:
+        return None
+    source = generate(fn, 1)
+    key = hashlib.sha256((source + " ".join(compile_flags(1))).encode()).hexdigest()[:20]
+    rollout = _OPEN_LIBRARIES.get(key)
+    if rollout is None:
+        folder = cache_dir() / "open-loop"
+        folder.mkdir(parents=True, exist_ok=True)
+        library = folder / f"{key}.so"
+        if not library.is_file():  # compiled under this process's own names, then renamed into place
+            c_file, built = folder / f"{key}-{os.getpid()}.c", folder / f"{key}-{os.getpid()}.so"
+            c_file.write_text(source)
+            try:
+                compile_c(c_file, built, optimize=compile_flags(1))
+                built.replace(library)
+            finally:
+                c_file.unlink(missing_ok=True)
+                built.unlink(missing_ok=True)
+        rollout = _OPEN_LIBRARIES[key] = _BatchedRollout(library)
+    U = np.zeros((len(y), 1 + nq, 1))
+    U[0, 0, 0] = 1.0
+    U[:, 1:, 0] = y
+    _, Y = rollout(np.zeros((fn.size1_in(0), 1)), U)  # type: ignore[operator]
+    return Y[:, :, 0]
+
+
 def open_loop_case(signal: str, noise: float, kind: str, h: float, family: str, seed: int, duration: float) -> dict:
-    """One estimator on one signal: its metrics (a row of the open-loop table)."""
+    """One estimator on one signal: its metrics (a row of the open-loop table).
+
+    The estimates are computed by the estimator compiled as C (:func:`_compiled_estimates`); its
+    Python implementation runs the first :data:`PYTHON_SAMPLES` samples too, for its µs per sample
+    and the largest difference between the two (``python_dv``). An estimator that does not trace,
+    or whose sample is longer than :data:`MAX_INSTRUCTIONS`, runs in Python throughout.
+    """
     robot = sc.load_robot("catalyst5")
     fam = FAMILY[family]
     t0 = 0.5  # ḟ(t0) ≠ 0: the estimators start from v̂ = 0, a wrong initial state
@@ -178,12 +247,18 @@ def open_loop_case(signal: str, noise: float, kind: str, h: float, family: str, 
         return {**row, "skipped": str(exc)}
     y = f + eta
     ops = obs.ops
+    compiled = _compiled_estimates(obs, y)
+    n_python = t.size if compiled is None else min(t.size, PYTHON_SAMPLES)
     vh = np.empty_like(f)
     start = time.perf_counter()
     state, _, vh[0] = obs.start(ops, obs.measurement(y[0]))
-    for k in range(1, t.size):
+    for k in range(1, n_python):
         state, _, vh[k] = obs.update(ops, state, obs.measurement(y[k]))
-    us = 1e6 * (time.perf_counter() - start) / t.size
+    us = 1e6 * (time.perf_counter() - start) / n_python
+    row["python_dv"] = 0.0
+    if compiled is not None:
+        row["python_dv"] = float(np.abs(compiled[:n_python] - vh[:n_python]).max())
+        vh = compiled
     err = vh - df
     late = t >= t0 + duration / 2
     peak = float(np.abs(err[late]).max())
@@ -202,8 +277,12 @@ def open_loop_case(signal: str, noise: float, kind: str, h: float, family: str, 
 
 
 # ---------------------------------------------------------------------------------- closed loop
-def closed_loop_case(path: str, family: str, factor: float, duration: float) -> dict:
-    """The sensorless super-twisting scenario with one estimator: a row of the closed-loop table."""
+def closed_loop_case(path: str, family: str, factor: float, duration: float, engine: str = "compiled") -> dict:
+    """The sensorless super-twisting scenario with one estimator: a row of the closed-loop table.
+
+    On the compiled engine each estimator compiles its own law (the plant's part is compiled once
+    and linked into each: about 0.4 s a law); one that does not compile runs on the Python engine.
+    """
     scen = load_scenario(PAPER_SCENARIO_DIR / f"repro_{path}_super_twisting.toml")
     if duration < scen.data["duration_s"]:
         scen = scen.with_overrides({"duration_s": duration})
@@ -219,13 +298,26 @@ def closed_loop_case(path: str, family: str, factor: float, duration: float) -> 
         observer = sc.VelocitySensor(robot, Ts)
     else:
         observer = FAMILY[family].make(robot, Ts, factor * bound, noise_bound=d["plant"]["noise"]["amplitude"])
-    row = {"path": path, "estimator": family, "L_factor": factor}
+    row = {"path": path, "estimator": family, "L_factor": factor, "engine": engine}
     start = time.perf_counter()
     try:
-        result = sc.simulate(
-            built.plant, observer, built.controller, built.reference, d["duration_s"],
-            h_s=d["h_s"], Ts_s=Ts, q0=built.q0, seed=d["seed"],
-        )  # fmt: skip
+        result = None
+        if engine == "compiled":
+            from sensorless_ctrl.engine.compiled import CompiledRun, simulate_compiled_batch
+
+            run = CompiledRun(built.plant, observer, built.controller, built.reference, d["duration_s"], built.q0,
+                              None, d["seed"])  # fmt: skip
+            try:
+                (result,) = simulate_compiled_batch([run], h_s=d["h_s"], Ts_s=Ts, lanes=1)
+            except sc.NotCompilableError:
+                row["engine"] = "python"  # a law that does not trace
+            if isinstance(result, sc.SimulationDivergedError):
+                raise result
+        if result is None:
+            result = sc.simulate(
+                built.plant, observer, built.controller, built.reference, d["duration_s"],
+                h_s=d["h_s"], Ts_s=Ts, q0=built.q0, seed=d["seed"],
+            )  # fmt: skip
     except sc.SimulationDivergedError as exc:
         return {**row, "diverged": str(exc), "diverged_at_s": exc.time_s}
     settle = min(T_SETTLE_S, 0.5 * d["duration_s"])
@@ -442,6 +534,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--docs", action="store_true", help="also write docs/estimators/ and the docs page")
     parser.add_argument("--part", choices=("both", "open", "closed"), default="both", help="which part to run")
     parser.add_argument("--quick", action="store_true", help="a small grid and 0.3 s runs (a smoke test)")
+    parser.add_argument(
+        "--engine",
+        choices=("compiled", "python"),
+        default="compiled",
+        help="engine of the closed-loop runs (default compiled; the baseline also runs on Python, side by side)",
+    )
     args = parser.parse_args(argv)
     if not 1 <= args.workers <= (os.cpu_count() or 1):
         parser.error(f"--workers must be from 1 to {os.cpu_count() or 1}")
@@ -465,18 +563,34 @@ def main(argv: list[str] | None = None) -> int:
                     for fam in families:
                         jobs.append((open_loop_case, (signal, noise, kind, h, fam.label, seed, durations[h])))
     order = {f.label: i for i, f in enumerate(FAMILIES)}
-    open_rows = []
+    open_rows, open_note = [], ""
     if args.part != "closed":
+        open_started = time.perf_counter()
         open_rows = run_all(jobs, args.workers, f"open loop ({len(jobs)} runs)")
         open_rows.sort(key=lambda r: (r["signal"], r["Ts_s"], r["noise"], r["kind"], order[r["estimator"]]))
+        dv = [r["python_dv"] for r in open_rows if "python_dv" in r]
+        open_note = (
+            f"open loop: {len(open_rows)} runs in {time.perf_counter() - open_started:.0f} s; the compiled "
+            f"estimates differ from the Python implementations' by at most {max(dv, default=0.0):.1e} rad/s "
+            f"on their first {PYTHON_SAMPLES} samples"
+        )
 
     references = (BASELINE, "oracle", "velocity sensor")
-    cl_jobs = [(closed_loop_case, (p, name, 1.0, cl_duration)) for p in PATHS for name in references]
+    engine = args.engine
+    cl_jobs = [(closed_loop_case, (p, name, 1.0, cl_duration, engine)) for p in PATHS for name in references]
     for fam in families:
-        cl_jobs += [(closed_loop_case, (p, fam.label, x, cl_duration)) for x in scans[fam.label] for p in PATHS]
-    cl_rows, lines, selection = [], [], {"best": None}
+        cl_jobs += [(closed_loop_case, (p, fam.label, x, cl_duration, engine)) for x in scans[fam.label] for p in PATHS]
+    # The baseline on the other engine too: how far the table's figures move between engines (a
+    # sliding-mode loop amplifies their last-bit differences), measured in the same run.
+    other = "python" if engine == "compiled" else "compiled"
+    cross_jobs = [(closed_loop_case, (p, BASELINE, 1.0, cl_duration, other)) for p in PATHS]
+    cl_rows, lines, selection, cross = [], [], {"best": None}, ""
     if args.part != "open":
-        cl_rows = run_all(cl_jobs, args.workers, f"closed loop ({len(cl_jobs)} runs)")
+        cl_started = time.perf_counter()
+        cl_rows = run_all(cl_jobs, args.workers, f"closed loop ({len(cl_jobs)} runs, {engine} engine)")
+        cl_wall = time.perf_counter() - cl_started
+        cross_rows = run_all(cross_jobs, args.workers, f"the baseline on the {other} engine")
+        cross = engines_compared(cl_rows, cross_rows, cl_wall, engine)
         lines, selection = summarize_closed(cl_rows)
         rank = {n: i for i, n in enumerate((*references[1:], references[0], *order))}
         lines.sort(key=lambda ln: (rank[ln["estimator"]], ln["L_factor"]))
@@ -496,6 +610,12 @@ def main(argv: list[str] | None = None) -> int:
         verdict = explain(lines, selection)
     print()
     print("\n\n".join(tables))
+    if open_note:
+        print()
+        print(open_note)
+    if cross:
+        print()
+        print(cross)
     if verdict:
         print()
         print(verdict)
@@ -510,6 +630,22 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(f"steady-state ratio best/levant: {best['ratio'] if best else float('nan'):.2f}")
     return 0
+
+
+def engines_compared(rows: list[dict], cross_rows: list[dict], wall_s: float, engine: str) -> str:
+    """The baseline's figures on both engines, and the closed-loop part's wall time."""
+    out = [f"closed loop: {len(rows)} runs on the {engine} engine in {wall_s:.0f} s"]
+    for row in cross_rows:
+        mine = next((r for r in rows if r["path"] == row["path"] and r["estimator"] == BASELINE), None)
+        if mine is None or "diverged" in mine or "diverged" in row:
+            continue
+        cells = []
+        for key in ("rms", "peak", "iae", "reaching_s", "v_bias", "v_noise"):
+            a, b = mine[key], row[key]
+            change = f" ({100 * (b - a) / a:+.1f} %)" if math.isfinite(a) and math.isfinite(b) and a else ""
+            cells.append(f"{key} {_fmt(a)} / {_fmt(b)}{change}")
+        out.append(f"  {row['path']}, {BASELINE}, {engine} / {row['engine']} engine: " + ", ".join(cells))
+    return "\n".join(out)
 
 
 def explain(lines: list[dict], selection: dict) -> str:
