@@ -7,9 +7,13 @@ times 1e-4 and 1e-3 s. Each is given the signal's bound L (1.2 × the largest |f
 channels, or |f'''| for the second-order ones) and starts from v̂ = 0 where ḟ ≠ 0 (a wrong initial state). Per
 estimator: RMS and peak velocity error after convergence (the second half of the signal),
 convergence time (into 2 × that peak, or 1 % of max |ḟ| if larger), total variation of v̂
-relative to ḟ's (chattering), and µs per sample on the Python engine.
+relative to ḟ's (chattering), and µs per sample of its Python implementation. The estimates
+come from the estimator traced and compiled as C (its Python implementation runs the first 500
+samples too; the largest difference is printed), or from Python for one that does not trace or
+whose sample is too long to gain from compiling.
 
-**Closed loop.** The paper's sensorless super-twisting scenarios on the paper's geometry
+**Closed loop.** On the compiled engine (``--engine``; the baseline also runs on the other engine,
+side by side), the paper's sensorless super-twisting scenarios on the paper's geometry
 (``repro_circle`` and ``repro_rose``, 10 s, Ts = 1e-4 s, position noise 1e-4 rad) with each
 estimator in place of the implicit Levant differentiator with Table 2 gains. Every family is run
 at the bound L that Table 2 implies (λ0 L / 1.1) times each factor of a small scan; per run:
