@@ -224,7 +224,9 @@ def _compiled_estimates(obs: sc.Observer, y: np.ndarray) -> np.ndarray | None:
     return Y[:, :, 0]
 
 
-def open_loop_case(signal: str, noise: float, kind: str, h: float, family: str, seed: int, duration: float) -> dict:
+def open_loop_case(
+    signal: str, noise: float, kind: str, h: float, family: str, seed: int, duration: float, engine: str = "compiled"
+) -> dict:
     """One estimator on one signal: its metrics (a row of the open-loop table).
 
     The estimates are computed by the estimator compiled as C (:func:`_compiled_estimates`); its
@@ -251,7 +253,7 @@ def open_loop_case(signal: str, noise: float, kind: str, h: float, family: str, 
         return {**row, "skipped": str(exc)}
     y = f + eta
     ops = obs.ops
-    compiled = _compiled_estimates(obs, y)
+    compiled = _compiled_estimates(obs, y) if engine == "compiled" else None
     n_python = t.size if compiled is None else min(t.size, PYTHON_SAMPLES)
     vh = np.empty_like(f)
     start = time.perf_counter()
@@ -542,7 +544,8 @@ def main(argv: list[str] | None = None) -> int:
         "--engine",
         choices=("compiled", "python"),
         default="compiled",
-        help="engine of the closed-loop runs (default compiled; the baseline also runs on Python, side by side)",
+        help="how the estimators run: compiled (the default: traced as C in the open loop, the compiled engine "
+        "in the closed loop, the baseline also on Python side by side) or python",
     )
     args = parser.parse_args(argv)
     if not 1 <= args.workers <= (os.cpu_count() or 1):
@@ -565,7 +568,9 @@ def main(argv: list[str] | None = None) -> int:
                 for kind in kinds if noise > 0 else ("uniform",):
                     seed += 1
                     for fam in families:
-                        jobs.append((open_loop_case, (signal, noise, kind, h, fam.label, seed, durations[h])))
+                        jobs.append(
+                            (open_loop_case, (signal, noise, kind, h, fam.label, seed, durations[h], args.engine))
+                        )
     order = {f.label: i for i, f in enumerate(FAMILIES)}
     open_rows, open_note = [], ""
     if args.part != "closed":

@@ -288,7 +288,9 @@ def test_benchmark_script_runs_and_ends_with_the_ratio(tmp_path, capsys, monkeyp
     module = importlib.util.module_from_spec(spec)
     monkeypatch.setitem(sys.modules, spec.name, module)  # its dataclass looks itself up there
     spec.loader.exec_module(module)
-    assert module.main(["--quick", "--workers", "1", "--out", str(tmp_path)]) == 0
+    # the Python implementations (the compiled estimates are the next test's; compiling every
+    # estimator, twice, would double this smoke test's time)
+    assert module.main(["--quick", "--workers", "1", "--engine", "python", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out.strip().splitlines()
     assert out[-1].startswith("steady-state ratio best/levant: ")
     assert any(line.startswith("open loop, Ts = 0.001 s") for line in out)
@@ -300,3 +302,27 @@ def test_benchmark_script_runs_and_ends_with_the_ratio(tmp_path, capsys, monkeyp
     assert not list(tmp_path.glob("*.tmp"))
     rows = (tmp_path / "closed_loop.csv").read_text().splitlines()
     assert len(rows) == 1 + 3 + len(module.FAMILIES)  # header, the references, one factor per family
+
+
+def test_the_benchmarks_compiled_estimates_are_the_python_estimators(monkeypatch):
+    """The open loop's estimates from the estimator traced and compiled as C, against its Python update."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "benchmarks" / "bench_differentiators.py"
+    spec = importlib.util.spec_from_file_location("bench_differentiators", path)
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, module)
+    spec.loader.exec_module(module)
+    robot = sc.load_robot("catalyst5")
+    t = 0.5 + np.arange(400) * 1e-3
+    y = np.sin(np.outer(t, [1.0, 2.0, 3.0, 1.5, 0.5])) + np.random.default_rng(3).uniform(-1e-4, 1e-4, (400, 5))
+    for obs in (sc.LevantDifferentiator(robot, 1e-3, L=40.0), sc.FilteringDifferentiator(robot, 1e-3, L=40.0)):
+        got = module._compiled_estimates(obs, y)
+        state, _, first = obs.start(obs.ops, obs.measurement(y[0]))
+        want = [first]
+        for k in range(1, len(y)):
+            state, _, v = obs.update(obs.ops, state, obs.measurement(y[k]))
+            want.append(v)
+        np.testing.assert_allclose(got, np.array(want), rtol=1e-9, atol=1e-9)
