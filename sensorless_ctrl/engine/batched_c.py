@@ -17,8 +17,10 @@ Layout (C order): the state ``x[n_x][B]``, the inputs ``U[n_steps][n_u][B]``, th
 
 from __future__ import annotations
 
+import functools
 import os
 import re
+import subprocess
 from collections.abc import Sequence
 
 import casadi as ca
@@ -85,16 +87,40 @@ def compile_flags(lanes: int | None = None) -> tuple[str, ...]:
     return flags
 
 
+@functools.lru_cache(maxsize=1)
 def npyrandom_library() -> str | None:
-    """Numpy's static library of its distributions (``numpy/random/lib/libnpyrandom.a``), or None.
+    """The path of numpy's static library of its distributions (``numpy/random/lib/libnpyrandom.a``), or None.
 
     numpy ships it for C code that draws from its generators (numpy's "C API for random"); the
-    streamed rollout links it to draw Gaussian noise exactly as ``Generator.normal`` does.
+    streamed rollout links it to draw Gaussian noise exactly as ``Generator.normal`` does. It is
+    used once a small library linked with it has been built and loaded here (once per process);
+    without it, runs with Gaussian noise are fed their noise as arrays.
     """
+    import ctypes
+    import tempfile
+
     import numpy as np
 
+    from sensorless_ctrl.symbolic.export import c_compiler
+
     path = os.path.join(os.path.dirname(np.random.__file__), "lib", "libnpyrandom.a")
-    return path if os.path.isfile(path) else None
+    cc = c_compiler()
+    if not os.path.isfile(path) or cc is None:
+        return None
+    probe = "typedef struct bitgen bitgen_t; double random_standard_normal(bitgen_t*);\n"
+    probe += "double draw(bitgen_t* g) { return random_standard_normal(g); }\n"
+    with tempfile.TemporaryDirectory(prefix="sc-npyrandom-") as tmp:
+        src, lib = os.path.join(tmp, "probe.c"), os.path.join(tmp, "libprobe.so")
+        with open(src, "w", encoding="utf-8") as fh:
+            fh.write(probe)
+        cmd = [cc, "-O1", "-fPIC", "-shared", src, path, "-o", lib, "-lm"]
+        if subprocess.run(cmd, capture_output=True, check=False).returncode != 0:
+            return None
+        try:
+            ctypes.CDLL(lib)
+        except OSError:
+            return None
+    return path
 
 
 #: Instructions per generated C function (see :func:`generate`).
