@@ -746,14 +746,15 @@ def sample_inputs(prep: PreparedRun, plant: Plant, rows: int | None = None) -> n
     td = prep.tau_d_half[np.minimum(idx, len(prep.tau_d_half) - 1)].reshape(n_samples, -1)
     first = np.zeros((n_samples, 1))
     first[0] = 1.0
-    parts = [first, prep.t[:, None], prep.noise_q, noise_v, prep.ref.q, prep.ref.v, prep.ref.a, pay[:n_samples], td]
-    U = np.empty((rows, sum(p.shape[1] for p in parts)))
-    col = 0
-    for p in parts:
-        U[:n_samples, col : col + p.shape[1]] = p
-        col += p.shape[1]
+    parts = {"first": first, "t": prep.t[:, None], "noise_q": prep.noise_q, "noise_v": noise_v, "qd": prep.ref.q,
+             "dqd": prep.ref.v, "ddqd": prep.ref.a, "payload": pay[:n_samples], "tau_d": td}  # fmt: skip
+    layout = _u_layout(plant.robot.nq, nv, m)  # the sample function's own order of its inputs
+    U = np.empty((rows, max(b for _, b in layout.values())))
+    for name, part in parts.items():
+        a, b = layout[f"u.{name}"]
+        U[:n_samples, a:b] = part
     U[n_samples:] = U[n_samples - 1]
-    U[n_samples:, 0] = 0.0
+    U[n_samples:, layout["u.first"][0]] = 0.0
     return U
 
 
