@@ -484,7 +484,7 @@ def _write_outputs(
     }
     write_text_atomic(folder / "metrics.json", json.dumps(metrics, indent=1, default=json_default))
     started = time.perf_counter()
-    figures = write_figures(runs, folder) if figures_wanted else {}
+    figures = write_figures(runs, folder, workers) if figures_wanted else {}
     timings["figures_s"] = time.perf_counter() - started
     notes: list[str] = []
     if animations:

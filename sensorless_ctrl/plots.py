@@ -6,9 +6,10 @@ writes it atomically. Several results on the same axes compare controllers.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import os
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -243,3 +244,34 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = 110) -> Path:
     finally:
         plt.close(fig)
     return path
+
+
+def draw_in_parallel(
+    draw: Callable[..., dict[str, str]],
+    args: tuple[Any, ...],
+    groups: Sequence[Sequence[str]],
+    workers: int | None = None,
+) -> dict[str, str]:
+    """``draw(*args, only=group)`` for each group of figure names, the groups side by side.
+
+    matplotlib draws on one core, and a report's figures are independent: the first group is
+    drawn in this process while forked workers draw the others (at most ``workers`` processes in
+    all, default every core). With one core, or ``workers=1``, every group is drawn here, one after
+    the other. Returns the union of what the calls return (name → relative path). A worker's error
+    is raised here; an interruption stops the workers (:class:`~sensorless_ctrl._workers.WorkerPool`).
+    """
+    from sensorless_ctrl._workers import WorkerPool
+
+    n = max(1, min(len(groups), workers or os.cpu_count() or 1))
+    out: dict[str, str] = {}
+    if n == 1:
+        for group in groups:
+            out.update(draw(*args, only=tuple(group)))
+        return out
+    shares = [[name for g in groups[i::n] for name in g] for i in range(n)]
+    with WorkerPool(n - 1) as pool:
+        futures = [pool.submit(draw, *args, only=tuple(share)) for share in shares[1:]]
+        out.update(draw(*args, only=tuple(shares[0])))
+        for future in futures:
+            out.update(future.result())
+    return out

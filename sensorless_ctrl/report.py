@@ -37,8 +37,18 @@ def _tool_path(result: SimulationResult, every_s: float = 0.01) -> tuple[np.ndar
     return result.tool_xyz_ref[::step], result.tool_xyz[::step]
 
 
-def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
-    """Write the figures of the main runs into ``out/figures``; returns name → relative path."""
+def write_figures(runs: Sequence[BenchRun], out: Path, workers: int | None = None) -> dict[str, str]:
+    """Write the figures of the main runs into ``out/figures``; returns name → relative path.
+
+    One path's figures per process, on up to ``workers`` processes (default every core).
+    """
+    from sensorless_ctrl import plots
+
+    return plots.draw_in_parallel(_path_figures, (list(runs), out), [(p,) for p in PATHS], workers)
+
+
+def _path_figures(runs: Sequence[BenchRun], out: Path, only: Sequence[str] | None = None) -> dict[str, str]:
+    """The figures of the paths in ``only`` (default all); the circle's include the payload and disturbance."""
     from sensorless_ctrl import plots
 
     fig_dir = out / "figures"
@@ -51,7 +61,7 @@ def write_figures(runs: Sequence[BenchRun], out: Path) -> dict[str, str]:
 
     for path in PATHS:
         main = main_runs(runs, path)
-        if not main:
+        if not main or (only is not None and path not in only):
             continue
         results = []
         for label in (STA, DO):

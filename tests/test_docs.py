@@ -82,13 +82,16 @@ SHORT_S = 0.3
 #: Monte Carlo conditions per path of the docs' bench commands in the test (the study at its
 #: default size is tested in test_reproduction and test_cli).
 SHORT_CONDITIONS = 2
+#: Options the docs' bench commands get in the test: no figures or animations (drawing them is
+#: two thirds of a short bench's time; test_cli checks every figure of a bench).
+BENCH_EXTRA = "--no-figures"
 _TIMED = re.compile(r"(sensorless-ctrl\s+(?:bench|run|sweep|tune)\b)")
 _STUDY = re.compile(r"(sensorless-ctrl\s+bench\b)")
 
 
 def shortened(block: str) -> str:
     """``block`` with every simulating command's ``--duration`` set to :data:`SHORT_S` (and bench's
-    ``--conditions`` to :data:`SHORT_CONDITIONS`)."""
+    ``--conditions`` to :data:`SHORT_CONDITIONS`, plus :data:`BENCH_EXTRA`)."""
     out = []
     for line in block.replace("\\\n", " ").splitlines():
         if _TIMED.search(line):
@@ -101,6 +104,8 @@ def shortened(block: str) -> str:
                 line = re.sub(r"--conditions\s+\S+", f"--conditions {SHORT_CONDITIONS}", line)
             else:
                 line = _STUDY.sub(rf"\1 --conditions {SHORT_CONDITIONS}", line, count=1)
+            if BENCH_EXTRA not in line:
+                line = _STUDY.sub(rf"\1 {BENCH_EXTRA}", line, count=1)
         out.append(line)
     return "\n".join(out)
 
@@ -111,7 +116,7 @@ def test_shortened_commands_keep_their_options():
     assert first.split() == "sensorless-ctrl tune a.toml --params a,b --duration 0.3 --out x --quiet".split()
     assert second == "sensorless-ctrl list"
     assert shortened("sensorless-ctrl bench --out b --quiet  # about 35 s") == (
-        "sensorless-ctrl bench --conditions 2 --duration 0.3 --out b --quiet  # about 35 s"
+        "sensorless-ctrl bench --no-figures --conditions 2 --duration 0.3 --out b --quiet  # about 35 s"
     )
 
 

@@ -98,3 +98,36 @@ def test_a_failed_animation_is_reported_by_name_and_leaves_the_benchmark_intact(
     assert "circle_animation.gif was not written: RuntimeError: no display of that kind" in failed
     text = "\n".join(report.bench_sections(runs, runs.study, failed))
     assert "- circle_animation.gif was not written: RuntimeError: no display of that kind" in text
+
+
+def _toy_figures(folder, only=None):
+    """A toy figure writer for draw_in_parallel: one file per name, with the PID that drew it."""
+    import os
+    from pathlib import Path
+
+    out = {}
+    for name in only:
+        if name == "broken":
+            raise ValueError("cannot draw broken")
+        Path(folder, f"{name}.txt").write_text(str(os.getpid()))
+        out[name] = f"figures/{name}.txt"
+    return out
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_figures_drawn_side_by_side_are_every_group_once(tmp_path, workers):
+    import os
+
+    from sensorless_ctrl.plots import draw_in_parallel
+
+    groups = [("a", "b"), ("c",), ("d", "e")]
+    out = draw_in_parallel(_toy_figures, (tmp_path,), groups, workers)
+    assert out == {n: f"figures/{n}.txt" for n in "abcde"}
+    pids = {(tmp_path / f"{n}.txt").read_text() for n in "abcde"}
+    # one process draws everything with one worker; with two, this process and one other
+    if workers == 1:
+        assert pids == {str(os.getpid())}
+    else:
+        assert len(pids) == 2 and str(os.getpid()) in pids
+    with pytest.raises(ValueError, match="cannot draw broken"):
+        draw_in_parallel(_toy_figures, (tmp_path,), [("a",), ("broken",)], workers)

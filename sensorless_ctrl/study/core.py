@@ -739,7 +739,7 @@ def _study(
     if extra is not None:
         extra(work, result)
     result.wall_s = time.perf_counter() - start
-    write_outputs(result, work, mc, config, figures)
+    write_outputs(result, work, mc, config, figures, workers)
     bar.close()
     return result
 

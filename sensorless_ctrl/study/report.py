@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from sensorless_ctrl.outputs import atomic_file, write_text_atomic
+from sensorless_ctrl.plots import draw_in_parallel
 
 # The study's StudyResult and StudyConfig (sensorless_ctrl.study.core) are passed in; they are
 # typed Any here so that this module does not import the study that calls it.
@@ -35,9 +36,17 @@ def _json(obj: Any) -> str:
 
 
 def write_outputs(
-    result: StudyResult, folder: Path, mc: Sequence[dict[str, Any]], config: StudyConfig, figures: bool = True
+    result: StudyResult,
+    folder: Path,
+    mc: Sequence[dict[str, Any]],
+    config: StudyConfig,
+    figures: bool = True,
+    workers: int | None = None,
 ) -> None:
-    """Write every data file, the figures (unless ``figures`` is false) and report.md of a finished study."""
+    """Write every data file, the figures (unless ``figures`` is false) and report.md of a finished study.
+
+    The figures are drawn on up to ``workers`` processes (default every core).
+    """
     write_text_atomic(folder / "calibration.json", _json(result.calibration))
     with atomic_file(folder / "prediction.csv") as tmp, open(tmp, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
@@ -88,12 +97,21 @@ def write_outputs(
     write_text_atomic(
         folder / "montecarlo.json", _json([{k: v for k, v in r.items() if not k.startswith("envelope")} for r in mc])
     )
-    drawn = _figures(result, folder / "figures", mc) if figures else {}
+    drawn = draw_in_parallel(_figures, (result, folder / "figures", mc), FIGURE_GROUPS, workers) if figures else {}
     write_text_atomic(folder / "report.md", report_text(result, {**drawn, **result.figures}, config, figures))
 
 
 # ----------------------------------------------------------------- figures
-def _figures(result: StudyResult, fig_dir: Path, mc: Sequence[dict[str, Any]]) -> dict[str, str]:
+#: The study's figures in two groups of about equal drawing time, drawn side by side.
+FIGURE_GROUPS = (
+    ("region_map", "calibration", "verdict_vs_band", "stability_map"),
+    ("iae_distributions", "error_envelopes", "identification", "sensitivity"),
+)
+
+
+def _figures(
+    result: StudyResult, fig_dir: Path, mc: Sequence[dict[str, Any]], only: Sequence[str] | None = None
+) -> dict[str, str]:
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -105,194 +123,209 @@ def _figures(result: StudyResult, fig_dir: Path, mc: Sequence[dict[str, Any]]) -
     fig_dir.mkdir(parents=True, exist_ok=True)
     out: dict[str, str] = {}
 
+    def want(name: str) -> bool:
+        return only is None or name in only
+
     def save(name: str, fig: Any) -> None:
         save_figure(fig, fig_dir / f"{name}.png")
         plt.close(fig)
         out[name] = f"figures/{name}.png"
 
-    cal = result.calibration
-    best = cal["hypotheses"][cal["best"]]
-    joints = np.arange(1, 6)
-    fig, ax = plt.subplots(figsize=(7.5, 3.5))
-    width = 0.2
-    series = [
-        ("paper DO-CTC", PAPER_TABLE4[DO]),
-        ("fitted DO-CTC", best["fitted_do_ctc"]),
-        ("paper proposed", PAPER_TABLE4[STA]),
-        ("predicted proposed", best.get("predicted_sta", [np.nan] * 5)),
-    ]
-    for k, (label, values) in enumerate(series):
-        ax.bar(joints + (k - 1.5) * width, values, width, label=label)
-    ax.set_xticks(joints, [f"J{j}" for j in joints])
-    ax.set_ylabel(f"IAE [{best['units']}]")
-    ax.set_title(f"Table 4: calibration on DO-CTC, prediction of the proposed scheme ({cal['best']})")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    save("calibration", fig)
-
-    fig, axes = plt.subplots(1, len(PATHS), figsize=(9, 3.4), squeeze=False)
-    for ax, path in zip(axes[0], PATHS):
-        for curve in (c for c in result.curves if c["path"] == path):
-            pts = curve["points"]
-            if not pts:
-                continue
-            x = np.array([p["band_rad"] * 1e3 for p in pts])
-            y = np.array([p["fraction"] for p in pts])
-            ax.plot(x, y, marker="o", ms=2, label=curve["claim"])
-            ax.fill_between(x, [p["ci_low"] for p in pts], [p["ci_high"] for p in pts], alpha=0.15, lw=0)
-        ax.axvline(result.band_rad * 1e3, color="k", lw=0.8, ls=":")
-        ax.axhline(0.5, color="grey", lw=0.6)
-        ax.set_xscale("log")
-        ax.set_xlabel("convergence band [mrad] (dotted: the verdicts' band)")
-        ax.set_ylabel("fraction of runs (95 % CI shaded)")
-        ax.set_ylim(-0.05, 1.05)
-        ax.set_title(f"{path}, identified conditions")
-    if axes[0][0].get_legend_handles_labels()[0]:
-        axes[0][0].legend(fontsize=6)
-    fig.tight_layout()
-    save("verdict_vs_band", fig)
-
-    ident = result.identification
-    if ident:
-        loss = np.asarray(ident["cell_loss"])
-        fig, ax = plt.subplots(figsize=(6.4, 4.2))
-        im = ax.imshow(np.log10(loss).T, origin="lower", aspect="auto", cmap="viridis_r")
-        fig.colorbar(im, ax=ax, label="log10 loss (mean squared log-ratio error)")
-        ax.set_xticks(range(len(ident["noise_rad"])), [f"{n:g}" for n in ident["noise_rad"]], rotation=45, fontsize=7)
-        ax.set_yticks(range(len(ident["offset_scale"])), [f"{v:g}" for v in ident["offset_scale"]], fontsize=7)
-        bi = ident["noise_rad"].index(ident["best_cell"]["noise_rad"])
-        bk = ident["offset_scale"].index(ident["best_cell"]["offset_scale"])
-        ax.plot(bi, bk, marker="*", ms=14, color="red", label="best cell")
-        for i in range(loss.shape[0]):
-            for k in range(loss.shape[1]):
-                ax.text(i, k, f"{loss[i, k]:.2g}", ha="center", va="center", fontsize=6, color="w")
-        ax.set_xlabel("position noise bound [rad]")
-        ax.set_ylabel("offset scale (× calibrated offsets)")
-        ax.set_title("Unit-free identification: ratio IAE_proposed / IAE_DO-CTC against the paper's", fontsize=8)
-        ax.legend(fontsize=7, loc="upper left")
+    if want("calibration"):
+        cal = result.calibration
+        best = cal["hypotheses"][cal["best"]]
+        joints = np.arange(1, 6)
+        fig, ax = plt.subplots(figsize=(7.5, 3.5))
+        width = 0.2
+        series = [
+            ("paper DO-CTC", PAPER_TABLE4[DO]),
+            ("fitted DO-CTC", best["fitted_do_ctc"]),
+            ("paper proposed", PAPER_TABLE4[STA]),
+            ("predicted proposed", best.get("predicted_sta", [np.nan] * 5)),
+        ]
+        for k, (label, values) in enumerate(series):
+            ax.bar(joints + (k - 1.5) * width, values, width, label=label)
+        ax.set_xticks(joints, [f"J{j}" for j in joints])
+        ax.set_ylabel(f"IAE [{best['units']}]")
+        ax.set_title(f"Table 4: calibration on DO-CTC, prediction of the proposed scheme ({cal['best']})")
+        ax.legend(fontsize=7)
         fig.tight_layout()
-        save("identification", fig)
+        save("calibration", fig)
 
-    cells = result.region.get("cells", []) if result.region else []
-    if cells:
-        noises, bands = result.region["noise_rad"], result.region["bands_rad"]
-        claims = ["all_paper_claims", *[c for c in CLAIMS if c != "steady_state_4_of_5"]]
-        fig, axes = plt.subplots(
-            len(PATHS), len(claims), figsize=(2.0 * len(claims), 2.2 * len(PATHS) + 0.6), squeeze=False
-        )
-        code = {"holds": 1.0, "undecided": 0.5, "does not hold": 0.0}
-        for i, path in enumerate(PATHS):
-            for j, claim in enumerate(claims):
-                grid = np.full((len(noises), len(bands)), np.nan)
-                for c in cells:
-                    if c["path"] == path and c["claim"] == claim:
-                        grid[noises.index(c["noise_rad"]), bands.index(c["band_rad"])] = code[c["verdict"]]
-                ax = axes[i][j]
-                ax.imshow(grid, cmap="RdYlGn", vmin=0, vmax=1, origin="lower", aspect="auto")
-                ax.set_xticks(range(len(bands)), [f"{b * 1e3:g}" for b in bands], fontsize=5)
-                ax.set_yticks(range(len(noises)), [f"{n:g}" for n in noises], fontsize=5)
-                ax.set_title(f"{path}: {claim}", fontsize=6)
-                if i == len(PATHS) - 1:
-                    ax.set_xlabel("band [mrad]", fontsize=6)
-                if j == 0:
-                    ax.set_ylabel("noise bound [rad]", fontsize=6)
-        fig.suptitle("Where the claims hold (green), fail (red), are undecided (yellow)", fontsize=9)
+    if want("verdict_vs_band"):
+        fig, axes = plt.subplots(1, len(PATHS), figsize=(9, 3.4), squeeze=False)
+        for ax, path in zip(axes[0], PATHS):
+            for curve in (c for c in result.curves if c["path"] == path):
+                pts = curve["points"]
+                if not pts:
+                    continue
+                x = np.array([p["band_rad"] * 1e3 for p in pts])
+                y = np.array([p["fraction"] for p in pts])
+                ax.plot(x, y, marker="o", ms=2, label=curve["claim"])
+                ax.fill_between(x, [p["ci_low"] for p in pts], [p["ci_high"] for p in pts], alpha=0.15, lw=0)
+            ax.axvline(result.band_rad * 1e3, color="k", lw=0.8, ls=":")
+            ax.axhline(0.5, color="grey", lw=0.6)
+            ax.set_xscale("log")
+            ax.set_xlabel("convergence band [mrad] (dotted: the verdicts' band)")
+            ax.set_ylabel("fraction of runs (95 % CI shaded)")
+            ax.set_ylim(-0.05, 1.05)
+            ax.set_title(f"{path}, identified conditions")
+        if axes[0][0].get_legend_handles_labels()[0]:
+            axes[0][0].legend(fontsize=6)
         fig.tight_layout()
-        save("region_map", fig)
+        save("verdict_vs_band", fig)
+
+    if want("identification"):
+        ident = result.identification
+        if ident:
+            loss = np.asarray(ident["cell_loss"])
+            fig, ax = plt.subplots(figsize=(6.4, 4.2))
+            im = ax.imshow(np.log10(loss).T, origin="lower", aspect="auto", cmap="viridis_r")
+            fig.colorbar(im, ax=ax, label="log10 loss (mean squared log-ratio error)")
+            ax.set_xticks(
+                range(len(ident["noise_rad"])), [f"{n:g}" for n in ident["noise_rad"]], rotation=45, fontsize=7
+            )
+            ax.set_yticks(range(len(ident["offset_scale"])), [f"{v:g}" for v in ident["offset_scale"]], fontsize=7)
+            bi = ident["noise_rad"].index(ident["best_cell"]["noise_rad"])
+            bk = ident["offset_scale"].index(ident["best_cell"]["offset_scale"])
+            ax.plot(bi, bk, marker="*", ms=14, color="red", label="best cell")
+            for i in range(loss.shape[0]):
+                for k in range(loss.shape[1]):
+                    ax.text(i, k, f"{loss[i, k]:.2g}", ha="center", va="center", fontsize=6, color="w")
+            ax.set_xlabel("position noise bound [rad]")
+            ax.set_ylabel("offset scale (× calibrated offsets)")
+            ax.set_title("Unit-free identification: ratio IAE_proposed / IAE_DO-CTC against the paper's", fontsize=8)
+            ax.legend(fontsize=7, loc="upper left")
+            fig.tight_layout()
+            save("identification", fig)
+
+    if want("region_map"):
+        cells = result.region.get("cells", []) if result.region else []
+        if cells:
+            noises, bands = result.region["noise_rad"], result.region["bands_rad"]
+            claims = ["all_paper_claims", *[c for c in CLAIMS if c != "steady_state_4_of_5"]]
+            fig, axes = plt.subplots(
+                len(PATHS), len(claims), figsize=(2.0 * len(claims), 2.2 * len(PATHS) + 0.6), squeeze=False
+            )
+            code = {"holds": 1.0, "undecided": 0.5, "does not hold": 0.0}
+            for i, path in enumerate(PATHS):
+                for j, claim in enumerate(claims):
+                    grid = np.full((len(noises), len(bands)), np.nan)
+                    for c in cells:
+                        if c["path"] == path and c["claim"] == claim:
+                            grid[noises.index(c["noise_rad"]), bands.index(c["band_rad"])] = code[c["verdict"]]
+                    ax = axes[i][j]
+                    ax.imshow(grid, cmap="RdYlGn", vmin=0, vmax=1, origin="lower", aspect="auto")
+                    ax.set_xticks(range(len(bands)), [f"{b * 1e3:g}" for b in bands], fontsize=5)
+                    ax.set_yticks(range(len(noises)), [f"{n:g}" for n in noises], fontsize=5)
+                    ax.set_title(f"{path}: {claim}", fontsize=6)
+                    if i == len(PATHS) - 1:
+                        ax.set_xlabel("band [mrad]", fontsize=6)
+                    if j == 0:
+                        ax.set_ylabel("noise bound [rad]", fontsize=6)
+            fig.suptitle("Where the claims hold (green), fail (red), are undecided (yellow)", fontsize=9)
+            fig.tight_layout()
+            save("region_map", fig)
 
     ok = [r for r in mc if r["metrics"] is not None]
-    fig, axes = plt.subplots(len(PATHS), 5, figsize=(13, 5.5), squeeze=False)
-    for i, path in enumerate(PATHS):
-        for j in range(5):
-            ax = axes[i][j]
-            data = [
-                [r["metrics"]["iae"][j] for r in ok if r["path"] == path and r["label"] == lab] for lab in (STA, DO)
-            ]
-            if all(data):
-                ax.boxplot(data)
-            ax.set_xticks([1, 2], ["proposed", "DO-CTC"], fontsize=7)
-            ax.set_title(f"{path}, J{j + 1}", fontsize=8)
-            ax.set_yscale("log")
-        axes[i][0].set_ylabel("IAE [rad·s]")
-    fig.suptitle(f"IAE over {len(mc) // 4} Monte Carlo conditions per path")
-    fig.tight_layout()
-    save("iae_distributions", fig)
-
-    fig, axes = plt.subplots(len(PATHS), 5, figsize=(13, 5.5), squeeze=False, sharex=True)
-    for i, path in enumerate(PATHS):
-        for lab, color in ((STA, "C0"), (DO, "C1")):
-            recs = [r for r in ok if r["path"] == path and r["label"] == lab]
-            if not recs:
-                continue
-            n = min(len(r["envelope"]) for r in recs)
-            env = np.array([r["envelope"][:n] for r in recs])
-            t = np.asarray(recs[0]["envelope_t"][:n])
+    if want("iae_distributions"):
+        fig, axes = plt.subplots(len(PATHS), 5, figsize=(13, 5.5), squeeze=False)
+        for i, path in enumerate(PATHS):
             for j in range(5):
                 ax = axes[i][j]
-                lo, med, hi = np.percentile(np.maximum(env[:, :, j], 1e-9), [5, 50, 95], axis=0)
-                ax.fill_between(t, lo, hi, color=color, alpha=0.25, lw=0)
-                ax.plot(t, med, color=color, lw=0.8, label="proposed" if lab == STA else "DO-CTC")
-                ax.set_yscale("log")
+                data = [
+                    [r["metrics"]["iae"][j] for r in ok if r["path"] == path and r["label"] == lab] for lab in (STA, DO)
+                ]
+                if all(data):
+                    ax.boxplot(data)
+                ax.set_xticks([1, 2], ["proposed", "DO-CTC"], fontsize=7)
                 ax.set_title(f"{path}, J{j + 1}", fontsize=8)
-        axes[i][0].set_ylabel("|e| [rad]: median, 5-95 %")
-    for ax in axes[-1]:
-        ax.set_xlabel("t [s]")
-    axes[0][0].legend(fontsize=7)
-    fig.tight_layout()
-    save("error_envelopes", fig)
-
-    cells = result.failures["map"]
-    if cells:
-        noises = sorted({c["noise_rad"] for c in cells})
-        factors = sorted({c["L_factor"] for c in cells})
-        grid = np.full((len(noises), len(factors)), np.nan)
-        fig, ax = plt.subplots(figsize=(5, 3.6))
-        for c in cells:
-            i, j = noises.index(c["noise_rad"]), factors.index(c["L_factor"])
-            grid[i, j] = 0.0 if c["diverged"] else 1.0
-            text = f"div. {c['diverged_at_s']:.2f} s" if c["diverged"] else "stable"
-            ax.text(j, i, text, ha="center", va="center", fontsize=7)
-        ax.imshow(grid, cmap="RdYlGn", vmin=0, vmax=1, origin="lower", aspect="auto")
-        ax.set_xticks(range(len(factors)), [f"{f:g}" for f in factors])
-        ax.set_yticks(range(len(noises)), [f"{n:g}" for n in noises])
-        ax.set_xlabel("L / Table 2's L")
-        ax.set_ylabel("position noise bound [rad]")
-        ax.set_title(f"DO-CTC on the differentiator, rose, {result.failures['duration_s']:g} s", fontsize=9)
+                ax.set_yscale("log")
+            axes[i][0].set_ylabel("IAE [rad·s]")
+        fig.suptitle(f"IAE over {len(mc) // 4} Monte Carlo conditions per path")
         fig.tight_layout()
-        save("stability_map", fig)
+        save("iae_distributions", fig)
 
-    rows = [
-        r
-        for r in result.sensitivity
-        if r["factor"] in ("noise_amplitude", "offset_scale") and r["ci_low"] == r["ci_low"]
-    ]
-    if rows:
-        factors = sorted({r["factor"] for r in rows})
-        fig, axes = plt.subplots(1, len(factors), figsize=(10, 3.4), squeeze=False)
-        for ax, factor in zip(axes[0], factors):
-            for claim in ("lower_iae_4_of_5", "converges_first", "steady_state_4_of_5"):
-                for path, ls in zip(PATHS, ("-", "--")):
-                    pts = sorted(
-                        (r for r in rows if r["factor"] == factor and r["claim"] == claim and r["path"] == path),
-                        key=lambda r: r["level"],
-                    )
-                    if pts:
-                        ax.plot(
-                            [p["level"] for p in pts],
-                            [p["fraction"] for p in pts],
-                            ls,
-                            marker="o",
-                            ms=3,
-                            label=f"{claim}, {path}",
+    if want("error_envelopes"):
+        fig, axes = plt.subplots(len(PATHS), 5, figsize=(13, 5.5), squeeze=False, sharex=True)
+        for i, path in enumerate(PATHS):
+            for lab, color in ((STA, "C0"), (DO, "C1")):
+                recs = [r for r in ok if r["path"] == path and r["label"] == lab]
+                if not recs:
+                    continue
+                n = min(len(r["envelope"]) for r in recs)
+                env = np.array([r["envelope"][:n] for r in recs])
+                t = np.asarray(recs[0]["envelope_t"][:n])
+                for j in range(5):
+                    ax = axes[i][j]
+                    lo, med, hi = np.percentile(np.maximum(env[:, :, j], 1e-9), [5, 50, 95], axis=0)
+                    ax.fill_between(t, lo, hi, color=color, alpha=0.25, lw=0)
+                    ax.plot(t, med, color=color, lw=0.8, label="proposed" if lab == STA else "DO-CTC")
+                    ax.set_yscale("log")
+                    ax.set_title(f"{path}, J{j + 1}", fontsize=8)
+            axes[i][0].set_ylabel("|e| [rad]: median, 5-95 %")
+        for ax in axes[-1]:
+            ax.set_xlabel("t [s]")
+        axes[0][0].legend(fontsize=7)
+        fig.tight_layout()
+        save("error_envelopes", fig)
+
+    if want("stability_map"):
+        cells = result.failures["map"]
+        if cells:
+            noises = sorted({c["noise_rad"] for c in cells})
+            factors = sorted({c["L_factor"] for c in cells})
+            grid = np.full((len(noises), len(factors)), np.nan)
+            fig, ax = plt.subplots(figsize=(5, 3.6))
+            for c in cells:
+                i, j = noises.index(c["noise_rad"]), factors.index(c["L_factor"])
+                grid[i, j] = 0.0 if c["diverged"] else 1.0
+                text = f"div. {c['diverged_at_s']:.2f} s" if c["diverged"] else "stable"
+                ax.text(j, i, text, ha="center", va="center", fontsize=7)
+            ax.imshow(grid, cmap="RdYlGn", vmin=0, vmax=1, origin="lower", aspect="auto")
+            ax.set_xticks(range(len(factors)), [f"{f:g}" for f in factors])
+            ax.set_yticks(range(len(noises)), [f"{n:g}" for n in noises])
+            ax.set_xlabel("L / Table 2's L")
+            ax.set_ylabel("position noise bound [rad]")
+            ax.set_title(f"DO-CTC on the differentiator, rose, {result.failures['duration_s']:g} s", fontsize=9)
+            fig.tight_layout()
+            save("stability_map", fig)
+
+    if want("sensitivity"):
+        rows = [
+            r
+            for r in result.sensitivity
+            if r["factor"] in ("noise_amplitude", "offset_scale") and r["ci_low"] == r["ci_low"]
+        ]
+        if rows:
+            factors = sorted({r["factor"] for r in rows})
+            fig, axes = plt.subplots(1, len(factors), figsize=(10, 3.4), squeeze=False)
+            for ax, factor in zip(axes[0], factors):
+                for claim in ("lower_iae_4_of_5", "converges_first", "steady_state_4_of_5"):
+                    for path, ls in zip(PATHS, ("-", "--")):
+                        pts = sorted(
+                            (r for r in rows if r["factor"] == factor and r["claim"] == claim and r["path"] == path),
+                            key=lambda r: r["level"],
                         )
-            ax.set_xlabel(factor + (" [rad]" if factor == "noise_amplitude" else " (× the identified offset scale)"))
-            if factor == "noise_amplitude":
-                ax.set_xscale("log")
-            ax.set_ylabel("fraction of runs")
-            ax.set_ylim(-0.05, 1.05)
-        axes[0][0].legend(fontsize=6)
-        fig.tight_layout()
-        save("sensitivity", fig)
+                        if pts:
+                            ax.plot(
+                                [p["level"] for p in pts],
+                                [p["fraction"] for p in pts],
+                                ls,
+                                marker="o",
+                                ms=3,
+                                label=f"{claim}, {path}",
+                            )
+                ax.set_xlabel(
+                    factor + (" [rad]" if factor == "noise_amplitude" else " (× the identified offset scale)")
+                )
+                if factor == "noise_amplitude":
+                    ax.set_xscale("log")
+                ax.set_ylabel("fraction of runs")
+                ax.set_ylim(-0.05, 1.05)
+            axes[0][0].legend(fontsize=6)
+            fig.tight_layout()
+            save("sensitivity", fig)
     return out
 
 
