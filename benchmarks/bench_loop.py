@@ -7,7 +7,12 @@ the Levant differentiator, both on the paper's circle, measured side by side.
 With ``--baseline REV`` it measures this tree and the revision REV of the package side by side
 (alternating rounds in child processes, best of each) and prints the ratio per case.
 
-    python benchmarks/bench_loop.py [--duration 10] [--baseline REV] [--rounds 3]
+The plant runs on Pinocchio from Python by default here (``--plant-step numpy``), the loop every
+revision has, so that ``--baseline`` compares like with like; ``--plant-step auto`` measures what
+``simulate`` does by default for a run this long (its plant in C), and
+``benchmarks/bench_mujoco.py`` sets that against MuJoCo's Python loop.
+
+    python benchmarks/bench_loop.py [--duration 10] [--baseline REV] [--rounds 3] [--plant-step numpy]
 """
 
 from __future__ import annotations
@@ -39,8 +44,11 @@ def cases(robot, h):
     ]
 
 
-def run(duration: float) -> dict[str, float]:
+def run(duration: float, plant_step: str = "numpy") -> dict[str, float]:
     """µs per step of each case."""
+    import inspect
+
+    options = {"plant_step": plant_step} if "plant_step" in inspect.signature(sc.simulate).parameters else {}
     h = 1e-4
     robot = sc.load_robot("catalyst5")
     reference = sc.make_reference(robot, "circle", duration)
@@ -56,7 +64,7 @@ def run(duration: float) -> dict[str, float]:
     out = {}
     for label, observer, controller in cases(robot, h):
         start = time.perf_counter()
-        sc.simulate(plant, observer, controller, reference, duration, h_s=h, q0=q0, v0=np.zeros(5))
+        sc.simulate(plant, observer, controller, reference, duration, h_s=h, q0=q0, v0=np.zeros(5), **options)
         out[label] = 1e6 * (time.perf_counter() - start) / steps
     return out
 
@@ -66,16 +74,22 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=10.0)
     parser.add_argument("--baseline", help="a git revision to measure side by side with this tree")
     parser.add_argument("--rounds", type=int, default=3, help="alternating rounds with --baseline (best of)")
+    parser.add_argument(
+        "--plant-step", choices=("numpy", "auto", "c"), default="numpy", help="how simulate steps the plant"
+    )
     parser.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.measure:
-        print(json.dumps(run(args.duration)))
+        print(json.dumps(run(args.duration, args.plant_step)))
         return
     steps = round(args.duration / 1e-4)
-    print(f"{args.duration:g} s at h = Ts = 0.0001 s ({steps} steps), Catalyst-5, paper circle, one process")
+    print(
+        f"{args.duration:g} s at h = Ts = 0.0001 s ({steps} steps), Catalyst-5, paper circle, one process, "
+        f"plant_step={args.plant_step}"
+    )
     if args.baseline is None:
         print(f"{'case':<38}{'wall [s]':>10}{'µs/step':>10}{'realtime x':>12}")
-        for label, us in run(args.duration).items():
+        for label, us in run(args.duration, args.plant_step).items():
             wall = us * steps * 1e-6
             print(f"{label:<38}{wall:10.2f}{us:10.1f}{args.duration / wall:12.2f}")
         return
@@ -84,8 +98,9 @@ def main() -> None:
 
     script = Path(__file__).resolve()
     with worktree(args.baseline) as tree:
-        trees = {"this tree": (ROOT, script, ["--duration", str(args.duration)])}
-        trees[args.baseline] = (tree, script, ["--duration", str(args.duration)])
+        options = ["--duration", str(args.duration), "--plant-step", args.plant_step]
+        trees = {"this tree": (ROOT, script, options)}
+        trees[args.baseline] = (tree, script, options)
         best = best_of(trees, args.rounds)
     now, base = best["this tree"], best[args.baseline]
     print(f"best of {args.rounds} alternating rounds; µs/step")

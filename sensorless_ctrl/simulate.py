@@ -30,7 +30,12 @@ from sensorless_ctrl._resources import check_memory
 from sensorless_ctrl._validate import positive_scalar
 from sensorless_ctrl.backend import Measurement, NumpyBackend, flatten_state
 from sensorless_ctrl.controllers.base import Controller
-from sensorless_ctrl.errors import InvalidParameterError, ResultFileError, SimulationDivergedError
+from sensorless_ctrl.errors import (
+    InvalidParameterError,
+    NotCompilableError,
+    ResultFileError,
+    SimulationDivergedError,
+)
 from sensorless_ctrl.observers.base import Observer
 from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.references.base import JointReference
@@ -563,6 +568,7 @@ def simulate(
     seed: int = 0,
     velocity_bound: float = 1e3,
     progress: Callable[[float], None] | None = None,
+    plant_step: str = "auto",
 ) -> SimulationResult:
     """Simulate the closed loop.
 
@@ -580,6 +586,11 @@ def simulate(
         seed: Seed of the measurement noise.
         velocity_bound: A joint speed above this [rad/s] (or a non-finite state) stops the run.
         progress: Called with the fraction done, about a hundred times a run.
+        plant_step: How the plant's RK4 steps run: ``"numpy"``, Pinocchio's ABA from Python;
+            ``"c"``, the compiled plant part, one C call a sample; ``"auto"`` (default), in C for
+            runs of at least :data:`~sensorless_ctrl.engine.plant_step.MIN_STEPS` plant steps where
+            a C compiler is found, else from Python (:mod:`sensorless_ctrl.engine.plant_step`).
+            The result's ``meta["plant_step"]`` says which ran, and why not C where it could not.
 
     Returns:
         The :class:`SimulationResult`.
@@ -589,10 +600,17 @@ def simulate(
             error carries the time and the partial result.
         InvalidParameterError: Inconsistent steps or sizes.
     """
+    from sensorless_ctrl.engine.plant_step import stepper_or_reason, use_c_plant
+
     prep = prepare_run(plant, observer, controller, reference, duration_s, h_s, Ts_s, q0, v0, seed)
     K, t = prep.K, prep.t
     q, v = prep.q0.copy(), prep.v0.copy()
-    sample = sample_function(plant, observer, controller, prep, h_s)
+    stepper, why_not = None, ""
+    if use_c_plant(plant_step, K * prep.m):
+        stepper, why_not = stepper_or_reason(plant, h_s, prep.m)
+        if stepper is None and plant_step == "c":
+            raise NotCompilableError(plant, f"its plant cannot run in C: {why_not}")
+    sample = sample_function(plant, observer, controller, prep, h_s, stepper)
     recording = Recording.allocate(K + 1, plant.robot.nq, plant.robot.nv)
     record = recording.record
     vb2 = velocity_bound**2
@@ -600,6 +618,9 @@ def simulate(
     cstate: Any = None
     report_every = max(1, K // 100)
     meta = prep.meta(plant, observer, controller, h_s, seed, "python")
+    meta["plant_step"] = "c" if stepper is not None else "numpy"
+    if why_not:
+        meta["plant_step_note"] = why_not
 
     def diverged(k: int, reason: str) -> SimulationDivergedError:
         return SimulationDivergedError(float(t[k]), reason, recording.result(k, prep, plant, meta))
@@ -628,7 +649,7 @@ SampleFunction = Callable[[int, np.ndarray, np.ndarray, Any, Any], tuple[Any, ..
 
 
 def sample_function(
-    plant: Plant, observer: Observer, controller: Controller, prep: PreparedRun, h_s: float
+    plant: Plant, observer: Observer, controller: Controller, prep: PreparedRun, h_s: float, stepper: Any = None
 ) -> SampleFunction:
     """The Python engine's control sample k, on the numpy backend.
 
@@ -637,7 +658,8 @@ def sample_function(
     the measurement, the observer, the controller, the actuators, then the plant's ``m`` RK4
     steps to the next sample. At k = 0 the observer starts and the controller takes its
     initial state (the states passed in are ignored). The observer is given only what it
-    declares it reads: the true q and v reach it only if it reads ``"truth"``.
+    declares it reads: the true q and v reach it only if it reads ``"truth"``. Given a
+    :class:`~sensorless_ctrl.engine.plant_step.PlantStepper`, the plant's steps run in C.
     """
     ops = NumpyBackend(plant.robot, payload=True)
     ops_o, ops_c = observer.ops, controller.ops
@@ -651,6 +673,10 @@ def sample_function(
     last = len(tau_d) - 3
     measure, applied, rk4 = plant.measure, plant.applied_torque, plant.rk4
     empty = np.zeros(0)
+    c_last = -1  # the last plant step from which the plant runs in C (-1: it does not)
+    if stepper is not None:
+        stepper.bind(pay, tau_d)
+        c_step, c_last = stepper.step, stepper.last_start
 
     def sample(k: int, q: np.ndarray, v: np.ndarray, ostate: Any, cstate: Any) -> tuple[Any, ...]:
         y, yv = measure(ops, q, v, noise_q[k], None if noise_v is None else noise_v[k])
@@ -666,9 +692,12 @@ def sample_function(
             c_before = cstate if type(cstate) is np.ndarray else flatten_state(ops_c, cstate)
         cstate, tau = controller.update(ops_c, cstate, t[k], qh, vh, qd[k], dqd[k], ddqd[k])
         tau = applied(ops, tau)
-        for j in range(k * m, k * m + m):
-            i2 = min(2 * j, last)
-            q, v = rk4(ops, q, v, tau, tau_d[i2], tau_d[i2 + 1], tau_d[i2 + 2], pay[j], h_s)
+        if k * m <= c_last:
+            q, v = c_step(q, v, tau, k * m)
+        else:
+            for j in range(k * m, k * m + m):
+                i2 = min(2 * j, last)
+                q, v = rk4(ops, q, v, tau, tau_d[i2], tau_d[i2 + 1], tau_d[i2 + 2], pay[j], h_s)
         return q, v, ostate, cstate, tau, y, qh, vh, c_before
 
     return sample

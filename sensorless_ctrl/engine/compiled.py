@@ -23,14 +23,13 @@ arrays as the Python engine, drawn from the same seeded generators; a streamed r
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 import hashlib
 import json
 import os
 import shutil
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,11 +38,23 @@ import casadi as ca
 import numpy as np
 
 from sensorless_ctrl.controllers.base import Controller
+from sensorless_ctrl.engine.plant_part import (
+    build_plant_part,
+    build_signature,
+    cache_dir,
+    compile_and_link,
+    exclusive,
+    model_signature,
+    plant_key,
+    plant_objects,
+    plant_signature,
+    signature_hash,
+    store_plant,
+    u_layout,
+)
 from sensorless_ctrl.errors import (
     InvalidParameterError,
-    MissingDependencyError,
     NotCompilableError,
-    SensorlessCtrlError,
     SimulationDivergedError,
 )
 from sensorless_ctrl.metrics import MIN_WINDOW_S, MIN_WINDOW_SAMPLES, Metrics
@@ -51,7 +62,6 @@ from sensorless_ctrl.observers.base import Observer
 from sensorless_ctrl.outputs import remove_dead_folders
 from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.references.base import JointReference
-from sensorless_ctrl.robot import Robot
 from sensorless_ctrl.simulate import PreparedRun, Recording, RunPlan, SimulationResult, plan_run, prepare_run
 from sensorless_ctrl.symbolic.dynamics import model_inertias
 
@@ -74,38 +84,6 @@ __all__ = [
     "streamed_metrics_batch",
     "streamed_runs_batch",
 ]
-
-_VERSION = "8"
-
-
-def cache_dir() -> Path:
-    """Where compiled engines are kept (``$SENSORLESS_CTRL_CACHE`` or ``~/.cache/sensorless_ctrl``)."""
-    from sensorless_ctrl._resources import cache_root
-
-    return cache_root() / "engines"
-
-
-def model_signature(robot: Robot, inertias: bool = True) -> dict[str, Any]:
-    """What a compiled library knows of a robot: kinematics, joints, tool, limits (and, optionally, inertias)."""
-    model = robot.model
-    out = {
-        "name": robot.name,
-        "tool": robot.tool_frame,
-        "joints": [model.joints[j].shortname() for j in range(1, model.njoints)],
-        "parents": list(model.parents),
-        "placements": [
-            np.asarray(model.jointPlacements[j].homogeneous).round(15).tolist() for j in range(model.njoints)
-        ],
-        "inertias": [
-            np.asarray(model.inertias[j].toDynamicParameters()).round(15).tolist() for j in range(model.njoints)
-        ]
-        if inertias
-        else None,
-        "gravity": np.asarray(model.gravity.linear).tolist(),
-        "frame": np.asarray(model.frames[robot.tool_frame_id].placement.homogeneous).tolist(),
-        "effort": robot.effort_limit.tolist(),
-    }
-    return out
 
 
 class _BatchedRollout:
@@ -293,7 +271,6 @@ def build_sample_parts(plant: Plant, observer: Observer, controller: Controller,
         NotCompilableError: A part's code does not run on CasADi symbols.
     """
     from sensorless_ctrl.symbolic.backend import CasadiBackend
-    from sensorless_ctrl.symbolic.dynamics import frame_function
     from sensorless_ctrl.symbolic.trace import trace_controller, trace_observer
 
     robot = plant.robot
@@ -333,21 +310,7 @@ def build_sample_parts(plant: Plant, observer: Observer, controller: Controller,
         ["x_law_next", "y_law", "tau"],
     )
 
-    # The plant: saturation, m RK4 steps; e = qd ⊖ q and the tool at q and at qd for the metrics.
-    xp, tau_in = ca.SX.sym("x_plant", n_plant), ca.SX.sym("tau", nv)
-    q, v, inertias = xp[:nq], xp[nq : nq + nv], xp[nq + nv :]  # the inertias: carried along, never changed
-    ops = CasadiBackend(robot, payload=True, inertias=inertias)
-    tau = plant.applied_torque(ops, tau_in)
-    qk, vk = q, v
-    for j in range(m):
-        d0, d1, d2 = (tau_d[(2 * j + i) * nv : (2 * j + i + 1) * nv] for i in range(3))
-        qk, vk = plant.rk4(ops, qk, vk, tau, d0, d1, d2, payload[j], h_s)
-    tool = frame_function(robot, "frame_placement", robot.tool_frame_id)
-    y_plant = ca.vertcat(q, v, tau, ops.difference(q, qd), tool(q)[0], tool(qd)[0])
-    plant_fn = ca.Function(
-        "plant", [xp, u, tau_in], [ca.vertcat(qk, vk, inertias), y_plant], ["x", "u", "tau"], ["x_next", "y"]
-    )
-
+    plant_fn = build_plant_part(plant, h_s, m)
     n_yp = nq + 3 * nv + 6
     n_y = n_yp + 2 * nq + 2 * nv + n_c
     layout = {
@@ -374,19 +337,9 @@ def build_sample_parts(plant: Plant, observer: Observer, controller: Controller,
         "y.e_hat_q": (n_yp + 2 * nq + nv, n_yp + 2 * nq + 2 * nv),
         "y.c": (n_yp + 2 * nq + 2 * nv, n_y),
         "u": (0, u.size1()),
-        **_u_layout(nq, nv, m),
+        **u_layout(nq, nv, m),
     }
     return SampleParts(law, plant_fn, layout)
-
-
-def _u_layout(nq: int, nv: int, m: int) -> dict[str, tuple[int, int]]:
-    """Offsets of the parts of a sample's input u (see :func:`sample_inputs`)."""
-    out, row = {}, 0
-    for name, n in (("first", 1), ("t", 1), ("noise_q", nv), ("noise_v", nv), ("qd", nq), ("dqd", nv),
-                    ("ddqd", nv), ("payload", m), ("tau_d", (2 * m + 1) * nv)):  # fmt: skip
-        out[f"u.{name}"] = (row, row + n)
-        row += n
-    return out
 
 
 def build_sample_function(
@@ -448,62 +401,11 @@ def law_signature(part: Observer | Controller) -> dict[str, Any]:
     return {"describe": part.describe(), "code": code.hexdigest(), "params": params}
 
 
-def _cpu_signature() -> str:
-    """The machine the library is compiled for, and the instruction set it is built for (``-march``)."""
-    import platform
-
-    from sensorless_ctrl.engine.batched_c import target_isa
-
-    text = platform.machine() + target_isa()
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as fh:
-            for line in fh:
-                if line.startswith(("model name", "flags")):
-                    text += line
-                if line.startswith("flags"):
-                    break
-    except OSError:
-        pass
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def _flags(lanes: int) -> list[str]:
-    from sensorless_ctrl.engine.batched_c import compile_flags
-
-    return list(compile_flags(lanes))
-
-
-def _plant_signature(plant: Plant) -> dict[str, Any]:
-    return {
-        "model": model_signature(plant.robot, inertias=False),  # its inertias are an input
-        "saturate": plant.saturate,
-        "friction": None
-        if plant.friction is None
-        else [np.asarray(c).tolist() for c in plant.friction.coefficients(plant.robot.nv)]
-        + [plant.friction.smoothing_rad_s],
-        "quant": [plant.position_noise.quantization, plant.velocity_noise.quantization],
-    }
-
-
-def _build_signature(lanes: int) -> dict[str, Any]:
-    return {
-        "version": _VERSION,
-        "casadi": getattr(ca, "__version__", ""),  # (not in casadi's type stubs)
-        "lanes": lanes,
-        "cpu": _cpu_signature(),
-        "flags": _flags(lanes),
-    }
-
-
-def _hash(sig: dict[str, Any]) -> str:
-    return hashlib.sha256(json.dumps(sig, sort_keys=True, default=str).encode()).hexdigest()[:24]
-
-
 def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int, lanes: int) -> str:
-    return _hash(
+    return signature_hash(
         {
-            **_build_signature(lanes),
-            "plant": _plant_signature(plant),
+            **build_signature(lanes),
+            "plant": plant_signature(plant),
             "observer": law_signature(observer),
             "controller": law_signature(controller),
             "controller_model": model_signature(controller.model),
@@ -520,11 +422,6 @@ def _npyrandom() -> bool:
     from sensorless_ctrl.engine.batched_c import npyrandom_library
 
     return npyrandom_library() is not None
-
-
-def _plant_key(plant: Plant, h_s: float, m: int, lanes: int) -> str:
-    """The key of the plant's compiled part: every law on this plant, steps and lane count links it."""
-    return _hash({**_build_signature(lanes), "plant": _plant_signature(plant), "dt": [h_s, m]})
 
 
 def library_key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int) -> str:
@@ -588,7 +485,7 @@ def get_engine(
     folder.parent.mkdir(parents=True, exist_ok=True)
     # Processes that want the same library at once (a sweep's workers on a cold cache, the test
     # suite's workers) compile it once: the others wait for the first and load what it wrote.
-    with _exclusive(folder.with_name(folder.name + ".lock")):
+    with exclusive(folder.with_name(folder.name + ".lock")):
         stored = _load_stored(folder, lanes)
         if stored is not None:
             return stored
@@ -605,22 +502,6 @@ def _load_stored(folder: Path, lanes: int) -> CompiledEngine | None:
     engine = CompiledEngine(_BatchedRollout(library), meta["n_state"], meta["n_out"], layout, lanes, library, 0.0)
     _LOADED[str(folder)] = engine
     return engine
-
-
-@contextlib.contextmanager
-def _exclusive(lock_file: Path) -> Iterator[None]:
-    """Hold an advisory lock on ``lock_file`` (released by the system if the process dies)."""
-    try:
-        import fcntl
-    except ImportError:  # no flock (Windows): processes may compile the same library twice
-        yield
-        return
-    with open(lock_file, "a") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def _compile_engine(
@@ -642,7 +523,7 @@ def _compile_engine(
     npyrandom = npyrandom_library()
     sources = engine_sources(parts.law, parts.plant, lanes, 1 + cores, parts.layout, npyrandom=npyrandom is not None)
     remove_dead_folders(folder.parent, f"{folder.name}.part-")  # builds of processes killed while compiling
-    plant_folder = folder.with_name(f"plant-{_plant_key(plant, h_s, m, lanes)}")
+    plant_folder = folder.with_name(f"plant-{plant_key(plant, h_s, m, lanes)}")
     tmp = folder.with_name(folder.name + f".part-{os.getpid()}")
     flags = compile_flags(lanes)
     tmp.mkdir(parents=True, exist_ok=True)
@@ -651,19 +532,19 @@ def _compile_engine(
         for i, source in enumerate(sources):
             files.append(tmp / ("rollout.c" if i == 0 else f"rollout_law{i}.c"))
             files[-1].write_text(source, encoding="utf-8")
-        stored = _plant_objects(plant_folder)
+        stored = plant_objects(plant_folder)
         if stored is None:  # the first law on this plant compiles the plant's part too, beside its own
-            with _exclusive(plant_folder.with_name(plant_folder.name + ".lock")):
-                stored = _plant_objects(plant_folder)  # another process may have compiled it meanwhile
+            with exclusive(plant_folder.with_name(plant_folder.name + ".lock")):
+                stored = plant_objects(plant_folder)  # another process may have compiled it meanwhile
                 if stored is None:
                     plant_files = []
                     for i, source in enumerate(plant_sources(parts.plant, lanes, cores)):
                         plant_files.append(tmp / f"plant{i}.c")
                         plant_files[-1].write_text(source, encoding="utf-8")
-                    _compile_and_link(files, plant_files, None, tmp / "librollout.so", flags, controller, npyrandom)
-                    _store_plant(plant_folder, plant_files)
+                    compile_and_link(files, plant_files, None, tmp / "librollout.so", flags, controller, npyrandom)
+                    store_plant(plant_folder, plant_files)
         if stored is not None:
-            _compile_and_link(files, [], stored, tmp / "librollout.so", flags, controller, npyrandom)
+            compile_and_link(files, [], stored, tmp / "librollout.so", flags, controller, npyrandom)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -686,51 +567,6 @@ def _compile_engine(
     return engine
 
 
-def _compile_and_link(
-    files: list[Path],
-    plant_files: list[Path],
-    stored: list[Path] | None,
-    library: Path,
-    flags: tuple[str, ...],
-    controller: Controller,
-    npyrandom: str | None,
-) -> None:
-    """Compile the law's units (and the plant's, when not stored) side by side, and link them."""
-    from sensorless_ctrl.symbolic.export import compile_objects, link_objects
-
-    try:
-        objects = compile_objects([*files, *plant_files], flags)
-        archives = [Path(npyrandom)] if npyrandom else []
-        link_objects([*objects, *(stored or []), *archives], library, flags)
-    except MissingDependencyError:
-        raise
-    except (SensorlessCtrlError, OSError) as exc:  # e.g. a compiler without GCC's vector extensions
-        raise NotCompilableError(controller, f"the generated C does not compile here ({exc})") from exc
-
-
-def _plant_objects(folder: Path) -> list[Path] | None:
-    """The object files of a compiled plant part, or None when it has not been compiled."""
-    try:
-        names = json.loads((folder / "objects.json").read_text())
-    except (OSError, ValueError):
-        return None
-    objects = [folder / name for name in names]
-    return objects if objects and all(o.is_file() for o in objects) else None
-
-
-def _store_plant(folder: Path, plant_files: list[Path]) -> None:
-    """Keep a freshly compiled plant part (its sources and objects) in ``folder``, whole or not at all."""
-    tmp = folder.with_name(folder.name + f".part-{os.getpid()}")
-    remove_dead_folders(folder.parent, f"{folder.name}.part-")
-    shutil.rmtree(folder, ignore_errors=True)  # an incomplete one (its objects.json is written last)
-    tmp.mkdir(parents=True, exist_ok=True)
-    for f in plant_files:
-        f.replace(tmp / f.name)
-        f.with_suffix(".o").replace(tmp / f.with_suffix(".o").name)
-    (tmp / "objects.json").write_text(json.dumps([f.with_suffix(".o").name for f in plant_files]))
-    tmp.replace(folder)
-
-
 def sample_inputs(prep: PreparedRun, plant: Plant, rows: int | None = None) -> np.ndarray:
     """The sample function's input u for every sample, one row each (see :func:`build_sample_function`).
 
@@ -748,7 +584,7 @@ def sample_inputs(prep: PreparedRun, plant: Plant, rows: int | None = None) -> n
     first[0] = 1.0
     parts = {"first": first, "t": prep.t[:, None], "noise_q": prep.noise_q, "noise_v": noise_v, "qd": prep.ref.q,
              "dqd": prep.ref.v, "ddqd": prep.ref.a, "payload": pay[:n_samples], "tau_d": td}  # fmt: skip
-    layout = _u_layout(plant.robot.nq, nv, m)  # the sample function's own order of its inputs
+    layout = u_layout(plant.robot.nq, nv, m)  # the sample function's own order of its inputs
     U = np.empty((rows, max(b for _, b in layout.values())))
     for name, part in parts.items():
         a, b = layout[f"u.{name}"]
