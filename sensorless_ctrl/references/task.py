@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.interpolate import BSpline, make_interp_spline
 
 from sensorless_ctrl._resources import check_memory
 from sensorless_ctrl.errors import InvalidParameterError
@@ -111,7 +110,8 @@ class TaskSpaceReference:
     progress: Callable[[float], None] | None = field(default=None, repr=False, compare=False)
     solution: IKSolution = field(init=False, repr=False)
     unwindings: tuple[dict[str, float], ...] = field(init=False, repr=False, default=())
-    _splines: tuple[BSpline, BSpline, BSpline] = field(init=False, repr=False)
+    #: scipy BSplines of θ and of its first two derivatives.
+    _splines: tuple[Any, Any, Any] = field(init=False, repr=False)
     covered_s: float = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -141,6 +141,8 @@ class TaskSpaceReference:
             right = [(1, np.zeros(self.robot.nv)), (2, np.zeros(self.robot.nv))]
         else:
             right = [(1, _one_sided(solution.theta, self.dt_ik_s, 1)), (2, _one_sided(solution.theta, self.dt_ik_s, 2))]
+        from scipy.interpolate import make_interp_spline  # 0.4 s to import: only where a path is built
+
         spline = make_interp_spline(t, solution.theta, k=5, bc_type=(left, right))
         object.__setattr__(self, "solution", solution)
         object.__setattr__(self, "_splines", (spline, spline.derivative(1), spline.derivative(2)))
