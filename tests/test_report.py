@@ -131,3 +131,10 @@ def test_figures_drawn_side_by_side_are_every_group_once(tmp_path, workers):
         assert len(pids) == 2 and str(os.getpid()) in pids
     with pytest.raises(ValueError, match="cannot draw broken"):
         draw_in_parallel(_toy_figures, (tmp_path,), [("a",), ("broken",)], workers)
+
+
+def test_the_study_figure_groups_draw_every_figure_once():
+    from sensorless_ctrl.study.report import FIGURE_GROUPS, FIGURES
+
+    drawn = [name for group in FIGURE_GROUPS for name in group]
+    assert sorted(drawn) == sorted(FIGURES) and len(set(drawn)) == len(drawn)

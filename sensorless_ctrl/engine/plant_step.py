@@ -2,7 +2,7 @@
 
 The Python engine runs the observer and the controller as Python, where a law is written and
 debugged, and the plant, which is not the user's code, can run as C: the plant's part of the
-compiled engine (:func:`~sensorless_ctrl.engine.compiled.build_plant_part`: saturation, then ``m``
+compiled engine (:func:`~sensorless_ctrl.engine.plant_part.build_plant_part`: saturation, then ``m``
 RK4 steps of Pinocchio's ABA traced on CasADi), the same object files the compiled engine links
 at one lane, called once a sample through ctypes on fixed buffers. It is MuJoCo's Python loop
 (``mj_step`` in C, the law in numpy) for this toolkit. :meth:`~sensorless_ctrl.plant.Plant.rk4`

@@ -98,11 +98,23 @@ def write_outputs(
         folder / "montecarlo.json", _json([{k: v for k, v in r.items() if not k.startswith("envelope")} for r in mc])
     )
     drawn = draw_in_parallel(_figures, (result, folder / "figures", mc), FIGURE_GROUPS, workers) if figures else {}
+    drawn = {name: drawn[name] for name in FIGURES if name in drawn}  # the report's order, whoever drew them
     write_text_atomic(folder / "report.md", report_text(result, {**drawn, **result.figures}, config, figures))
 
 
 # ----------------------------------------------------------------- figures
-#: The study's figures in two groups of about equal drawing time, drawn side by side.
+#: The study's figures, in the report's order.
+FIGURES = (
+    "calibration",
+    "verdict_vs_band",
+    "identification",
+    "region_map",
+    "iae_distributions",
+    "error_envelopes",
+    "stability_map",
+    "sensitivity",
+)
+#: The same in two groups of about equal drawing time, drawn side by side.
 FIGURE_GROUPS = (
     ("region_map", "calibration", "verdict_vs_band", "stability_map"),
     ("iae_distributions", "error_envelopes", "identification", "sensitivity"),
