@@ -103,3 +103,19 @@ def test_the_mujoco_benchmark_runs_both_loops(capsys):
     # the same law on two plants built from one URDF
     diff = float(out.split("largest |q_MuJoCo - q_ours|: ")[1].split(" rad")[0])
     assert diff < 1e-9
+
+
+@needs_cc
+def test_a_continuous_joint_arm_runs_with_its_plant_in_c(arm_continuous):
+    ref = sc.make_reference(arm_continuous, "circle", 0.2)
+    plant = _plant(arm_continuous, payload=sc.PayloadProfile.paper())
+    runs = {}
+    for how in ("c", "numpy"):
+        obs, ctl = sc.TrueState(arm_continuous, 2e-4), sc.ComputedTorque(arm_continuous, 2e-4)
+        runs[how] = sc.simulate(plant, obs, ctl, ref, 0.2, Ts_s=2e-4, plant_step=how)  # m = 2 steps a sample
+    assert runs["c"].q.shape[1] == arm_continuous.nq == arm_continuous.nv + 1
+    assert np.abs(runs["c"].q - runs["numpy"].q).max() < 1e-11
+    # the (cos, sin) pair of the continuous joint stays on the unit circle
+    (joint,) = [j for j in arm_continuous.model.joints if j.nq == 2]
+    pair = runs["c"].q[:, joint.idx_q : joint.idx_q + 2]
+    assert np.abs(np.hypot(*pair.T) - 1.0).max() < 1e-12
