@@ -119,3 +119,33 @@ def test_a_continuous_joint_arm_runs_with_its_plant_in_c(arm_continuous):
     (joint,) = [j for j in arm_continuous.model.joints if j.nq == 2]
     pair = runs["c"].q[:, joint.idx_q : joint.idx_q + 2]
     assert np.abs(np.hypot(*pair.T) - 1.0).max() < 1e-12
+
+
+class _NumpyOnlyPlant(sc.Plant):
+    """A plant whose saturation calls numpy directly: it runs from Python, and cannot be traced."""
+
+    def applied_torque(self, ops, tau):
+        return np.asarray(tau, dtype=float).clip(-50.0, 50.0)
+
+
+def test_a_plant_that_does_not_trace_runs_on_pinocchio_and_says_why(catalyst, monkeypatch):
+    import sensorless_ctrl.engine.plant_step as plant_step
+    from sensorless_ctrl.errors import NotCompilableError
+
+    from sensorless_ctrl.engine.compiled import library_key
+    from sensorless_ctrl.engine.plant_part import plant_key
+
+    plant = _NumpyOnlyPlant(robot=catalyst.with_payload(0.0))
+    base = sc.Plant(robot=catalyst.with_payload(0.0))
+    # the subclass's own code is in the keys: it never reuses the base plant's compiled library
+    assert plant_key(plant, 1e-4, 1, 1) != plant_key(base, 1e-4, 1, 1)
+    laws = sc.TrueState(catalyst, 1e-4), sc.ComputedTorque(catalyst, 1e-4)
+    assert library_key(plant, *laws, 1e-4, 1) != library_key(base, *laws, 1e-4, 1)
+    ref = sc.make_reference(catalyst, "circle", 0.01)
+    obs, ctl = sc.TrueState(catalyst, 1e-4), sc.ComputedTorque(catalyst, 1e-4)
+    with pytest.raises(NotCompilableError, match="cannot run in C"):
+        sc.simulate(plant, obs, ctl, ref, 0.01, plant_step="c")
+    monkeypatch.setattr(plant_step, "MIN_STEPS", 10)  # "auto" wants C for this 100-step run
+    result = sc.simulate(plant, obs, ctl, ref, 0.01)
+    if c_compiler() is not None:
+        assert result.meta["plant_step"] == "numpy" and "_NumpyOnlyPlant" in result.meta["plant_step_note"]

@@ -33,6 +33,7 @@ __all__ = [
     "build_plant_part",
     "build_signature",
     "cache_dir",
+    "code_signature",
     "compile_and_link",
     "cpu_signature",
     "exclusive",
@@ -106,7 +107,12 @@ def _flags(lanes: int) -> list[str]:
 
 
 def plant_signature(plant: Plant) -> dict[str, Any]:
-    """What the plant's compiled part knows of a plant: its model (not the inertias, an input), saturation, friction."""
+    """What the plant's compiled part knows of a plant: its model, saturation, friction and code.
+
+    Not the inertias, an input of the part. The code is that of the plant's, friction's and noises'
+    classes (:func:`code_signature`): a subclass that changes a method never reuses another's library.
+    """
+    parts = [plant, plant.friction, plant.position_noise, plant.velocity_noise]
     return {
         "model": model_signature(plant.robot, inertias=False),  # its inertias are an input
         "saturate": plant.saturate,
@@ -115,7 +121,29 @@ def plant_signature(plant: Plant) -> dict[str, Any]:
         else [np.asarray(c).tolist() for c in plant.friction.coefficients(plant.robot.nv)]
         + [plant.friction.smoothing_rad_s],
         "quant": [plant.position_noise.quantization, plant.velocity_noise.quantization],
+        "code": code_signature(*(type(p) for p in parts if p is not None)),
     }
+
+
+def code_signature(*classes: type) -> str:
+    """A hash of the code of every method of ``classes`` and their bases (but ``object``).
+
+    Part of a compiled library's key: editing a method, or two classes of one name, never reuses
+    a stale library. A module-level function that a method calls is not part of it.
+    """
+    import marshal
+
+    code = hashlib.sha256()
+    for cls in classes:
+        for base in cls.__mro__:
+            if base is object or base.__module__ == "abc":
+                continue
+            code.update(f"{base.__module__}.{base.__qualname__}".encode())
+            for name, member in sorted(vars(base).items()):
+                func = getattr(member, "__func__", member)
+                if hasattr(func, "__code__"):
+                    code.update(name.encode() + marshal.dumps(func.__code__))
+    return code.hexdigest()
 
 
 def build_signature(lanes: int) -> dict[str, Any]:
