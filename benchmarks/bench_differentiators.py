@@ -539,7 +539,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "bench-out" / "differentiators")
     parser.add_argument("--docs", action="store_true", help="also write docs/estimators/ and the docs page")
     parser.add_argument("--part", choices=("both", "open", "closed"), default="both", help="which part to run")
-    parser.add_argument("--quick", action="store_true", help="a small grid and 0.3 s runs (a smoke test)")
+    parser.add_argument("--quick", action="store_true", help="a small grid and 0.15 s closed-loop runs (a smoke test)")
     parser.add_argument(
         "--engine",
         choices=("compiled", "python"),
@@ -554,7 +554,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.quick:
         signals, noises, kinds, steps, families = ("sinusoids",), (0.0, 1e-4), ("uniform",), (1e-3,), FAMILIES
-        durations, cl_duration, scans = {1e-3: 1.0}, 0.3, {f.label: (f.scan[1],) for f in FAMILIES}
+        durations, cl_duration, scans = {1e-3: 1.0}, 0.15, {f.label: (f.scan[1],) for f in FAMILIES}
     else:
         signals, noises, kinds, steps, families = ("sinusoids", "chirp", "paper"), (0.0, 1e-5, 1e-4, 1e-3), \
             ("uniform", "gaussian"), (1e-4, 1e-3), FAMILIES  # fmt: skip
