@@ -130,10 +130,9 @@ class _NumpyOnlyPlant(sc.Plant):
 
 def test_a_plant_that_does_not_trace_runs_on_pinocchio_and_says_why(catalyst, monkeypatch):
     import sensorless_ctrl.engine.plant_step as plant_step
-    from sensorless_ctrl.errors import NotCompilableError
-
     from sensorless_ctrl.engine.compiled import library_key
     from sensorless_ctrl.engine.plant_part import plant_key
+    from sensorless_ctrl.errors import NotCompilableError
 
     plant = _NumpyOnlyPlant(robot=catalyst.with_payload(0.0))
     base = sc.Plant(robot=catalyst.with_payload(0.0))
