@@ -12,7 +12,9 @@ one process, alternating rounds (best of each):
   for a run this long, ``plant_step="auto"``) and, for reference, with Pinocchio's ABA from Python
   (``plant_step="numpy"``).
 
-It prints µs per step, the ratio of each of ours to MuJoCo's (the target is ≤ 1.0), and the
+Our figure is the whole ``simulate`` call (its inputs made, histories recorded, the result built);
+MuJoCo's is its loop alone, the reference sampled before the clock starts. It prints µs per
+step, the ratio of each of ours to MuJoCo's (the target is ≤ 1.0), and the
 largest joint-angle difference between the MuJoCo loop and ours (the same law on two plants
 built from one URDF; MuJoCo's law lags by its M and b). Needs ``mujoco`` (``pip install -e '.[bench]'``).
 
@@ -50,11 +52,13 @@ def mujoco_loop(duration: float, ref: sc.JointReference, kp: np.ndarray, kd: np.
     data.qpos[:] = q0
     mujoco.mj_forward(model, data)
     M = np.zeros((model.nv, model.nv))
+    # mj_fullM(m, d, dst) in newer MuJoCo, mj_fullM(m, dst, qM) in older: the arguments chosen once
+    full_m, args = mujoco.mj_fullM, ((model, data, M) if _fullm_takes_data() else (model, M, data.qM))
     q = np.empty((n + 1, model.nq))
     start = time.perf_counter()
     for k in range(n):
         q[k] = data.qpos
-        mujoco.mj_fullM(model, M, data.qM) if _OLD_FULLM else mujoco.mj_fullM(model, data, M)
+        full_m(*args)
         a = ddqd[k] + kd * (dqd[k] - data.qvel) + kp * (qd[k] - data.qpos)
         data.qfrc_applied[:] = M @ a + data.qfrc_bias
         mujoco.mj_step(model, data)
@@ -95,8 +99,6 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:
         print("bench_mujoco: mujoco is not installed (pip install -e '.[bench]'); nothing measured")
         return 2
-    global _OLD_FULLM
-    _OLD_FULLM = not _fullm_takes_data()
     robot = sc.load_robot("catalyst5")
     ref = sc.make_reference(robot, "circle", args.duration)
     q0 = ref.sample(np.zeros(1)).q[0]
@@ -130,8 +132,6 @@ def main(argv: list[str] | None = None) -> int:
     print(f"ratio (Python engine, default) / MuJoCo: {best['c'] / best['mujoco']:.2f}")
     return 0
 
-
-_OLD_FULLM = False
 
 if __name__ == "__main__":
     sys.exit(main())
