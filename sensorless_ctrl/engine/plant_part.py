@@ -217,7 +217,6 @@ def plant_library(plant: Plant, h_s: float, m: int, wrapper: str) -> Path:
         MissingDependencyError: No C compiler.
     """
     from sensorless_ctrl.engine.batched_c import compile_flags, plant_sources
-    from sensorless_ctrl.symbolic.export import compile_objects
 
     key = plant_key(plant, h_s, m, 1)
     root = cache_dir()
@@ -235,25 +234,20 @@ def plant_library(plant: Plant, h_s: float, m: int, wrapper: str) -> Path:
         tmp.mkdir(parents=True, exist_ok=True)
         try:
             plant_folder = root / f"plant-{key}"
+            plant_files: list[Path] = []
             with exclusive(plant_folder.with_name(plant_folder.name + ".lock")):
                 stored = plant_objects(plant_folder)
-                if stored is None:  # no law has compiled this plant at one lane yet
+                if stored is None:  # no law has compiled this plant at one lane yet: its units too
                     fn = build_plant_part(plant, h_s, m)
-                    plant_files = []
                     for i, source in enumerate(plant_sources(fn, 1, os.cpu_count() or 1)):
                         plant_files.append(tmp / f"plant{i}.c")
                         plant_files[-1].write_text(source, encoding="utf-8")
-                    try:
-                        compile_objects(plant_files, flags)
-                    except (SensorlessCtrlError, OSError) as exc:
-                        if isinstance(exc, MissingDependencyError):
-                            raise
-                        raise NotCompilableError(plant, f"the generated C does not compile here ({exc})") from exc
+                (tmp / "plant_step.c").write_text(wrapper, encoding="utf-8")
+                compile_and_link([tmp / "plant_step.c"], plant_files, stored, tmp / "libplant.so", flags, plant, None)
+                if plant_files:
                     store_plant(plant_folder, plant_files)
-                    stored = plant_objects(plant_folder)
-            (tmp / "plant_step.c").write_text(wrapper, encoding="utf-8")
-            compile_and_link([tmp / "plant_step.c"], [], stored, tmp / "libplant.so", flags, plant, None)
             (tmp / "plant_step.o").unlink(missing_ok=True)
+            shutil.rmtree(folder, ignore_errors=True)  # one without its library (a removed file)
             tmp.replace(folder)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
