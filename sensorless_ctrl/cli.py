@@ -52,6 +52,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         wall = time.perf_counter() - start
         if result.meta.get("engine_note"):
             print(f"note: {scenario.name} {result.meta['engine_note']}", file=sys.stderr)
+        if result.meta.get("plant_step_note"):
+            note = result.meta["plant_step_note"]
+            print(f"note: {scenario.name}: its plant ran on Pinocchio from Python, not in C: {note}", file=sys.stderr)
         label = f"{scenario.spec.controller.name}+{observer_label(scenario.spec.observer.name)}"
         result = result.with_meta(label=label)
         result.save(tmp / "result.npz")
@@ -66,7 +69,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         for kind in result.PLOTS:
             plots.save_figure(result.plot(kind), fig_dir / f"{kind}.png")
     print(_metrics_table(result.joint_names, metrics))
-    print(f"wall time {wall:.2f} s for {result.t_s[-1]:.2f} s simulated; results in {out}")
+    engine = f"{result.meta.get('engine', '')} engine" + (
+        ", plant in C" if result.meta.get("plant_step") == "c" else ""
+    )
+    print(f"wall time {wall:.2f} s for {result.t_s[-1]:.2f} s simulated ({engine}); results in {out}")
     return 0
 
 

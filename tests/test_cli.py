@@ -144,7 +144,11 @@ def test_run_command(tmp_path, capsys):
     header = (out / "result.csv").read_text().splitlines()[0].split(",")
     assert header[:2] == ["t", "q1"] and len(header) == 1 + 9 * 5 + 1
     assert res.t_s[-1] == pytest.approx(0.3)
-    assert "iae" in capsys.readouterr().out
+    out_text = capsys.readouterr().out
+    assert "iae" in out_text
+    # the last line names the engine that ran (a 0.3 s run steps its plant on Pinocchio)
+    assert f"simulated ({res.meta['engine']} engine)" in out_text.strip().splitlines()[-1]
+    assert res.meta["engine"] != "python" or res.meta["plant_step"] == "numpy"
     assert main(["run", str(PAPER_SCENARIO_DIR / "paper_rose_do_ctc.toml"), "--out", str(out), "--quiet"]) == 2
 
 
