@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import json
 import os
 import shutil
@@ -42,6 +41,7 @@ from sensorless_ctrl.engine.plant_part import (
     build_plant_part,
     build_signature,
     cache_dir,
+    code_signature,
     compile_and_link,
     exclusive,
     model_signature,
@@ -381,24 +381,14 @@ def law_signature(part: Observer | Controller) -> dict[str, Any]:
     function that a method calls is not part of it: after editing one, clear the cache
     (:func:`cache_dir`) or give the law a parameter that changes.
     """
-    import marshal
-
-    code = hashlib.sha256()
-    for cls in type(part).__mro__:
-        if cls in (Observer, Controller, object) or cls.__module__ == "abc":
-            continue
-        code.update(f"{cls.__module__}.{cls.__qualname__}".encode())
-        for name, member in sorted(vars(cls).items()):
-            func = getattr(member, "__func__", member)
-            if hasattr(func, "__code__"):
-                code.update(name.encode() + marshal.dumps(func.__code__))
+    code = code_signature(type(part), skip=(Observer, Controller))
     params = {}
     for name, value in sorted(vars(part).items()):
         if isinstance(value, np.ndarray):
             params[name] = value.tolist()
         elif isinstance(value, bool | int | float | str | tuple | list) or value is None:
             params[name] = value
-    return {"describe": part.describe(), "code": code.hexdigest(), "params": params}
+    return {"describe": part.describe(), "code": code, "params": params}
 
 
 def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m: int, lanes: int) -> str:

@@ -125,8 +125,8 @@ def plant_signature(plant: Plant) -> dict[str, Any]:
     }
 
 
-def code_signature(*classes: type) -> str:
-    """A hash of the code of every method of ``classes`` and their bases (but ``object``).
+def code_signature(*classes: type, skip: tuple[type, ...] = ()) -> str:
+    """A hash of the code of every method of ``classes`` and their bases (but ``object`` and ``skip``).
 
     Part of a compiled library's key: editing a method, or two classes of one name, never reuses
     a stale library. A module-level function that a method calls is not part of it.
@@ -136,7 +136,7 @@ def code_signature(*classes: type) -> str:
     code = hashlib.sha256()
     for cls in classes:
         for base in cls.__mro__:
-            if base is object or base.__module__ == "abc":
+            if base is object or base in skip or base.__module__ == "abc":
                 continue
             code.update(f"{base.__module__}.{base.__qualname__}".encode())
             for name, member in sorted(vars(base).items()):
