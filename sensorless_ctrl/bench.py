@@ -29,7 +29,7 @@ from typing import Any
 from sensorless_ctrl._workers import WorkerPool, context, worker_count
 from sensorless_ctrl.engine.select import EngineFallbackWarning
 from sensorless_ctrl.errors import SensorlessCtrlError
-from sensorless_ctrl.outputs import atomic_file, commit_output, prepare_output, write_text_atomic
+from sensorless_ctrl.outputs import atomic_file, checkpoint, commit_output, prepare_output, write_text_atomic
 from sensorless_ctrl.paper import DO, PATHS, STA
 from sensorless_ctrl.progress import Progress, reporter
 from sensorless_ctrl.robot import load_robot
@@ -219,6 +219,7 @@ def _store_run(run: BenchRun, runs_dir: Path, full_histories: bool) -> None:
         "effort_limit_nm": list(run.effort_limit_nm),
     }
     write_text_atomic(_record_file(runs_dir, run.case), json.dumps(record, default=json_default))
+    checkpoint("bench-run-stored")
 
 
 def _load_run(case: BenchCase, runs_dir: Path, full_histories: bool) -> BenchRun | None:

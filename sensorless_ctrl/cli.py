@@ -18,7 +18,8 @@ import numpy as np
 
 from sensorless_ctrl._workers import interruptible, signal_of
 from sensorless_ctrl.engine.select import ENGINES
-from sensorless_ctrl.errors import InvalidParameterError, SensorlessCtrlError
+from sensorless_ctrl.errors import InvalidParameterError, OutputExistsError, SensorlessCtrlError
+from sensorless_ctrl.outputs import checkpoint
 from sensorless_ctrl.progress import ProgressBar
 from sensorless_ctrl.references.defaults import PATH_KINDS
 
@@ -158,6 +159,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         figures=not args.no_figures,
         config=None if args.conditions is None else StudyConfig.reduced().with_conditions(args.conditions),
     )
+    checkpoint("finished")
     bar.close()
     _print_study(bench.study)
     print("\nthe benchmark's runs at the identified conditions (IAE [rad·s]; no verdict at one condition):")
@@ -186,6 +188,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         config = config.with_conditions(args.conditions)
     bar = ProgressBar("reproduce", enabled=not args.quiet)
     result = run_study(args.out, config, args.workers, args.force, progress=bar.update)
+    checkpoint("finished")
     bar.close()
     _print_study(result)
     print(f"\nreport: {Path(args.out) / 'report.md'}")
@@ -256,7 +259,7 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     if out.is_dir():
         raise InvalidParameterError("--out", str(out), "a file, not a folder")
     if out.exists() and not args.force:
-        raise InvalidParameterError("--out", str(out), "a file that does not exist yet", "pass --force to replace it")
+        raise OutputExistsError("--out", str(out), hint="pass --force to replace it")
     results, robot = _results_and_robot(args)
     info = animate(results, out, robot=robot, fps=args.fps, max_frames=args.max_frames)
     print(
@@ -304,8 +307,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
     if args.html:
         out = Path(args.html)
         if out.exists() and not args.force:
-            hint = "pass --force to replace it"
-            raise InvalidParameterError("--html", str(out), "a file that does not exist yet", hint)
+            raise OutputExistsError("--html", str(out), hint="pass --force to replace it")
         path = write_html(results, out, robot=robot, fps=args.fps)
         print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB): open it in any browser, offline")
         return 0
@@ -900,7 +902,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0  # the viewer runs until Ctrl-C
         ProgressBar.end_line()
         signum = signal_of(exc)
-        kept = getattr(exc, "kept", "") or "no output folder was completed"
+        kept = getattr(exc, "kept", "") or _completed_note()
         print(f"sensorless-ctrl: interrupted by {signal.Signals(signum).name}; {kept}", file=sys.stderr)
         return 128 + signum
 
@@ -939,7 +941,19 @@ def _in_flags(exc: SensorlessCtrlError) -> str:
         return str(exc)
     name = FLAGS[base] + (" " + rest.rstrip("]").strip("'\"") if bracket else "")
     hint = exc.hint.replace("force=True replaces it", "pass --force to replace it")
+    if isinstance(exc, OutputExistsError):
+        return str(OutputExistsError(name, exc.value, exc.own, hint))
     return str(InvalidParameterError(name, exc.value, exc.allowed, hint))
+
+
+def _completed_note() -> str:
+    """What an interruption that no command explained leaves: the outputs completed before it, if any."""
+    from sensorless_ctrl.outputs import COMPLETED
+
+    if not COMPLETED:
+        return "no output folder was completed"
+    names = ", ".join(str(p) for p in COMPLETED)
+    return f"its output {names} was complete before the signal arrived: nothing to resume"
 
 
 def _print_notes(exc: BaseException) -> None:

@@ -35,6 +35,35 @@ class InvalidParameterError(SensorlessCtrlError, ValueError):
         super().__init__(message)
 
 
+class OutputExistsError(InvalidParameterError):
+    """An output (file or folder) already exists and would be replaced without ``--force``.
+
+    The message says so in plain words, ``--out 'DIR' already exists (pass --force to replace it)``,
+    and, where the existing output is the command's own finished one, says that too.
+
+    Attributes:
+        name: The parameter or flag naming the output.
+        value: Its path.
+        own: Why the existing output is this command's own finished one ("" if it is not known to be).
+    """
+
+    def __init__(self, name: str, value: Any, own: str = "", hint: str = "force=True replaces it") -> None:
+        self.own = own
+        super().__init__(name, value, "a path where nothing exists yet", hint)
+        message = f"{name} {str(value)!r} already exists"
+        if own:
+            message += f": {own}"
+        if hint:
+            message += f" ({hint})"
+        self.args = (message,)
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+    def __reduce__(self) -> tuple[Any, ...]:  # keep the attributes across processes
+        return (OutputExistsError, (self.name, self.value, self.own, self.hint))
+
+
 class UnknownNameError(SensorlessCtrlError, KeyError):
     """A name (robot, path, observer, controller, frame) is not registered.
 

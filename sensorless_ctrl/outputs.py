@@ -9,6 +9,11 @@
   ``.NAME.partial`` as it ends. The folder is locked while a command works in it (so two
   commands never share it), survives an interruption or a crash, and the same command started
   again resumes from it.
+
+A folder moves into place with the interrupting signals held back (:func:`signals_deferred`), so
+a Ctrl-C or SIGTERM lands before the rename or after it, never between its steps.
+:func:`checkpoint` names the moments a signal can land at, for tests: with
+``SENSORLESS_CTRL_PAUSE_AT=NAME`` the command stops at the point NAME until a signal arrives.
 """
 
 from __future__ import annotations
@@ -16,21 +21,26 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
-from collections.abc import Iterator
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from sensorless_ctrl.errors import InvalidParameterError
+from sensorless_ctrl.errors import InvalidParameterError, OutputExistsError
 
 __all__ = [
     "ResumableFolder",
     "atomic_file",
     "check_output_folder",
+    "checkpoint",
     "commit_output",
     "lock_folder",
     "prepare_output",
     "remove_dead_folders",
     "remove_dead_staging",
     "remove_partial_files",
+    "signals_deferred",
     "staged_output",
     "write_text_atomic",
 ]
@@ -78,13 +88,91 @@ def remove_partial_files(folder: Path) -> int:
     return n
 
 
-def check_output_folder(out_dir: str | Path, force: bool, name: str = "out_dir") -> Path:
-    """Refuse an ``out_dir`` that exists (unless ``force``) or that is a file; create its parent."""
+#: The signals a command turns into an orderly stop (the ones :func:`signals_deferred` holds back).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+#: Environment variables of :func:`checkpoint`.
+PAUSE_AT_ENV = "SENSORLESS_CTRL_PAUSE_AT"
+PAUSE_FILE_ENV = "SENSORLESS_CTRL_PAUSE_FILE"
+
+
+#: The output folders this process has moved into place, complete (an interruption after that says so).
+COMPLETED: list[Path] = []
+
+
+def checkpoint(name: str) -> None:
+    """A named moment of a command at which a signal may land; a no-op unless a test asks to stop there.
+
+    With ``SENSORLESS_CTRL_PAUSE_AT=NAME`` in the environment, the first call with that name
+    creates the file ``$SENSORLESS_CTRL_PAUSE_FILE`` (if set) and waits, for at most 120 s, until a
+    signal arrives: a handled one (Ctrl-C, SIGTERM) then acts where the command stands; one
+    held back by :func:`signals_deferred` ends the wait, and acts when the block ends. Tests use
+    it to land a signal in each window deterministically, whatever the machine's speed.
+    """
+    if os.environ.get(PAUSE_AT_ENV) != name:
+        return
+    os.environ.pop(PAUSE_AT_ENV, None)  # once a process (workers inherit nothing after this)
+    marker = os.environ.get(PAUSE_FILE_ENV)
+    if marker:
+        Path(marker).write_text(f"{os.getpid()} {name}\n")
+    deadline = time.monotonic() + 120.0
+    while time.monotonic() < deadline:
+        if _HELD:
+            return  # held back by signals_deferred: it acts when the block ends
+        time.sleep(0.01)  # a handled signal raises here
+
+
+#: The signals received inside the outermost :func:`signals_deferred` block now running.
+_HELD: list[int] = []
+_DEFERRING: list[bool] = []
+
+
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Hold Ctrl-C and SIGTERM back inside the block; one that arrived acts as the block ends.
+
+    For the few steps that must not be split (moving a finished folder into place). The Python
+    handlers are swapped for one that notes the signal (a mask would not do: the signal may be
+    delivered to any thread); leaving the block restores them and raises the first signal noted.
+    A no-op off the main thread; SIGKILL is never held back.
+    """
+    if threading.current_thread() is not threading.main_thread() or _DEFERRING:
+        yield
+        return
+
+    def hold(signum: int, frame: object) -> None:
+        _HELD.append(signum)
+
+    old = {s: signal.signal(s, hold) for s in STOP_SIGNALS}
+    _DEFERRING.append(True)
+    try:
+        yield
+    finally:
+        _DEFERRING.clear()
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        held = list(_HELD)
+        _HELD.clear()
+        if held:
+            signal.raise_signal(held[0])
+
+
+def check_output_folder(
+    out_dir: str | Path, force: bool, name: str = "out_dir", own: Callable[[Path], str] | None = None
+) -> Path:
+    """Refuse an ``out_dir`` that exists (unless ``force``) or that is a file; create its parent.
+
+    ``own(out_dir)``, if given, says why an existing folder is the command's own finished output
+    ("" if it is not): the refusal then says so.
+
+    Raises:
+        OutputExistsError: ``out_dir`` exists and ``force`` is false.
+        InvalidParameterError: ``out_dir`` is a file.
+    """
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise InvalidParameterError(name, str(out_dir), "a folder; this is a file")
     if out_dir.exists() and not force:
-        raise InvalidParameterError(name, str(out_dir), "a folder that does not exist yet", "force=True replaces it")
+        raise OutputExistsError(name, str(out_dir), own(out_dir) if own is not None else "")
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     return out_dir
 
@@ -133,24 +221,28 @@ def commit_output(tmp: Path, out_dir: Path, force: bool = True) -> None:
     if not force:
         try:
             os.rename(tmp, out_dir)  # atomic; refuses a non-empty folder that another writer put there
+            COMPLETED.append(out_dir)
             return
         except OSError as exc:
             if not out_dir.exists():
                 raise
             shutil.rmtree(tmp, ignore_errors=True)
-            raise InvalidParameterError(
+            raise OutputExistsError(
                 "out_dir",
                 str(out_dir),
-                "a folder that does not exist yet",
-                "another command wrote it while this one ran, and it is kept; pass --force to replace it",
+                "another command wrote it while this one ran, and it is kept",
+                "force=True replaces it",
             ) from exc
-    if out_dir.exists():
-        old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
-        out_dir.replace(old)
-        tmp.replace(out_dir)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        tmp.replace(out_dir)
+    with signals_deferred():  # a signal lands before the moves or after them, never between
+        checkpoint("committing")
+        if out_dir.exists():
+            old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
+            out_dir.replace(old)
+            tmp.replace(out_dir)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.replace(out_dir)
+        COMPLETED.append(out_dir)
 
 
 @contextlib.contextmanager
@@ -204,12 +296,19 @@ class ResumableFolder:
             command is working in the folder.
     """
 
-    def __init__(self, out_dir: str | Path, force: bool = False, name: str = "out_dir") -> None:
-        self.out_dir = check_output_folder(out_dir, force, name)
+    def __init__(
+        self,
+        out_dir: str | Path,
+        force: bool = False,
+        name: str = "out_dir",
+        own: Callable[[Path], str] | None = None,
+    ) -> None:
+        self.out_dir = check_output_folder(out_dir, force, name, own)
         self.path = self.out_dir.with_name(f".{self.out_dir.name}.partial")
         self.name = name
         self._fd: int | None = None
         self.resumed = False
+        self._committed = False
 
     def __enter__(self) -> ResumableFolder:
         if self.path.exists() and not self.path.is_dir():
@@ -228,12 +327,24 @@ class ResumableFolder:
             os.close(self._fd)  # releases the lock
             self._fd = None
 
+    @property
+    def committed(self) -> bool:
+        """Whether the folder has moved into place as ``out_dir``."""
+        return self._committed
+
     def commit(self) -> None:
-        """Move the folder into place as ``out_dir`` (replacing it), without its lock file."""
-        with contextlib.suppress(FileNotFoundError):
-            (self.path / LOCK_FILE).unlink()
-        commit_output(self.path, self.out_dir)
-        self._release()
+        """Move the folder into place as ``out_dir`` (replacing it), without its lock file.
+
+        Ctrl-C and SIGTERM are held back from the removal of the lock to the end of the move, so
+        an interruption leaves either the whole ``.NAME.partial`` or the whole ``out_dir``;
+        :attr:`committed` then says which.
+        """
+        with signals_deferred():
+            with contextlib.suppress(FileNotFoundError):
+                (self.path / LOCK_FILE).unlink()
+            commit_output(self.path, self.out_dir)
+            self._committed = True
+            self._release()
 
     def discard(self) -> None:
         """Remove the folder and what it holds."""

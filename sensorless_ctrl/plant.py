@@ -158,7 +158,8 @@ class Sinusoid(DisturbanceTerm):
 
     def shape(self, t_s: np.ndarray) -> np.ndarray:
         """sin(2π f t + φ)."""
-        return np.sin(2 * np.pi * self.frequency_hz * t_s + self.phase_rad)
+        out: np.ndarray = np.sin(2 * np.pi * self.frequency_hz * t_s + self.phase_rad)
+        return out
 
 
 @dataclass(frozen=True)
@@ -315,7 +316,8 @@ class MeasurementNoise:
         if self.quantization == 0:
             return x
         floor = np.floor if ops is None else ops.floor
-        return floor(x / self.quantization + 0.5) * self.quantization
+        out: np.ndarray = floor(x / self.quantization + 0.5) * self.quantization
+        return out
 
 
 # ----------------------------------------------------------------------- plant

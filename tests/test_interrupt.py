@@ -1,14 +1,17 @@
 """Interrupted ``bench`` and ``sweep``: no process survives, a resume completes, outputs match.
 
 Each test starts the command in its own session, signals the parent alone (SIGINT, SIGTERM or
-SIGKILL) at a seeded random moment while its workers run, then checks by process group and by
-PID that nothing of the run is left, starts the same command again, and compares its outputs
-with those of an uninterrupted run.
+SIGKILL), then checks by process group and by PID that nothing of the run is left, starts the
+same command again, and compares its outputs with those of an uninterrupted run. The signal
+lands at a seeded random moment while the workers run, or, deterministically, at each named
+moment of the command (``outputs.checkpoint``: before the first run, between runs, with the
+outputs written, during the move into place, after the end), whatever the machine's speed.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import random
 import signal
 import subprocess
@@ -92,21 +95,40 @@ def children(pid: int) -> set[int]:
         return set()
 
 
-def interrupt(argv: list[str], sig: int, rng: random.Random) -> tuple[subprocess.CompletedProcess, set[int]]:
-    """Run ``argv``, signal its parent at a random moment once its workers run; return it and every PID seen."""
+def interrupt(
+    argv: list[str], sig: int, rng: random.Random | None = None, at: str | None = None, marker: Path | None = None
+) -> tuple[subprocess.CompletedProcess, set[int]]:
+    """Run ``argv`` and signal its parent; return it and every PID seen.
+
+    The signal lands at a random moment once the workers run (``rng``), or when the command
+    stands at its checkpoint ``at`` (it then writes ``marker`` and waits for the signal).
+    """
+    env = dict(os.environ)
+    if at is not None:
+        assert marker is not None and not marker.exists()
+        env.update(SENSORLESS_CTRL_PAUSE_AT=at, SENSORLESS_CTRL_PAUSE_FILE=str(marker))
     proc = subprocess.Popen(
-        [*CLI, *argv], start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [*CLI, *argv], start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
     )
     seen = {proc.pid}
-    deadline = time.monotonic() + 60
-    while not children(proc.pid) and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert proc.poll() is None, "the command ended before its workers started"
-    moment = time.monotonic() + rng.uniform(0.0, 1.2)
-    while time.monotonic() < moment and proc.poll() is None:
+    deadline = time.monotonic() + 120
+    if at is not None:
+        while not (marker is not None and marker.exists()) and proc.poll() is None and time.monotonic() < deadline:
+            seen |= group(proc.pid)
+            time.sleep(0.02)
+        assert proc.poll() is None, f"the command ended before it reached {at!r}: {proc.communicate()[1]}"
+        assert marker is not None and marker.exists(), f"the command did not reach {at!r} within 120 s"
         seen |= group(proc.pid)
-        time.sleep(0.02)
-    assert len(seen) > 1, "no worker was seen"
+    else:
+        assert rng is not None
+        while not children(proc.pid) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert proc.poll() is None, "the command ended before its workers started"
+        moment = time.monotonic() + rng.uniform(0.0, 1.2)
+        while time.monotonic() < moment and proc.poll() is None:
+            seen |= group(proc.pid)
+            time.sleep(0.02)
+        assert len(seen) > 1, "no worker was seen"
     sent = time.monotonic()
     proc.send_signal(sig)
     try:
@@ -124,6 +146,7 @@ def interrupt(argv: list[str], sig: int, rng: random.Random) -> tuple[subprocess
         assert stopped < STOP_S, f"{argv[0]} took {stopped:.2f} s to stop after {signal.Signals(sig).name}"
         assert "Traceback" not in err and "interrupted by" in err, err
         assert "resume" in err or "nothing was kept" in err, err
+        assert "no output folder was completed" not in err, err
     deadline = time.monotonic() + 5
     while (group(proc.pid) or any(alive(p) for p in seen)) and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -133,12 +156,14 @@ def interrupt(argv: list[str], sig: int, rng: random.Random) -> tuple[subprocess
 
 
 def debris(root: Path) -> list[Path]:
-    return [p for p in root.rglob("*") if ".part" in p.name]
+    """Half-written files (``*.part*``) and left-over old folders; a resumable staging folder is not debris."""
+    return [p for p in root.rglob("*") if (".part" in p.name and not p.name.endswith(".partial")) or ".old-" in p.name]
 
 
-def run_cli(argv: list[str]) -> None:
+def run_cli(argv: list[str], code: int = 0) -> subprocess.CompletedProcess:
     done = subprocess.run([*CLI, *argv], capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == code, done.stderr
+    return done
 
 
 @pytest.fixture(scope="module")
@@ -182,20 +207,85 @@ def assert_same_bench(a: Path, b: Path) -> None:
                     assert np.array_equal(x[key], y[key]), (name, key)
 
 
+def check_stopped_bench(first: subprocess.CompletedProcess, out: Path, sig: int) -> bool:
+    """What the stopped ``bench`` says agrees with what it left; returns whether its output is complete."""
+    partial = out.with_name(f".{out.name}.partial")
+    err = first.stderr
+    if first.returncode == 0 or "was complete before the signal" in err:
+        complete = True
+    elif sig == signal.SIGKILL:  # nothing is said: what is on disk tells
+        complete = out.is_dir()
+    else:
+        complete = False
+        if "nothing was kept" in err:  # stopped before any run had finished
+            assert not partial.exists()
+        else:
+            assert "kept" in err and partial.is_dir() and str(partial) in err, err
+    if complete:
+        assert out.is_dir() and (out / "report.md").is_file() and not partial.exists()
+        assert not (out / ".lock").exists()
+    else:
+        assert not out.exists()
+    return complete
+
+
+def resume_bench(out: Path, complete: bool) -> None:
+    """Start the same command again: it resumes, or it refuses the finished output in plain words."""
+    if complete:
+        refused = run_cli([*BENCH, "--out", str(out)], code=2)
+        msg = refused.stderr
+        assert f"'{out}' already exists" in msg and "finished output of this same study" in msg, msg
+        assert "pass --force to replace it" in msg and "does not exist" not in msg, msg
+    else:
+        run_cli([*BENCH, "--out", str(out)])
+    assert not out.with_name(f".{out.name}.partial").exists()
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)
 def test_interrupted_bench_leaves_no_process_and_resumes_to_the_same_outputs(sig, bench_reference, tmp_path):
     rng = random.Random(int(sig))
     out = tmp_path / "bench"
     first, _ = interrupt([*BENCH, "--out", str(out)], sig, rng)
-    partial = tmp_path / ".bench.partial"
-    if first.returncode != 0 and "nothing was kept" in first.stderr:  # stopped before any run had finished
-        assert not partial.exists()
-    elif first.returncode != 0 and "kept" in first.stderr:
-        assert partial.is_dir() and str(partial) in first.stderr
-    run_cli([*BENCH, "--out", str(out)])
-    assert not partial.exists()
+    resume_bench(out, check_stopped_bench(first, out, sig))
     assert_same_bench(out, bench_reference)
     assert debris(tmp_path) == []
+
+
+#: The windows a signal can land in, in the order the command meets them, each with what must
+#: follow: "kept" (a staging folder to resume from, or nothing kept) or "complete" (the output in place).
+WINDOWS = {
+    signal.SIGINT: [
+        ("started", "kept"),
+        ("run-stored", "kept"),
+        ("bench-run-stored", "kept"),
+        ("outputs-written", "kept"),
+        ("committing", "complete"),  # held back during the move: it lands once the output is in place
+    ],
+    signal.SIGTERM: [("run-stored", "kept"), ("outputs-written", "kept"), ("finished", "complete")],
+    signal.SIGKILL: [
+        ("run-stored", "kept"),
+        ("bench-run-stored", "kept"),
+        ("committing", "kept"),  # killed before the move: the staging folder is whole
+        ("finished", "complete"),
+    ],
+}
+
+
+@pytest.mark.parametrize("sig", list(WINDOWS), ids=lambda s: s.name)
+def test_a_signal_in_every_window_of_bench_agrees_with_what_it_leaves(sig, bench_reference, tmp_path):
+    """The signal lands at each named moment in turn, each start resuming the last: what it says is what it left."""
+    out = tmp_path / "bench"
+    for i, (at, expected) in enumerate(WINDOWS[sig]):
+        first, _ = interrupt([*BENCH, "--out", str(out)], sig, at=at, marker=tmp_path / f"paused-{i}")
+        assert first.returncode == EXIT[sig], (at, first.returncode, first.stderr)
+        complete = check_stopped_bench(first, out, sig)
+        assert complete == (expected == "complete"), (at, first.stderr)
+        if sig != signal.SIGKILL:
+            assert ("was complete before the signal" in first.stderr) == complete, (at, first.stderr)
+        assert debris(tmp_path) == [], at
+    resume_bench(out, complete=True)
+    assert_same_bench(out, bench_reference)
+    assert not list(tmp_path.glob(".bench.*"))
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)

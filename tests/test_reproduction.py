@@ -9,7 +9,7 @@ import pinocchio as pin
 import pytest
 from scipy.stats import binomtest
 
-from sensorless_ctrl.errors import InvalidParameterError
+from sensorless_ctrl.errors import InvalidParameterError, OutputExistsError
 from sensorless_ctrl.references.unwind import Unwinding, unwind_joint
 from sensorless_ctrl.stats import clopper_pearson_interval, wilson_interval
 from sensorless_ctrl.study import PAPER_TABLE4, StudyConfig, base_scenario, run_study
@@ -329,7 +329,7 @@ def test_identification_json_holds_the_fit_residuals_and_the_leave_one_out(study
 
 
 def test_study_refuses_an_existing_folder_and_bad_workers(tmp_path):
-    with pytest.raises(InvalidParameterError, match="does not exist yet"):
+    with pytest.raises(OutputExistsError, match="already exists"):
         run_study(tmp_path, TINY, workers=1)
     with pytest.raises(InvalidParameterError, match="workers"):
         run_study(tmp_path / "new", TINY, workers=0)

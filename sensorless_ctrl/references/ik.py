@@ -138,7 +138,8 @@ def _pinv(a: np.ndarray) -> np.ndarray:
 
 def _damped_pinv(a: np.ndarray, damping: float = 1e-4) -> np.ndarray:
     """Damped least-squares inverse aᵀ(a aᵀ + λ² I)⁻¹ (for the lower-priority tasks)."""
-    return a.T @ np.linalg.inv(a @ a.T + damping**2 * np.eye(a.shape[0]))
+    out: np.ndarray = a.T @ np.linalg.inv(a @ a.T + damping**2 * np.eye(a.shape[0]))
+    return out
 
 
 def _bounds(robot: Robot, options: IKOptions) -> tuple[np.ndarray, np.ndarray]:

@@ -104,7 +104,7 @@ class _PlanarPath(Path):
 
     def _planar(self, u: np.ndarray, w: np.ndarray, offset: bool) -> np.ndarray:
         c, e1, e2 = self._axes
-        out = np.outer(u, e1) + np.outer(w, e2)
+        out: np.ndarray = np.outer(u, e1) + np.outer(w, e2)
         return out + c if offset else out
 
     def describe(self) -> dict[str, object]:
@@ -206,7 +206,8 @@ class Segment(Path):
     def position(self, phi: np.ndarray) -> np.ndarray:
         phi = np.asarray(phi, dtype=float)
         p0, p1 = np.asarray(self.start), np.asarray(self.end)
-        return p0 + np.outer(0.5 * (1 - np.cos(phi)), p1 - p0)
+        out: np.ndarray = p0 + np.outer(0.5 * (1 - np.cos(phi)), p1 - p0)
+        return out
 
     def d_position(self, phi: np.ndarray) -> np.ndarray:
         phi = np.asarray(phi, dtype=float)

@@ -157,7 +157,8 @@ class TaskSpaceReference:
             raise InvalidParameterError("posture_amplitude", self.posture_amplitude, f"{robot.nv} finite angles [rad]")
         base = robot.to_coordinates(robot.q_rest) if self.ik.posture is None else np.asarray(self.ik.posture, float)
         phi, _, _ = self.time_law(t)
-        return base + np.outer(np.sin(phi), amp)
+        out: np.ndarray = base + np.outer(np.sin(phi), amp)
+        return out
 
     def _unwound(self, solution: IKSolution) -> IKSolution:
         robot, margin, unwind = self.robot, self.ik.margin_rad, self.unwind

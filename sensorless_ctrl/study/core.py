@@ -38,7 +38,7 @@ import numpy as np
 
 from sensorless_ctrl._workers import interruptible, signal_of, worker_count
 from sensorless_ctrl.errors import Interrupted
-from sensorless_ctrl.outputs import ResumableFolder, write_text_atomic
+from sensorless_ctrl.outputs import ResumableFolder, checkpoint, write_text_atomic
 from sensorless_ctrl.paper import CLAIMS, DO, DO_LEVANT, PAPER_TABLE4, PATHS, STA
 from sensorless_ctrl.progress import Progress, reporter
 from sensorless_ctrl.study.calibration import HYPOTHESES, calibrate, predict
@@ -594,26 +594,42 @@ def run_study(
     worker_count(workers, 1)
     workers = (os.cpu_count() or 1) if workers is None else workers
     start = time.perf_counter()
-    folder = ResumableFolder(out_dir, force, name="out_dir")
+    stamp = json.dumps(asdict(config), sort_keys=True)
+    folder = ResumableFolder(out_dir, force, name="out_dir", own=lambda d: _own_output(d, stamp))
     with interruptible(), folder:
         work = folder.path
-        stamp = json.dumps(asdict(config), sort_keys=True)
-        if not (work / "config.json").is_file() or (work / "config.json").read_text() != stamp:
-            shutil.rmtree(work / "records", ignore_errors=True)  # another configuration's runs
-        write_text_atomic(work / "config.json", stamp)
         try:
+            if not (work / "config.json").is_file() or (work / "config.json").read_text() != stamp:
+                shutil.rmtree(work / "records", ignore_errors=True)  # another configuration's runs
+            write_text_atomic(work / "config.json", stamp)
+            checkpoint("started")
             bar = reporter("stage", progress, show_progress)
             result = _study(work, out_dir, config, workers, bar, start, extra, command, figures)
+            checkpoint("outputs-written")
+            folder.commit()
         except KeyboardInterrupt as exc:
-            n = len(list((work / "records").glob("*.json")))
-            if n == 0:
-                folder.discard()
-                kept = "no run had finished, so nothing was kept"
-            else:
-                kept = f"kept {n} finished runs in {work}; the same command again resumes from them"
-            raise Interrupted(signal_of(exc), kept) from None
-        folder.commit()
+            raise Interrupted(signal_of(exc), _kept(folder, out_dir)) from None
     return result
+
+
+def _own_output(folder: Path, stamp: str) -> str:
+    """Why ``folder`` is the finished output of a study of this configuration ("" if it is not)."""
+    try:
+        same = (folder / "config.json").read_text() == stamp and (folder / "report.md").is_file()
+    except OSError:
+        return ""
+    return "it is the finished output of this same study (the same configuration), complete" if same else ""
+
+
+def _kept(folder: ResumableFolder, out_dir: Path) -> str:
+    """What an interrupted study kept, and how to go on; removes a staging folder that holds no run."""
+    if folder.committed:
+        return f"its output {out_dir} was complete before the signal arrived: nothing to resume"
+    n = len(list((folder.path / "records").glob("*.json")))
+    if n == 0:
+        folder.discard()
+        return "no run had finished, so nothing was kept"
+    return f"kept {n} finished runs in {folder.path}; the same command again resumes from them"
 
 
 STAGES = (

@@ -26,7 +26,7 @@ import numpy as np
 
 from sensorless_ctrl._workers import WorkerPool
 from sensorless_ctrl.errors import SensorlessCtrlError
-from sensorless_ctrl.outputs import write_text_atomic
+from sensorless_ctrl.outputs import checkpoint, write_text_atomic
 from sensorless_ctrl.paper import DO, DO_LEVANT, STA
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
 
@@ -231,6 +231,7 @@ class Runner:
         def store(records: list[dict[str, Any]]) -> None:
             for record in records:
                 write_text_atomic(self._file(record["key"]), json.dumps(record))
+                checkpoint("run-stored")
                 out[record["key"]] = record
             if self.progress is not None:
                 self.progress(stage, len(out) / max(1, total))
