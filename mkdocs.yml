@@ -5,6 +5,7 @@ nav:
   - Home: index.md
   - Installation: installation.md
   - Quick start: quickstart.md
+  - Architecture: architecture.md
   - Concepts: concepts.md
   - Writing a controller: custom_controller.md
   - Mathematics: mathematics.md

@@ -5,7 +5,7 @@ user law of ``examples/custom_controller.py``) and each lane count, prints the t
 sample function, to generate its C, to compile it with ``-O1``, ``-O2`` and ``-O3`` (the other
 flags as the engine's: ``-march``, no FMA contraction), and the µs per run-step of a 1 s run of
 each build, measured side by side in one run (best of ``--repeat``). The engine's default
-(:data:`sensorless_ctrl.engine.batched_c.OPT_LEVELS`) is marked: it is the level that this table
+(:data:`sensorless_ctrl.native.batched_c.OPT_LEVELS`) is marked: it is the level that this table
 chose, per lane count. The engine builds it split into one unit per core, compiled side by side
 (``generate_units``, ``compile_units``); that row gives its wall time, and the same end state.
 
@@ -37,8 +37,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
 
-from sensorless_ctrl.engine import batched_c
 from sensorless_ctrl.engine.compiled import _BatchedRollout, build_sample_function, model_inertias, sample_inputs
+from sensorless_ctrl.native import batched_c
+from sensorless_ctrl.run import Run
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
 from sensorless_ctrl.simulate import prepare_run, steps_per_sample
 from sensorless_ctrl.symbolic.export import c_compiler, compile_units
@@ -140,7 +141,7 @@ def measure(name, built, observer, controller, spec, lanes_list, repeat, folder)
     start = time.perf_counter()
     fn, layout = build_sample_function(built.plant, observer, controller, h, m)
     trace_s = time.perf_counter() - start
-    prep = prepare_run(built.plant, observer, controller, built.reference, spec.duration_s, h, None, built.q0, None, 1)
+    prep = prepare_run(Run(built.plant, observer, controller, built.reference, spec.duration_s, built.q0, None, 1, h))
     U1 = sample_inputs(prep, built.plant)
     nq, nv = built.robot.nq, built.robot.nv
     a, b = layout["x.plant_inertias"]

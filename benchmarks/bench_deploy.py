@@ -17,8 +17,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from sensorless_ctrl.deploy import AGREEMENT, DEPLOY_FLAGS, deploy, timing
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR
-from sensorless_ctrl.symbolic.deployment import AGREEMENT, DEPLOY_FLAGS, deploy, timing
 from sensorless_ctrl.symbolic.export import c_compiler
 
 SCENARIOS = {

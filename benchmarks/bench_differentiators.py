@@ -182,8 +182,8 @@ def _compiled_estimates(obs: sc.Observer, y: np.ndarray) -> np.ndarray | None:
 
     import casadi as ca
 
-    from sensorless_ctrl.engine.batched_c import compile_flags, generate
     from sensorless_ctrl.engine.compiled import _BatchedRollout, cache_dir
+    from sensorless_ctrl.native.batched_c import compile_flags, generate
     from sensorless_ctrl.symbolic.export import compile_c
     from sensorless_ctrl.symbolic.trace import trace_observer
 

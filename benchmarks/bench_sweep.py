@@ -46,6 +46,7 @@ from sensorless_ctrl.engine.compiled import (
     simulate_compiled_batch,
     streamed_metrics_batch,
 )
+from sensorless_ctrl.run import Run
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
 from sensorless_ctrl.simulate import prepare_run, simulate
 from sensorless_ctrl.sweep import parse_vary, run_sweep
@@ -106,7 +107,7 @@ def main() -> None:
     print("\n2. batched rollouts, one core: 8 runs of the paper circle (rollout alone; whole runs)")
     runs = [CompiledRun(b.plant, b.observer, b.controller, b.reference, args.duration, b.q0, None, s) for s in range(8)]
     prep = prepare_run(
-        b.plant, b.observer, b.controller, b.reference, args.duration, d["h_s"], d["Ts_s"], b.q0, None, 0
+        Run(b.plant, b.observer, b.controller, b.reference, args.duration, b.q0, None, 0, d["h_s"], d["Ts_s"])
     )
     inputs = sample_inputs(prep, b.plant)
     tiny = [

@@ -48,7 +48,8 @@ def main():
             obs, ctl = sc.LevantDifferentiator(robot, 1e-4), law(robot, 1e-4)
             for _ in range(1 if engine == "python" else 2):  # the first compiled run compiles (once, then cached)
                 start = time.perf_counter()
-                runs[engine] = sc.run_on_engine(engine, plant, obs, ctl, reference, 3.0, q0=q0, v0=np.zeros(5), seed=1)
+                run = sc.Run(plant, obs, ctl, reference, 3.0, q0=q0, v0=np.zeros(5), seed=1)
+                runs[engine] = sc.run_on_engine(engine, run)
                 runs[engine + " µs/step"] = 1e6 * (time.perf_counter() - start) / 30_000
         py, comp = runs["python"], runs["compiled"]
         early = py.t_s <= 0.02

@@ -86,6 +86,7 @@ from sensorless_ctrl.references import (
     make_reference,
 )
 from sensorless_ctrl.robot import Robot, load_robot
+from sensorless_ctrl.run import Run
 from sensorless_ctrl.scenario import Scenario, load_scenario, paper_scenarios
 from sensorless_ctrl.simulate import SimulationResult, simulate
 
@@ -131,6 +132,7 @@ __all__ = [
     "Robot",
     "RobotLoadError",
     "Rose",
+    "Run",
     "Scenario",
     "ScenarioError",
     "Segment",

@@ -97,7 +97,7 @@ def _metrics_table(joint_names: Sequence[str], metrics: Metrics) -> str:
 
 def _print_study(result: Any) -> None:
     """What bench and reproduce print: the identification, Table 4 with the ratio row, the verdicts."""
-    from sensorless_ctrl.paper import DO, PAPER_TABLE4, STA
+    from sensorless_ctrl.study.paper import DO, PAPER_TABLE4, STA
 
     point = result.identification["identified"]
     fit = result.identification["fit"]["all"]
@@ -138,9 +138,9 @@ def _print_study(result: Any) -> None:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from sensorless_ctrl.bench import run_bench
-    from sensorless_ctrl.runs import iae_table
     from sensorless_ctrl.study import StudyConfig
+    from sensorless_ctrl.study.bench import run_bench
+    from sensorless_ctrl.study.runs import iae_table
 
     start = time.perf_counter()
     timings: dict[str, float] = {}
@@ -388,7 +388,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_deploy(args: argparse.Namespace) -> int:
-    from sensorless_ctrl.symbolic.deployment import AGREEMENT, deploy
+    from sensorless_ctrl.deploy import AGREEMENT, deploy
 
     start = time.perf_counter()
     package = deploy(

@@ -33,19 +33,49 @@ DO-CTC gets the same Kp and Kv: its disturbance observer removes ρ, but while i
 error is again (ρ − d̂ ...) / Kp; its observer gain is already scaled by the inertia.
 
 The Catalyst keeps the paper's Tables 2 and 3.
+
+A law declares which of its parameters are model-scaled, and from which of these gains, in its
+class attribute ``scaled_defaults`` (``SuperTwisting``: ``{"a": "a", "b": "b"}``; a plugin law
+may declare its own). When a law's scaled parameters are all left out, it gets
+:func:`scaled_defaults`: the gains designed (:func:`design_gains`) for the arm's default path
+(:func:`~sensorless_ctrl.references.defaults.make_reference`), the payload and the disturbance
+bound, which is what a scenario file with the defaults of every section gives it. A scenario
+designs for its own reference, payload and disturbance, and passes the result to the law's
+constructor; the law itself never reaches up to the scenario.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import warnings
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
+from sensorless_ctrl.errors import SensorlessCtrlError
+from sensorless_ctrl.presets import model_key
+from sensorless_ctrl.references.defaults import make_reference
+from sensorless_ctrl.references.task import TaskSpaceReference
 from sensorless_ctrl.robot import Robot, add_point_mass
 
-__all__ = ["RECOVERY_S", "ScaledGains", "payload_allowance", "perturbation_bound", "scaled_gains"]
+__all__ = [
+    "DEFAULT_INITIAL_ERROR_RAD",
+    "RECOVERY_S",
+    "ScaledGains",
+    "default_gains",
+    "design_gains",
+    "payload_allowance",
+    "perturbation_bound",
+    "scaled_defaults",
+    "scaled_gains",
+    "scaled_parameters",
+    "wants_scaled",
+]
+
+#: The initial tracking error the default gains remove [rad] (a scenario file's default ``initial.offset_rad``).
+DEFAULT_INITIAL_ERROR_RAD = 0.1
 
 #: The paper's Table 3, the floor of the scaled gains.
 _A, _B, _C = 40.0, 150.0, 5.0
@@ -153,3 +183,103 @@ def scaled_gains(
     kp = np.maximum(100.0, _round_up(rho / _CT_ERROR_RAD))
     kd = np.maximum(20.0, 2.0 * np.sqrt(kp))
     return ScaledGains(a, b, c, L, kp, kd, rho)
+
+
+def design_gains(
+    robot: Robot,
+    reference: TaskSpaceReference,
+    duration_s: float,
+    payload_kg: float,
+    disturbance_bound_nm: np.ndarray,
+    initial_error_rad: float,
+) -> ScaledGains:
+    """The scaled gains for a loop that follows ``reference`` for ``duration_s``.
+
+    The configurations are every 8th of 201 samples over the duration, the reference's largest
+    acceleration per joint, the payload rounded up by :func:`payload_allowance`.
+    """
+    t = np.linspace(0.0, duration_s, 201)
+    samples = reference.sample(t)
+    return scaled_gains(
+        robot,
+        samples.q[::8],
+        payload_allowance(payload_kg),
+        disturbance_bound_nm,
+        np.abs(samples.a).max(axis=0),
+        initial_error_rad,
+    )
+
+
+#: The default designs computed in this process, by model, payload and disturbance bound (None:
+#: the arm's default path could not be built). Robots are never modified: sharing is safe.
+_DESIGNS: dict[str, ScaledGains | None] = {}
+
+
+def default_gains(
+    robot: Robot,
+    payload_kg: float = 0.0,
+    disturbance_bound_nm: float | Sequence[float] | np.ndarray | None = None,
+) -> ScaledGains | None:
+    """The gains designed for the arm's default circle over its default duration (computed once per process).
+
+    The conditions are those of a scenario file that states nothing else: the path of
+    :func:`~sensorless_ctrl.references.defaults.make_reference`, an initial error of
+    :data:`DEFAULT_INITIAL_ERROR_RAD`, this payload and disturbance bound. None, with a warning
+    said once, when the default path cannot be built on this arm.
+    """
+    bound = np.zeros(robot.nv) if disturbance_bound_nm is None else np.abs(np.asarray(disturbance_bound_nm, float))
+    bound = np.broadcast_to(bound, (robot.nv,)).astype(float)
+    key = repr((robot.content_hash, float(payload_kg), bound.tolist()))
+    if key in _DESIGNS:
+        return _DESIGNS[key]
+    try:
+        reference = make_reference(robot)
+    except SensorlessCtrlError as exc:
+        _DESIGNS[key] = None
+        warnings.warn(
+            f"no model-scaled default gains for {robot.name!r}: the scenario's default path cannot be "
+            f"built on it ({exc}); the laws keep their fixed defaults",
+            stacklevel=4,
+        )
+        return None
+    gains = design_gains(robot, reference, reference.duration_s, payload_kg, bound, DEFAULT_INITIAL_ERROR_RAD)
+    _DESIGNS[key] = gains
+    return gains
+
+
+def _declared(law: Any) -> Mapping[str, str]:
+    declared = getattr(law, "scaled_defaults", None) or {}
+    if not isinstance(declared, Mapping) or not all(
+        isinstance(k, str) and v in ScaledGains.__dataclass_fields__ for k, v in declared.items()
+    ):
+        fields = ", ".join(ScaledGains.__dataclass_fields__)
+        raise TypeError(f"{law!r}.scaled_defaults must map parameter names to gains among {fields}; got {declared!r}")
+    return declared
+
+
+def wants_scaled(law: Any, given: Mapping[str, Any] | set[str]) -> bool:
+    """Whether ``law`` (a class or instance) gets scaled defaults: it declares some, and none of them is given."""
+    declared = _declared(law)
+    return bool(declared) and not set(declared) & set(given)
+
+
+def scaled_parameters(law: Any, gains: ScaledGains) -> dict[str, tuple[float, ...]]:
+    """The parameters ``law`` declares as model-scaled, taken from ``gains`` (one value per joint)."""
+    return {name: tuple(getattr(gains, field).tolist()) for name, field in _declared(law).items()}
+
+
+def scaled_defaults(
+    robot: Robot,
+    law: Any,
+    payload_kg: float = 0.0,
+    disturbance_bound_nm: float | Sequence[float] | np.ndarray | None = None,
+) -> dict[str, tuple[float, ...]]:
+    """The model-scaled parameters ``law`` (a class or instance) gets on ``robot`` when it leaves them out.
+
+    Empty on the Catalyst (the paper's tables stand), for a law that declares none, or when the
+    default path cannot be built on this arm (then the law's fixed defaults apply).
+    """
+    if not _declared(law) or model_key(robot) == "catalyst5":
+        return {}
+    gains = default_gains(robot, payload_kg, disturbance_bound_nm)
+    return {} if gains is None else scaled_parameters(law, gains)

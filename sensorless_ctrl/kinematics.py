@@ -9,31 +9,13 @@ numpy arrays of configurations, every sample at once; it is tested against Pinoc
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 
 from sensorless_ctrl.errors import InvalidParameterError
-from sensorless_ctrl.robot import Robot
+from sensorless_ctrl.robot import Robot, joint_motion
 
 __all__ = ["frame_positions"]
-
-_AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
-
-
-def _joint_motion(joint: Any) -> tuple[str, np.ndarray]:
-    name = joint.shortname()
-    if name[-2:] in ("RX", "RY", "RZ", "PX", "PY", "PZ") and name.startswith("JointModel") and len(name) == 12:
-        return ("revolute" if name[-2] == "R" else "prismatic"), np.array(_AXES[name[-1]])
-    if name in ("JointModelRUBX", "JointModelRUBY", "JointModelRUBZ"):
-        return "continuous", np.array(_AXES[name[-1]])
-    axis = np.asarray(joint.extract().axis, dtype=float)
-    kinds = {
-        "JointModelRevoluteUnaligned": "revolute",
-        "JointModelPrismaticUnaligned": "prismatic",
-        "JointModelRevoluteUnboundedUnaligned": "continuous",
-    }
-    return kinds[name], axis
 
 
 Entry = np.ndarray | float
@@ -108,7 +90,7 @@ def frame_positions(robot: Robot, q: np.ndarray, frame_id: int | None = None) ->
         X = model.jointPlacements[j]
         p = [a + b for a, b in zip(p, _apply(R, _clean(X.translation.tolist())))]
         R = _product(R, [_clean(row) for row in X.rotation.tolist()])
-        kind, axis = _joint_motion(joint)
+        kind, axis = joint_motion(joint)
         i = joint.idx_q
         if kind == "prismatic":
             p = [a + b * cols[i] for a, b in zip(p, _apply(R, _clean(axis.tolist())))]

@@ -13,12 +13,8 @@ a Catalyst with one mass changed does not.
 
 from __future__ import annotations
 
-import hashlib
-import json
 from collections.abc import Callable
 from typing import Any, Protocol
-
-import numpy as np
 
 
 class Arm(Protocol):
@@ -36,37 +32,14 @@ class Arm(Protocol):
 
 __all__ = ["model_hash", "model_key", "preset", "register_model", "register_preset"]
 
-#: Decimal places kept of every number hashed (a URDF gives them to far fewer).
-DECIMALS = 9
-
 _MODELS: dict[str, Callable[[], Arm]] = {}
 _HASHES: dict[str, str] = {}
 _PRESETS: dict[tuple[str, str], Any] = {}
 
 
-def _numbers(x: Any) -> list[float]:
-    a = np.asarray(x, dtype=float).ravel()
-    a = np.where(np.isfinite(a) & (np.abs(a) < 1e10), a, np.inf)  # "no limit" in any of its spellings
-    return [float(v) for v in np.round(a, DECIMALS)]
-
-
 def model_hash(robot: Arm) -> str:
-    """SHA-256 of the robot's kinematics, inertias, limits and tool frame placement (no names)."""
-    model = robot.model
-    joints = range(1, model.njoints)
-    frame = model.frames[robot.tool_frame_id]
-    content = {
-        "types": [model.joints[j].shortname() for j in joints],
-        "parents": [int(model.parents[j]) for j in joints],
-        "placements": [_numbers(model.jointPlacements[j].homogeneous) for j in joints],
-        "inertias": [_numbers(model.inertias[j].toDynamicParameters()) for j in joints],
-        "limits": [
-            _numbers(getattr(model, name))
-            for name in ("lowerPositionLimit", "upperPositionLimit", "velocityLimit", "effortLimit")
-        ],
-        "tool": [int(frame.parentJoint), _numbers(frame.placement.homogeneous)],
-    }
-    return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()
+    """The robot's :attr:`~sensorless_ctrl.robot.Robot.content_hash` (the fingerprint is in robot.py)."""
+    return robot.content_hash
 
 
 def register_model(key: str, load: Callable[[], Arm]) -> None:

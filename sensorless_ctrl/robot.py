@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
+import json
 import re
 from dataclasses import dataclass
 from functools import cached_property
@@ -24,15 +26,95 @@ import numpy as np
 import pinocchio as pin
 
 from sensorless_ctrl.errors import InvalidParameterError, RobotFileError, RobotLoadError, UnknownNameError
-from sensorless_ctrl.presets import model_hash, preset, register_model, register_preset
+from sensorless_ctrl.presets import preset, register_model, register_preset
 
 __all__ = [
     "BUNDLED_URDF_DIR",
     "Robot",
+    "fingerprint",
+    "joint_motion",
     "known_robots",
     "load_robot",
     "positional_rank",
 ]
+
+_AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
+_UNALIGNED = {
+    "JointModelRevoluteUnaligned": "revolute",
+    "JointModelPrismaticUnaligned": "prismatic",
+    "JointModelRevoluteUnboundedUnaligned": "continuous",
+}
+
+
+def joint_motion(joint: Any) -> tuple[str, np.ndarray]:
+    """("revolute" | "prismatic" | "continuous", unit axis in the joint's frame) of a 1-DOF Pinocchio joint.
+
+    The one joint classifier: the kinematics, the symbolic dynamics and the checks all read it.
+
+    Raises:
+        UnknownNameError: Any other joint type (a serial arm's joints are these three).
+    """
+    name = joint.shortname()
+    if name in ("JointModelRX", "JointModelRY", "JointModelRZ", "JointModelPX", "JointModelPY", "JointModelPZ"):
+        return ("revolute" if name[-2] == "R" else "prismatic"), np.array(_AXES[name[-1]])
+    if name in ("JointModelRUBX", "JointModelRUBY", "JointModelRUBZ"):
+        return "continuous", np.array(_AXES[name[-1]])
+    if name in _UNALIGNED:
+        return _UNALIGNED[name], np.asarray(joint.extract().axis, dtype=float)
+    raise UnknownNameError("joint type", name, ["revolute (X/Y/Z/unaligned)", "prismatic", "continuous"])
+
+
+#: Digits kept of the numbers in a name-free fingerprint (a URDF copy of a bundled arm, whose
+#: text rounds the numbers, is still recognized as that arm).
+CONTENT_DECIMALS = 9
+
+
+def _rounded(x: Any, decimals: int) -> list[float]:
+    a = np.asarray(x, dtype=float).ravel()
+    a = np.where(np.isfinite(a) & (np.abs(a) < 1e10), a, np.inf)  # "no limit" in any of its spellings
+    return [float(v) for v in np.round(a, decimals)]
+
+
+def fingerprint(robot: Robot, inertias: bool = True, names: bool = True) -> dict[str, Any]:
+    """What identifies a robot: kinematics, joints, tool frame, gravity, limits (and, optionally, inertias).
+
+    The one robot fingerprint of the package. With ``names`` (the compiled engine's cache keys,
+    the deployed package's robot id) it holds the robot's and tool frame's names and the
+    numbers to 15 digits; without (:attr:`Robot.content_hash`, by which presets are found) it
+    holds no name, the numbers to :data:`CONTENT_DECIMALS` digits and every joint limit, so that
+    the same arm under another name or from a rounded copy of its file is recognized.
+    """
+    model = robot.model
+    frame = model.frames[robot.tool_frame_id]
+    if not names:
+        joints = range(1, model.njoints)
+        d = CONTENT_DECIMALS
+        return {
+            "types": [model.joints[j].shortname() for j in joints],
+            "parents": [int(model.parents[j]) for j in joints],
+            "placements": [_rounded(model.jointPlacements[j].homogeneous, d) for j in joints],
+            "inertias": [_rounded(model.inertias[j].toDynamicParameters(), d) for j in joints] if inertias else None,
+            "limits": [
+                _rounded(getattr(model, name), d)
+                for name in ("lowerPositionLimit", "upperPositionLimit", "velocityLimit", "effortLimit")
+            ],
+            "tool": [int(frame.parentJoint), _rounded(frame.placement.homogeneous, d)],
+        }
+    every = range(model.njoints)
+    return {
+        "name": robot.name,
+        "tool": robot.tool_frame,
+        "joints": [model.joints[j].shortname() for j in range(1, model.njoints)],
+        "parents": list(model.parents),
+        "placements": [np.asarray(model.jointPlacements[j].homogeneous).round(15).tolist() for j in every],
+        "inertias": [np.asarray(model.inertias[j].toDynamicParameters()).round(15).tolist() for j in every]
+        if inertias
+        else None,
+        "gravity": np.asarray(model.gravity.linear).tolist(),
+        "frame": np.asarray(frame.placement.homogeneous).tolist(),
+        "effort": robot.effort_limit.tolist(),
+    }
+
 
 #: Folder of the robot descriptions shipped with the package.
 BUNDLED_URDF_DIR = Path(__file__).resolve().parent / "data"
@@ -207,11 +289,12 @@ class Robot:
 
     @cached_property
     def content_hash(self) -> str:
-        """A hash of the model's kinematics, inertias, limits and tool frame, without names.
+        """SHA-256 of the robot's name-free :func:`fingerprint`: kinematics, inertias, limits and tool frame.
 
         Presets are found by it (:mod:`~sensorless_ctrl.presets`).
         """
-        return model_hash(self)
+        content = fingerprint(self, names=False)
+        return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()
 
     @cached_property
     def effort_limit(self) -> np.ndarray:

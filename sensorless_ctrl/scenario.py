@@ -13,7 +13,7 @@ import copy
 import functools
 import inspect
 import tomllib
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, MutableMapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -31,6 +31,7 @@ from sensorless_ctrl.errors import (
     SensorlessCtrlError,
     UnknownNameError,
 )
+from sensorless_ctrl.gains import design_gains, scaled_defaults, scaled_parameters, wants_scaled
 from sensorless_ctrl.metrics import Metrics, compute_metrics
 from sensorless_ctrl.observers.base import OBSERVERS, Observer
 from sensorless_ctrl.plant import (
@@ -53,9 +54,10 @@ from sensorless_ctrl.references.paths import Path as TaskPath
 from sensorless_ctrl.references.task import TaskSpaceReference
 from sensorless_ctrl.references.unwind import Unwinding
 from sensorless_ctrl.registry import user_parameters
+from sensorless_ctrl.result import SimulationResult
 from sensorless_ctrl.robot import Robot, load_robot
+from sensorless_ctrl.run import Run, run_bytes, steps_per_sample
 from sensorless_ctrl.scenario_schema import EXPLICIT_SECTIONS, DisturbanceSection, ScenarioFile, json_schema, validate
-from sensorless_ctrl.simulate import SimulationResult, run_bytes, steps_per_sample
 
 __all__ = [
     "PAPER_SCENARIO_DIR",
@@ -199,7 +201,7 @@ class Scenario:
 
     # ------------------------------------------------------------ building
     def build(
-        self, cache: dict[str, Any] | None = None, progress: Callable[[float], None] | None = None
+        self, cache: MutableMapping[str, Any] | None = None, progress: Callable[[float], None] | None = None
     ) -> BuiltScenario:
         """Construct the robot, plant, reference, observer, controller and initial state.
 
@@ -236,7 +238,7 @@ class Scenario:
         q0 = self._initial_configuration(robot, reference)
         return BuiltScenario(robot, plant, reference, observer, controller, q0)
 
-    def robot(self, cache: dict[str, Any] | None = None) -> Robot:
+    def robot(self, cache: MutableMapping[str, Any] | None = None) -> Robot:
         """The scenario's (nominal) robot; with ``cache`` (see :meth:`build`), loaded once.
 
         Raises:
@@ -260,7 +262,7 @@ class Scenario:
         return robot
 
     def _scaled_defaults(
-        self, robot: Robot, plant: Plant, reference: TaskSpaceReference, cache: dict[str, Any] | None
+        self, robot: Robot, plant: Plant, reference: TaskSpaceReference, cache: MutableMapping[str, Any] | None
     ) -> dict[str, dict[str, Any]]:
         """Gains scaled from the model (:mod:`sensorless_ctrl.gains`) for the parameters the file leaves out.
 
@@ -269,7 +271,12 @@ class Scenario:
         disturbance bound and the reference.
         """
         spec = self.spec
-        wants = _wanted(spec.controller.name, set(spec.controller.params), spec.observer.name, spec.observer.params)
+        try:
+            laws = {"controller": CONTROLLERS.get(spec.controller.name), "observer": OBSERVERS.get(spec.observer.name)}
+        except UnknownNameError:
+            return {}  # said where the part is built
+        given = {"controller": spec.controller.params, "observer": spec.observer.params}
+        wants = {section: wants_scaled(law, given[section]) for section, law in laws.items()}
         if not any(wants.values()) or model_key(robot) == "catalyst5":  # the paper's tables stand
             return {}
         payload = plant.payload.max_kg
@@ -279,10 +286,10 @@ class Scenario:
         )
         gains = None if cache is None else cache.get(key)
         if gains is None:
-            gains = _design_gains(robot, reference, spec.duration_s, payload, plant.disturbance_bound_nm, offset)
+            gains = design_gains(robot, reference, spec.duration_s, payload, plant.disturbance_bound_nm, offset)
             if cache is not None:
                 cache[key] = gains
-        return _scaled_parameters(gains, spec.controller.name, wants)
+        return {section: scaled_parameters(laws[section], gains) for section in laws if wants[section]}
 
     @staticmethod
     def _wrap(where: str, fn: Callable[[], T]) -> T:
@@ -418,7 +425,7 @@ class Scenario:
         return robot.from_coordinates(theta)
 
     def run(
-        self, progress: Callable[[float], None] | None = None, cache: dict[str, Any] | None = None
+        self, progress: Callable[[float], None] | None = None, cache: MutableMapping[str, Any] | None = None
     ) -> SimulationResult:
         """Build (see :meth:`build` for ``cache``) and simulate on the scenario's engine (see :func:`run_on_engine`).
 
@@ -445,31 +452,30 @@ class Scenario:
         except SensorlessCtrlError:
             return None
 
-    def compiled_run(self, built: BuiltScenario) -> Any:
-        """Its parts as one run of a batch (:class:`~sensorless_ctrl.engine.compiled.CompiledRun`)."""
-        from sensorless_ctrl.engine.compiled import CompiledRun
-
+    def run_of(self, built: BuiltScenario) -> Run:
+        """The :class:`~sensorless_ctrl.run.Run` of parts built by :meth:`build`: its timing, initial state, seed."""
         spec = self.spec
-        return CompiledRun(
-            built.plant, built.observer, built.controller, built.reference, spec.duration_s, built.q0, None, spec.seed
-        )
-
-    def run_built(self, built: BuiltScenario, progress: Callable[[float], None] | None = None) -> SimulationResult:
-        """Simulate parts already built by :meth:`build` (of this scenario) on the scenario's engine."""
-        spec = self.spec
-        result = run_on_engine(
-            spec.engine,
+        return Run(
             built.plant,
             built.observer,
             built.controller,
             built.reference,
             spec.duration_s,
-            h_s=spec.h_s,
-            Ts_s=spec.Ts_s,
-            q0=built.q0,
-            seed=spec.seed,
-            progress=progress,
+            built.q0,
+            None,
+            spec.seed,
+            spec.h_s,
+            spec.Ts_s,
         )
+
+    def compiled_run(self, built: BuiltScenario) -> Run:
+        """Its parts as one run of a batch (:meth:`run_of`; the name kept for older code)."""
+        return self.run_of(built)
+
+    def run_built(self, built: BuiltScenario, progress: Callable[[float], None] | None = None) -> SimulationResult:
+        """Simulate parts already built by :meth:`build` (of this scenario) on the scenario's engine."""
+        spec = self.spec
+        result = run_on_engine(spec.engine, self.run_of(built), progress=progress)
         return result.with_meta(scenario=self.name, path=spec.reference.path)
 
 
@@ -494,111 +500,25 @@ def _ik_share(spec: ScenarioFile) -> float:
     return float(ik / (ik + sim)) if ik + sim > 0 else 0.0
 
 
-def _wanted(controller: str, given: set[str], observer: str, observer_params: Mapping[str, Any]) -> dict[str, bool]:
-    """Which parts get model-scaled defaults: those whose scaled parameters are all left out."""
-    return {
-        "controller": (controller == "super_twisting" and not {"a", "b"} & given)
-        or (controller == "computed_torque" and not {"kp", "kd"} & given)
-        or (controller == "do_ctc" and not {"kp", "kv"} & given),
-        "observer": observer == "levant" and "L" not in observer_params,
-    }
-
-
-def _design_gains(
-    robot: Robot,
-    reference: TaskSpaceReference,
-    duration_s: float,
-    payload_kg: float,
-    disturbance_bound_nm: np.ndarray,
-    offset_rad: float,
-) -> Any:
-    from sensorless_ctrl.gains import payload_allowance, scaled_gains
-
-    t = np.linspace(0.0, duration_s, 201)
-    samples = reference.sample(t)
-    return scaled_gains(
-        robot,
-        samples.q[::8],
-        payload_allowance(payload_kg),
-        disturbance_bound_nm,
-        np.abs(samples.a).max(axis=0),
-        offset_rad,
-    )
-
-
-def _scaled_parameters(gains: Any, controller: str, wants: Mapping[str, bool]) -> dict[str, dict[str, Any]]:
-    out: dict[str, dict[str, Any]] = {}
-    if wants["controller"] and controller == "super_twisting":
-        out["controller"] = {"a": tuple(gains.a.tolist()), "b": tuple(gains.b.tolist())}
-    elif wants["controller"]:
-        damping = "kv" if controller == "do_ctc" else "kd"
-        out["controller"] = {"kp": tuple(gains.kp.tolist()), damping: tuple(gains.kd.tolist())}
-    if wants["observer"]:
-        out["observer"] = {"L": tuple(gains.L.tolist())}
-    return out
-
-
-#: The design conditions' gains already computed in this process, by model, payload and disturbance bound.
-_DESIGNS: dict[str, Any] = {}
-
-
 def default_parameters(
     robot: Robot,
     law: str,
     payload_kg: float | None = None,
     disturbance_bound_nm: float | Sequence[float] | None = None,
 ) -> dict[str, tuple[float, ...]]:
-    """The model-scaled parameters a scenario file gives a law on ``robot`` when it leaves them out.
+    """The model-scaled parameters a scenario file gives the law registered as ``law`` on ``robot``.
 
-    This is what the laws' constructors use for the parameters left at None (``SuperTwisting(robot,
-    dt_s)``: its a and b; computed torque's Kp, Kd; DO-CTC's Kp, Kv; Levant's L), so that Python and
-    scenario files give the same gains: those of a scenario with the defaults of every section, the
-    robot, this law, and the given payload and disturbance bound (scenario defaults: no payload, which
-    the gains size for 0.5 kg, and no disturbance). On the Catalyst, empty: the paper's tables stand.
+    :func:`sensorless_ctrl.gains.scaled_defaults` for the controller or observer of that name:
+    the parameters the law declares as model-scaled (``scaled_defaults``), designed for the arm's
+    default path, the payload (default: none, which the gains size for 0.5 kg) and the
+    disturbance bound (default: none). Empty on the Catalyst, for a law with no scaled
+    parameters, or when the default path cannot be built on this arm.
 
-    Args:
-        robot: The law's (nominal) robot.
-        law: "super_twisting", "computed_torque", "do_ctc" or "levant".
-        payload_kg: The largest payload the loop must carry [kg].
-        disturbance_bound_nm: The joint torque disturbance's bound [N·m], one or one per joint.
-
-    Returns:
-        Parameter name → value per joint; empty on the Catalyst, for a law with no scaled
-        parameters, or when the default path cannot be built on this arm (then the laws' fixed
-        defaults apply, as a warning says).
+    Raises:
+        UnknownNameError: No controller or observer is registered as ``law``.
     """
-    from sensorless_ctrl.presets import model_hash
-
-    if model_key(robot) == "catalyst5" or law not in ("super_twisting", "computed_torque", "do_ctc", "levant"):
-        return {}
-    bound = np.zeros(robot.nv) if disturbance_bound_nm is None else np.abs(np.asarray(disturbance_bound_nm, float))
-    bound = np.broadcast_to(bound, (robot.nv,)).astype(float)
-    spec = ScenarioFile()
-    payload = float(max(spec.plant.payload.masses_kg) if payload_kg is None else payload_kg)
-    key = repr((model_hash(robot), payload, bound.tolist()))
-    if key in _DESIGNS and _DESIGNS[key] is None:
-        return {}  # its default path could not be built (said once, when it was tried)
-    gains = _DESIGNS.get(key)
-    if gains is None:
-        scenario = Scenario(spec=spec)
-        try:
-            reference = scenario._build_reference(robot)
-        except SensorlessCtrlError as exc:
-            import warnings
-
-            _DESIGNS[key] = None
-            warnings.warn(
-                f"no model-scaled default gains for {robot.name!r}: the scenario's default path cannot be "
-                f"built on it ({exc}); the laws keep their fixed defaults",
-                stacklevel=3,
-            )
-            return {}
-        offset = float(np.max(np.abs(spec.initial.offset_rad)))
-        gains = _DESIGNS[key] = _design_gains(robot, reference, spec.duration_s, payload, bound, offset)
-    controller = law if law != "levant" else ""
-    wants = {"controller": bool(controller), "observer": law == "levant"}
-    out = _scaled_parameters(gains, controller, wants)
-    return dict(out.get("observer" if law == "levant" else "controller", {}))
+    cls: type[Controller] | type[Observer] = CONTROLLERS.get(law) if law in CONTROLLERS.names() else OBSERVERS.get(law)
+    return scaled_defaults(robot, cls, 0.0 if payload_kg is None else float(payload_kg), disturbance_bound_nm)
 
 
 #: Robots the scenarios of this process have scored runs on (robots are never modified: sharing is safe).

@@ -29,9 +29,10 @@ from pydantic_core import ErrorDetails, core_schema
 
 from sensorless_ctrl.engine.select import EngineName
 from sensorless_ctrl.errors import ScenarioError
+from sensorless_ctrl.gains import DEFAULT_INITIAL_ERROR_RAD
 from sensorless_ctrl.metrics import compute_metrics
 from sensorless_ctrl.plant import Friction, MeasurementNoise, PayloadProfile, Pulse, Sinusoid
-from sensorless_ctrl.references.defaults import PathKind
+from sensorless_ctrl.references.defaults import PathKind, make_reference
 from sensorless_ctrl.references.ik import IKOptions
 from sensorless_ctrl.references.task import TaskSpaceReference
 from sensorless_ctrl.references.unwind import Unwinding
@@ -191,7 +192,7 @@ class Initial(_Table):
     """``[initial]``: the plant's initial state (at rest)."""
 
     offset_rad: NumberOrList = Field(
-        0.1,
+        DEFAULT_INITIAL_ERROR_RAD,
         description="Offset from the reference's start, per joint (one, or one per joint); "
         "an offset that would leave the limits is applied with the other sign.",
     )
@@ -203,7 +204,7 @@ class ReferenceSection(_Table):
     Keys left out take the robot's default path (the paper's on the Catalyst).
     """
 
-    path: PathKind = Field("circle", description="The path's kind.")
+    path: PathKind = Field(default_of(make_reference, "kind"), description="The path's kind.")
     center: Vector3 | None = Field(None, description="Circle or rose: center [m], in the base frame.")
     radius: Number | None = Field(None, gt=0, description="Circle: radius [m].")
     amplitude: Number | None = Field(None, gt=0, description="Rose: petal length [m].")
@@ -286,7 +287,7 @@ class ScenarioFile(_Table):
         description="Modules that register laws, imported before the laws are looked up: .py files "
         "(relative to the scenario file's folder) or module names.",
     )
-    duration_s: Number = Field(10.0, gt=0, description="Simulated time [s].")
+    duration_s: Number = Field(default_of(make_reference, "duration_s"), gt=0, description="Simulated time [s].")
     h_s: Number = Field(default_of(simulate, "h_s"), gt=0, description="RK4 step of the plant [s].")
     Ts_s: Number = Field(1e-4, gt=0, description="Sample time of controller and observer [s], a multiple of h_s.")
     seed: int = Field(default_of(simulate, "seed"), ge=0, description="Seed of the measurement noise.")

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from sensorless_ctrl._workers import WorkerPool, interruptible, signal_of, worker_count
+from sensorless_ctrl.batch import BUILD_CACHE, Member, RecordStore, execute
 from sensorless_ctrl.errors import (
     Interrupted,
     InvalidParameterError,
@@ -142,79 +143,59 @@ def plan_sweep(
     return plan
 
 
-#: What a worker builds once and reuses across its runs: robots and references (IK).
-_BUILD_CACHE: dict[str, Any] = {}
-
-
 def _run_batch(cases: list[tuple[Any, ...]], lanes: int = 8, plugins: Sequence[str] = ()) -> list[dict[str, Any]]:
     """Run several cases in one task, after importing ``plugins`` (the parent's: a Dask worker has none of them).
 
-    The cases on the compiled engine that share a library advance ``lanes`` at a time
-    (:func:`~sensorless_ctrl.engine.compiled.simulate_compiled_batch`), the others one by one.
-    A case's record does not depend on the batch it ran in.
+    The cases on the compiled engine that share a library advance together, at most ``lanes``
+    at a time (:func:`sensorless_ctrl.batch.execute`), the others one by one. A case's record
+    does not depend on the batch it ran in.
     """
-    load_plugins(plugins)
-    records: list[dict[str, Any] | None] = [None] * len(cases)
-    groups: dict[str, list[tuple[int, Scenario, Any, float]]] = {}
-    for i, (data, overrides, *_) in enumerate(cases):
-        start = time.perf_counter()
-        try:
-            scenario = Scenario.from_dict(data).with_overrides(overrides)
-            if scenario.spec.engine != "python":  # one lane too: the same streamed metrics, whatever the lanes
-                built = scenario.build(cache=_BUILD_CACHE)
-                key = scenario.library_key(built)
-                if key is not None:
-                    groups.setdefault(key, []).append((i, scenario, built, time.perf_counter() - start))
-                    continue
-        except SensorlessCtrlError:
-            pass  # _run_one records the error in the usual way
-        records[i] = _run_one(*cases[i])
-    for members in groups.values():
-        _run_compiled_group(members, cases, records, lanes)
-    return [r for r in records if r is not None]
-
-
-def _run_compiled_group(
-    members: list[tuple[int, Scenario, Any, float]], cases: list[Any], records: list[Any], lanes: int
-) -> None:
     from sensorless_ctrl.engine.compiled import simulate_compiled_batch, streamed_metrics_batch
 
-    first = members[0][1].spec
-    runs = [s.compiled_run(b) for _, s, b, _ in members]
-    start = time.perf_counter()
+    load_plugins(plugins)
     # Without histories to store, the metrics are accumulated inside the rollout (no outputs kept).
-    streamed = not any(len(cases[i]) > 2 and cases[i][2] for i, *_ in members)
-    n_lanes = min(lanes, _lanes_for(len(runs)))
-    try:
+    streamed = not any(len(c) > 2 and c[2] for c in cases)
+
+    def batch(members: list[Member], n_lanes: int) -> Sequence[Any]:
+        runs = [m.run for m in members]
         if streamed:
-            scoring = [(s.spec.metrics.band_rad, s.spec.metrics.t_settle_s) for _, s, _, _ in members]
-            outs: list[Any] = streamed_metrics_batch(runs, scoring, h_s=first.h_s, Ts_s=first.Ts_s, lanes=n_lanes)
-        else:
-            outs = simulate_compiled_batch(runs, h_s=first.h_s, Ts_s=first.Ts_s, lanes=n_lanes)
-    except SensorlessCtrlError:
-        # Not compilable, no compiler, or a case the batch cannot take: each case then runs alone,
-        # where "auto" falls back to Python and any other error is recorded against its own case.
-        for i, *_ in members:
-            records[i] = _run_one(*cases[i])
-        return
-    share = (time.perf_counter() - start) / len(members)
-    for (i, scenario, _, build_s), out in zip(members, outs):
+            scoring = [(m.scenario.spec.metrics.band_rad, m.scenario.spec.metrics.t_settle_s) for m in members]
+            return streamed_metrics_batch(runs, scoring, lanes=n_lanes)
+        return simulate_compiled_batch(runs, lanes=n_lanes)
+
+    def finish(m: Member, out: Any, wall_s: float) -> dict[str, Any]:
         record: dict[str, Any] = {"token": uuid.uuid4().hex, "pid": os.getpid()}
         if isinstance(out, SensorlessCtrlError):
             record.update(metrics=None, error=f"{type(out).__name__}: {out}", diverged=True)
         elif streamed:
             record.update(metrics=out.to_dict(), error="", diverged=False)
         else:
-            record.update(metrics=scenario.metrics_of(out).to_dict(), error="", diverged=False)
-            _save_history(out, cases[i])
-        record["wall_s"] = build_s + share
-        records[i] = record
+            record.update(metrics=m.scenario.metrics_of(out).to_dict(), error="", diverged=False)
+            _save_history(out, cases[m.index])
+        record["wall_s"] = wall_s
+        return record
 
+    def alone(i: int, *_: Any) -> dict[str, Any]:
+        return _run_one(*cases[i])  # records its own error, in the usual way
 
-def _lanes_for(n: int) -> int:
-    from sensorless_ctrl.engine.compiled import LANES, preferred_lanes
+    def fallback(m: Member, error: SensorlessCtrlError, wall_s: float) -> dict[str, Any]:
+        # Not compilable, no compiler, or a case the batch cannot take: each case then runs alone,
+        # where "auto" falls back to Python and any other error is recorded against its own case.
+        return _run_one(*cases[m.index])
 
-    return next(b for b in LANES if b >= min(n, preferred_lanes()))
+    def scenario_of(case: tuple[Any, ...]) -> Scenario:
+        return Scenario.from_dict(case[0]).with_overrides(case[1])
+
+    return execute(
+        cases,
+        scenario_of,
+        batch=batch,
+        finish=finish,
+        alone=alone,
+        fallback=fallback,
+        batchable=lambda scenario: scenario.spec.engine != "python",  # one lane too: the same streamed metrics
+        cap=lanes,
+    )
 
 
 def _save_history(result: Any, case: tuple[Any, ...]) -> None:
@@ -234,9 +215,7 @@ def _run_one(
     record: dict[str, Any] = {"token": uuid.uuid4().hex, "pid": os.getpid()}
     try:
         scenario = Scenario.from_dict(scenario_data).with_overrides(overrides)
-        if len(_BUILD_CACHE) > 64:  # bounded: a sweep varies few reference sections
-            _BUILD_CACHE.clear()
-        result = scenario.run(cache=_BUILD_CACHE)
+        result = scenario.run(cache=BUILD_CACHE)
         record["metrics"] = scenario.metrics_of(result).to_dict()
         _save_history(result, (scenario_data, overrides, history))
         record["error"] = ""
@@ -253,8 +232,18 @@ def _run_one(
     return record
 
 
+def _records(out: Path) -> RecordStore:
+    """The sweep's records: ``runs/NN_SCENARIO/run_IIIII.json``, one per case."""
+    return RecordStore(
+        out / "runs",
+        lambda case: f"{case['scenario']:02d}_{_slug(case['name'])}/run_{case['index']:05d}.json",
+        indent=1,
+        default=float,
+    )
+
+
 def _record_path(out: Path, case: dict[str, Any]) -> Path:
-    return out / "runs" / f"{case['scenario']:02d}_{_slug(case['name'])}" / f"run_{case['index']:05d}.json"
+    return _records(out).path(case)
 
 
 def _slug(text: str) -> str:
@@ -389,14 +378,15 @@ def _sweep_locked(
     if previous is None:  # new, or damaged (the records say for themselves which runs they are)
         _write_json(plan_file, {"request": request, "plan": plan})
     remove_partial_files(out)
-    todo = [c for c in plan if _read_record(out, c) is None]
+    records = _records(out)
+    todo = [c for c in plan if _read_record(out, c, records) is None]
     done = len(plan) - len(todo)
     bar.update(done / len(plan), f"{len(plan)} runs, {done} already done")
 
     def store(case: dict[str, Any], record: dict[str, Any]) -> None:
         nonlocal done
         record = {**case, **record}
-        _write_json(_record_path(out, case), record)
+        records.store(case, record)
         done += 1
         bar.update(done / len(plan), f"{done}/{len(plan)}")
         if on_record is not None:
@@ -536,19 +526,20 @@ def _read_json(path: Path) -> Any:
         return None
 
 
-def _read_record(out: Path, case: dict[str, Any]) -> dict[str, Any] | None:
+def _read_record(out: Path, case: dict[str, Any], store: RecordStore | None = None) -> dict[str, Any] | None:
     """The stored record of ``case``; None if there is none or it is damaged or another case's (run it again)."""
-    record = _read_json(_record_path(out, case))
-    if not isinstance(record, dict) or not {"metrics", "error", "overrides", "index"} <= record.keys():
-        return None
     same = json.loads(json.dumps({k: case[k] for k in ("scenario", "index", "overrides")}, default=float))
-    if any(record.get(k) != v for k, v in same.items()):
-        return None
-    return record
+
+    def valid(record: dict[str, Any]) -> bool:
+        whole = {"metrics", "error", "overrides", "index"} <= record.keys()
+        return whole and all(record.get(k) == v for k, v in same.items())
+
+    return (store or _records(out)).load(case, valid)
 
 
 def _load_records(out: Path, plan: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    return [r for r in (_read_record(out, c) for c in plan) if r is not None]
+    store = _records(out)
+    return [r for r in (_read_record(out, c, store) for c in plan) if r is not None]
 
 
 #: The metrics a sweep summarises, in Metrics' order: every per-joint one, and the tool's (one value each).

@@ -407,7 +407,7 @@ API_CASES = [
     ("sweep-workers-zero", lambda t: _sweep(out=t / "s", n=1, workers=0), errors.InvalidParameterError, "workers"),
     (
         "bench-workers-zero",
-        lambda t: __import__("sensorless_ctrl.bench").bench.run_bench(t / "b", workers=0),
+        lambda t: __import__("sensorless_ctrl.study.bench").study.bench.run_bench(t / "b", workers=0),
         errors.InvalidParameterError,
         "workers",
     ),

@@ -9,9 +9,9 @@ import pytest
 from scipy.integrate import simpson
 
 from sensorless_ctrl.cli import main
-from sensorless_ctrl.paper import DO, PAPER_TABLE4, STA
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR
 from sensorless_ctrl.simulate import SimulationResult
+from sensorless_ctrl.study.paper import DO, PAPER_TABLE4, STA
 from sensorless_ctrl.symbolic import c_compiler
 
 FIGURES = {
@@ -200,7 +200,7 @@ def test_workers_are_one_to_the_cores_or_auto(command, value, capsys):
 
 
 def test_no_animation_draws_the_figures_but_no_animation(monkeypatch):
-    import sensorless_ctrl.bench as bench
+    import sensorless_ctrl.study.bench as bench
 
     seen = {}
 

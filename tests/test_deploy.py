@@ -4,7 +4,7 @@ Two references:
 
 * the compiled engine's run (the same traced laws, evaluated by another code generator at another
   optimisation level and ``-march``): the replay is held to
-  :data:`~sensorless_ctrl.symbolic.deployment.AGREEMENT`, 1e-12 of the largest torque; measured 0.0 on
+  :data:`~sensorless_ctrl.deploy.AGREEMENT`, 1e-12 of the largest torque; measured 0.0 on
   every sample of 10 s runs of the paper's scenarios and on the continuous-joint arm;
 * the Python engine's run (Pinocchio's numerics, a second implementation of the laws): it agrees
   to rounding until a sliding-mode law switches on a rounding difference. Measured on this
@@ -23,9 +23,7 @@ import numpy as np
 import pytest
 
 from sensorless_ctrl.cli import main
-from sensorless_ctrl.errors import InvalidParameterError, SensorlessCtrlError
-from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
-from sensorless_ctrl.symbolic.deployment import (
+from sensorless_ctrl.deploy import (
     AGREEMENT,
     DEPLOY_FLAGS,
     build_package,
@@ -35,6 +33,9 @@ from sensorless_ctrl.symbolic.deployment import (
     replay,
     timing,
 )
+from sensorless_ctrl.errors import InvalidParameterError, SensorlessCtrlError
+from sensorless_ctrl.run import Run
+from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
 from sensorless_ctrl.symbolic.export import c_compiler
 
 ROOT = Path(__file__).parents[1]
@@ -52,7 +53,7 @@ def assert_agrees(report, samples):
 def assert_agrees_with_python_at_first(folder, plant, parts, reference, q0, tmp_path):
     """A Python-engine recording: 1e-9 of the largest torque over the first 100 samples (10 ms)."""
     rec = tmp_path / "python.bin"
-    record_run(plant, *parts, reference, 0.3, rec, h_s=1e-4, Ts_s=1e-4, q0=q0, seed=5, engine="python")
+    record_run(Run(plant, *parts, reference, 0.3, q0, None, 5, 1e-4, 1e-4), rec, engine="python")
     report = replay(folder, rec, tol=1e-9)
     assert report.first_sample == -1 or report.first_sample >= 100, report
     return report
@@ -121,16 +122,8 @@ def test_a_users_law_deploys_and_replays(tmp_path):
     package = deploy_parts(built.plant, built.observer, law, scenario.spec.Ts_s, folder)
     assert package.controller == "IntegralSlidingPD"
     result = record_run(
-        built.plant,
-        built.observer,
-        law,
-        built.reference,
-        0.3,
+        Run(built.plant, built.observer, law, built.reference, 0.3, built.q0, None, 3, 1e-4, 1e-4),
         folder / "recording.bin",
-        h_s=1e-4,
-        Ts_s=1e-4,
-        q0=built.q0,
-        seed=3,
     )
     build_package(folder)
     report = replay(folder)

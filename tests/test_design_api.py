@@ -12,6 +12,7 @@ import subprocess
 import sys
 import textwrap
 import warnings
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
@@ -223,8 +224,8 @@ def test_new_laws_export(tmp_path):
 def test_bench_all_has_the_new_laws_and_they_trace():
     from types import SimpleNamespace
 
-    from sensorless_ctrl.bench import bench_cases
     from sensorless_ctrl.study import StudyConfig
+    from sensorless_ctrl.study.bench import bench_cases
     from sensorless_ctrl.symbolic import trace
 
     # The documented study's identification and calibration (docs/study), as bench_cases reads a study.
@@ -319,6 +320,38 @@ def test_python_defaults_with_a_payload_match_a_scenario_with_it():
     mine = default_parameters(robot, "super_twisting", payload_kg=2.0)
     assert np.array_equal(mine["b"], built.controller.b) and np.array_equal(mine["a"], built.controller.a)
     assert not np.array_equal(mine["b"], default_parameters(robot, "super_twisting")["b"])
+
+
+def test_a_law_of_ones_own_declares_scaled_defaults_and_gets_them_on_every_path(monkeypatch):
+    """A plugin law's ``scaled_defaults``: the scenario passes them, Python designs the same, the fixed ones stay."""
+    from sensorless_ctrl.gains import scaled_defaults
+
+    class ScaledPD(sc.Controller):
+        scaled_defaults: ClassVar[dict[str, str]] = {"k": "kp", "d": "kd"}
+
+        def __init__(self, robot, dt_s, k=None, d=None):
+            super().__init__(robot, dt_s)
+            scaled = scaled_defaults(robot, self) if k is None and d is None else {}
+            self.k = np.asarray(scaled.get("k", 1.0) if k is None else k, dtype=float)
+            self.d = np.asarray(scaled.get("d", 1.0) if d is None else d, dtype=float)
+
+        def update(self, ops, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
+            return None, self.k * ops.difference(q_hat, qd) + self.d * (dqd - v_hat) + ops.gravity(q_hat)
+
+    monkeypatch.setitem(sc.CONTROLLERS._items, "scaled_pd_test", ScaledPD)
+    robot = sc.load_robot("ur5")
+    built = Scenario.from_dict({"robot": {"name": "ur5"}, "controller": {"name": "scaled_pd_test"}}).build()
+    reference = sc.ComputedTorque(robot, 1e-4)  # declares {"kp": "kp", "kd": "kd"}: the same design
+    assert np.array_equal(built.controller.k, reference.kp) and np.array_equal(built.controller.d, reference.kd)
+    assert np.array_equal(ScaledPD(robot, 1e-4).k, built.controller.k)
+    assert ScaledPD(robot, 1e-4, k=3.0).d.tolist() == 1.0  # one given: no scaled defaults
+    given = Scenario.from_dict(
+        {"robot": {"name": "ur5"}, "controller": {"name": "scaled_pd_test", "params": {"k": 7.0}}}
+    ).build()
+    assert given.controller.k.tolist() == 7.0 and given.controller.d.tolist() == 1.0
+    assert scaled_defaults(sc.load_robot("catalyst5"), ScaledPD) == {}  # the paper's tables stand
+    with pytest.raises(TypeError, match="scaled_defaults must map"):
+        scaled_defaults(robot, type("Bad", (), {"scaled_defaults": {"k": "nonsense"}}))
 
 
 def test_the_catalyst_keeps_the_papers_tables():

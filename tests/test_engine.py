@@ -164,8 +164,8 @@ def test_generated_parts_compute_what_casadi_computes(tmp_path):
     own evaluation of it, lane by lane, over 50 steps of its own recursion."""
     import casadi as ca
 
-    from sensorless_ctrl.engine.batched_c import CHUNK, compile_flags, generate
     from sensorless_ctrl.engine.compiled import _BatchedRollout
+    from sensorless_ctrl.native.batched_c import CHUNK, compile_flags, generate
     from sensorless_ctrl.symbolic.export import compile_c
 
     x, u = ca.SX.sym("x", 3), ca.SX.sym("u", 2)
@@ -228,7 +228,6 @@ def test_a_new_law_on_a_compiled_plant_compiles_only_its_own_part(tmp_path, monk
     """The plant's part is compiled once and linked into every law's library; the linked library
     computes what the single function of both parts, compiled as one unit, computes: bit for bit."""
     import sensorless_ctrl as sc
-    from sensorless_ctrl.engine.batched_c import compile_flags, generate
     from sensorless_ctrl.engine.compiled import (
         CompiledRun,
         _BatchedRollout,
@@ -236,6 +235,7 @@ def test_a_new_law_on_a_compiled_plant_compiles_only_its_own_part(tmp_path, monk
         build_sample_function,
         sample_inputs,
     )
+    from sensorless_ctrl.native.batched_c import compile_flags, generate
     from sensorless_ctrl.references.joint import SinusoidalJointReference
     from sensorless_ctrl.simulate import prepare_run
     from sensorless_ctrl.symbolic.export import compile_c
@@ -263,7 +263,7 @@ def test_a_new_law_on_a_compiled_plant_compiles_only_its_own_part(tmp_path, monk
     theta0 = robot.to_coordinates(robot.q_rest)
     reference = SinusoidalJointReference(robot, theta0, 0.2, 3.0)
     runs = [CompiledRun(plant, observer, controller, reference, 0.05, seed=s) for s in (1, 2)]
-    preps = [prepare_run(plant, observer, controller, reference, 0.05, 1e-4, None, None, None, r.seed) for r in runs]
+    preps = [prepare_run(r) for r in runs]
     x0 = _initial_states(second, runs, preps)
     U = np.stack([sample_inputs(p, plant) for p in preps], axis=2)
     x_split, y_split = second.rollout(x0, U)

@@ -20,6 +20,7 @@ from sensorless_ctrl.backend import unflatten_state
 from sensorless_ctrl.engine.compiled import build_sample_function, sample_inputs
 from sensorless_ctrl.errors import NotCompilableError
 from sensorless_ctrl.references.joint import SinusoidalJointReference
+from sensorless_ctrl.run import Run
 from sensorless_ctrl.simulate import prepare_run, sample_function
 from sensorless_ctrl.symbolic import c_compiler, export_law, trace
 
@@ -109,7 +110,7 @@ def loop_parts(robot, observer_name, controller_name, m=1, duration_s=0.004):
     theta0 = robot.to_coordinates(robot.q_rest)
     reference = SinusoidalJointReference(robot, theta0, 0.2, 7.0)
     q0 = robot.from_coordinates(theta0 + 0.05)
-    prep = prepare_run(plant, observer, controller, reference, duration_s, H, Ts, q0, None, 3)
+    prep = prepare_run(Run(plant, observer, controller, reference, duration_s, q0, None, 3, H, Ts))
     return plant, observer, controller, prep
 
 

@@ -6,8 +6,8 @@ import pytest
 
 import sensorless_ctrl as sc
 from sensorless_ctrl.backend import NumpyBackend
-from sensorless_ctrl.engine.plant_step import MIN_STEPS, plant_stepper, use_c_plant
 from sensorless_ctrl.errors import InvalidParameterError
+from sensorless_ctrl.native.plant_step import MIN_STEPS, plant_stepper, use_c_plant
 from sensorless_ctrl.plant import Friction
 from sensorless_ctrl.symbolic import c_compiler
 
@@ -129,10 +129,10 @@ class _NumpyOnlyPlant(sc.Plant):
 
 
 def test_a_plant_that_does_not_trace_runs_on_pinocchio_and_says_why(catalyst, monkeypatch):
-    import sensorless_ctrl.engine.plant_step as plant_step
+    import sensorless_ctrl.native.plant_step as plant_step
     from sensorless_ctrl.engine.compiled import library_key
-    from sensorless_ctrl.engine.plant_part import plant_key
     from sensorless_ctrl.errors import NotCompilableError
+    from sensorless_ctrl.native.plant_part import plant_key
 
     plant = _NumpyOnlyPlant(robot=catalyst.with_payload(0.0))
     base = sc.Plant(robot=catalyst.with_payload(0.0))

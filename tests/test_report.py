@@ -7,13 +7,13 @@ import pinocchio as pin
 import pytest
 
 import sensorless_ctrl.robot as robot_mod
-from sensorless_ctrl import report
-from sensorless_ctrl.bench import run_bench
 from sensorless_ctrl.errors import ResultFileError
 from sensorless_ctrl.robot import load_robot
 from sensorless_ctrl.scenario import Scenario
 from sensorless_ctrl.simulate import SimulationResult
 from sensorless_ctrl.study import StudyConfig
+from sensorless_ctrl.study import runs_report as report
+from sensorless_ctrl.study.bench import run_bench
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +89,7 @@ def _broken_animation(*args):
 
 def test_a_failed_animation_is_reported_by_name_and_leaves_the_benchmark_intact(bench, tmp_path, monkeypatch):
     """What run_bench does with its runs' animations: one that cannot be drawn is a note, not a failure."""
-    import sensorless_ctrl.bench as bench_mod
+    import sensorless_ctrl.study.bench as bench_mod
 
     _, runs = bench
     monkeypatch.setattr(bench_mod, "_animate_path", _broken_animation)  # the forked workers inherit it

@@ -425,7 +425,7 @@ def test_a_study_configuration_that_cannot_run_is_refused_by_field():
 @pytest.mark.slow
 def test_bench_and_reproduce_give_one_answer(study, tmp_path):
     """bench is the reproduction: on the same configuration and seed, every verdict is the study's."""
-    from sensorless_ctrl.bench import run_bench
+    from sensorless_ctrl.study.bench import run_bench
 
     stored = json.loads((study / "verdicts.json").read_text())
     summary = json.loads((study / "region.json").read_text())["summary"]

@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sensorless_ctrl.engine import batched_c
 from sensorless_ctrl.engine.compiled import LANES, preferred_lanes
+from sensorless_ctrl.native import batched_c
 from sensorless_ctrl.plots import envelope
 from sensorless_ctrl.robot import load_robot
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario

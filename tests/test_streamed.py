@@ -13,7 +13,7 @@ from sensorless_ctrl.engine.compiled import (
 from sensorless_ctrl.errors import SimulationDivergedError
 from sensorless_ctrl.metrics import compute_metrics
 from sensorless_ctrl.plant import DisturbanceTerm, Step
-from sensorless_ctrl.simulate import plan_run
+from sensorless_ctrl.run import Run, plan_run
 from sensorless_ctrl.symbolic.export import c_compiler
 
 from .conftest import DATA
@@ -79,7 +79,7 @@ def test_a_divergence_is_found_in_the_rollout_with_its_time():
 
 def test_the_studys_streamed_records_are_the_records_of_the_histories():
     """The study's runner accumulates its records in the rollout: they equal those _record makes from histories."""
-    from sensorless_ctrl.paper import DO, STA
+    from sensorless_ctrl.study.paper import DO, STA
     from sensorless_ctrl.study.runner import _record, _scenario_of, case, run_cases
 
     cases = [
@@ -161,7 +161,7 @@ def test_inputs_made_in_the_rollout_are_the_whole_run_arrays(what, disturbance, 
     engine = _engine_for(runs, 1e-4, 1, 4)
     assert engine.rollout.streams and engine.rollout.gaussian  # numpy's npyrandom is linked in
     r = runs[0]
-    plan = plan_run(r.plant, r.observer, r.controller, r.reference, 0.8, 1e-4, None, None, None)
+    plan = plan_run(Run(r.plant, r.observer, r.controller, r.reference, 0.8))
     assert feed.supported(runs[0].plant, plan, True) == (what != "python noise")
     scoring = [(5e-3, 0.3)] * len(runs)
     histories = simulate_compiled_batch(runs, lanes=4)

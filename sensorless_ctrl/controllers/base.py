@@ -10,6 +10,7 @@ are those of the controller's own model.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import numpy as np
@@ -38,6 +39,9 @@ class Controller(ABC):
     """
 
     registered_name: ClassVar[str] = ""
+    #: The parameters that are model-scaled when all of them are left out, each with the field of
+    #: :class:`~sensorless_ctrl.gains.ScaledGains` it takes (see :mod:`sensorless_ctrl.gains`).
+    scaled_defaults: ClassVar[Mapping[str, str]] = {}
 
     def __init__(self, robot: Robot, dt_s: float, saturate: bool = False) -> None:
         self.robot = robot

@@ -7,13 +7,15 @@ gives M̂(q̂) a + Ĉ(q̂, q̂̇) q̂̇ + ĝ(q̂).
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Mapping
+from typing import Any, ClassVar
 
 import numpy as np
 
 from sensorless_ctrl._validate import per_joint, positive_scalar
 from sensorless_ctrl.backend import Backend
 from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
+from sensorless_ctrl.gains import scaled_defaults
 from sensorless_ctrl.robot import Robot
 
 __all__ = ["ComputedTorque", "PDGravity", "SlidingModeBoundaryLayer"]
@@ -61,12 +63,6 @@ class PDGravity(Controller):
         return {"name": self.registered_name, "kp": self.kp.tolist(), "kd": self.kd.tolist()}
 
 
-def _scaled(robot: Robot, law: str) -> dict[str, Any]:
-    from sensorless_ctrl.scenario import default_parameters
-
-    return default_parameters(robot, law)
-
-
 @CONTROLLERS.register("computed_torque")
 class ComputedTorque(Controller):
     """τ = M̂(q̂)(q̈d + Kd ė + Kp e) + Ĉ(q̂, q̂̇) q̂̇ + ĝ(q̂).
@@ -77,10 +73,12 @@ class ComputedTorque(Controller):
         robot: The controller's robot model.
         dt_s: Sample time [s].
         kp: Kp per joint [1/s²]. Left out with kd: the model-scaled ones a scenario file gives
-            (:func:`~sensorless_ctrl.scenario.default_parameters`; 100 on the Catalyst), else 100.
+            (:func:`~sensorless_ctrl.gains.scaled_defaults`; 100 on the Catalyst), else 100.
         kd: Kd per joint [1/s] (as kp; 20 when kp alone is given).
         saturate: Clip the torque at the model's effort limits.
     """
+
+    scaled_defaults: ClassVar[Mapping[str, str]] = {"kp": "kp", "kd": "kd"}
 
     def __init__(
         self,
@@ -91,7 +89,7 @@ class ComputedTorque(Controller):
         saturate: bool = False,
     ) -> None:
         super().__init__(robot, dt_s, saturate)
-        scaled = _scaled(robot, "computed_torque") if kp is None and kd is None else {}
+        scaled = scaled_defaults(robot, self) if kp is None and kd is None else {}
         self.kp = per_joint("kp", scaled.get("kp", 100.0) if kp is None else kp, self.n)
         self.kd = per_joint("kd", scaled.get("kd", 20.0) if kd is None else kd, self.n)
 

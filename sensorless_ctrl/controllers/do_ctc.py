@@ -23,13 +23,15 @@ finite difference.
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Mapping
+from typing import Any, ClassVar
 
 import numpy as np
 
 from sensorless_ctrl._validate import per_joint, positive_scalar
 from sensorless_ctrl.backend import Backend
 from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
+from sensorless_ctrl.gains import scaled_defaults
 from sensorless_ctrl.presets import preset, register_preset
 from sensorless_ctrl.robot import Robot
 
@@ -38,12 +40,6 @@ __all__ = ["PAPER_DOCTC_GAINS", "DisturbanceObserverCTC"]
 #: The paper's DO-CTC gains (Section 4B).
 PAPER_DOCTC_GAINS = {"kp": (375.0, 2375.0, 2375.0, 1375.0, 1125.0), "kv": (300.0, 700.0, 900.0, 300.0, 400.0)}
 register_preset("catalyst5", "do_ctc", PAPER_DOCTC_GAINS)
-
-
-def _scaled(robot: Robot, law: str) -> dict[str, Any]:
-    from sensorless_ctrl.scenario import default_parameters
-
-    return default_parameters(robot, law)
 
 
 @CONTROLLERS.register("do_ctc")
@@ -55,12 +51,14 @@ class DisturbanceObserverCTC(Controller):
         dt_s: Sample time Ts [s].
         kp: Kp per joint [1/s²]. Default: the paper's on the Catalyst; elsewhere, when kp and kv
             are both left out, the model-scaled ones a scenario file gives
-            (:func:`~sensorless_ctrl.scenario.default_parameters`), else 100.
+            (:func:`~sensorless_ctrl.gains.scaled_defaults`), else 100.
         kv: Kv per joint [1/s]. Default: as kp (20 when kp alone is given).
         observer_bandwidth_rad_s: ωo [rad/s] of the default observer gain.
         observer_gain: K per joint [kg·m²/s] (overrides ωo).
         saturate: Clip the torque at the model's effort limits.
     """
+
+    scaled_defaults: ClassVar[Mapping[str, str]] = {"kp": "kp", "kv": "kd"}
 
     def __init__(
         self,
@@ -75,7 +73,7 @@ class DisturbanceObserverCTC(Controller):
         super().__init__(robot, dt_s, saturate)
         gains = preset(robot, "do_ctc", {"kp": 100.0, "kv": 20.0})  # the paper's on the Catalyst
         if kp is None and kv is None:  # a scenario file's model-scaled defaults (none on the Catalyst)
-            gains = {**gains, **_scaled(robot, "do_ctc")}
+            gains = {**gains, **scaled_defaults(robot, self)}
         self.kp = per_joint("kp", gains["kp"] if kp is None else kp, self.n)
         self.kv = per_joint("kv", gains["kv"] if kv is None else kv, self.n)
         self.observer_bandwidth_rad_s = positive_scalar("observer_bandwidth_rad_s", observer_bandwidth_rad_s)

@@ -18,23 +18,19 @@ forward Euler at the sample time: w⁺ = w + Ts b sign(σ).
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Mapping
+from typing import Any, ClassVar
 
 from sensorless_ctrl._validate import per_joint
 from sensorless_ctrl.backend import Backend
 from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
+from sensorless_ctrl.gains import scaled_defaults
 from sensorless_ctrl.robot import Robot
 
 __all__ = ["PAPER_TABLE3", "SuperTwisting"]
 
 #: Table 3 of the paper: a, b, c on every joint.
 PAPER_TABLE3 = {"a": 40.0, "b": 150.0, "c": 5.0}
-
-
-def _scaled(robot: Robot, law: str) -> dict[str, Any]:
-    from sensorless_ctrl.scenario import default_parameters
-
-    return default_parameters(robot, law)
 
 
 @CONTROLLERS.register("super_twisting")
@@ -46,11 +42,13 @@ class SuperTwisting(Controller):
         dt_s: Sample time Ts [s].
         a: Gain of |σ|^(1/2) sign σ per joint [rad^(1/2)/s^(3/2)] (> 0).
         b: Gain of ∫ sign σ per joint [rad/s³] (> 0). When a and b are both left out they are
-            the model-scaled ones a scenario file gives (:func:`~sensorless_ctrl.scenario.default_parameters`):
+            the model-scaled ones a scenario file gives (:func:`~sensorless_ctrl.gains.scaled_defaults`):
             Table 3 on the Catalyst; when one is given, the other is Table 3's.
         c: Slope of the sliding surface per joint [1/s] (> 0).
         saturate: Clip the torque at the model's effort limits.
     """
+
+    scaled_defaults: ClassVar[Mapping[str, str]] = {"a": "a", "b": "b"}
 
     def __init__(
         self,
@@ -62,7 +60,7 @@ class SuperTwisting(Controller):
         saturate: bool = False,
     ) -> None:
         super().__init__(robot, dt_s, saturate)
-        scaled = _scaled(robot, "super_twisting") if a is None and b is None else {}
+        scaled = scaled_defaults(robot, self) if a is None and b is None else {}
         self.a = per_joint("a", scaled.get("a", PAPER_TABLE3["a"]) if a is None else a, self.n)
         self.b = per_joint("b", scaled.get("b", PAPER_TABLE3["b"]) if b is None else b, self.n)
         self.c = per_joint("c", c, self.n)

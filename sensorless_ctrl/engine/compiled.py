@@ -7,7 +7,7 @@ sample's inputs (noise, reference, payload per step, disturbance on the half-ste
 is traced from the very code the Python engine runs (:func:`build_sample_function`), in two
 parts (:func:`build_sample_parts`): the law's and the plant's, whose objects are compiled once
 per plant and linked into every law's library.
-:mod:`sensorless_ctrl.engine.batched_c` writes its instructions out as C that advances B runs
+:mod:`sensorless_ctrl.native.batched_c` writes its instructions out as C that advances B runs
 at once (one vector instruction per operation, across runs), with the time loop in C; the
 library is compiled with the system compiler and cached on disk by a hash of everything it was
 built from, so the second run does not compile again. A run is a few calls of the library (one
@@ -37,7 +37,13 @@ import casadi as ca
 import numpy as np
 
 from sensorless_ctrl.controllers.base import Controller
-from sensorless_ctrl.engine.plant_part import (
+from sensorless_ctrl.errors import (
+    InvalidParameterError,
+    NotCompilableError,
+    SimulationDivergedError,
+)
+from sensorless_ctrl.metrics import MIN_WINDOW_S, MIN_WINDOW_SAMPLES, Metrics
+from sensorless_ctrl.native.plant_part import (
     build_plant_part,
     build_signature,
     cache_dir,
@@ -52,23 +58,20 @@ from sensorless_ctrl.engine.plant_part import (
     store_plant,
     u_layout,
 )
-from sensorless_ctrl.errors import (
-    InvalidParameterError,
-    NotCompilableError,
-    SimulationDivergedError,
-)
-from sensorless_ctrl.metrics import MIN_WINDOW_S, MIN_WINDOW_SAMPLES, Metrics
 from sensorless_ctrl.observers.base import Observer
 from sensorless_ctrl.outputs import remove_dead_folders
 from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.references.base import JointReference
-from sensorless_ctrl.simulate import PreparedRun, Recording, RunPlan, SimulationResult, plan_run, prepare_run
+from sensorless_ctrl.result import SimulationResult
+from sensorless_ctrl.run import PreparedRun, Run, RunPlan, plan_run, prepare_run
+from sensorless_ctrl.simulate import Recording
 from sensorless_ctrl.symbolic.dynamics import model_inertias
 
 __all__ = [
     "LANES",
     "CompiledEngine",
     "CompiledRun",
+    "Run",
     "SampleParts",
     "StreamedRun",
     "build_sample_function",
@@ -144,7 +147,7 @@ class _BatchedRollout:
         """As :meth:`__call__`, every lane's metrics accumulated into ``acc`` (n_acc, B) in place.
 
         ``k0`` is the index of U's first row in the run, ``n_valid`` (B,) each lane's number of
-        samples, ``par`` (N_PAR, B) each lane's parameters (:data:`~sensorless_ctrl.engine.batched_c.PAR_ROWS`);
+        samples, ``par`` (N_PAR, B) each lane's parameters (:data:`~sensorless_ctrl.native.batched_c.PAR_ROWS`);
         ``env`` (rows, nv, B), if given, receives the max |e| over each envelope window; without
         ``store`` the outputs are not kept (Y is one row).
         """
@@ -409,7 +412,7 @@ def _key(plant: Plant, observer: Observer, controller: Controller, h_s: float, m
 
 @functools.lru_cache(maxsize=1)
 def _npyrandom() -> bool:
-    from sensorless_ctrl.engine.batched_c import npyrandom_library
+    from sensorless_ctrl.native.batched_c import npyrandom_library
 
     return npyrandom_library() is not None
 
@@ -433,7 +436,7 @@ def preferred_lanes() -> int:
     4 lanes ran at 1.4 µs per run-step and compiled in 3.2 s, 8 lanes at 2.0-2.3 µs and 6.6 s (a
     vector of two registers spills). AVX-512 gives 8, AVX2 4, anything else (SSE, NEON) 2.
     """
-    from sensorless_ctrl.engine.batched_c import target_isa
+    from sensorless_ctrl.native.batched_c import target_isa
 
     isa = target_isa()
     if isa == "native":
@@ -505,7 +508,7 @@ def _compile_engine(
     """
     import time
 
-    from sensorless_ctrl.engine.batched_c import compile_flags, engine_sources, npyrandom_library, plant_sources
+    from sensorless_ctrl.native.batched_c import compile_flags, engine_sources, npyrandom_library, plant_sources
 
     start = time.perf_counter()
     parts = build_sample_parts(plant, observer, controller, h_s, m)
@@ -584,18 +587,26 @@ def sample_inputs(prep: PreparedRun, plant: Plant, rows: int | None = None) -> n
     return U
 
 
-@dataclass(frozen=True, eq=False)
-class CompiledRun:
-    """One run of a batch for :func:`simulate_compiled_batch` (arguments as for ``simulate``)."""
+#: One run of a batch: a :class:`~sensorless_ctrl.run.Run` (the name kept for older code).
+CompiledRun = Run
 
-    plant: Plant
-    observer: Observer
-    controller: Controller
-    reference: JointReference
-    duration_s: float
-    q0: np.ndarray | None = None
-    v0: np.ndarray | None = None
-    seed: int = 0
+
+def _timed(runs: Sequence[Run], h_s: float | None, Ts_s: float | None) -> tuple[list[Run], float]:
+    """The runs with the batch's step and sample time (given, or the runs' own, which must agree), and the step.
+
+    Raises:
+        InvalidParameterError: Left to the runs, their steps or sample times differ.
+    """
+    runs = [
+        r
+        if (h_s is None or r.h_s == h_s) and (Ts_s is None or r.Ts_s == Ts_s)
+        else dataclasses.replace(r, h_s=r.h_s if h_s is None else h_s, Ts_s=r.Ts_s if Ts_s is None else Ts_s)
+        for r in runs
+    ]
+    timings = {(r.h_s, r.Ts_s) for r in runs}
+    if len(timings) > 1:
+        raise InvalidParameterError("runs", sorted(timings, key=str), "one step h_s and sample time Ts_s for a batch")
+    return runs, runs[0].h_s
 
 
 def simulate_compiled(
@@ -620,19 +631,28 @@ def simulate_compiled(
     number of samples per call of the compiled rollout (between calls: the divergence check and
     the progress report). The result's ``meta["compile_s"]`` says how long the compilation took.
     """
-    run = CompiledRun(plant, observer, controller, reference, duration_s, q0, v0, seed)
-    (out,) = simulate_compiled_batch(
-        [run], h_s=h_s, Ts_s=Ts_s, velocity_bound=velocity_bound, progress=progress, chunk=chunk, lanes=1
-    )
+    run = Run(plant, observer, controller, reference, duration_s, q0, v0, seed, h_s, Ts_s)
+    return run_compiled(run, velocity_bound=velocity_bound, progress=progress, chunk=chunk)
+
+
+def run_compiled(
+    run: Run,
+    *,
+    velocity_bound: float = 1e3,
+    progress: Callable[[float], None] | None = None,
+    chunk: int = 10_000,
+) -> SimulationResult:
+    """The compiled engine: :func:`simulate_compiled` of a :class:`~sensorless_ctrl.run.Run`."""
+    (out,) = simulate_compiled_batch([run], velocity_bound=velocity_bound, progress=progress, chunk=chunk, lanes=1)
     if isinstance(out, SimulationDivergedError):
         raise out
     return out
 
 
 def simulate_compiled_batch(
-    runs: Sequence[CompiledRun],
+    runs: Sequence[Run],
     *,
-    h_s: float = 1e-4,
+    h_s: float | None = None,
     Ts_s: float | None = None,
     velocity_bound: float = 1e3,
     progress: Callable[[float], None] | None = None,
@@ -648,8 +668,8 @@ def simulate_compiled_batch(
 
     Args:
         runs: The runs.
-        h_s: RK4 step [s].
-        Ts_s: Sample time [s] (default: the observers').
+        h_s: RK4 step [s] of every run (default: the runs' own, which must agree).
+        Ts_s: Sample time [s] of every run (default: the runs' own; a run's own default is its observer's).
         velocity_bound: A joint speed above this [rad/s] (or a non-finite state) stops a run.
         progress: Called with the fraction of the batch done.
         chunk: Samples per call of the rollout.
@@ -663,10 +683,10 @@ def simulate_compiled_batch(
     Raises:
         InvalidParameterError: The runs do not share one library, or ``lanes`` is not allowed.
     """
-    runs = list(runs)
     if not runs:
         return []
-    preps, engine = _batch(runs, h_s, Ts_s, lanes)
+    runs, h_s = _timed(runs, h_s, Ts_s)
+    preps, engine = _batch(runs, lanes)
     lanes = engine.lanes
     chunk = max(1, int(chunk))
     out: list[SimulationResult | SimulationDivergedError] = []
@@ -688,22 +708,17 @@ def simulate_compiled_batch(
     return out
 
 
-def _batch(
-    runs: Sequence[CompiledRun], h_s: float, Ts_s: float | None, lanes: int | None
-) -> tuple[list[PreparedRun], CompiledEngine]:
+def _batch(runs: Sequence[Run], lanes: int | None) -> tuple[list[PreparedRun], CompiledEngine]:
     """The runs prepared, and the one library they share at ``lanes`` (default: as many as fit a register).
 
     Raises:
         InvalidParameterError: The runs do not share one library.
     """
-    preps = [
-        prepare_run(r.plant, r.observer, r.controller, r.reference, r.duration_s, h_s, Ts_s, r.q0, r.v0, r.seed)
-        for r in runs
-    ]
-    return preps, _engine_for(runs, h_s, preps[0].m, lanes)
+    preps = [prepare_run(r) for r in runs]
+    return preps, _engine_for(runs, runs[0].h_s, preps[0].m, lanes)
 
 
-def _engine_for(runs: Sequence[CompiledRun], h_s: float, m: int, lanes: int | None) -> CompiledEngine:
+def _engine_for(runs: Sequence[Run], h_s: float, m: int, lanes: int | None) -> CompiledEngine:
     """The one library the runs share at ``lanes`` (default: as many as fit a register).
 
     Raises:
@@ -719,9 +734,7 @@ def _engine_for(runs: Sequence[CompiledRun], h_s: float, m: int, lanes: int | No
     return get_engine(first.plant, first.observer, first.controller, h_s, m, lanes)
 
 
-def _initial_states(
-    engine: CompiledEngine, runs: Sequence[CompiledRun], preps: Sequence[PreparedRun | RunPlan]
-) -> np.ndarray:
+def _initial_states(engine: CompiledEngine, runs: Sequence[Run], preps: Sequence[PreparedRun | RunPlan]) -> np.ndarray:
     """x0 of each lane, (n_state, B): its initial q and v, its plant's link inertias (the rest zero)."""
     robot = runs[0].plant.robot
     nq, nv = robot.nq, robot.nv
@@ -734,7 +747,7 @@ def _initial_states(
 
 
 def _run_group(
-    runs: Sequence[CompiledRun],
+    runs: Sequence[Run],
     preps: Sequence[PreparedRun],
     engine: CompiledEngine,
     h_s: float,
@@ -787,7 +800,7 @@ def _run_group(
 
 
 def _result(
-    prep: PreparedRun, outs: np.ndarray, k: int, engine: CompiledEngine, run: CompiledRun, h_s: float
+    prep: PreparedRun, outs: np.ndarray, k: int, engine: CompiledEngine, run: Run, h_s: float
 ) -> SimulationResult:
     L = engine.layout
 
@@ -834,10 +847,10 @@ class StreamedRun:
 
 
 def streamed_metrics_batch(
-    runs: Sequence[CompiledRun],
+    runs: Sequence[Run],
     scoring: Sequence[tuple[float, float]],
     *,
-    h_s: float = 1e-4,
+    h_s: float | None = None,
     Ts_s: float | None = None,
     velocity_bound: float = 1e3,
     chunk: int = 10_000,
@@ -848,15 +861,15 @@ def streamed_metrics_batch(
     The same runs as :func:`simulate_compiled_batch`, scored each as
     :func:`~sensorless_ctrl.metrics.compute_metrics` scores its result (with the robot: the
     tool-position metrics too), but the metrics are summed in the generated C as the loop runs
-    (:func:`~sensorless_ctrl.engine.batched_c.acc_offsets`), so a run's outputs never leave the
+    (:func:`~sensorless_ctrl.native.batched_c.acc_offsets`), so a run's outputs never leave the
     library: its memory is that of its inputs. A divergence (a speed above the bound, or a
     non-finite output) is detected there too, with its time and joint (the error's ``joint``).
 
     Args:
         runs: The runs (sharing one library).
         scoring: Per run, (band [rad], t_settle [s]) as :func:`compute_metrics` takes them.
-        h_s: RK4 step [s].
-        Ts_s: Sample time [s] (default: the observers').
+        h_s: RK4 step [s] of every run (default: the runs' own, which must agree).
+        Ts_s: Sample time [s] of every run (default: the runs' own).
         velocity_bound: A joint speed above this [rad/s] (or a non-finite output) stops a run.
         chunk: Samples per call of the rollout.
         lanes: Runs advanced together (as for :func:`simulate_compiled_batch`).
@@ -872,13 +885,13 @@ def streamed_metrics_batch(
 
 
 def streamed_runs_batch(
-    runs: Sequence[CompiledRun],
+    runs: Sequence[Run],
     scoring: Sequence[tuple[float, float]],
     *,
     bands: Sequence[float] = (),
     held_from_s: float = float("inf"),
     envelope_s: float = 0.0,
-    h_s: float = 1e-4,
+    h_s: float | None = None,
     Ts_s: float | None = None,
     velocity_bound: float = 1e3,
     chunk: int = 10_000,
@@ -890,20 +903,20 @@ def streamed_runs_batch(
     Args:
         runs: The runs (sharing one library).
         scoring: Per run, (band [rad], t_settle [s]).
-        bands: More bands [rad] (at most :data:`~sensorless_ctrl.engine.batched_c.MAX_BANDS`) to
+        bands: More bands [rad] (at most :data:`~sensorless_ctrl.native.batched_c.MAX_BANDS`) to
             give the convergence time at, as :func:`~sensorless_ctrl.metrics.convergence_time`.
         held_from_s: Start of the window of :attr:`StreamedRun.held_peak` [s].
         envelope_s: Length of the envelope's windows [s] (0: no envelope); a window is
             ``round(envelope_s / Ts)`` samples, from the second sample on, whole windows only.
-        h_s: RK4 step [s].
-        Ts_s: Sample time [s] (default: the observers').
+        h_s: RK4 step [s] of every run (default: the runs' own, which must agree).
+        Ts_s: Sample time [s] of every run (default: the runs' own).
         velocity_bound: A joint speed above this [rad/s] (or a non-finite output) stops a run.
         chunk: Samples per call of the rollout.
         lanes: Runs advanced together (as for :func:`simulate_compiled_batch`).
         history_every: Keep the outputs of every N-th sample (0: none), :attr:`StreamedRun.history`;
             a run's memory is then that of its kept samples.
     """
-    from sensorless_ctrl.engine.batched_c import MAX_BANDS, N_PAR, PAR_ROWS, acc_offsets
+    from sensorless_ctrl.native.batched_c import MAX_BANDS, N_PAR, PAR_ROWS, acc_offsets
 
     runs = list(runs)
     if len(scoring) != len(runs):
@@ -918,9 +931,8 @@ def streamed_runs_batch(
         return []
     from sensorless_ctrl.engine.feed import LaneFeed, lane_arrays, supported
 
-    plans = [
-        plan_run(r.plant, r.observer, r.controller, r.reference, r.duration_s, h_s, Ts_s, r.q0, r.v0) for r in runs
-    ]
+    runs, h_s = _timed(runs, h_s, Ts_s)
+    plans = [plan_run(r) for r in runs]
     engine = _engine_for(runs, h_s, plans[0].m, lanes)
     lanes = engine.lanes
     rollout = engine.rollout
@@ -949,9 +961,7 @@ def streamed_runs_batch(
             if streams:
                 feeds.append(LaneFeed(r.plant, r.reference, plans[i], r.seed, h_s, draws=lane < len(group)))
             elif i not in made:
-                prep = prepare_run(
-                    r.plant, r.observer, r.controller, r.reference, r.duration_s, h_s, Ts_s, r.q0, r.v0, r.seed
-                )
+                prep = prepare_run(r)
                 made[i] = sample_inputs(prep, r.plant, total)
         x = _initial_states(engine, [runs[i] for i in members], [plans[i] for i in members])
         par = np.zeros((N_PAR, lanes))

@@ -1,6 +1,6 @@
 """The inputs of a streamed rollout, fed block by block: what the C loop does not make itself.
 
-``rollout_stream`` (:mod:`sensorless_ctrl.engine.batched_c`) makes each sample's input row in C,
+``rollout_stream`` (:mod:`sensorless_ctrl.native.batched_c`) makes each sample's input row in C,
 value for value what :func:`~sensorless_ctrl.engine.compiled.sample_inputs` writes from the
 whole-run arrays of :func:`~sensorless_ctrl.simulate.prepare_run`:
 
@@ -14,7 +14,7 @@ whole-run arrays of :func:`~sensorless_ctrl.simulate.prepare_run`:
   rows at a time, so that the memory of a run does not grow with its duration.
 
 Runs whose inputs C does not make (a noise or disturbance class of one's own, more payload
-switches than :data:`~sensorless_ctrl.engine.batched_c.MAX_SWITCHES`) are fed from the whole-run
+switches than :data:`~sensorless_ctrl.native.batched_c.MAX_SWITCHES`) are fed from the whole-run
 arrays instead (:func:`supported`).
 """
 
@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from sensorless_ctrl.engine.batched_c import (
+from sensorless_ctrl.native.batched_c import (
     MAX_SWITCHES,
     MAX_TERMS,
     NOISE_KINDS,

@@ -15,6 +15,7 @@ oracles only, labelled so in every table and figure).
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from typing import Any, ClassVar
 
 from sensorless_ctrl._validate import positive_scalar
@@ -44,6 +45,9 @@ class Observer(ABC):
     registered_name: ClassVar[str] = ""
     #: What the observer reads: "position", and "velocity_sensor" and/or "truth".
     reads: ClassVar[frozenset[str]] = frozenset({"position"})
+    #: The parameters that are model-scaled when all of them are left out, each with the field of
+    #: :class:`~sensorless_ctrl.gains.ScaledGains` it takes (see :mod:`sensorless_ctrl.gains`).
+    scaled_defaults: ClassVar[Mapping[str, str]] = {}
 
     def __init__(self, robot: Robot, dt_s: float) -> None:
         bad = set(self.reads) - set(READS)

@@ -35,13 +35,15 @@ taken with ``pin.difference`` and z0 is moved with ``pin.integrate``.
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from collections.abc import Mapping
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
 from sensorless_ctrl._validate import per_joint
 from sensorless_ctrl.backend import Backend, Measurement
 from sensorless_ctrl.errors import InvalidParameterError
+from sensorless_ctrl.gains import scaled_defaults
 from sensorless_ctrl.observers.base import OBSERVERS, Observer
 from sensorless_ctrl.presets import preset, register_preset
 from sensorless_ctrl.robot import Robot
@@ -121,11 +123,13 @@ class LevantDifferentiator(Observer):
         lambda0: λ0 per joint (> 1). Default: Table 2 on the Catalyst, 1.1 elsewhere.
         lambda1: λ1 per joint (> 0). Default: Table 2 on the Catalyst, 1.5 elsewhere.
         L: Bound of |α̈| per joint [rad/s²] (> 0). Default: Table 2 on the Catalyst; elsewhere
-            the model-scaled L a scenario file gives (:func:`~sensorless_ctrl.scenario.default_parameters`,
+            the model-scaled L a scenario file gives (:func:`~sensorless_ctrl.gains.scaled_defaults`,
             at least 300 rad/s², which covers the accelerations of a super-twisting controller's
             reaching phase; a smaller L gives less noise but loses track of a fast transient).
         scheme: ``"implicit"`` (default) or ``"explicit"``.
     """
+
+    scaled_defaults: ClassVar[Mapping[str, str]] = {"L": "L"}
 
     def __init__(
         self,
@@ -144,9 +148,7 @@ class LevantDifferentiator(Observer):
             "lambda1", _default_table(robot, "lambda1", 1.5) if lambda1 is None else lambda1, self.n
         )
         if L is None:  # Table 2 on the Catalyst, else a scenario file's model-scaled L
-            from sensorless_ctrl.scenario import default_parameters
-
-            L = default_parameters(robot, "levant").get("L", _default_table(robot, "L", DEFAULT_L))
+            L = scaled_defaults(robot, self).get("L", _default_table(robot, "L", DEFAULT_L))
         self.L = per_joint("L", L, self.n, positive=True)
         if scheme not in ("implicit", "explicit"):
             raise InvalidParameterError("scheme", scheme, '"implicit" or "explicit"')

@@ -329,6 +329,9 @@ def make_reference(
 ) -> TaskSpaceReference:
     """The joint reference of a default path (see :func:`default_path`).
 
+    This is the reference a scenario file whose ``[reference]`` states only its kind follows
+    (the file's defaults of the kind and the duration are this function's), and the design
+    conditions of the model-scaled default gains (:func:`~sensorless_ctrl.gains.default_gains`).
     ``progress`` is called with the fraction of its IK solved.
     """
     path, law, ik = default_path(robot, kind)

@@ -2,7 +2,7 @@
 
 ``sensorless-ctrl reproduce`` runs :func:`run_study`; ``sensorless-ctrl bench`` runs the same study
 at the reduced size and adds its runs with histories, figures and animations
-(:func:`sensorless_ctrl.bench.run_bench`). Both judge the claims with :mod:`.claims` and write
+(:func:`sensorless_ctrl.study.bench.run_bench`). Both judge the claims with :mod:`.claims` and write
 their report with :mod:`.report`, so they give one answer.
 """
 

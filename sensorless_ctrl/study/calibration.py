@@ -17,7 +17,7 @@ import numpy as np
 
 from sensorless_ctrl.controllers.do_ctc import DisturbanceObserverCTC
 from sensorless_ctrl.errors import SensorlessCtrlError
-from sensorless_ctrl.paper import DO, PAPER_TABLE4, STA
+from sensorless_ctrl.study.paper import DO, PAPER_TABLE4, STA
 from sensorless_ctrl.study.runner import Runner, base_scenario, case
 
 __all__ = ["HYPOTHESES", "calibrate", "offset_bounds", "predict"]

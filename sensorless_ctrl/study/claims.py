@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from sensorless_ctrl.paper import CLAIMS, DO, PATHS, STA
 from sensorless_ctrl.stats import wilson_interval
+from sensorless_ctrl.study.paper import CLAIMS, DO, PATHS, STA
 
 __all__ = [
     "BAND_CLAIMS",

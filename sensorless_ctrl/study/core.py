@@ -39,11 +39,11 @@ import numpy as np
 from sensorless_ctrl._workers import interruptible, signal_of, worker_count
 from sensorless_ctrl.errors import Interrupted
 from sensorless_ctrl.outputs import ResumableFolder, checkpoint, write_text_atomic
-from sensorless_ctrl.paper import CLAIMS, DO, DO_LEVANT, PAPER_TABLE4, PATHS, STA
 from sensorless_ctrl.progress import Progress, reporter
 from sensorless_ctrl.study.calibration import HYPOTHESES, calibrate, predict
 from sensorless_ctrl.study.claims import BAND_CLAIMS, MIN_TIMED_S, outcomes, verdict_of, verdicts
 from sensorless_ctrl.study.identification import PAPER_RATIO, fit_identification, to_noise
+from sensorless_ctrl.study.paper import CLAIMS, DO, DO_LEVANT, PAPER_TABLE4, PATHS, STA
 from sensorless_ctrl.study.runner import BANDS_RAD, T_STEADY_S, Runner, base_scenario, case
 
 __all__ = [

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from sensorless_ctrl.paper import DO, PAPER_TABLE4, STA
+from sensorless_ctrl.study.paper import DO, PAPER_TABLE4, STA
 
 __all__ = ["PAPER_RATIO", "fit_identification", "interpolator"]
 

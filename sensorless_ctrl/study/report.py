@@ -129,8 +129,8 @@ def _figures(
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    from sensorless_ctrl.paper import CLAIMS, DO, PAPER_TABLE4, PATHS, STA
     from sensorless_ctrl.plots import save_figure
+    from sensorless_ctrl.study.paper import CLAIMS, DO, PAPER_TABLE4, PATHS, STA
 
     fig_dir.mkdir(parents=True, exist_ok=True)
     out: dict[str, str] = {}
@@ -438,7 +438,7 @@ def _summary_lines(result: StudyResult) -> list[str]:
 
 
 def _table4_lines(result: StudyResult) -> list[str]:
-    from sensorless_ctrl.paper import DO, PAPER_TABLE4, STA
+    from sensorless_ctrl.study.paper import DO, PAPER_TABLE4, STA
 
     rose = result.absolute.get("rose", {})
     digits = int(result.spread.get("digits", 4))
@@ -709,7 +709,7 @@ def _region_lines(result: StudyResult) -> list[str]:
 
 
 def _spread_lines(result: StudyResult) -> list[str]:
-    from sensorless_ctrl.paper import DO, STA
+    from sensorless_ctrl.study.paper import DO, STA
 
     s = result.spread
     if not s:
@@ -759,7 +759,7 @@ def _why_prediction_fails(result: StudyResult, worst: Sequence[dict[str, Any]]) 
 
 
 def _sensitivity_lines(result: StudyResult) -> list[str]:
-    from sensorless_ctrl.paper import CLAIMS
+    from sensorless_ctrl.study.paper import CLAIMS
 
     rows = [r for r in result.sensitivity if r["claim"] in CLAIMS]
     out = [_row(["factor", "level", "path", "claim", "fraction", "95 % CI", "n"]), _row(["---"] * 7)]

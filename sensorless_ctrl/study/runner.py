@@ -25,10 +25,10 @@ from typing import Any
 import numpy as np
 
 from sensorless_ctrl._workers import WorkerPool
+from sensorless_ctrl.batch import Member, RecordStore, execute
 from sensorless_ctrl.errors import SensorlessCtrlError
-from sensorless_ctrl.outputs import checkpoint, write_text_atomic
-from sensorless_ctrl.paper import DO, DO_LEVANT, STA
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
+from sensorless_ctrl.study.paper import DO, DO_LEVANT, STA
 
 __all__ = ["BANDS_RAD", "ENVELOPE_WINDOW_S", "T_STEADY_S", "Runner", "base_scenario", "case"]
 
@@ -108,63 +108,51 @@ def _record_streamed(c: dict[str, Any], run: Any, wall_s: float) -> dict[str, An
     return record
 
 
-_CACHE: dict[str, Any] = {}
-
-
 def _scenario_of(c: dict[str, Any]) -> Scenario:
     return base_scenario(c["path"], c["label"]).with_overrides(c["overrides"])
 
 
 def run_cases(cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Records of ``cases`` (in a worker or in-process): those sharing a library run batched."""
-    from sensorless_ctrl.engine.compiled import StreamedRun, preferred_lanes, streamed_runs_batch
+    """Records of ``cases`` (in a worker or in-process): those sharing a library run batched (:func:`execute`)."""
+    from sensorless_ctrl.engine.compiled import StreamedRun, streamed_runs_batch
 
-    records: list[dict[str, Any] | None] = [None] * len(cases)
-    groups: dict[str, list[tuple[int, Scenario, Any, float]]] = {}
-    for i, c in enumerate(cases):
-        start = time.perf_counter()
-        try:
-            scenario = _scenario_of(c)
-            built = scenario.build(cache=_CACHE)
-        except SensorlessCtrlError as exc:
-            records[i] = _record(c, None, exc, time.perf_counter() - start)
-            continue
-        key = scenario.library_key(built)
-        if key is None:  # parts that do not compile: run alone, so that the record says why it failed
-            try:
-                records[i] = _record(c, scenario.run_built(built), None, time.perf_counter() - start)
-            except SensorlessCtrlError as exc:
-                records[i] = _record(c, None, exc, time.perf_counter() - start)
-            continue
-        groups.setdefault(key, []).append((i, scenario, built, time.perf_counter() - start))
-    for members in groups.values():
-        spec = members[0][1].spec
-        runs = [s.compiled_run(b) for _, s, b, _ in members]
-        start = time.perf_counter()
-        # One or two runs go one lane wide (cheaper to run, and to compile), more go the machine's
-        # preferred width; a lane computes exactly what a single run computes, so a record does not change.
-        lanes = 1 if len(runs) <= 2 else preferred_lanes()
+    def batch(members: list[Member], lanes: int) -> list[Any]:
+        runs = [m.run for m in members]
         try:
             # The records are accumulated inside the rollout (metrics, per-band times, envelope): no history.
-            outs: list[Any] = streamed_runs_batch(
-                runs,
-                [(BANDS_RAD[-1], T_STEADY_S)] * len(runs),
-                bands=BANDS_RAD,
-                held_from_s=2.0,
-                envelope_s=ENVELOPE_WINDOW_S,
-                h_s=spec.h_s,
-                Ts_s=spec.Ts_s,
-                lanes=lanes,
+            return list(
+                streamed_runs_batch(
+                    runs,
+                    [(BANDS_RAD[-1], T_STEADY_S)] * len(runs),
+                    bands=BANDS_RAD,
+                    held_from_s=2.0,
+                    envelope_s=ENVELOPE_WINDOW_S,
+                    lanes=lanes,
+                )
             )
         except SensorlessCtrlError as exc:  # e.g. no C compiler: every member records why
-            outs = [exc] * len(members)
-        share = (time.perf_counter() - start) / len(members)
-        for (i, _, _, build_s), out in zip(members, outs):
-            if isinstance(out, StreamedRun):
-                records[i] = _record_streamed(cases[i], out, build_s + share)
-            else:
-                records[i] = _record(cases[i], None, out, build_s + share)
-    return [r for r in records if r is not None]
+            return [exc] * len(members)
+
+    def finish(m: Member, out: Any, wall_s: float) -> dict[str, Any]:
+        if isinstance(out, StreamedRun):
+            return _record_streamed(cases[m.index], out, wall_s)
+        return _record(cases[m.index], None, out, wall_s)
+
+    def alone(
+        i: int, scenario: Scenario | None, built: Any, error: SensorlessCtrlError | None, wall_s: float
+    ) -> dict[str, Any]:
+        if error is not None or scenario is None:
+            return _record(cases[i], None, error, wall_s)
+        start = time.perf_counter() - wall_s
+        try:  # parts that do not compile: run alone, so that the record says why it failed
+            return _record(cases[i], scenario.run_built(built), None, time.perf_counter() - start)
+        except SensorlessCtrlError as exc:
+            return _record(cases[i], None, exc, time.perf_counter() - start)
+
+    def fallback(m: Member, error: SensorlessCtrlError, wall_s: float) -> dict[str, Any]:
+        return _record(cases[m.index], None, error, wall_s)
+
+    return execute(cases, _scenario_of, batch=batch, finish=finish, alone=alone, fallback=fallback)
 
 
 def _group_key(c: dict[str, Any]) -> str:
@@ -182,20 +170,13 @@ class Runner:
         self.folder = folder
         self.workers = workers
         self.progress = progress
-        self.records_dir = folder / "records"
-        self.records_dir.mkdir(parents=True, exist_ok=True)
+        self.store = RecordStore(folder / "records")
+        self.records_dir = self.store.folder
         self.pool: WorkerPool | None = None
-
-    def _file(self, key: str) -> Path:
-        return self.records_dir / f"{key}.json"
 
     def _stored(self, key: str) -> dict[str, Any] | None:
         """The finished record of ``key``; None if there is none or it is damaged (it is run again)."""
-        try:
-            record = json.loads(self._file(key).read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            return None
-        return record if isinstance(record, dict) and record.get("key") == key else None
+        return self.store.load(key, lambda record: record.get("key") == key)
 
     def __enter__(self) -> Runner:
         if self.workers > 1:
@@ -230,8 +211,7 @@ class Runner:
 
         def store(records: list[dict[str, Any]]) -> None:
             for record in records:
-                write_text_atomic(self._file(record["key"]), json.dumps(record))
-                checkpoint("run-stored")
+                self.store.store(record["key"], record)
                 out[record["key"]] = record
             if self.progress is not None:
                 self.progress(stage, len(out) / max(1, total))

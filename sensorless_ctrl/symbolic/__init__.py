@@ -1,19 +1,20 @@
-"""CasADi symbolic export of the dynamics and the control laws, with C code generation.
+"""CasADi symbolic primitives: the backend, tracing of the laws, the dynamics, and their export with C code.
 
-CasADi is imported only when this package is.
+CasADi is imported only when this package is. The deployed C controller, an application that
+loads a scenario, runs it and builds a package, is :mod:`sensorless_ctrl.deploy` (its names are
+still reachable here for one release, with a deprecation warning).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Protocol
 
 from sensorless_ctrl.controllers.base import Controller
 from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.observers.base import Observer
 from sensorless_ctrl.robot import Robot
-from sensorless_ctrl.symbolic.deployment import DeployedController, deploy, deploy_parts
 from sensorless_ctrl.symbolic.dynamics import (
     DYNAMICS_FUNCTIONS,
     SymbolicModel,
@@ -33,19 +34,15 @@ from sensorless_ctrl.symbolic.trace import TracedLaw, law_name, trace, trace_con
 if TYPE_CHECKING:
     import casadi as ca
 
-    from sensorless_ctrl.scenario import Scenario
 
 __all__ = [
     "DYNAMICS_FUNCTIONS",
-    "DeployedController",
     "ExportedFunction",
     "SymbolicModel",
     "TracedLaw",
     "build_dynamics",
     "c_compiler",
     "compile_c",
-    "deploy",
-    "deploy_parts",
     "export_law",
     "export_robot",
     "export_scenario",
@@ -56,6 +53,26 @@ __all__ = [
     "trace_controller",
     "trace_observer",
 ]
+
+
+#: Names that moved to :mod:`sensorless_ctrl.deploy`, kept here for one release.
+_MOVED = ("DeployedController", "deploy", "deploy_parts")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _MOVED:
+        import warnings
+
+        warnings.warn(
+            f"sensorless_ctrl.symbolic.{name} moved to sensorless_ctrl.deploy.{name}; the old name goes in the "
+            "next release",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        from sensorless_ctrl import deploy  # deprecated re-export: the one import up the layers
+
+        return getattr(deploy, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def export_robot(
@@ -90,8 +107,21 @@ def export_robot(
     return _write(functions, out_dir, formats, title, about)
 
 
+class Buildable(Protocol):
+    """What :func:`export_scenario` reads of a scenario (a :class:`~sensorless_ctrl.scenario.Scenario`).
+
+    Its ``build()`` gives the robot, observer and controller, its ``spec`` the names and sample
+    time; a protocol, so that these primitives never import the scenario layer above them.
+    """
+
+    @property
+    def spec(self) -> Any: ...
+
+    def build(self) -> Any: ...
+
+
 def export_scenario(
-    scenario: Scenario,
+    scenario: Buildable,
     out_dir: Path,
     what: Sequence[str] = ("dynamics", "controllers"),
     formats: Sequence[str] = ("casadi", "c"),

@@ -34,7 +34,7 @@ import numpy as np
 import pinocchio as pin
 
 from sensorless_ctrl.errors import MissingDependencyError, UnknownNameError
-from sensorless_ctrl.robot import Robot
+from sensorless_ctrl.robot import Robot, joint_motion
 from sensorless_ctrl.symbolic.spatial import (
     act_force,
     act_inv_motion,
@@ -59,8 +59,6 @@ __all__ = [
 #: The functions :class:`SymbolicModel` provides, by name.
 DYNAMICS_FUNCTIONS = ("rnea", "crba", "coriolis", "gravity", "nle", "aba", "fk_tool", "jacobian_tool")
 
-_AXES = {"X": np.array([1.0, 0, 0]), "Y": np.array([0, 1.0, 0]), "Z": np.array([0, 0, 1.0])}
-
 
 def pinocchio_casadi_available() -> bool:
     """True when ``pinocchio.casadi`` can be imported (not with the pip wheel)."""
@@ -69,24 +67,6 @@ def pinocchio_casadi_available() -> bool:
     except ImportError:
         return False
     return True
-
-
-def _joint_kind(joint: pin.JointModel) -> tuple[str, np.ndarray]:
-    """("revolute" | "prismatic" | "continuous", unit axis) of a 1-DOF joint."""
-    name = joint.shortname()
-    if name in ("JointModelRX", "JointModelRY", "JointModelRZ"):
-        return "revolute", _AXES[name[-1]]
-    if name in ("JointModelPX", "JointModelPY", "JointModelPZ"):
-        return "prismatic", _AXES[name[-1]]
-    if name in ("JointModelRUBX", "JointModelRUBY", "JointModelRUBZ"):
-        return "continuous", _AXES[name[-1]]
-    if name == "JointModelRevoluteUnaligned":
-        return "revolute", np.asarray(joint.extract().axis, dtype=float)
-    if name == "JointModelPrismaticUnaligned":
-        return "prismatic", np.asarray(joint.extract().axis, dtype=float)
-    if name == "JointModelRevoluteUnboundedUnaligned":
-        return "continuous", np.asarray(joint.extract().axis, dtype=float)
-    raise UnknownNameError("joint type", name, ["revolute (X/Y/Z/unaligned)", "prismatic", "continuous"])
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,7 +106,7 @@ class _Builder:
         self.joints = []
         for j in range(1, model.njoints):
             joint = model.joints[j]
-            kind, axis = _joint_kind(joint)
+            kind, axis = joint_motion(joint)
             self.joints.append((j, model.parents[j], joint.idx_q, joint.idx_v, kind, axis))
         self.tool = model.frames[robot.tool_frame_id]
         # Placements of each joint relative to its parent, as functions of q.

@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from sensorless_ctrl.paper import DO, STA
+from sensorless_ctrl.study.paper import DO, STA
 
 if TYPE_CHECKING:  # pragma: no cover
     from sensorless_ctrl.scenario import Scenario

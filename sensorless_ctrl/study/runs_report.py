@@ -9,14 +9,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sensorless_ctrl.errors import ResultFileError
-from sensorless_ctrl.paper import DO, PATHS, STA
-from sensorless_ctrl.runs import main_runs
 from sensorless_ctrl.simulate import SimulationResult
+from sensorless_ctrl.study.paper import DO, PATHS, STA
+from sensorless_ctrl.study.runs import main_runs
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
 
-    from sensorless_ctrl.runs import BenchRun
+    from sensorless_ctrl.study.runs import BenchRun
 
 __all__ = ["bench_sections", "write_figures"]
 
@@ -166,7 +166,7 @@ def bench_sections(
     runs: Sequence[BenchRun], study: Any, notes: Sequence[str] = (), figures_skipped: bool = False
 ) -> list[str]:
     """The benchmark's part of the study's report: its runs, which state no verdict."""
-    from sensorless_ctrl.runs import iae_table
+    from sensorless_ctrl.study.runs import iae_table
 
     point = study.identification["identified"]
     u = study.absolute.get("rose", {}).get("units_factor")

@@ -5,7 +5,7 @@ A control sample of the compiled engine is the law's part and the plant's part
 (:func:`build_plant_part`) depends only on the plant, the step and the steps per sample; its
 objects are compiled once per plant, steps and lane count and kept in the cache
 (``plant-<key>``), and linked into every law's library, and into the Python engine's plant in C
-(:func:`plant_library`, :mod:`sensorless_ctrl.engine.plant_step`). This module holds what both
+(:func:`plant_library`, :mod:`sensorless_ctrl.native.plant_step`). This module holds what both
 need and imports neither engine.
 """
 
@@ -26,7 +26,7 @@ import numpy as np
 from sensorless_ctrl.errors import MissingDependencyError, NotCompilableError, SensorlessCtrlError
 from sensorless_ctrl.outputs import remove_dead_folders
 from sensorless_ctrl.plant import Plant
-from sensorless_ctrl.robot import Robot
+from sensorless_ctrl.robot import Robot, fingerprint
 
 __all__ = [
     "ENGINE_VERSION",
@@ -59,33 +59,15 @@ def cache_dir() -> Path:
 
 
 def model_signature(robot: Robot, inertias: bool = True) -> dict[str, Any]:
-    """What a compiled library knows of a robot: kinematics, joints, tool, limits (and, optionally, inertias)."""
-    model = robot.model
-    out = {
-        "name": robot.name,
-        "tool": robot.tool_frame,
-        "joints": [model.joints[j].shortname() for j in range(1, model.njoints)],
-        "parents": list(model.parents),
-        "placements": [
-            np.asarray(model.jointPlacements[j].homogeneous).round(15).tolist() for j in range(model.njoints)
-        ],
-        "inertias": [
-            np.asarray(model.inertias[j].toDynamicParameters()).round(15).tolist() for j in range(model.njoints)
-        ]
-        if inertias
-        else None,
-        "gravity": np.asarray(model.gravity.linear).tolist(),
-        "frame": np.asarray(model.frames[robot.tool_frame_id].placement.homogeneous).tolist(),
-        "effort": robot.effort_limit.tolist(),
-    }
-    return out
+    """What a compiled library knows of a robot: its :func:`~sensorless_ctrl.robot.fingerprint`."""
+    return fingerprint(robot, inertias=inertias)
 
 
 def cpu_signature() -> str:
     """The machine the library is compiled for, and the instruction set it is built for (``-march``)."""
     import platform
 
-    from sensorless_ctrl.engine.batched_c import target_isa
+    from sensorless_ctrl.native.batched_c import target_isa
 
     text = platform.machine() + target_isa()
     try:
@@ -101,7 +83,7 @@ def cpu_signature() -> str:
 
 
 def _flags(lanes: int) -> list[str]:
-    from sensorless_ctrl.engine.batched_c import compile_flags
+    from sensorless_ctrl.native.batched_c import compile_flags
 
     return list(compile_flags(lanes))
 
@@ -210,13 +192,13 @@ def plant_library(plant: Plant, h_s: float, m: int, wrapper: str) -> Path:
 
     The plant's objects are the compiled engine's at one lane (``plant-<key>``, compiled here if no
     law has compiled them yet); the library is kept in ``pystep-<key>``, keyed by them and by
-    ``wrapper``. For the Python engine's plant in C (:mod:`sensorless_ctrl.engine.plant_step`).
+    ``wrapper``. For the Python engine's plant in C (:mod:`sensorless_ctrl.native.plant_step`).
 
     Raises:
         NotCompilableError: The plant's code does not trace on CasADi, or the C does not compile.
         MissingDependencyError: No C compiler.
     """
-    from sensorless_ctrl.engine.batched_c import compile_flags, plant_sources
+    from sensorless_ctrl.native.batched_c import compile_flags, plant_sources
 
     key = plant_key(plant, h_s, m, 1)
     root = cache_dir()

@@ -1,0 +1,85 @@
+"""Check that a refactoring leaves the study's outputs unchanged, bit for bit, on this machine.
+
+    python benchmarks/check_study.py                      # the full study against docs/study/
+    python benchmarks/check_study.py --quick --baseline main~3   # reproduce --quick, this tree and another
+
+Runs ``sensorless-ctrl reproduce`` (``--quick``: the reduced study) with this tree's package and
+compares its data files (and the report, but for its wall-time lines) with those of the
+documented study in ``docs/study/`` or, with ``--baseline REV``, with those of the same command
+run with that revision's package (a temporary git worktree, removed afterwards). Prints one line
+per file, ``same`` or ``DIFFERS``, and exits 1 if any differs. The chattering of the loops
+amplifies last-bit differences, so the check holds on one machine, not across machines.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from _baseline import worktree
+
+ROOT = Path(__file__).resolve().parents[1]
+FILES = (
+    "calibration.json",
+    "prediction.csv",
+    "identification.json",
+    "verdicts.json",
+    "region.json",
+    "sensitivity.csv",
+    "failures.json",
+    "report.md",
+)
+#: Lines of the report that hold a wall time (they differ between any two runs).
+TIMED = re.compile(r"wall time|\d+(\.\d+)? s\b.*(run|took|wall)|took \d", re.IGNORECASE)
+
+
+def reproduce(tree: Path, out: Path, quick: bool) -> None:
+    env = {**os.environ, "PYTHONPATH": str(tree), "MPLBACKEND": "Agg"}
+    cmd = [sys.executable, "-m", "sensorless_ctrl.cli", "reproduce", "--out", str(out), "--quiet"]
+    proc = subprocess.run([*cmd, *(["--quick"] if quick else [])], env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        sys.exit(f"reproduce failed in {tree}:\n{proc.stderr[-2000:]}")
+
+
+def text_of(path: Path, name: str) -> str:
+    text = path.read_text(encoding="utf-8")
+    if name == "report.md":  # the documented copy links its figures from docs/
+        text = text.replace("](study/figures/", "](figures/").removeprefix("#")
+        text = "\n".join(line for line in text.splitlines() if not TIMED.search(line))
+    return text
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="the reduced study (reproduce --quick)")
+    parser.add_argument("--baseline", default=None, help="a git revision to compare with (default: docs/study/)")
+    args = parser.parse_args()
+    if not args.baseline and args.quick:
+        parser.error("docs/study/ holds the full study: --quick needs --baseline REV")
+    with tempfile.TemporaryDirectory(prefix="sc-check-") as tmp:
+        mine = Path(tmp) / "mine"
+        print(f"reproducing{' --quick' if args.quick else ''} with this tree ...", flush=True)
+        reproduce(ROOT, mine, args.quick)
+        if args.baseline:
+            theirs = Path(tmp) / "theirs"
+            with worktree(args.baseline) as tree:
+                print(f"reproducing with {args.baseline} ...", flush=True)
+                reproduce(tree, theirs, args.quick)
+        else:
+            theirs = ROOT / "docs" / "study"
+        differ = 0
+        for name in FILES:
+            same = text_of(mine / name, name) == text_of(theirs / name, name)
+            differ += not same
+            print(f"{name:<22} {'same' if same else 'DIFFERS'}")
+        print(f"{len(FILES) - differ} of {len(FILES)} files the same as {args.baseline or 'docs/study/'}")
+    return 1 if differ else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
