@@ -1,10 +1,9 @@
-"""The ``sensorless-ctrl`` command line. Every command delegates to the library."""
+"""The ``sensorless-ctrl`` command line: each parser beside its handler; the handlers delegate to the library."""
 
 from __future__ import annotations
 
 import argparse
 import inspect
-import json
 import os
 import signal
 import sys
@@ -14,8 +13,6 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from sensorless_ctrl._workers import interruptible, signal_of
 from sensorless_ctrl.engine.select import ENGINES
 from sensorless_ctrl.errors import InvalidParameterError, OutputExistsError, SensorlessCtrlError
@@ -24,16 +21,84 @@ from sensorless_ctrl.progress import ProgressBar
 from sensorless_ctrl.references.defaults import PATH_KINDS
 
 if TYPE_CHECKING:  # pragma: no cover
-    from sensorless_ctrl.metrics import Metrics
+    pass
 
 __all__ = ["main"]
 
 
+# ------------------------------------------------------------ argument types
+def _float_arg(minimum: float, strict: bool) -> Callable[[str], float]:
+    """An argparse type: a number > minimum (``strict``) or >= minimum."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not (value > minimum if strict else value >= minimum):
+            raise argparse.ArgumentTypeError(f"{text!r} must be {'>' if strict else '>='} {minimum:g}")
+        return value
+
+    return parse
+
+
+def _workers(text: str) -> int | None:
+    """An argparse type: ``auto`` (every core, and never more workers than runs) or 1 to the core count."""
+    cores = os.cpu_count() or 1
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or not 1 <= value <= cores:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected 'auto' or a whole number from 1 to {cores} (the cores)")
+    return value
+
+
+_positive_float = _float_arg(0.0, strict=True)
+
+
+def _positive_int(text: str) -> int:
+    """An argparse type: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a whole number >= 1")
+    return value
+
+
+_nonnegative_float = _float_arg(0.0, strict=False)
+
+
+def _add_plugin(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--plugin",
+        action="append",
+        default=[],
+        metavar="FILE|MODULE",
+        help="import a module that registers laws (a .py file or a module name; repeat for several)",
+    )
+
+
+def _add_run(sub: Any) -> None:
+    p = sub.add_parser("run", help="simulate one scenario file", description="Simulate one scenario (TOML) file.")
+    p.add_argument("scenario", help="scenario file (.toml)")
+    p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
+    p.add_argument("--duration", type=_positive_float, help="override the scenario's duration [s]")
+    p.add_argument("--engine", choices=ENGINES, help="override the scenario's engine (auto: compiled if it compiles)")
+    p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_plugin(p)
+    p.set_defaults(func=_cmd_run)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
-    from sensorless_ctrl import plots
     from sensorless_ctrl.engine.select import EngineFallbackWarning
     from sensorless_ctrl.observers import observer_label
-    from sensorless_ctrl.outputs import staged_output, write_text_atomic
+    from sensorless_ctrl.outputs import staged_output
     from sensorless_ctrl.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
@@ -58,18 +123,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(f"note: {scenario.name}: its plant ran on Pinocchio from Python, not in C: {note}", file=sys.stderr)
         label = f"{scenario.spec.controller.name}+{observer_label(scenario.spec.observer.name)}"
         result = result.with_meta(label=label)
-        result.save(tmp / "result.npz")
-        result.save_csv(tmp / "result.csv")
-        metrics = scenario.metrics_of(result, warn=False)  # the table below says it
-        write_text_atomic(
-            tmp / "metrics.json",
-            json.dumps({"scenario": scenario.data, "wall_s": wall, "metrics": metrics.to_dict()}, indent=1),
-        )
-        fig_dir = tmp / "figures"
-        fig_dir.mkdir()
-        for kind in result.PLOTS:
-            plots.save_figure(result.plot(kind), fig_dir / f"{kind}.png")
-    print(_metrics_table(result.joint_names, metrics))
+        metrics = scenario.write_run(result, tmp, wall)
+    print(metrics.table(result.joint_names))
     engine = f"{result.meta.get('engine', '')} engine" + (
         ", plant in C" if result.meta.get("plant_step") == "c" else ""
     )
@@ -77,69 +132,55 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _metrics_table(joint_names: Sequence[str], metrics: Metrics) -> str:
-    d: dict[str, Any] = metrics.to_dict()
-    rows = [f"{'metric':<20}" + "".join(f"{name[:10]:>12}" for name in joint_names)]
-    for key in ("iae", "ise", "rms_after", "peak_after", "convergence_time_s", "effort", "rms_est_v_after"):
-        rows.append(f"{key:<20}" + "".join(f"{'-' if v is None else format(v, '.4g'):>12}" for v in d[key]))
-    if metrics.tool_iae_mm_s is not None:
-        rows.append(
-            f"tool position error: IAE {metrics.tool_iae_mm_s:.4g} mm·s, after {metrics.t_settle_s:g} s "
-            f"RMS {metrics.tool_rms_after_mm:.4g} mm, peak {metrics.tool_peak_after_mm:.4g} mm"
-        )
-    if not metrics.window_ok:
-        rows.append(
-            f"note: the 'after' window is {metrics.window_s:.3g} s long (from t_settle = {metrics.t_settle_s:g} s): "
-            "too short for its RMS and peak to mean much; run longer or lower [metrics] t_settle_s"
-        )
-    return "\n".join(rows)
-
-
-def _print_study(result: Any) -> None:
-    """What bench and reproduce print: the identification, Table 4 with the ratio row, the verdicts."""
-    from sensorless_ctrl.study.paper import DO, PAPER_TABLE4, STA
-
-    point = result.identification["identified"]
-    fit = result.identification["fit"]["all"]
-    lo, hi = point["noise_range_rad"]
-    print(
-        f"identified (unit-free ratios, {fit['dof']} dof): noise bound {point['noise_rad']:.2g} rad "
-        f"(95 % region {'0' if point['noise_range_includes_zero'] else f'{lo:.2g}'}-{hi:.2g}), offset scale "
-        f"{point['offset_scale']:.2g} (region {point['offset_scale_range'][0]:.2g}-"
-        f"{point['offset_scale_range'][1]:.2g})"
+def _add_bench(sub: Any) -> None:
+    p = sub.add_parser(
+        "bench",
+        help="the paper's reproduction (the study of reproduce --quick) with runs, figures and animations",
+        description="The paper's reproduction: the study of `reproduce --quick` (calibration, unit-free "
+        "identification of the noise bound and offset size, verdicts over conditions, where the claims hold), plus "
+        "both paths × {super-twisting + differentiator, DO-CTC} at the identified conditions, with histories, "
+        "figures and animations. Finished runs are kept in .OUT.partial as they end; interrupted (Ctrl-C, SIGTERM, "
+        "a crash), the same command resumes from them.",
     )
-    rose = result.absolute.get("rose", {})
-    if "ratio" in rose:
-        digits = int(result.spread.get("digits", 4))
-        worst = 100 * result.spread.get("worst_rel_spread", 0.0)
-        print(
-            f"Table 4 (rose; ours in the paper's units, x {rose['units_factor']:.3g}; {digits} digits, numerical "
-            f"spread up to {worst:.2g} %)"
-        )
-        print(f"{'row':<26}" + "".join(f"{'J' + str(j + 1):>9}" for j in range(5)))
-        for name, values, fmt in (
-            ("paper proposed", PAPER_TABLE4[STA], ".4f"),
-            ("paper DO-CTC", PAPER_TABLE4[DO], ".4f"),
-            ("ours proposed", rose["predicted_sta"], f".{digits}g"),
-            ("ours DO-CTC", rose["fitted_do_ctc"], f".{digits}g"),
-            ("ours proposed [rad·s]", rose["rows_rad_s"][STA]["mean"], f".{digits}g"),
-            ("ours DO-CTC [rad·s]", rose["rows_rad_s"][DO]["mean"], f".{digits}g"),
-            ("paper ratio", result.identification["paper_ratio"], ".3f"),
-            ("our ratio", rose["ratio"], f".{min(digits, 3)}g"),
-        ):
-            print(f"{name:<26}" + "".join(f"{format(v, fmt):>9}" for v in values))
-    print("verdicts at the identified conditions (fraction of runs, Wilson 95 % CI):")
-    for v in result.verdicts:
-        print(
-            f"  {v['path']:<7}{v['claim']:<22}{v['verdict']:<15}{100 * v['fraction']:5.1f} % of {v['n']} "
-            f"(95 % CI {100 * v['ci_low']:.0f}-{100 * v['ci_high']:.0f} %)"
-        )
-    print(f"where the claims hold: {result.region['summary']}")
+    p.add_argument("--out", default="bench-out", help="output folder (default: bench-out)")
+    p.add_argument(
+        "--duration",
+        type=_positive_float,
+        help="override the duration of every run [s] (below 3 s the convergence claims cannot be judged)",
+    )
+    p.add_argument(
+        "--all", action="store_true", help="add runs of every other controller, velocity estimator and Ts = 1 ms"
+    )
+    p.add_argument("--full-histories", action="store_true", help="store every sample in runs/ (default: every 1 ms)")
+    p.add_argument("--no-animation", action="store_true", help="skip the animations (one GIF per path)")
+    p.add_argument(
+        "--no-figures",
+        action="store_true",
+        help="tables, metrics, runs and report only: no PNG figures and no animations (the figures take most of a "
+        "short benchmark's time)",
+    )
+    p.add_argument(
+        "--conditions",
+        type=_positive_int,
+        help="Monte Carlo conditions per path (default: 24, as reproduce --quick); the prior, the map and the "
+        "scans scale with it",
+    )
+    p.add_argument("--workers", type=_workers, default=None, help="worker processes: 1 to the cores, or auto (default)")
+    p.add_argument(
+        "--engine",
+        choices=ENGINES,
+        help="simulation engine (default: auto, the compiled engine for every case that compiles, else Python)",
+    )
+    p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_plugin(p)
+    p.set_defaults(func=_cmd_bench)
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from sensorless_ctrl.study import StudyConfig
     from sensorless_ctrl.study.bench import run_bench
+    from sensorless_ctrl.study.report import study_summary
     from sensorless_ctrl.study.runs import iae_table
 
     start = time.perf_counter()
@@ -161,7 +202,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     )
     checkpoint("finished")
     bar.close()
-    _print_study(bench.study)
+    print(study_summary(bench.study))
     print("\nthe benchmark's runs at the identified conditions (IAE [rad·s]; no verdict at one condition):")
     print(iae_table(bench.runs))
     for r in bench.runs:
@@ -179,8 +220,32 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 1 if any(r.error for r in bench.runs) else 0
 
 
+def _add_reproduce(sub: Any) -> None:
+    p = sub.add_parser(
+        "reproduce",
+        help="the reproduction study of the paper",
+        description="Calibrate the paper's unstated offsets on DO-CTC, identify the noise bound and offset size "
+        "from the paper's unit-free IAE ratios, predict the proposed scheme's Table 4 row, test each claim over a "
+        "Monte Carlo of conditions, map where the claims hold, with numerical spread, sensitivity and failure "
+        "analysis.",
+    )
+    p.add_argument("--out", default="reproduce-out", help="output folder (default: reproduce-out)")
+    p.add_argument("--quick", action="store_true", help="the reduced study (fewer runs; the one bench runs)")
+    p.add_argument(
+        "--conditions",
+        type=_positive_int,
+        help="Monte Carlo conditions per path (default: 100, 24 with --quick); the prior, the map and the "
+        "scans scale with it",
+    )
+    p.add_argument("--workers", type=_workers, default=None, help="worker processes: 1 to the cores, or auto (default)")
+    p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_reproduce)
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from sensorless_ctrl.study import StudyConfig, run_study
+    from sensorless_ctrl.study.report import study_summary
 
     start = time.perf_counter()
     config = StudyConfig.reduced() if args.quick else StudyConfig()
@@ -190,10 +255,16 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     result = run_study(args.out, config, args.workers, args.force, progress=bar.update)
     checkpoint("finished")
     bar.close()
-    _print_study(result)
+    print(study_summary(result))
     print(f"\nreport: {Path(args.out) / 'report.md'}")
     print(f"reproduce wall time: {time.perf_counter() - start:.1f} s")
     return 0
+
+
+def _add_list(sub: Any) -> None:
+    p = sub.add_parser("list", help="robots, paths, observers and controllers", description="List what is registered.")
+    _add_plugin(p)
+    p.set_defaults(func=_cmd_list)
 
 
 def _signature(cls: type) -> str:
@@ -227,45 +298,50 @@ def _cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_schema(args: argparse.Namespace) -> int:
-    from sensorless_ctrl.outputs import write_text_atomic
-    from sensorless_ctrl.scenario_schema import json_schema_text
-
-    if args.out is None:
-        sys.stdout.write(json_schema_text())
-        return 0
-    out = Path(args.out)
-    if out.is_dir():
-        raise InvalidParameterError("--out", args.out, "a file path (this is a folder)")
-    write_text_atomic(out, json_schema_text())
-    print(f"wrote {out}")
-    return 0
-
-
-def _cmd_check(args: argparse.Namespace) -> int:
-    from sensorless_ctrl.check import check_robot
-
-    report = check_robot(args.robot, args.tool, args.duration, engine=args.engine)
-    print(report.table())
-    return 0 if report.served else 1
-
-
-def _cmd_animate(args: argparse.Namespace) -> int:
-    from sensorless_ctrl.animation import animate
-
-    out = Path(args.out)
-    if out.suffix.lower() not in (".gif", ".mp4"):
-        raise InvalidParameterError("--out", str(out), "a file name ending in .gif or .mp4")
-    if out.is_dir():
-        raise InvalidParameterError("--out", str(out), "a file, not a folder")
-    if out.exists() and not args.force:
-        raise OutputExistsError("--out", str(out), hint="pass --force to replace it")
-    results, robot = _results_and_robot(args)
-    info = animate(results, out, robot=robot, fps=args.fps, max_frames=args.max_frames)
-    print(
-        f"wrote {info.path}: {info.frames} frames at {info.fps:g} fps, {info.bytes / 1e6:.2f} MB, "
-        f"{info.geometry} geometry, in {info.seconds:.1f} s"
+def _add_reference(sub: Any) -> None:
+    p = sub.add_parser(
+        "reference", help="write a joint reference to CSV", description="IK of a default path to a joint reference CSV."
     )
+    p.add_argument("--path", choices=PATH_KINDS, required=True)
+    p.add_argument("--robot", default="catalyst5", help="robot name or URDF path (default: catalyst5)")
+    p.add_argument("--tool", default=None, help="tool frame (default: an end-effector frame of the model)")
+    p.add_argument("--duration", type=_positive_float, default=10.0, help="duration [s] (default 10)")
+    p.add_argument("--dt", type=_positive_float, default=1e-3, help="sample step of the CSV [s] (default 1e-3)")
+    p.add_argument("--out", required=True, help="CSV file to write")
+    p.add_argument("--plot", action="store_true", help="also write figures of the path and joint references")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_reference)
+
+
+def _cmd_reference(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.references.defaults import make_reference
+    from sensorless_ctrl.robot import load_robot
+
+    out = Path(args.out)
+    if out.is_dir():  # checked before the IK, not after it
+        raise InvalidParameterError("--out", str(out), "a file name; this is a folder")
+    if args.dt > 0.5 * args.duration:
+        half = 0.5 * args.duration
+        raise InvalidParameterError("--dt", args.dt, f"at most half the duration, {half:g} s (3 samples)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    robot = load_robot(args.robot, args.tool)
+    bar = ProgressBar(f"reference {args.path}: IK", enabled=not args.quiet)
+    ref = make_reference(robot, args.path, args.duration, bar.update)
+    bar.close()
+    rows = ref.write_csv(out, args.dt)
+    print(ref.feasibility().table())
+    print(f"wrote {rows} samples to {out}")
+    if args.plot:
+        import numpy as np
+
+        from sensorless_ctrl import plots
+
+        t = np.arange(0.0, args.duration + 0.5 * args.dt, args.dt)
+        fig_path = out.with_suffix(".png")
+        joints_path = fig_path.with_name(fig_path.stem + "_joints.png")
+        plots.save_figure(ref.plot(t, "joints", f"{args.path} on {robot.name}: joint references"), joints_path)
+        plots.save_figure(ref.plot(t, "tool", f"{args.path} on {robot.name}"), fig_path)
+        print(f"figures: {fig_path} and {joints_path}")
     return 0
 
 
@@ -296,6 +372,60 @@ def _results_and_robot(args: argparse.Namespace) -> tuple[list[Any], Any]:
     return results, robot
 
 
+def _add_animate(sub: Any) -> None:
+    p = sub.add_parser(
+        "animate",
+        help="animate saved runs (GIF or MP4)",
+        description="Animate one saved run (result.npz of `run`), or several side by side: the arm, the reference "
+        "path, the traced tool path and a time and error readout.",
+    )
+    p.add_argument("results", nargs="+", help="result .npz files (several: side by side, same robot and times)")
+    p.add_argument("--out", required=True, help="the animation: .gif (pillow) or .mp4 (needs ffmpeg)")
+    p.add_argument("--fps", type=_positive_float, default=10.0, help="frames per second (default 10, real time)")
+    p.add_argument("--max-frames", type=int, default=150, help="at most this many frames (default 150)")
+    p.add_argument("--robot", default=None, help="robot name or URDF (default: the one the result names)")
+    p.add_argument("--tool", default=None, help="tool frame (of --robot, or of the result's robot)")
+    p.add_argument("--force", action="store_true", help="replace an existing file")
+    p.set_defaults(func=_cmd_animate)
+
+
+def _cmd_animate(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.animation import animate
+
+    out = Path(args.out)
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        raise InvalidParameterError("--out", str(out), "a file name ending in .gif or .mp4")
+    if out.is_dir():
+        raise InvalidParameterError("--out", str(out), "a file, not a folder")
+    if out.exists() and not args.force:
+        raise OutputExistsError("--out", str(out), hint="pass --force to replace it")
+    results, robot = _results_and_robot(args)
+    info = animate(results, out, robot=robot, fps=args.fps, max_frames=args.max_frames)
+    print(
+        f"wrote {info.path}: {info.frames} frames at {info.fps:g} fps, {info.bytes / 1e6:.2f} MB, "
+        f"{info.geometry} geometry, in {info.seconds:.1f} s"
+    )
+    return 0
+
+
+def _add_view(sub: Any) -> None:
+    p = sub.add_parser(
+        "view",
+        help="replay saved runs in the browser (3D, needs .[viz])",
+        description="Replay saved runs in a 3D viewer in the browser (MeshCat's): served from this process on "
+        "localhost until Ctrl-C, or written with --html as one self-contained page. Needs pip install -e '.[viz]'.",
+    )
+    p.add_argument("results", nargs="+", help="result .npz files (several: side by side)")
+    p.add_argument("--html", default=None, help="write the replay to this .html file instead of serving it")
+    p.add_argument("--fps", type=_positive_float, default=30.0, help="frames per second of the replay (default 30)")
+    p.add_argument("--port", type=int, default=0, help="port to serve on (default: any free one)")
+    p.add_argument("--no-browser", action="store_true", help="do not open a browser, only print the address")
+    p.add_argument("--robot", default=None, help="robot name or URDF (default: the one the result names)")
+    p.add_argument("--tool", default=None, help="tool frame (of --robot, or of the result's robot)")
+    p.add_argument("--force", action="store_true", help="replace an existing --html file")
+    p.set_defaults(func=_cmd_view)
+
+
 def _cmd_view(args: argparse.Namespace) -> int:
     from sensorless_ctrl.viewer import replay_html, serve, write_html
 
@@ -315,110 +445,74 @@ def _cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_reference(args: argparse.Namespace) -> int:
-    from sensorless_ctrl.outputs import atomic_file
-    from sensorless_ctrl.references.defaults import make_reference
-    from sensorless_ctrl.robot import load_robot
-
-    out = Path(args.out)
-    if out.is_dir():  # checked before the IK, not after it
-        raise InvalidParameterError("--out", str(out), "a file name; this is a folder")
-    if args.dt > 0.5 * args.duration:
-        half = 0.5 * args.duration
-        raise InvalidParameterError("--dt", args.dt, f"at most half the duration, {half:g} s (3 samples)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    robot = load_robot(args.robot, args.tool)
-    bar = ProgressBar(f"reference {args.path}: IK", enabled=not args.quiet)
-    ref = make_reference(robot, args.path, args.duration, bar.update)
-    bar.close()
-    t = np.arange(0.0, args.duration + 0.5 * args.dt, args.dt)
-    xyz = ref.tool_position(t)
-    theta, dtheta, ddtheta = ref.coordinates(t)
-    n = robot.nv
-    header = ["t", "x_d", "y_d", "z_d"] + [f"q{j + 1}" for j in range(n)] + [f"dq{j + 1}" for j in range(n)]
-    header += [f"ddq{j + 1}" for j in range(n)]
-    with atomic_file(out) as tmp:
-        np.savetxt(
-            tmp,
-            np.hstack([t[:, None], xyz, theta, dtheta, ddtheta]),
-            delimiter=",",
-            header=",".join(header),
-            comments="",
-            fmt="%.12g",
-        )
-    print(ref.feasibility().table())
-    print(f"wrote {len(t)} samples to {out}")
-    if args.plot:
-        from sensorless_ctrl import plots
-
-        fig_path = out.with_suffix(".png")
-        joints_path = fig_path.with_name(fig_path.stem + "_joints.png")
-        plots.save_figure(ref.plot(t, "joints", f"{args.path} on {robot.name}: joint references"), joints_path)
-        plots.save_figure(ref.plot(t, "tool", f"{args.path} on {robot.name}"), fig_path)
-        print(f"figures: {fig_path} and {joints_path}")
-    return 0
-
-
-def _cmd_export(args: argparse.Namespace) -> int:
-    from sensorless_ctrl.outputs import staged_output
-    from sensorless_ctrl.robot import load_robot
-    from sensorless_ctrl.symbolic import export_robot
-
-    formats = ("casadi", "c") if args.format == "both" else (args.format,)
-    what = [w.strip() for w in args.what.split(",") if w.strip()]
-    out = Path(args.out)
-    if args.scenario:
-        from sensorless_ctrl.scenario import load_scenario
-        from sensorless_ctrl.symbolic import export_scenario
-
-        scenario = load_scenario(args.scenario)
-        with staged_output(out, args.force) as tmp:
-            exported = export_scenario(scenario, tmp, what, formats)
-    else:
-        robot = load_robot(args.robot)
-        if args.payload:
-            robot = robot.with_payload(args.payload)
-        with staged_output(out, args.force) as tmp:
-            exported = export_robot(robot, tmp, what, formats, args.dt)
-    for e in exported:
-        files = [p.name for p in (e.casadi_file, e.c_file, e.library) if p is not None]
-        print(f"{e.name:<22} {' '.join(files)}")
-    print(f"wrote {len(exported)} functions to {out} (see {out / 'README.md'})")
-    return 0
-
-
-def _cmd_deploy(args: argparse.Namespace) -> int:
-    from sensorless_ctrl.deploy import AGREEMENT, deploy
-
-    start = time.perf_counter()
-    package = deploy(
-        args.scenario,
-        args.out,
-        record_s=None if args.no_recording else args.record_s,
-        engine=args.engine,
-        build=not args.no_build,
-        force=args.force,
+def _add_check(sub: Any) -> None:
+    p = sub.add_parser(
+        "check",
+        help="can the defaults serve this arm?",
+        description="Tool frame, locked joints, default path, scaled gains and a short closed-loop run per "
+        "controller for one arm; exits 1 when the default sensorless loop does not hold its error below 5 mrad.",
     )
-    out = Path(args.out)
-    velocity = ", v_meas" if package.reads_velocity else ""
-    print(
-        f"{package.observer} + {package.controller}: ctrl_step(t, q_meas{velocity}, q_ref, dq_ref, ddq_ref) -> tau "
-        f"every {package.Ts_s:g} s; {package.nq} coordinates, {package.nv} torques"
+    p.add_argument("robot", help="robot name or URDF path")
+    p.add_argument("--tool", default=None, help="tool frame (default: an end-effector frame of the model)")
+    p.add_argument("--duration", type=_positive_float, default=2.0, help="length of each run [s] (default 2)")
+    p.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="python",
+        help="engine of the runs (default python: short runs of a new arm cost less than compiling them)",
     )
-    report = package.replay
-    if report is not None:
-        verdict = "agrees"
-        if report.first_sample >= 0:
-            verdict = f"{report.samples_above} samples beyond {AGREEMENT:g}, the first at sample {report.first_sample}"
-        print(
-            f"replay of recording.bin ({report.samples} samples, {args.engine} engine): max |tau_C - tau_sim| = "
-            f"{report.max_abs_nm:.2g} N·m, {report.relative:.2g} of max |tau| ({verdict})"
-        )
-    then = "make && ./replay && ./timing"
-    if args.no_recording:
-        then = "make (no recording.bin: replay and timing take one, see write_recording)"
-    print(f"wrote {out} in {time.perf_counter() - start:.1f} s: cd {out} && {then}")
-    return 0
+    _add_plugin(p)
+    p.set_defaults(func=_cmd_check)
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.check import check_robot
+
+    report = check_robot(args.robot, args.tool, args.duration, engine=args.engine)
+    print(report.table())
+    return 0 if report.served else 1
+
+
+def _add_sweep(sub: Any) -> None:
+    p = sub.add_parser(
+        "sweep",
+        help="Monte Carlo robustness sweep",
+        description="N runs of one or more scenarios with parameters sampled by a Latin hypercube; "
+        "resumes an interrupted sweep in the same --out.",
+    )
+    p.add_argument("scenario", nargs="+", help="scenario file(s); every one runs on the same sampled cases")
+    p.add_argument("--n", type=int, required=True, help="runs per scenario")
+    p.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="KEY=LOW:HIGH",
+        help="a scenario key to vary, e.g. plant.payload.masses_kg[1]=0:1 (repeatable)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the sampling and of the runs' noise")
+    p.add_argument("--workers", type=_workers, default=None, help="local processes: 1 to the cores, or auto (default)")
+    p.add_argument("--scheduler", default=None, help="address of a Dask scheduler, e.g. tcp://host:8786")
+    p.add_argument(
+        "--lanes",
+        type=int,
+        choices=[1, 2, 4, 8],
+        default=None,
+        help="compiled runs advanced together per core, SIMD across runs (default: one vector register, "
+        "4 with AVX2; results do not depend on it)",
+    )
+    p.add_argument(
+        "--histories",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also store each run's histories, every N samples, beside its record (default 0: metrics only)",
+    )
+    p.add_argument("--duration", type=_positive_float, help="override every scenario's duration [s]")
+    p.add_argument("--engine", choices=ENGINES, help="override every scenario's engine (auto: compiled if it compiles)")
+    p.add_argument("--out", required=True, help="output folder (an existing one of the same sweep is resumed)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_plugin(p)
+    p.set_defaults(func=_cmd_sweep)
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
@@ -470,6 +564,33 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_tune(sub: Any) -> None:
+    p = sub.add_parser(
+        "tune",
+        help="tune controller gains",
+        description="Minimise IAE + w·effort over a few payload/disturbance cases (bounded Nelder-Mead).",
+    )
+    p.add_argument("scenario", help="scenario file whose controller is tuned")
+    p.add_argument("--params", required=True, help="comma-separated gains, e.g. a,b,c or kp,observer.L")
+    p.add_argument("--budget", type=int, required=True, help="number of objective evaluations")
+    p.add_argument(
+        "--bounds",
+        action="append",
+        default=[],
+        metavar="NAME=LOW:HIGH",
+        help="bounds of a gain (default: a decade either side of the start)",
+    )
+    p.add_argument("--effort-weight", type=_nonnegative_float, default=1e-5, help="weight of ∫τ² dt (default 1e-5)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the cases' noise and the initial simplex")
+    p.add_argument("--duration", type=_positive_float, help="override the scenario's duration [s]")
+    p.add_argument("--single-case", action="store_true", help="tune on the scenario alone (no robust cases)")
+    p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
+    p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_plugin(p)
+    p.set_defaults(func=_cmd_tune)
+
+
 def _cmd_tune(args: argparse.Namespace) -> int:
     from sensorless_ctrl.outputs import staged_output
     from sensorless_ctrl.scenario import load_scenario
@@ -511,320 +632,55 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
-def _float_arg(minimum: float, strict: bool) -> Callable[[str], float]:
-    """An argparse type: a number > minimum (``strict``) or >= minimum."""
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not (value > minimum if strict else value >= minimum):
-            raise argparse.ArgumentTypeError(f"{text!r} must be {'>' if strict else '>='} {minimum:g}")
-        return value
-
-    return parse
-
-
-def _workers(text: str) -> int | None:
-    """An argparse type: ``auto`` (every core, and never more workers than runs) or 1 to the core count."""
-    cores = os.cpu_count() or 1
-    if text.strip().lower() == "auto":
-        return None
-    try:
-        value = int(text)
-    except ValueError:
-        value = None
-    if value is None or not 1 <= value <= cores:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected 'auto' or a whole number from 1 to {cores} (the cores)")
-    return value
-
-
-_positive_float = _float_arg(0.0, strict=True)
-
-
-def _positive_int(text: str) -> int:
-    """An argparse type: a whole number >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a whole number >= 1")
-    return value
-
-
-_nonnegative_float = _float_arg(0.0, strict=False)
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``sensorless-ctrl``."""
-    parser = argparse.ArgumentParser(
-        prog="sensorless-ctrl",
-        description="Speed-sensorless robot motion control on Pinocchio: simulate, compare, report.",
-    )
-    sub = parser.add_subparsers(dest="command", required=True)
-    _add_run(sub)
-    _add_bench(sub)
-    _add_reproduce(sub)
-    _add_list(sub)
-    _add_reference(sub)
-    _add_animate(sub)
-    _add_view(sub)
-    _add_check(sub)
-    _add_sweep(sub)
-    _add_tune(sub)
-    _add_export(sub)
-    _add_deploy(sub)
-    _add_schema(sub)
-    return parser
-
-
-def _add_plugin(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--plugin",
-        action="append",
-        default=[],
-        metavar="FILE|MODULE",
-        help="import a module that registers laws (a .py file or a module name; repeat for several)",
-    )
-
-
-def _add_run(sub: Any) -> None:
-    p = sub.add_parser("run", help="simulate one scenario file", description="Simulate one scenario (TOML) file.")
-    p.add_argument("scenario", help="scenario file (.toml)")
-    p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
-    p.add_argument("--duration", type=_positive_float, help="override the scenario's duration [s]")
-    p.add_argument("--engine", choices=ENGINES, help="override the scenario's engine (auto: compiled if it compiles)")
-    p.add_argument("--force", action="store_true", help="replace an existing output folder")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    _add_plugin(p)
-    p.set_defaults(func=_cmd_run)
-
-
-def _add_bench(sub: Any) -> None:
+def _add_export(sub: Any) -> None:
     p = sub.add_parser(
-        "bench",
-        help="the paper's reproduction (the study of reproduce --quick) with runs, figures and animations",
-        description="The paper's reproduction: the study of `reproduce --quick` (calibration, unit-free "
-        "identification of the noise bound and offset size, verdicts over conditions, where the claims hold), plus "
-        "both paths × {super-twisting + differentiator, DO-CTC} at the identified conditions, with histories, "
-        "figures and animations. Finished runs are kept in .OUT.partial as they end; interrupted (Ctrl-C, SIGTERM, "
-        "a crash), the same command resumes from them.",
-    )
-    p.add_argument("--out", default="bench-out", help="output folder (default: bench-out)")
-    p.add_argument(
-        "--duration",
-        type=_positive_float,
-        help="override the duration of every run [s] (below 3 s the convergence claims cannot be judged)",
+        "export",
+        help="CasADi export of the dynamics and control laws",
+        description="Write CasADi functions (.casadi) and/or compiled C (.c, .so) of a robot's dynamics and laws.",
     )
     p.add_argument(
-        "--all", action="store_true", help="add runs of every other controller, velocity estimator and Ts = 1 ms"
-    )
-    p.add_argument("--full-histories", action="store_true", help="store every sample in runs/ (default: every 1 ms)")
-    p.add_argument("--no-animation", action="store_true", help="skip the animations (one GIF per path)")
-    p.add_argument(
-        "--no-figures",
-        action="store_true",
-        help="tables, metrics, runs and report only: no PNG figures and no animations (the figures take most of a "
-        "short benchmark's time)",
-    )
-    p.add_argument(
-        "--conditions",
-        type=_positive_int,
-        help="Monte Carlo conditions per path (default: 24, as reproduce --quick); the prior, the map and the "
-        "scans scale with it",
-    )
-    p.add_argument("--workers", type=_workers, default=None, help="worker processes: 1 to the cores, or auto (default)")
-    p.add_argument(
-        "--engine",
-        choices=ENGINES,
-        help="simulation engine (default: auto, the compiled engine for every case that compiles, else Python)",
-    )
-    p.add_argument("--force", action="store_true", help="replace an existing output folder")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    _add_plugin(p)
-    p.set_defaults(func=_cmd_bench)
-
-
-def _add_reproduce(sub: Any) -> None:
-    p = sub.add_parser(
-        "reproduce",
-        help="the reproduction study of the paper",
-        description="Calibrate the paper's unstated offsets on DO-CTC, identify the noise bound and offset size "
-        "from the paper's unit-free IAE ratios, predict the proposed scheme's Table 4 row, test each claim over a "
-        "Monte Carlo of conditions, map where the claims hold, with numerical spread, sensitivity and failure "
-        "analysis.",
-    )
-    p.add_argument("--out", default="reproduce-out", help="output folder (default: reproduce-out)")
-    p.add_argument("--quick", action="store_true", help="the reduced study (fewer runs; the one bench runs)")
-    p.add_argument(
-        "--conditions",
-        type=_positive_int,
-        help="Monte Carlo conditions per path (default: 100, 24 with --quick); the prior, the map and the "
-        "scans scale with it",
-    )
-    p.add_argument("--workers", type=_workers, default=None, help="worker processes: 1 to the cores, or auto (default)")
-    p.add_argument("--force", action="store_true", help="replace an existing output folder")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_reproduce)
-
-
-def _add_list(sub: Any) -> None:
-    p = sub.add_parser("list", help="robots, paths, observers and controllers", description="List what is registered.")
-    _add_plugin(p)
-    p.set_defaults(func=_cmd_list)
-
-
-def _add_reference(sub: Any) -> None:
-    p = sub.add_parser(
-        "reference", help="write a joint reference to CSV", description="IK of a default path to a joint reference CSV."
-    )
-    p.add_argument("--path", choices=PATH_KINDS, required=True)
-    p.add_argument("--robot", default="catalyst5", help="robot name or URDF path (default: catalyst5)")
-    p.add_argument("--tool", default=None, help="tool frame (default: an end-effector frame of the model)")
-    p.add_argument("--duration", type=_positive_float, default=10.0, help="duration [s] (default 10)")
-    p.add_argument("--dt", type=_positive_float, default=1e-3, help="sample step of the CSV [s] (default 1e-3)")
-    p.add_argument("--out", required=True, help="CSV file to write")
-    p.add_argument("--plot", action="store_true", help="also write figures of the path and joint references")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_reference)
-
-
-def _add_animate(sub: Any) -> None:
-    p = sub.add_parser(
-        "animate",
-        help="animate saved runs (GIF or MP4)",
-        description="Animate one saved run (result.npz of `run`), or several side by side: the arm, the reference "
-        "path, the traced tool path and a time and error readout.",
-    )
-    p.add_argument("results", nargs="+", help="result .npz files (several: side by side, same robot and times)")
-    p.add_argument("--out", required=True, help="the animation: .gif (pillow) or .mp4 (needs ffmpeg)")
-    p.add_argument("--fps", type=_positive_float, default=10.0, help="frames per second (default 10, real time)")
-    p.add_argument("--max-frames", type=int, default=150, help="at most this many frames (default 150)")
-    p.add_argument("--robot", default=None, help="robot name or URDF (default: the one the result names)")
-    p.add_argument("--tool", default=None, help="tool frame (of --robot, or of the result's robot)")
-    p.add_argument("--force", action="store_true", help="replace an existing file")
-    p.set_defaults(func=_cmd_animate)
-
-
-def _add_view(sub: Any) -> None:
-    p = sub.add_parser(
-        "view",
-        help="replay saved runs in the browser (3D, needs .[viz])",
-        description="Replay saved runs in a 3D viewer in the browser (MeshCat's): served from this process on "
-        "localhost until Ctrl-C, or written with --html as one self-contained page. Needs pip install -e '.[viz]'.",
-    )
-    p.add_argument("results", nargs="+", help="result .npz files (several: side by side)")
-    p.add_argument("--html", default=None, help="write the replay to this .html file instead of serving it")
-    p.add_argument("--fps", type=_positive_float, default=30.0, help="frames per second of the replay (default 30)")
-    p.add_argument("--port", type=int, default=0, help="port to serve on (default: any free one)")
-    p.add_argument("--no-browser", action="store_true", help="do not open a browser, only print the address")
-    p.add_argument("--robot", default=None, help="robot name or URDF (default: the one the result names)")
-    p.add_argument("--tool", default=None, help="tool frame (of --robot, or of the result's robot)")
-    p.add_argument("--force", action="store_true", help="replace an existing --html file")
-    p.set_defaults(func=_cmd_view)
-
-
-def _add_check(sub: Any) -> None:
-    p = sub.add_parser(
-        "check",
-        help="can the defaults serve this arm?",
-        description="Tool frame, locked joints, default path, scaled gains and a short closed-loop run per "
-        "controller for one arm; exits 1 when the default sensorless loop does not hold its error below 5 mrad.",
-    )
-    p.add_argument("robot", help="robot name or URDF path")
-    p.add_argument("--tool", default=None, help="tool frame (default: an end-effector frame of the model)")
-    p.add_argument("--duration", type=_positive_float, default=2.0, help="length of each run [s] (default 2)")
-    p.add_argument(
-        "--engine",
-        choices=ENGINES,
-        default="python",
-        help="engine of the runs (default python: short runs of a new arm cost less than compiling them)",
-    )
-    _add_plugin(p)
-    p.set_defaults(func=_cmd_check)
-
-
-def _add_sweep(sub: Any) -> None:
-    p = sub.add_parser(
-        "sweep",
-        help="Monte Carlo robustness sweep",
-        description="N runs of one or more scenarios with parameters sampled by a Latin hypercube; "
-        "resumes an interrupted sweep in the same --out.",
-    )
-    p.add_argument("scenario", nargs="+", help="scenario file(s); every one runs on the same sampled cases")
-    p.add_argument("--n", type=int, required=True, help="runs per scenario")
-    p.add_argument(
-        "--vary",
-        action="append",
-        default=[],
-        metavar="KEY=LOW:HIGH",
-        help="a scenario key to vary, e.g. plant.payload.masses_kg[1]=0:1 (repeatable)",
-    )
-    p.add_argument("--seed", type=int, default=0, help="seed of the sampling and of the runs' noise")
-    p.add_argument("--workers", type=_workers, default=None, help="local processes: 1 to the cores, or auto (default)")
-    p.add_argument("--scheduler", default=None, help="address of a Dask scheduler, e.g. tcp://host:8786")
-    p.add_argument(
-        "--lanes",
-        type=int,
-        choices=[1, 2, 4, 8],
+        "--scenario",
         default=None,
-        help="compiled runs advanced together per core, SIMD across runs (default: one vector register, "
-        "4 with AVX2; results do not depend on it)",
+        help="export this scenario's own observer and controller (plugin laws included), with its robot, "
+        "gains and sample time, instead of the paper's laws on --robot",
     )
-    p.add_argument(
-        "--histories",
-        type=int,
-        default=0,
-        metavar="N",
-        help="also store each run's histories, every N samples, beside its record (default 0: metrics only)",
-    )
-    p.add_argument("--duration", type=_positive_float, help="override every scenario's duration [s]")
-    p.add_argument("--engine", choices=ENGINES, help="override every scenario's engine (auto: compiled if it compiles)")
-    p.add_argument("--out", required=True, help="output folder (an existing one of the same sweep is resumed)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    _add_plugin(p)
-    p.set_defaults(func=_cmd_sweep)
-
-
-def _add_tune(sub: Any) -> None:
-    p = sub.add_parser(
-        "tune",
-        help="tune controller gains",
-        description="Minimise IAE + w·effort over a few payload/disturbance cases (bounded Nelder-Mead).",
-    )
-    p.add_argument("scenario", help="scenario file whose controller is tuned")
-    p.add_argument("--params", required=True, help="comma-separated gains, e.g. a,b,c or kp,observer.L")
-    p.add_argument("--budget", type=int, required=True, help="number of objective evaluations")
-    p.add_argument(
-        "--bounds",
-        action="append",
-        default=[],
-        metavar="NAME=LOW:HIGH",
-        help="bounds of a gain (default: a decade either side of the start)",
-    )
-    p.add_argument("--effort-weight", type=_nonnegative_float, default=1e-5, help="weight of ∫τ² dt (default 1e-5)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the cases' noise and the initial simplex")
-    p.add_argument("--duration", type=_positive_float, help="override the scenario's duration [s]")
-    p.add_argument("--single-case", action="store_true", help="tune on the scenario alone (no robust cases)")
+    p.add_argument("--robot", default="catalyst5", help="robot name or URDF path (default: catalyst5)")
+    p.add_argument("--payload", type=_nonnegative_float, default=0.0, help="payload at the tool [kg]")
+    p.add_argument("--what", default="dynamics,controllers", help="dynamics, controllers or both (comma-separated)")
+    p.add_argument("--format", choices=["casadi", "c", "both"], default="both")
+    p.add_argument("--dt", type=_positive_float, default=1e-4, help="sample time of the control laws [s]")
     p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_plugin(p)
-    p.set_defaults(func=_cmd_tune)
+    p.set_defaults(func=_cmd_export)
 
 
-def _add_schema(sub: Any) -> None:
-    p = sub.add_parser(
-        "schema",
-        help="the JSON Schema of scenario files",
-        description="Print (or write) the JSON Schema of scenario files, for editors that complete and check "
-        "TOML against a schema (e.g. Taplo / Even Better TOML: put '#:schema ./scenario.schema.json' "
-        "on a scenario file's first line).",
-    )
-    p.add_argument("--out", help="write it to this file instead of printing it")
-    p.set_defaults(func=_cmd_schema)
+def _cmd_export(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.outputs import staged_output
+    from sensorless_ctrl.robot import load_robot
+    from sensorless_ctrl.symbolic import export_robot
+
+    formats = ("casadi", "c") if args.format == "both" else (args.format,)
+    what = [w.strip() for w in args.what.split(",") if w.strip()]
+    out = Path(args.out)
+    if args.scenario:
+        from sensorless_ctrl.scenario import load_scenario
+        from sensorless_ctrl.symbolic import export_scenario
+
+        scenario = load_scenario(args.scenario)
+        with staged_output(out, args.force) as tmp:
+            exported = export_scenario(scenario, tmp, what, formats)
+    else:
+        robot = load_robot(args.robot)
+        if args.payload:
+            robot = robot.with_payload(args.payload)
+        with staged_output(out, args.force) as tmp:
+            exported = export_robot(robot, tmp, what, formats, args.dt)
+    for e in exported:
+        files = [p.name for p in (e.casadi_file, e.c_file, e.library) if p is not None]
+        print(f"{e.name:<22} {' '.join(files)}")
+    print(f"wrote {len(exported)} functions to {out} (see {out / 'README.md'})")
+    return 0
 
 
 def _add_deploy(sub: Any) -> None:
@@ -852,27 +708,89 @@ def _add_deploy(sub: Any) -> None:
     p.set_defaults(func=_cmd_deploy)
 
 
-def _add_export(sub: Any) -> None:
+def _cmd_deploy(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.deploy import AGREEMENT, deploy
+
+    start = time.perf_counter()
+    package = deploy(
+        args.scenario,
+        args.out,
+        record_s=None if args.no_recording else args.record_s,
+        engine=args.engine,
+        build=not args.no_build,
+        force=args.force,
+    )
+    out = Path(args.out)
+    velocity = ", v_meas" if package.reads_velocity else ""
+    print(
+        f"{package.observer} + {package.controller}: ctrl_step(t, q_meas{velocity}, q_ref, dq_ref, ddq_ref) -> tau "
+        f"every {package.Ts_s:g} s; {package.nq} coordinates, {package.nv} torques"
+    )
+    report = package.replay
+    if report is not None:
+        verdict = "agrees"
+        if report.first_sample >= 0:
+            verdict = f"{report.samples_above} samples beyond {AGREEMENT:g}, the first at sample {report.first_sample}"
+        print(
+            f"replay of recording.bin ({report.samples} samples, {args.engine} engine): max |tau_C - tau_sim| = "
+            f"{report.max_abs_nm:.2g} N·m, {report.relative:.2g} of max |tau| ({verdict})"
+        )
+    then = "make && ./replay && ./timing"
+    if args.no_recording:
+        then = "make (no recording.bin: replay and timing take one, see write_recording)"
+    print(f"wrote {out} in {time.perf_counter() - start:.1f} s: cd {out} && {then}")
+    return 0
+
+
+def _add_schema(sub: Any) -> None:
     p = sub.add_parser(
-        "export",
-        help="CasADi export of the dynamics and control laws",
-        description="Write CasADi functions (.casadi) and/or compiled C (.c, .so) of a robot's dynamics and laws.",
+        "schema",
+        help="the JSON Schema of scenario files",
+        description="Print (or write) the JSON Schema of scenario files, for editors that complete and check "
+        "TOML against a schema (e.g. Taplo / Even Better TOML: put '#:schema ./scenario.schema.json' "
+        "on a scenario file's first line).",
     )
-    p.add_argument(
-        "--scenario",
-        default=None,
-        help="export this scenario's own observer and controller (plugin laws included), with its robot, "
-        "gains and sample time, instead of the paper's laws on --robot",
+    p.add_argument("--out", help="write it to this file instead of printing it")
+    p.set_defaults(func=_cmd_schema)
+
+
+def _cmd_schema(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.outputs import write_text_atomic
+    from sensorless_ctrl.scenario_schema import json_schema_text
+
+    if args.out is None:
+        sys.stdout.write(json_schema_text())
+        return 0
+    out = Path(args.out)
+    if out.is_dir():
+        raise InvalidParameterError("--out", args.out, "a file path (this is a folder)")
+    write_text_atomic(out, json_schema_text())
+    print(f"wrote {out}")
+    return 0
+
+
+# ------------------------------------------------------------ the parser and the entry point
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``sensorless-ctrl``."""
+    parser = argparse.ArgumentParser(
+        prog="sensorless-ctrl",
+        description="Speed-sensorless robot motion control on Pinocchio: simulate, compare, report.",
     )
-    p.add_argument("--robot", default="catalyst5", help="robot name or URDF path (default: catalyst5)")
-    p.add_argument("--payload", type=_nonnegative_float, default=0.0, help="payload at the tool [kg]")
-    p.add_argument("--what", default="dynamics,controllers", help="dynamics, controllers or both (comma-separated)")
-    p.add_argument("--format", choices=["casadi", "c", "both"], default="both")
-    p.add_argument("--dt", type=_positive_float, default=1e-4, help="sample time of the control laws [s]")
-    p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
-    p.add_argument("--force", action="store_true", help="replace an existing output folder")
-    _add_plugin(p)
-    p.set_defaults(func=_cmd_export)
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_run(sub)
+    _add_bench(sub)
+    _add_reproduce(sub)
+    _add_list(sub)
+    _add_reference(sub)
+    _add_animate(sub)
+    _add_view(sub)
+    _add_check(sub)
+    _add_sweep(sub)
+    _add_tune(sub)
+    _add_export(sub)
+    _add_deploy(sub)
+    _add_schema(sub)
+    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:

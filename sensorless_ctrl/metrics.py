@@ -17,7 +17,9 @@ peak after t_settle.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
@@ -146,6 +148,24 @@ class Metrics:
     tool_iae_mm_s: float | None = None
     tool_rms_after_mm: float | None = None
     tool_peak_after_mm: float | None = None
+
+    def table(self, joint_names: Sequence[str]) -> str:
+        """The metrics as the command line prints them: one row per metric, one column per joint."""
+        d: dict[str, Any] = self.to_dict()
+        rows = [f"{'metric':<20}" + "".join(f"{name[:10]:>12}" for name in joint_names)]
+        for key in ("iae", "ise", "rms_after", "peak_after", "convergence_time_s", "effort", "rms_est_v_after"):
+            rows.append(f"{key:<20}" + "".join(f"{'-' if v is None else format(v, '.4g'):>12}" for v in d[key]))
+        if self.tool_iae_mm_s is not None:
+            rows.append(
+                f"tool position error: IAE {self.tool_iae_mm_s:.4g} mm·s, after {self.t_settle_s:g} s "
+                f"RMS {self.tool_rms_after_mm:.4g} mm, peak {self.tool_peak_after_mm:.4g} mm"
+            )
+        if not self.window_ok:
+            rows.append(
+                f"note: the 'after' window is {self.window_s:.3g} s long (from t_settle = {self.t_settle_s:g} s): "
+                "too short for its RMS and peak to mean much; run longer or lower [metrics] t_settle_s"
+            )
+        return "\n".join(rows)
 
     def to_dict(self) -> dict[str, object]:
         """A JSON-ready dictionary (nan becomes None)."""

@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import functools
 import inspect
+import json
 import tomllib
 from collections.abc import Callable, Mapping, MutableMapping, Sequence
 from dataclasses import dataclass
@@ -471,6 +472,30 @@ class Scenario:
     def compiled_run(self, built: BuiltScenario) -> Run:
         """Its parts as one run of a batch (:meth:`run_of`; the name kept for older code)."""
         return self.run_of(built)
+
+    def write_run(self, result: SimulationResult, folder: Path, wall_s: float) -> Metrics:
+        """Write a run of this scenario into ``folder`` (which exists): what ``sensorless-ctrl run`` leaves.
+
+        ``result.npz`` and ``result.csv`` (the histories), ``metrics.json`` (this scenario's file,
+        the wall time and the metrics), and ``figures/`` (one PNG per :attr:`SimulationResult.PLOTS`).
+        Returns the metrics, scored as the scenario's ``[metrics]`` says.
+        """
+        from sensorless_ctrl import plots
+        from sensorless_ctrl.outputs import write_text_atomic
+
+        folder = Path(folder)
+        result.save(folder / "result.npz")
+        result.save_csv(folder / "result.csv")
+        metrics = self.metrics_of(result, warn=False)  # the caller's table says it
+        write_text_atomic(
+            folder / "metrics.json",
+            json.dumps({"scenario": self.data, "wall_s": wall_s, "metrics": metrics.to_dict()}, indent=1),
+        )
+        fig_dir = folder / "figures"
+        fig_dir.mkdir(exist_ok=True)
+        for kind in result.PLOTS:
+            plots.save_figure(result.plot(kind), fig_dir / f"{kind}.png")
+        return metrics
 
     def run_built(self, built: BuiltScenario, progress: Callable[[float], None] | None = None) -> SimulationResult:
         """Simulate parts already built by :meth:`build` (of this scenario) on the scenario's engine."""

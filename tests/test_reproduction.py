@@ -405,7 +405,7 @@ def test_a_joint_that_fits_nowhere_is_named_as_the_one_that_prevents_a_common_re
 
 @pytest.mark.parametrize(("spread", "digits"), [(0.0, 6), (1e-13, 6), (4e-5, 4), (6e-5, 3), (0.078, 2), (0.4, 2)])
 def test_stable_digits_are_those_twice_the_spread_leaves_unchanged(spread, digits):
-    from sensorless_ctrl.study.core import stable_digits
+    from sensorless_ctrl.study.estimates import stable_digits
 
     assert stable_digits(spread) == digits
 

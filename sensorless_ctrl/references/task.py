@@ -11,6 +11,7 @@ is evaluated once on the simulation's sample times.
 from __future__ import annotations
 
 import dataclasses
+import pathlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -234,6 +235,31 @@ class TaskSpaceReference:
         """The path's position p(t) [m], (N, 3)."""
         p, _, _ = timed(self.path, self.time_law, np.asarray(t_s, dtype=float))
         return p
+
+    def write_csv(self, path: str | pathlib.Path, dt_s: float) -> int:
+        """Write the reference every ``dt_s`` over its duration to ``path`` (written whole); returns the rows.
+
+        Columns: ``t``, the tool's desired position ``x_d, y_d, z_d`` [m], then the joint coordinates
+        ``q1..``, their rates ``dq1..`` and accelerations ``ddq1..`` (what ``sensorless-ctrl reference`` writes).
+        """
+        from sensorless_ctrl.outputs import atomic_file
+
+        t = np.arange(0.0, self.duration_s + 0.5 * dt_s, dt_s)
+        xyz = self.tool_position(t)
+        theta, dtheta, ddtheta = self.coordinates(t)
+        n = self.robot.nv
+        header = ["t", "x_d", "y_d", "z_d"] + [f"q{j + 1}" for j in range(n)] + [f"dq{j + 1}" for j in range(n)]
+        header += [f"ddq{j + 1}" for j in range(n)]
+        with atomic_file(path) as tmp:
+            np.savetxt(
+                tmp,
+                np.hstack([t[:, None], xyz, theta, dtheta, ddtheta]),
+                delimiter=",",
+                header=",".join(header),
+                comments="",
+                fmt="%.12g",
+            )
+        return len(t)
 
     def feasibility(self, differentiator_L: np.ndarray | None = None, dt_s: float = 1e-3) -> Feasibility:
         """Peak speeds and accelerations against the limits, and the closest approach to each limit."""

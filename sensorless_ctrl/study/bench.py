@@ -74,7 +74,7 @@ def bench_cases(
     study: StudyResult, duration_s: float, include_all: bool = False, engine: str | None = None
 ) -> list[BenchCase]:
     """The benchmark's runs: the paper's geometry at the study's identified conditions (one seed)."""
-    from sensorless_ctrl.study.core import nominal_condition, overrides
+    from sensorless_ctrl.study.config import nominal_condition, overrides
     from sensorless_ctrl.study.runner import base_scenario
 
     point = study.identification["identified"]

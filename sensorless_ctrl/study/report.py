@@ -18,13 +18,14 @@ import numpy as np
 
 from sensorless_ctrl.outputs import atomic_file, write_text_atomic
 from sensorless_ctrl.plots import draw_in_parallel
+from sensorless_ctrl.study.paper import DO, PAPER_TABLE4, STA
 
 # The study's StudyResult and StudyConfig (sensorless_ctrl.study.core) are passed in; they are
 # typed Any here so that this module does not import the study that calls it.
 StudyResult = Any
 StudyConfig = Any
 
-__all__ = ["PREDICTION_COLUMNS", "write_outputs"]
+__all__ = ["PREDICTION_COLUMNS", "study_summary", "write_outputs"]
 
 PREDICTION_COLUMNS = ("joint", "paper_do_ctc", "fitted_do_ctc", "paper_sta", "predicted_sta", "rel_error_sta")
 
@@ -836,3 +837,46 @@ def _failure_lines(result: StudyResult) -> list[str]:
             "(figure stability_map).",
         ]
     return out
+
+
+def study_summary(result: Any) -> str:
+    """What ``bench`` and ``reproduce`` print: the identification, Table 4 with the ratio row, the verdicts."""
+    lines: list[str] = []
+
+    point = result.identification["identified"]
+    fit = result.identification["fit"]["all"]
+    lo, hi = point["noise_range_rad"]
+    lines.append(
+        f"identified (unit-free ratios, {fit['dof']} dof): noise bound {point['noise_rad']:.2g} rad "
+        f"(95 % region {'0' if point['noise_range_includes_zero'] else f'{lo:.2g}'}-{hi:.2g}), offset scale "
+        f"{point['offset_scale']:.2g} (region {point['offset_scale_range'][0]:.2g}-"
+        f"{point['offset_scale_range'][1]:.2g})"
+    )
+    rose = result.absolute.get("rose", {})
+    if "ratio" in rose:
+        digits = int(result.spread.get("digits", 4))
+        worst = 100 * result.spread.get("worst_rel_spread", 0.0)
+        lines.append(
+            f"Table 4 (rose; ours in the paper's units, x {rose['units_factor']:.3g}; {digits} digits, numerical "
+            f"spread up to {worst:.2g} %)"
+        )
+        lines.append(f"{'row':<26}" + "".join(f"{'J' + str(j + 1):>9}" for j in range(5)))
+        for name, values, fmt in (
+            ("paper proposed", PAPER_TABLE4[STA], ".4f"),
+            ("paper DO-CTC", PAPER_TABLE4[DO], ".4f"),
+            ("ours proposed", rose["predicted_sta"], f".{digits}g"),
+            ("ours DO-CTC", rose["fitted_do_ctc"], f".{digits}g"),
+            ("ours proposed [rad·s]", rose["rows_rad_s"][STA]["mean"], f".{digits}g"),
+            ("ours DO-CTC [rad·s]", rose["rows_rad_s"][DO]["mean"], f".{digits}g"),
+            ("paper ratio", result.identification["paper_ratio"], ".3f"),
+            ("our ratio", rose["ratio"], f".{min(digits, 3)}g"),
+        ):
+            lines.append(f"{name:<26}" + "".join(f"{format(v, fmt):>9}" for v in values))
+    lines.append("verdicts at the identified conditions (fraction of runs, Wilson 95 % CI):")
+    for v in result.verdicts:
+        lines.append(
+            f"  {v['path']:<7}{v['claim']:<22}{v['verdict']:<15}{100 * v['fraction']:5.1f} % of {v['n']} "
+            f"(95 % CI {100 * v['ci_low']:.0f}-{100 * v['ci_high']:.0f} %)"
+        )
+    lines.append(f"where the claims hold: {result.region['summary']}")
+    return "\n".join(lines)
