@@ -14,6 +14,7 @@ nav:
   - Command line: cli.md
   - Scenario files: scenario.md
   - Tuning: tuning.md
+  - Actuators and chattering: actuators.md
   - Engines and sweeps: scaling.md
   - Symbolic export: symbolic.md
   - Deploying as C: deploy.md

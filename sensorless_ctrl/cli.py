@@ -125,6 +125,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
         result = result.with_meta(label=label)
         metrics = scenario.write_run(result, tmp, wall)
     print(metrics.table(result.joint_names))
+    chatter = scenario.chattering_of(result)
+    if chatter is not None:
+        print(
+            "chattering after t_settle (amplitude of the part above 50 Hz): e "
+            + ", ".join(f"{1e3 * x:.3g}" for x in chatter.e_amplitude_rad)
+            + " mrad; tau "
+            + ", ".join(f"{x:.3g}" for x in chatter.tau_amplitude_nm)
+            + " N·m"
+        )
     engine = f"{result.meta.get('engine', '')} engine" + (
         ", plant in C" if result.meta.get("plant_step") == "c" else ""
     )

@@ -29,12 +29,16 @@ from sensorless_ctrl.kinematics import frame_positions
 from sensorless_ctrl.robot import Robot
 
 __all__ = [
+    "CHATTER_WINDOW_S",
     "MIN_WINDOW_S",
     "MIN_WINDOW_SAMPLES",
+    "Chattering",
     "Metrics",
     "ShortWindowWarning",
+    "chattering",
     "compute_metrics",
     "convergence_time",
+    "high_frequency",
     "iae",
     "ise",
     "itae",
@@ -249,4 +253,101 @@ def compute_metrics(
         window_s=window_s,
         window_ok=window_ok,
         **tool,
+    )
+
+
+# ------------------------------------------------------------------ chattering
+#: The window of the moving average whose residual is a signal's high-frequency part [s]: what
+#: oscillates faster than about 1 / CHATTER_WINDOW_S (50 Hz) counts as chattering.
+CHATTER_WINDOW_S = 0.02
+
+
+@dataclass(frozen=True)
+class Chattering:
+    """Per joint, the chattering of a run after the settling window (each a list with one value per joint).
+
+    A signal's high-frequency part is the signal minus its centred moving average over
+    :attr:`window_s` (what is slower than about 1 / window_s is the motion, not chattering),
+    taken over the whole run; its statistics are those of the samples after ``t_settle_s`` whose
+    window is whole (the last half window of the run is left out).
+
+    Attributes:
+        e_amplitude_rad: √2 × the RMS of the tracking error's high-frequency part (a sinusoid's amplitude).
+        tau_amplitude_nm: The same of the torque [N·m].
+        frequency_hz: The dominant frequency of the torque's high-frequency part (the peak of its
+            Hann-windowed spectrum, to the spectrum's resolution, 1 / the window's length).
+        power_rad2_s2: The averaged power criterion of Pérez-Ventura and Fridman: the mean square of
+            the time derivative of the error's high-frequency part, A² Ω² / 2 for A sin Ωt [rad²/s²].
+        tv_tau_per_s: The total variation of τ per second after the settling window [N·m/s].
+        t_settle_s: Start of the window [s].
+        window_s: The moving average's window [s].
+    """
+
+    e_amplitude_rad: list[float]
+    tau_amplitude_nm: list[float]
+    frequency_hz: list[float]
+    power_rad2_s2: list[float]
+    tv_tau_per_s: list[float]
+    t_settle_s: float
+    window_s: float
+
+    def to_dict(self) -> dict[str, object]:
+        """A JSON-ready dictionary."""
+        return asdict(self)
+
+
+def high_frequency(x: np.ndarray, n: int) -> np.ndarray:
+    """``x`` (samples × channels) minus its centred moving average over ``n`` samples (odd; shorter at the edges)."""
+    x = np.asarray(x, dtype=float)
+    n = max(1, int(n) | 1)
+    if n == 1 or len(x) < 2:
+        return x - x.mean(axis=0) if len(x) else x
+    c = np.cumsum(np.vstack([np.zeros((1, x.shape[1])), x]), axis=0)
+    half = n // 2
+    i = np.arange(len(x))
+    lo, hi = np.maximum(0, i - half), np.minimum(len(x), i + half + 1)
+    mean = (c[hi] - c[lo]) / (hi - lo)[:, None]
+    out: np.ndarray = x - mean
+    return out
+
+
+def chattering(result: RunHistories, t_settle_s: float = 2.0, window_s: float = CHATTER_WINDOW_S) -> Chattering:
+    """The chattering of a run after ``t_settle_s`` (see :class:`Chattering`).
+
+    Raises:
+        InvalidParameterError: ``t_settle_s`` or ``window_s`` not finite and >= 0 (> 0), or fewer than
+            three samples after ``t_settle_s``.
+    """
+    if not (isinstance(t_settle_s, int | float) and np.isfinite(t_settle_s) and t_settle_s >= 0):
+        raise InvalidParameterError("t_settle_s", t_settle_s, "a finite time >= 0 [s]")
+    if not (isinstance(window_s, int | float) and np.isfinite(window_s) and window_s > 0):
+        raise InvalidParameterError("window_s", window_s, "a finite time > 0 [s]")
+    t = np.asarray(result.t_s, dtype=float)
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    n = max(1, round(window_s / dt)) | 1  # odd: a centred window
+    # The moving average over the whole run, its statistics where its window is whole, after t_settle.
+    after = (t >= t_settle_s) & (t <= t[-1] - 0.5 * n * dt)
+    if int(after.sum()) < 3:
+        raise InvalidParameterError(
+            "t_settle_s", t_settle_s, f"a time that leaves 3 samples or more (the run ends at {t[-1]:g} s)"
+        )
+    t = t[after]
+    e_hf = high_frequency(np.asarray(result.e), n)[after]
+    tau = np.asarray(result.tau)[after]
+    tau_hf = high_frequency(np.asarray(result.tau), n)[after]
+    spectrum = np.abs(np.fft.rfft(tau_hf * np.hanning(len(tau_hf))[:, None], axis=0))
+    freqs = np.fft.rfftfreq(len(tau_hf), dt)
+    spectrum[0] = 0.0
+    frequency = freqs[np.argmax(spectrum, axis=0)]
+    frequency = np.where(np.abs(tau_hf).max(axis=0) > 0, frequency, 0.0)
+    de = np.diff(e_hf, axis=0) / dt
+    span = float(t[-1] - t[0])
+    return Chattering(
+        e_amplitude_rad=(np.sqrt(2.0) * np.sqrt(np.mean(e_hf**2, axis=0))).tolist(),
+        tau_amplitude_nm=(np.sqrt(2.0) * np.sqrt(np.mean(tau_hf**2, axis=0))).tolist(),
+        frequency_hz=frequency.tolist(),
+        power_rad2_s2=np.mean(de**2, axis=0).tolist(),
+        tv_tau_per_s=(np.abs(np.diff(tau, axis=0)).sum(axis=0) / span if span > 0 else np.zeros(tau.shape[1])).tolist(),
+        t_settle_s=float(t_settle_s),
+        window_s=float(window_s),
     )

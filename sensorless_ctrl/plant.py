@@ -17,6 +17,7 @@ as in the paper's tables.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any, Literal
@@ -29,6 +30,7 @@ from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.robot import Robot
 
 __all__ = [
+    "Actuator",
     "Disturbance",
     "DisturbanceTerm",
     "Friction",
@@ -242,27 +244,57 @@ def paper_disturbance() -> Disturbance:
 # -------------------------------------------------------------------- friction
 @dataclass(frozen=True)
 class Friction:
-    """Joint friction τf(q̇) = Fv q̇ + Fc tanh(q̇ / ε).
+    """Joint friction τf(q̇) = Fv q̇ + (Fc + (Fs − Fc) exp(−(q̇/vs)²)) tanh(q̇ / ε).
 
-    The Coulomb term is smoothed over ``smoothing_rad_s`` so that a fixed-step
-    integrator sees a Lipschitz right-hand side.
+    Coulomb and viscous by default; with ``static_nm`` (Fs) and ``stribeck_rad_s`` (vs) the
+    Stribeck curve: the friction at breakaway is Fs and falls to Fc as the speed passes vs.
+    The sign is smoothed over ``smoothing_rad_s`` so that a fixed-step integrator sees a
+    Lipschitz right-hand side.
 
     Attributes:
         viscous: Fv per joint [N·m·s/rad], >= 0 (or one for all).
         coulomb_nm: Fc per joint [N·m], >= 0 (or one for all).
         smoothing_rad_s: ε [rad/s], > 0.
+        static_nm: Fs per joint [N·m], >= 0, or None: no Stribeck term (Fs = Fc).
+        stribeck_rad_s: vs per joint [rad/s], > 0 (required with ``static_nm``).
     """
 
     viscous: tuple[float, ...] | float = 0.0
     coulomb_nm: tuple[float, ...] | float = 0.0
     smoothing_rad_s: float = 1e-3
+    static_nm: tuple[float, ...] | float | None = None
+    stribeck_rad_s: tuple[float, ...] | float | None = None
 
     def __post_init__(self) -> None:
         _positive("friction.smoothing_rad_s", self.smoothing_rad_s)
-        for name in ("viscous", "coulomb_nm"):
+        for name in ("viscous", "coulomb_nm", "static_nm"):
+            if getattr(self, name) is None:
+                continue
             values = np.atleast_1d(np.asarray(getattr(self, name), dtype=float))
             if not np.all(np.isfinite(values)) or np.any(values < 0):
                 raise InvalidParameterError(f"friction.{name}", getattr(self, name), "finite values >= 0")
+        if (self.static_nm is None) != (self.stribeck_rad_s is None):
+            raise InvalidParameterError(
+                "friction.stribeck_rad_s", self.stribeck_rad_s, "given with static_nm (both, or neither)"
+            )
+        if self.stribeck_rad_s is not None:
+            vs = np.atleast_1d(np.asarray(self.stribeck_rad_s, dtype=float))
+            if not np.all(np.isfinite(vs)) or np.any(vs <= 0):
+                raise InvalidParameterError("friction.stribeck_rad_s", self.stribeck_rad_s, "finite values > 0")
+
+    def stribeck(self, nv: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """Fs − Fc and vs as arrays of size nv, or None without a Stribeck term."""
+        if self.static_nm is None or self.stribeck_rad_s is None:
+            return None
+        _, fc = self.coefficients(nv)
+        try:
+            fs = np.broadcast_to(np.asarray(self.static_nm, dtype=float), (nv,)).copy()
+            vs = np.broadcast_to(np.asarray(self.stribeck_rad_s, dtype=float), (nv,)).copy()
+        except ValueError:
+            raise InvalidParameterError(
+                "friction", (self.static_nm, self.stribeck_rad_s), f"one value or {nv} values per coefficient"
+            ) from None
+        return fs - fc, vs
 
     def coefficients(self, nv: int) -> tuple[np.ndarray, np.ndarray]:
         """Fv and Fc as arrays of size nv."""
@@ -277,9 +309,95 @@ class Friction:
 
     def torque(self, v: np.ndarray, ops: Backend | None = None) -> np.ndarray:
         """τf [N·m] at the joint velocities ``v`` (on the backend ``ops``; numpy by default)."""
-        fv, fc = self.coefficients(v.shape[-1] if ops is None else ops.nv)
-        torque: np.ndarray = fv * v + fc * (np.tanh if ops is None else ops.tanh)(v / self.smoothing_rad_s)
-        return torque
+        nv = v.shape[-1] if ops is None else ops.nv
+        fv, fc = self.coefficients(nv)
+        tanh = np.tanh if ops is None else ops.tanh
+        stribeck = self.stribeck(nv)
+        if stribeck is None:
+            torque: np.ndarray = fv * v + fc * tanh(v / self.smoothing_rad_s)
+            return torque
+        dfs, vs = stribeck
+        exp = np.exp if ops is None else ops.exp
+        ratio = v / vs
+        level = fc + dfs * exp(-(ratio * ratio))
+        out: np.ndarray = fv * v + level * tanh(v / self.smoothing_rad_s)
+        return out
+
+
+# -------------------------------------------------------------------- actuator
+@dataclass(frozen=True)
+class Actuator:
+    """The drive between the torque a law commands and the torque at the link, per joint.
+
+    Every part is off by default (an ideal torque source); each one enabled changes the plant:
+
+    - ``armature_kgm2``: the rotor's inertia through the gear (N² J_m), added to the joint's
+      diagonal of M (Pinocchio's ``model.armature``);
+    - ``delay_samples``: the command computed at sample k is applied from sample k + d (a
+      transport delay of whole samples);
+    - ``time_constant_s``: the torque (current) loop as a first-order lag, T_a τ̇_a = τ_c − τ_a,
+      its state τ_a integrated by the plant's RK4 with q and v (0 on a joint: no lag there);
+    - ``peak_torque_nm`` with ``no_load_speed_rad_s``: the motor's torque–speed limit, the torque
+      at the link clipped at ±τ_peak (1 − |q̇| / ω_0)⁺, on top of the effort saturation.
+
+    Order within a sample: the law's torque is delayed, saturated at the effort limits (when
+    the plant saturates), lagged, then limited by the speed. The state starts as if the drive
+    had held the arm at rest: its lag and its delay line hold the plant's gravity torque at q0.
+    The recorded torque ``tau`` is the drive's input (delayed and saturated), not the lagged one.
+
+    Attributes:
+        armature_kgm2: Reflected rotor inertia per joint [kg·m²], >= 0 (one, or one per joint).
+        time_constant_s: T_a per joint [s], >= 0.
+        delay_samples: d, whole samples >= 0.
+        peak_torque_nm: τ_peak per joint [N·m], > 0, or None: no torque–speed limit.
+        no_load_speed_rad_s: ω_0 per joint [rad/s], > 0 (given with ``peak_torque_nm``).
+    """
+
+    armature_kgm2: tuple[float, ...] | float = 0.0
+    time_constant_s: tuple[float, ...] | float = 0.0
+    delay_samples: int = 0
+    peak_torque_nm: tuple[float, ...] | float | None = None
+    no_load_speed_rad_s: tuple[float, ...] | float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("armature_kgm2", "time_constant_s"):
+            values = np.atleast_1d(np.asarray(getattr(self, name), dtype=float))
+            if values.ndim != 1 or not np.all(np.isfinite(values)) or np.any(values < 0):
+                raise InvalidParameterError(f"actuator.{name}", getattr(self, name), "finite values >= 0")
+        d = self.delay_samples
+        if isinstance(d, bool) or not isinstance(d, int | np.integer) or d < 0:
+            raise InvalidParameterError("actuator.delay_samples", d, "a whole number of samples >= 0")
+        if (self.peak_torque_nm is None) != (self.no_load_speed_rad_s is None):
+            raise InvalidParameterError(
+                "actuator.no_load_speed_rad_s", self.no_load_speed_rad_s, "given with peak_torque_nm (both, or neither)"
+            )
+        for name in ("peak_torque_nm", "no_load_speed_rad_s"):
+            if getattr(self, name) is not None:
+                values = np.atleast_1d(np.asarray(getattr(self, name), dtype=float))
+                if not np.all(np.isfinite(values)) or np.any(values <= 0):
+                    raise InvalidParameterError(f"actuator.{name}", getattr(self, name), "finite values > 0")
+
+    def per_joint(self, name: str, nv: int) -> np.ndarray:
+        """The parameter ``name`` as an array of size nv."""
+        value = getattr(self, name)
+        try:
+            return np.broadcast_to(np.asarray(value, dtype=float), (nv,)).copy()
+        except ValueError:
+            raise InvalidParameterError(f"actuator.{name}", value, f"one value or {nv} (one per joint)") from None
+
+    def check(self, nv: int) -> None:
+        """Raise if a per-joint parameter does not fit ``nv`` joints."""
+        for name in ("armature_kgm2", "time_constant_s", "peak_torque_nm", "no_load_speed_rad_s"):
+            if getattr(self, name) is not None:
+                self.per_joint(name, nv)
+
+    def lagged(self, nv: int) -> bool:
+        """Whether any joint's torque loop lags (its state is integrated)."""
+        return bool(np.any(self.per_joint("time_constant_s", nv) > 0))
+
+    def state_size(self, nv: int) -> int:
+        """The size of the drive's state: the lag's τ_a (nv, if it lags) and the delay line (d nv)."""
+        return (nv if self.lagged(nv) else 0) + int(self.delay_samples) * nv
 
 
 # ----------------------------------------------------------------------- noise
@@ -331,6 +449,8 @@ class Plant:
         payload: Payload profile at the tool frame.
         disturbance: External joint torque disturbance τd(t).
         friction: Joint friction, or None.
+        actuator: The drive between the law's torque and the link's (:class:`Actuator`), or None:
+            an ideal torque source. Its armature is put into the plant's model.
         saturate: Clip the applied torque at the robot's effort limits.
         position_noise: Noise on the joint position measurement [rad].
         velocity_noise: Noise of the velocity sensor (used only by observers that read it) [rad/s].
@@ -343,6 +463,7 @@ class Plant:
     saturate: bool = False
     position_noise: MeasurementNoise = field(default_factory=MeasurementNoise)
     velocity_noise: MeasurementNoise = field(default_factory=MeasurementNoise)
+    actuator: Actuator | None = None
 
     def __post_init__(self) -> None:
         nv = self.robot.nv
@@ -350,6 +471,158 @@ class Plant:
         self.disturbance.bound(nv)  # validates joint numbers against this robot
         if self.friction is not None:
             self.friction.coefficients(nv)
+            self.friction.stribeck(nv)
+        if self.actuator is not None:
+            self.actuator.check(nv)
+            armature = self.actuator.per_joint("armature_kgm2", nv)
+            if np.any(armature != np.asarray(self.robot.model.armature)):
+                object.__setattr__(self, "robot", self.robot.with_armature(armature))
+
+    # ---------------------------------------------------------------- the drive
+    @cached_property
+    def drive(self) -> Actuator | None:
+        """The actuator when it has dynamics the plant must step (a lag, a delay or a torque–speed limit), else None.
+
+        An armature alone changes only the model (its M), so the plant steps as an ideal source.
+        """
+        a, nv = self.actuator, self.robot.nv
+        if a is None:
+            return None
+        if a.lagged(nv) or a.delay_samples > 0 or a.peak_torque_nm is not None:
+            return a
+        return None
+
+    @property
+    def drive_state_size(self) -> int:
+        """The size of the drive's state (0: none): the lag's τ_a, then the delay line, oldest first."""
+        return 0 if self.drive is None else self.drive.state_size(self.robot.nv)
+
+    def drive_start(self, q0: np.ndarray, payload_kg: float) -> np.ndarray:
+        """The drive's state at t = 0: it has held the arm at rest at ``q0``, its lag and delay line at g(q0)."""
+        drive, nv = self.drive, self.robot.nv
+        if drive is None:
+            return np.zeros(0)
+        copies = (1 if drive.lagged(nv) else 0) + int(drive.delay_samples)
+        return np.tile(self.hold_torque(q0, payload_kg), copies)
+
+    def hold_torque(self, q: np.ndarray, payload_kg: float) -> np.ndarray:
+        """The torque that holds the plant at rest at ``q`` with ``payload_kg``: its gravity torque g(q) [N·m]."""
+        import pinocchio as pin
+
+        model = self.robot.with_payload(float(payload_kg)).model
+        return np.asarray(pin.computeGeneralizedGravity(model, model.createData(), np.asarray(q, dtype=float)))
+
+    def drive_input(self, ops: Backend, xa: Any, tau: Any) -> tuple[Any, Any]:
+        """The torque the drive's loop is given this sample, and the delay line after it: (τ_in, line).
+
+        ``tau`` (the law's) enters the delay line, the oldest command leaves it, and is saturated
+        at the effort limits (:meth:`applied_torque`). Without a delay, ``tau`` itself; ``line`` is
+        then None.
+        """
+        drive, nv = self.drive, self.robot.nv
+        d = 0 if drive is None else int(drive.delay_samples)
+        if d == 0:
+            return self.applied_torque(ops, tau), None
+        start = nv if drive is not None and drive.lagged(nv) else 0
+        line = xa[start : start + d * nv]
+        oldest = line[:nv]
+        rest = ops.concat(line[nv:], tau) if d > 1 else tau
+        return self.applied_torque(ops, oldest), rest
+
+    def _link_torque(self, ops: Backend, ta: Any, tau_in: Any, v: Any) -> Any:
+        """The torque at the link: the lag's (on joints that lag), limited by the speed."""
+        drive, nv = self.drive, self.robot.nv
+        assert drive is not None
+        tau = tau_in
+        if ta is not None:
+            mask = self._lag_mask
+            tau = ta if bool(np.all(mask)) else mask * ta + (1.0 - mask) * tau_in
+        if drive.peak_torque_nm is not None:
+            peak = drive.per_joint("peak_torque_nm", nv)
+            speed = drive.per_joint("no_load_speed_rad_s", nv)
+            limit = peak * ops.maximum(1.0 - ops.abs(v) / speed, 0.0 * v)
+            tau = ops.clip(tau, -limit, limit)
+        return tau
+
+    @cached_property
+    def _lag_mask(self) -> np.ndarray:
+        assert self.actuator is not None
+        return (self.actuator.per_joint("time_constant_s", self.robot.nv) > 0).astype(float)
+
+    @cached_property
+    def _lag_rate(self) -> np.ndarray:
+        """1 / T_a where the joint lags, 0 elsewhere."""
+        assert self.actuator is not None
+        T = self.actuator.per_joint("time_constant_s", self.robot.nv)
+        return np.where(T > 0, 1.0 / np.where(T > 0, T, 1.0), 0.0)
+
+    def rk4_drive(
+        self,
+        ops: Backend,
+        q: Any,
+        v: Any,
+        ta: Any,
+        tau_in: Any,
+        d0: Any,
+        d1: Any,
+        d2: Any,
+        payload_kg: Any,
+        h_s: float,
+    ) -> tuple[Any, Any, Any]:
+        """:meth:`rk4` with the drive: the lag's state ``ta`` (None without a lag) integrated with q and v.
+
+        The drive's loop holds ``tau_in`` over the step; T_a τ̇_a = τ_in − τ_a; the link sees the
+        lag's torque limited by the speed at each stage. Returns (q, v, ta) after the step.
+        """
+        h, hh, h6, h3 = self._steps(h_s)
+        aba = ops.forward_dynamics(payload_kg)
+        friction = self.friction
+        rate = self._lag_rate
+        link = self._link_torque
+
+        def accel(qs: Any, vs: Any, tas: Any, d: Any) -> Any:
+            u = link(ops, tas, tau_in, vs) - d
+            if friction is not None:
+                u = u - friction.torque(vs, ops)
+            return aba(qs, vs, u)
+
+        def lag(tas: Any) -> Any:
+            return None if tas is None else rate * (tau_in - tas)
+
+        integrate = ops.integrate
+        a1, t1 = accel(q, v, ta, d0), lag(ta)
+        v2 = v + hh * a1
+        ta2 = None if ta is None else ta + hh * t1
+        a2, t2 = accel(integrate(q, hh * v), v2, ta2, d1), lag(ta2)
+        v3 = v + hh * a2
+        ta3 = None if ta is None else ta + hh * t2
+        a3, t3 = accel(integrate(q, hh * v2), v3, ta3, d1), lag(ta3)
+        v4 = v + h * a3
+        ta4 = None if ta is None else ta + h * t3
+        a4, t4 = accel(integrate(q, h * v3), v4, ta4, d2), lag(ta4)
+        q_next = integrate(q, h6 * (v + v4) + h3 * (v2 + v3))
+        v_next = v + (h6 * (a1 + a4) + h3 * (a2 + a3))
+        ta_next = None if ta is None else ta + (h6 * (t1 + t4) + h3 * (t2 + t3))
+        return q_next, v_next, ta_next
+
+    def drive_sample(
+        self, ops: Backend, q: Any, v: Any, xa: Any, tau: Any, steps: Sequence[tuple[Any, Any, Any, Any]], h_s: float
+    ) -> tuple[Any, Any, Any, Any]:
+        """One control sample of a plant with a drive: the delay line, then the RK4 steps.
+
+        ``steps`` holds each plant step's (d0, d1, d2, payload). Returns (q, v, xa, τ_in), τ_in
+        being the torque the drive's loop was given (the recorded one).
+        """
+        nv = self.robot.nv
+        drive = self.drive
+        assert drive is not None
+        tau_in, line = self.drive_input(ops, xa, tau)
+        ta = xa[:nv] if drive.lagged(nv) else None
+        for d0, d1, d2, payload in steps:
+            q, v, ta = self.rk4_drive(ops, q, v, ta, tau_in, d0, d1, d2, payload, h_s)
+        parts = [p for p in (ta, line) if p is not None]
+        xa_next = ops.concat(*parts) if parts else xa
+        return q, v, xa_next, tau_in
 
     @classmethod
     def from_nominal(

@@ -99,6 +99,7 @@ def fingerprint(robot: Robot, inertias: bool = True, names: bool = True) -> dict
                 for name in ("lowerPositionLimit", "upperPositionLimit", "velocityLimit", "effortLimit")
             ],
             "tool": [int(frame.parentJoint), _rounded(frame.placement.homogeneous, d)],
+            **_armature(model),
         }
     every = range(model.njoints)
     return {
@@ -113,7 +114,14 @@ def fingerprint(robot: Robot, inertias: bool = True, names: bool = True) -> dict
         "gravity": np.asarray(model.gravity.linear).tolist(),
         "frame": np.asarray(frame.placement.homogeneous).tolist(),
         "effort": robot.effort_limit.tolist(),
+        **_armature(model),
     }
+
+
+def _armature(model: pin.Model) -> dict[str, list[float]]:
+    """The joints' armature for a fingerprint, where there is one (a model without keeps its old fingerprint)."""
+    armature = np.asarray(model.armature, dtype=float)
+    return {"armature": armature.tolist()} if np.any(armature != 0) else {}
 
 
 #: Folder of the robot descriptions shipped with the package.
@@ -408,6 +416,19 @@ class Robot:
         if self.payload_kg > 0:
             add_point_mass(model, self.tool_frame_id, -self.payload_kg)
         return model
+
+    def with_armature(self, armature: np.ndarray | list[float] | float) -> Robot:
+        """A copy whose joints carry a reflected rotor inertia (N² J_m) [kg·m²], added to M's diagonal.
+
+        It is Pinocchio's ``model.armature``: ABA, CRBA and RNEA count it, and so does the symbolic
+        dynamics (:mod:`sensorless_ctrl.symbolic.dynamics`).
+        """
+        values = np.broadcast_to(np.asarray(armature, dtype=float), (self.nv,)).copy()
+        if not np.all(np.isfinite(values)) or np.any(values < 0):
+            raise InvalidParameterError("armature", armature, f"one value or {self.nv} finite values >= 0 [kg·m²]")
+        model = pin.Model(self.model)
+        model.armature = values
+        return dataclasses.replace(self, model=model)
 
     def copy(self) -> Robot:
         """A copy with its own Pinocchio model."""

@@ -33,9 +33,10 @@ from sensorless_ctrl.errors import (
     UnknownNameError,
 )
 from sensorless_ctrl.gains import design_gains, scaled_defaults, scaled_parameters, wants_scaled
-from sensorless_ctrl.metrics import Metrics, compute_metrics
+from sensorless_ctrl.metrics import Chattering, Metrics, chattering, compute_metrics
 from sensorless_ctrl.observers.base import OBSERVERS, Observer
 from sensorless_ctrl.plant import (
+    Actuator,
     Disturbance,
     DisturbanceTerm,
     Friction,
@@ -234,8 +235,12 @@ class Scenario:
                 cache[key] = self._build_reference(robot, progress)
             reference = cache[key]
         scaled = self._scaled_defaults(robot, plant, reference, cache)
-        observer = self._build_part("observer", OBSERVERS, robot, scaled)
-        controller = self._build_part("controller", CONTROLLERS, robot, scaled)
+        actuator = spec.plant.actuator
+        law_robot = robot
+        if actuator.enabled and actuator.model_knows_armature and plant.actuator is not None:
+            law_robot = robot.with_armature(plant.actuator.per_joint("armature_kgm2", robot.nv))
+        observer = self._build_part("observer", OBSERVERS, law_robot, scaled)
+        controller = self._build_part("controller", CONTROLLERS, law_robot, scaled)
         q0 = self._initial_configuration(robot, reference)
         return BuiltScenario(robot, plant, reference, observer, controller, q0)
 
@@ -340,8 +345,12 @@ class Scenario:
                 ) from exc
 
         def make() -> Plant:
-            f = p.friction
-            friction = Friction(_tuple(f.viscous), _tuple(f.coulomb_nm), f.smoothing_rad_s) if f.enabled else None
+            f, a = p.friction, p.actuator
+            friction = None
+            if f.enabled:
+                stribeck = (_tuple(f.static_nm), _tuple(f.stribeck_rad_s))
+                friction = Friction(_tuple(f.viscous), _tuple(f.coulomb_nm), f.smoothing_rad_s, *stribeck)
+            actuator = _actuator(a)
             terms = tuple(term(i, t) for i, t in enumerate(p.disturbance))
             n, vs = p.noise, p.velocity_sensor
             return Plant.from_nominal(
@@ -351,8 +360,9 @@ class Scenario:
                 disturbance=Disturbance(terms),
                 friction=friction,
                 saturate=p.saturate,
-                position_noise=MeasurementNoise(n.kind, n.amplitude, n.quantization),
+                position_noise=MeasurementNoise(n.kind, n.amplitude, _position_step(n)),
                 velocity_noise=MeasurementNoise(vs.kind, vs.amplitude, vs.quantization),
+                actuator=actuator,
             )
 
         return self._wrap("plant", make)
@@ -473,6 +483,13 @@ class Scenario:
         """Its parts as one run of a batch (:meth:`run_of`; the name kept for older code)."""
         return self.run_of(built)
 
+    def chattering_of(self, result: SimulationResult) -> Chattering | None:
+        """The run's chattering after the scenario's ``[metrics] t_settle_s`` (None when too little is left)."""
+        try:
+            return chattering(result, min(self.spec.metrics.t_settle_s, float(result.t_s[-1])))
+        except InvalidParameterError:
+            return None
+
     def write_run(self, result: SimulationResult, folder: Path, wall_s: float) -> Metrics:
         """Write a run of this scenario into ``folder`` (which exists): what ``sensorless-ctrl run`` leaves.
 
@@ -487,10 +504,11 @@ class Scenario:
         result.save(folder / "result.npz")
         result.save_csv(folder / "result.csv")
         metrics = self.metrics_of(result, warn=False)  # the caller's table says it
-        write_text_atomic(
-            folder / "metrics.json",
-            json.dumps({"scenario": self.data, "wall_s": wall_s, "metrics": metrics.to_dict()}, indent=1),
-        )
+        doc: dict[str, Any] = {"scenario": self.data, "wall_s": wall_s, "metrics": metrics.to_dict()}
+        chatter = self.chattering_of(result)
+        if chatter is not None:
+            doc["chattering"] = chatter.to_dict()
+        write_text_atomic(folder / "metrics.json", json.dumps(doc, indent=1))
         fig_dir = folder / "figures"
         fig_dir.mkdir(exist_ok=True)
         for kind in result.PLOTS:
@@ -504,8 +522,35 @@ class Scenario:
         return result.with_meta(scenario=self.name, path=spec.reference.path)
 
 
-def _tuple(x: float | list[float]) -> float | tuple[float, ...]:
+def _tuple(x: Any) -> Any:
     return tuple(x) if isinstance(x, list) else x
+
+
+def _position_step(n: Any) -> float:
+    """The position's quantization step: ``quantization``, or an encoder's 2π / (counts per revolution × gear)."""
+    if n.counts_per_rev is None:
+        return float(n.quantization)
+    if n.quantization:
+        raise ScenarioError(
+            "plant.noise.counts_per_rev: give the resolution once, as counts_per_rev or as quantization, not both",
+            key="plant.noise.counts_per_rev",
+            value=n.counts_per_rev,
+            allowed="counts per revolution, with quantization = 0",
+        )
+    return float(2.0 * np.pi / (n.counts_per_rev * n.gear_ratio))
+
+
+def _actuator(a: Any) -> Actuator | None:
+    """The plant's :class:`~sensorless_ctrl.plant.Actuator` of a ``[plant.actuator]`` section (None when off)."""
+    if not a.enabled:
+        return None
+    return Actuator(
+        _tuple(a.armature_kgm2),
+        _tuple(a.time_constant_s),
+        a.delay_samples,
+        _tuple(a.peak_torque_nm),
+        _tuple(a.no_load_speed_rad_s),
+    )
 
 
 def _vector3(x: list[float]) -> tuple[float, float, float]:

@@ -31,7 +31,7 @@ from sensorless_ctrl.engine.select import EngineName
 from sensorless_ctrl.errors import ScenarioError
 from sensorless_ctrl.gains import DEFAULT_INITIAL_ERROR_RAD
 from sensorless_ctrl.metrics import compute_metrics
-from sensorless_ctrl.plant import Friction, MeasurementNoise, PayloadProfile, Pulse, Sinusoid
+from sensorless_ctrl.plant import Actuator, Friction, MeasurementNoise, PayloadProfile, Pulse, Sinusoid
 from sensorless_ctrl.references.defaults import PathKind, make_reference
 from sensorless_ctrl.references.ik import IKOptions
 from sensorless_ctrl.references.task import TaskSpaceReference
@@ -144,6 +144,41 @@ class FrictionSection(_Table):
         gt=0,
         description="Speed over which Coulomb friction rises (tanh) [rad/s].",
     )
+    static_nm: NonNegativeOrList | None = Field(
+        None, description="Stribeck: the breakaway torque per joint [N·m] (none: no Stribeck term)."
+    )
+    stribeck_rad_s: PositiveOrList | None = Field(
+        None, description="Stribeck: the speed over which friction falls from static_nm to coulomb_nm [rad/s]."
+    )
+
+
+class ActuatorSection(_Table):
+    """``[plant.actuator]``: the drive between the law's torque and the link's (off: an ideal torque source)."""
+
+    enabled: bool = Field(False, description="Whether the plant has the drive below.")
+    armature_kgm2: NonNegativeOrList = Field(
+        default_of(Actuator, "armature_kgm2"),
+        description="Rotor inertia through the gear (N² J_m) per joint [kg·m²], added to M's diagonal.",
+    )
+    time_constant_s: NonNegativeOrList = Field(
+        default_of(Actuator, "time_constant_s"),
+        description="Torque loop as a first-order lag: its time constant per joint [s] (0: no lag).",
+    )
+    delay_samples: int = Field(
+        default_of(Actuator, "delay_samples"),
+        ge=0,
+        strict=True,
+        description="Transport delay: the command of sample k is applied from sample k + d (whole samples).",
+    )
+    peak_torque_nm: PositiveOrList | None = Field(
+        None, description="Torque-speed limit: the motor's peak torque at the link per joint [N·m] (none: no limit)."
+    )
+    no_load_speed_rad_s: PositiveOrList | None = Field(
+        None, description="Torque-speed limit: the speed at which the torque falls to zero per joint [rad/s]."
+    )
+    model_knows_armature: bool = Field(
+        False, description="Whether the laws' model has the armature (by default they do not know it)."
+    )
 
 
 class Noise(_Table):
@@ -157,6 +192,21 @@ class Noise(_Table):
     )
     quantization: Number = Field(
         default_of(MeasurementNoise, "quantization"), ge=0, description="Quantization step (0: none)."
+    )
+
+
+class PositionNoise(Noise):
+    """``[plant.noise]``: the position measurement's noise, and its resolution as a step or an encoder's counts."""
+
+    counts_per_rev: int | None = Field(
+        None,
+        gt=0,
+        strict=True,
+        description="An encoder's counts per revolution: the quantization step is 2π / (counts_per_rev × gear_ratio) "
+        "(instead of quantization; none: the step is quantization).",
+    )
+    gear_ratio: Number = Field(
+        1.0, gt=0, description="The gear between the encoder and the link (1: on the link side; N: on the motor)."
     )
 
 
@@ -181,7 +231,10 @@ class PlantSection(_Table):
     saturate: bool = Field(False, description="Whether torques are clipped to the robot's effort limits.")
     payload: Payload = Field(default_factory=Payload)
     friction: FrictionSection = Field(default_factory=FrictionSection)
-    noise: Noise = Field(default_factory=Noise, description="Noise of the position measurement [rad or m].")
+    actuator: ActuatorSection = Field(default_factory=ActuatorSection)
+    noise: PositionNoise = Field(
+        default_factory=PositionNoise, description="Noise of the position measurement [rad or m]."
+    )
     velocity_sensor: Noise = Field(
         default_factory=Noise, description="Noise of the velocity sensor, read only by the 'velocity_sensor' observer."
     )

@@ -132,7 +132,10 @@ def run_python(
     q, v = prep.q0.copy(), prep.v0.copy()
     stepper, why_not = None, ""
     if use_c_plant(plant_step, K * prep.m):
-        stepper, why_not = stepper_or_reason(plant, h_s, prep.m)
+        if plant.drive_state_size:
+            why_not = "its drive's state (a torque lag or a delay line) is stepped from Python"
+        else:
+            stepper, why_not = stepper_or_reason(plant, h_s, prep.m)
         if stepper is None and plant_step == "c":
             raise NotCompilableError(plant, f"its plant cannot run in C: {why_not}")
     sample = sample_function(plant, observer, controller, prep, h_s, stepper)
@@ -202,6 +205,8 @@ def sample_function(
     if stepper is not None:
         stepper.bind(pay, tau_d)
         c_step, c_last = stepper.step, stepper.last_start
+    drive = plant.drive
+    xa: list[Any] = [None]  # the drive's state (a lag, a delay line), carried from sample to sample
 
     def sample(k: int, q: np.ndarray, v: np.ndarray, ostate: Any, cstate: Any) -> tuple[Any, ...]:
         y, yv = measure(ops, q, v, noise_q[k], None if noise_v is None else noise_v[k])
@@ -216,6 +221,15 @@ def sample_function(
         else:
             c_before = cstate if type(cstate) is np.ndarray else flatten_state(ops_c, cstate)
         cstate, tau = controller.update(ops_c, cstate, t[k], qh, vh, qd[k], dqd[k], ddqd[k])
+        if drive is not None:
+            if k == 0:
+                xa[0] = plant.drive_start(q, pay[0])
+            steps = []
+            for j in range(k * m, k * m + m):
+                i2 = min(2 * j, last)
+                steps.append((tau_d[i2], tau_d[i2 + 1], tau_d[i2 + 2], pay[j]))
+            q, v, xa[0], tau = plant.drive_sample(ops, q, v, xa[0], tau, steps, h_s)
+            return q, v, ostate, cstate, tau, y, qh, vh, c_before
         tau = applied(ops, tau)
         if k * m <= c_last:
             q, v = c_step(q, v, tau, k * m)

@@ -185,6 +185,13 @@ def test_defaults_are_the_domain_classes_defaults():
         "kind": plant_mod.MeasurementNoise().kind,
         "amplitude": plant_mod.MeasurementNoise().amplitude,
         "quantization": plant_mod.MeasurementNoise().quantization,
+        "counts_per_rev": None,  # an encoder's resolution: none, the step is quantization
+        "gear_ratio": 1.0,
+    }
+    assert spec.plant.actuator.model_dump()["enabled"] is False  # an ideal torque source
+    assert {k: v for k, v in spec.plant.actuator.model_dump().items() if k in ("armature_kgm2", "delay_samples")} == {
+        "armature_kgm2": plant_mod.Actuator().armature_kgm2,
+        "delay_samples": plant_mod.Actuator().delay_samples,
     }
     assert spec.metrics.band_rad == default_of(compute_metrics, "band_rad")
     raw = _apply(

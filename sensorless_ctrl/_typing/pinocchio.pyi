@@ -57,6 +57,7 @@ class Model:
     inertias: list[Inertia]
     jointPlacements: list[SE3]
     lowerPositionLimit: np.ndarray
+    armature: np.ndarray
     upperPositionLimit: np.ndarray
     velocityLimit: np.ndarray
     effortLimit: np.ndarray

@@ -93,7 +93,7 @@ def build_sample_parts(plant: Plant, observer: Observer, controller: Controller,
     nq, nv = robot.nq, robot.nv
     obs, ctl = trace_observer(observer), trace_controller(controller)
     n_o, n_c, n_p = obs.n_state, ctl.n_state, 10 * nv
-    n_plant = nq + nv + n_p
+    n_plant = nq + nv + n_p + plant.drive_state_size  # the drive's state (a lag, a delay line) last
     first, t = ca.SX.sym("first"), ca.SX.sym("t")
     noise_q, noise_v = ca.SX.sym("noise_q", nv), ca.SX.sym("noise_v", nv)
     qd, dqd, ddqd = ca.SX.sym("qd", nq), ca.SX.sym("dqd", nv), ca.SX.sym("ddqd", nv)
@@ -134,7 +134,8 @@ def build_sample_parts(plant: Plant, observer: Observer, controller: Controller,
         "x.plant": (0, n_plant),
         "x.q": (0, nq),
         "x.v": (nq, nq + nv),
-        "x.plant_inertias": (nq + nv, n_plant),
+        "x.plant_inertias": (nq + nv, nq + nv + n_p),
+        "x.plant_drive": (nq + nv + n_p, n_plant),
         "x.law": (n_plant, n_plant + n_o + n_c),
         "x.observer": (n_plant, n_plant + n_o),
         "x.controller": (n_plant + n_o, n_plant + n_o + n_c),

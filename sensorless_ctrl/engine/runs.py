@@ -217,14 +217,17 @@ def engine_for(runs: Sequence[Run], h_s: float, m: int, lanes: int | None) -> Co
 
 
 def initial_states(engine: CompiledEngine, runs: Sequence[Run], preps: Sequence[PreparedRun | RunPlan]) -> np.ndarray:
-    """x0 of each lane, (n_state, B): its initial q and v, its plant's link inertias (the rest zero)."""
+    """x0 of each lane, (n_state, B): its initial q and v, its plant's link inertias and drive state (the rest zero)."""
     robot = runs[0].plant.robot
     nq, nv = robot.nq, robot.nv
     x = np.zeros((engine.n_state, engine.lanes))
     a, b = engine.layout["x.plant_inertias"]
+    c, d = engine.layout.get("x.plant_drive", (b, b))
     for i, (run, prep) in enumerate(zip(runs, preps)):
         x[:nq, i], x[nq : nq + nv, i] = prep.q0, prep.v0
         x[a:b, i] = model_inertias(run.plant.robot.with_payload(0.0))
+        if d > c:
+            x[c:d, i] = run.plant.drive_start(prep.q0, run.plant.payload.masses_kg[0])
     return x
 
 

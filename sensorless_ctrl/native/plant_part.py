@@ -12,6 +12,7 @@ need and imports neither engine.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import json
 import os
@@ -104,6 +105,17 @@ def plant_signature(plant: Plant) -> dict[str, Any]:
         + [plant.friction.smoothing_rad_s],
         "quant": [plant.position_noise.quantization, plant.velocity_noise.quantization],
         "code": code_signature(*(type(p) for p in parts if p is not None)),
+        **(
+            {}
+            if plant.drive is None and (plant.friction is None or plant.friction.static_nm is None)
+            else {  # an armature alone is in the model's fingerprint; an inert drive keeps the ideal key
+                "actuator": None if plant.drive is None else dataclasses.asdict(plant.drive),
+                "stribeck": None
+                if plant.friction is None
+                else [plant.friction.static_nm, plant.friction.stribeck_rad_s],
+                "drive_code": code_signature(type(plant.drive)) if plant.drive is not None else "",
+            }
+        ),
     }
 
 
@@ -274,24 +286,35 @@ def build_plant_part(plant: Plant, h_s: float, m: int) -> ca.Function:
 
     robot = plant.robot
     nq, nv = robot.nq, robot.nv
-    n_plant = nq + nv + 10 * nv
+    n_drive = plant.drive_state_size
+    n_plant = nq + nv + 10 * nv + n_drive
     ul = u_layout(nq, nv, m)
     u = ca.SX.sym("u", ul["u.tau_d"][1])
     qd = u[ul["u.qd"][0] : ul["u.qd"][1]]
     payload = u[ul["u.payload"][0] : ul["u.payload"][1]]
     tau_d = u[ul["u.tau_d"][0] : ul["u.tau_d"][1]]
     xp, tau_in = ca.SX.sym("x_plant", n_plant), ca.SX.sym("tau", nv)
-    q, v, inertias = xp[:nq], xp[nq : nq + nv], xp[nq + nv :]  # the inertias: carried along, never changed
+    q, v = xp[:nq], xp[nq : nq + nv]
+    inertias = xp[nq + nv : nq + 11 * nv]  # the inertias: carried along, never changed
+    xa = xp[nq + 11 * nv :]  # the drive's state (empty for an ideal torque source)
     ops = CasadiBackend(robot, payload=True, inertias=inertias)
-    tau = plant.applied_torque(ops, tau_in)
-    qk, vk = q, v
-    for j in range(m):
-        d0, d1, d2 = (tau_d[(2 * j + i) * nv : (2 * j + i + 1) * nv] for i in range(3))
-        qk, vk = plant.rk4(ops, qk, vk, tau, d0, d1, d2, payload[j], h_s)
+    disturbance = [tuple(tau_d[(2 * j + i) * nv : (2 * j + i + 1) * nv] for i in range(3)) for j in range(m)]
+    if plant.drive is None:
+        tau = plant.applied_torque(ops, tau_in)
+        qk, vk, xa_next = q, v, xa
+        for j, (d0, d1, d2) in enumerate(disturbance):
+            qk, vk = plant.rk4(ops, qk, vk, tau, d0, d1, d2, payload[j], h_s)
+    else:
+        steps = [(d0, d1, d2, payload[j]) for j, (d0, d1, d2) in enumerate(disturbance)]
+        qk, vk, xa_next, tau = plant.drive_sample(ops, q, v, xa, tau_in, steps, h_s)
     tool = frame_function(robot, "frame_placement", robot.tool_frame_id)
     y_plant = ca.vertcat(q, v, tau, ops.difference(q, qd), tool(q)[0], tool(qd)[0])
     return ca.Function(
-        "plant", [xp, u, tau_in], [ca.vertcat(qk, vk, inertias), y_plant], ["x", "u", "tau"], ["x_next", "y"]
+        "plant",
+        [xp, u, tau_in],
+        [ca.vertcat(qk, vk, inertias, xa_next) if n_drive else ca.vertcat(qk, vk, inertias), y_plant],
+        ["x", "u", "tau"],
+        ["x_next", "y"],
     )
 
 

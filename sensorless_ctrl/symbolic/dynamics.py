@@ -168,6 +168,10 @@ class _Builder:
                 R, p = self.li[j]
                 pf, pn = act_force(R, p, f, n)
                 forces[parent] = (forces[parent][0] + pf, forces[parent][1] + pn)
+        armature = np.asarray(self.model.armature, dtype=float)
+        for _j, _parent, _iq, iv, _kind, _axis in self.joints:
+            if armature[iv] != 0:  # the rotor's inertia through the gear, as Pinocchio's RNEA counts it
+                tau[iv] = tau[iv] + float(armature[iv]) * a[iv]
         return cast(ca.SX, ca.vertcat(*tau))  # every entry is an SX expression
 
     def placements(self) -> dict[int, tuple[ca.SX, ca.SX]]:
