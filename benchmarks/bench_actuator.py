@@ -2,9 +2,10 @@
 
 Runs the paper circle (super-twisting + Levant, 10 kHz) on the compiled engine, one run (one
 lane) and a batch of 8 at the machine's preferred lanes, for the ideal torque source, a
-first-order torque lag with one sample of transport delay, and that with a torque–speed limit
-and Stribeck friction too; alternating rounds, best of each (the machine is shared). Prints µs
-per run-step and the ratio to the ideal plant (the target: at most 1.3 with a lag and a delay).
+first-order torque lag with one sample of transport delay, a second-order loop with it, and the
+lag with a torque–speed limit and Stribeck friction too; alternating rounds, best of each (the
+machine is shared). Prints µs per run-step and the ratio to the ideal plant (the target: at most
+1.3 with a lag and a delay).
 Compilation is done first and reported apart (it is cached on disk).
 
     python benchmarks/bench_actuator.py [--duration 2] [--rounds 3]
@@ -24,6 +25,7 @@ from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
 DRIVES = {
     "ideal torque source": (None, None),
     "lag 1 ms + delay 1 sample": (Actuator(time_constant_s=1e-3, delay_samples=1), None),
+    "2nd-order 300 Hz + delay 1 sample": (Actuator(bandwidth_hz=300.0, damping=0.7, delay_samples=1), None),
     "+ torque-speed limit + Stribeck": (
         Actuator(time_constant_s=1e-3, delay_samples=1, peak_torque_nm=200.0, no_load_speed_rad_s=6.0),
         Friction(viscous=0.3, coulomb_nm=0.8, static_nm=1.2, stribeck_rad_s=0.05),

@@ -1,14 +1,17 @@
 """Check that a refactoring leaves the study's outputs unchanged, bit for bit, on this machine.
 
-    python benchmarks/check_study.py                      # the full study against docs/study/
-    python benchmarks/check_study.py --quick --baseline main~3   # reproduce --quick, this tree and another
+    python benchmarks/check_study.py --baseline main~3           # the full study, this tree and another
+    python benchmarks/check_study.py --quick --baseline main~3   # reproduce --quick, likewise
+    python benchmarks/check_study.py                             # the full study against docs/study/
 
 Runs ``sensorless-ctrl reproduce`` (``--quick``: the reduced study) with this tree's package and
 compares its data files (and the report, but for its wall-time lines) with those of the
 documented study in ``docs/study/`` or, with ``--baseline REV``, with those of the same command
 run with that revision's package (a temporary git worktree, removed afterwards). Prints one line
 per file, ``same`` or ``DIFFERS``, and exits 1 if any differs. The chattering of the loops
-amplifies last-bit differences, so the check holds on one machine, not across machines.
+amplifies last-bit differences, so the check holds on one machine, not across machines: the
+documented study was made by an older build on another machine, and a refactoring is checked
+with ``--baseline``.
 """
 
 from __future__ import annotations

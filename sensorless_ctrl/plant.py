@@ -337,6 +337,8 @@ class Actuator:
       transport delay of whole samples);
     - ``time_constant_s``: the torque (current) loop as a first-order lag, T_a τ̇_a = τ_c − τ_a,
       its state τ_a integrated by the plant's RK4 with q and v (0 on a joint: no lag there);
+    - ``bandwidth_hz`` with ``damping``: the loop as a second-order one instead, τ̈_a + 2ζω τ̇_a +
+      ω² τ_a = ω² τ_c with ω = 2π × bandwidth (0 on a joint: none there; a joint has one loop);
     - ``peak_torque_nm`` with ``no_load_speed_rad_s``: the motor's torque–speed limit, the torque
       at the link clipped at ±τ_peak (1 − |q̇| / ω_0)⁺, on top of the effort saturation.
 
@@ -351,6 +353,8 @@ class Actuator:
         delay_samples: d, whole samples >= 0.
         peak_torque_nm: τ_peak per joint [N·m], > 0, or None: no torque–speed limit.
         no_load_speed_rad_s: ω_0 per joint [rad/s], > 0 (given with ``peak_torque_nm``).
+        bandwidth_hz: The second-order loop's natural frequency per joint [Hz], >= 0.
+        damping: Its damping ratio ζ per joint, > 0.
     """
 
     armature_kgm2: tuple[float, ...] | float = 0.0
@@ -358,9 +362,14 @@ class Actuator:
     delay_samples: int = 0
     peak_torque_nm: tuple[float, ...] | float | None = None
     no_load_speed_rad_s: tuple[float, ...] | float | None = None
+    bandwidth_hz: tuple[float, ...] | float = 0.0
+    damping: tuple[float, ...] | float = 0.7
 
     def __post_init__(self) -> None:
-        for name in ("armature_kgm2", "time_constant_s"):
+        damping = np.atleast_1d(np.asarray(self.damping, dtype=float))
+        if damping.ndim != 1 or not np.all(np.isfinite(damping)) or np.any(damping <= 0):
+            raise InvalidParameterError("actuator.damping", self.damping, "finite values > 0")
+        for name in ("armature_kgm2", "time_constant_s", "bandwidth_hz"):
             values = np.atleast_1d(np.asarray(getattr(self, name), dtype=float))
             if values.ndim != 1 or not np.all(np.isfinite(values)) or np.any(values < 0):
                 raise InvalidParameterError(f"actuator.{name}", getattr(self, name), "finite values >= 0")
@@ -386,18 +395,35 @@ class Actuator:
             raise InvalidParameterError(f"actuator.{name}", value, f"one value or {nv} (one per joint)") from None
 
     def check(self, nv: int) -> None:
-        """Raise if a per-joint parameter does not fit ``nv`` joints."""
-        for name in ("armature_kgm2", "time_constant_s", "peak_torque_nm", "no_load_speed_rad_s"):
+        """Raise if a per-joint parameter does not fit ``nv`` joints, or a joint has two loops."""
+        names = ("armature_kgm2", "time_constant_s", "peak_torque_nm", "no_load_speed_rad_s", "bandwidth_hz", "damping")
+        for name in names:
             if getattr(self, name) is not None:
                 self.per_joint(name, nv)
+        both = (self.per_joint("time_constant_s", nv) > 0) & (self.per_joint("bandwidth_hz", nv) > 0)
+        if np.any(both):
+            raise InvalidParameterError(
+                "actuator.bandwidth_hz",
+                self.bandwidth_hz,
+                "one loop per joint: a first-order time_constant_s or a second-order bandwidth_hz, "
+                f"not both (joints {', '.join(str(j + 1) for j in np.flatnonzero(both))})",
+            )
 
     def lagged(self, nv: int) -> bool:
-        """Whether any joint's torque loop lags (its state is integrated)."""
+        """Whether any joint's torque loop is a first-order lag (its state τ_a is integrated)."""
         return bool(np.any(self.per_joint("time_constant_s", nv) > 0))
 
+    def second_order(self, nv: int) -> bool:
+        """Whether any joint's torque loop is a second-order one (its state τ_a, τ̇_a is integrated)."""
+        return bool(np.any(self.per_joint("bandwidth_hz", nv) > 0))
+
+    def continuous_size(self, nv: int) -> int:
+        """The size of the loops' state, integrated with q and v: the lag's τ_a, then the second order's (τ_a, τ̇_a)."""
+        return (nv if self.lagged(nv) else 0) + (2 * nv if self.second_order(nv) else 0)
+
     def state_size(self, nv: int) -> int:
-        """The size of the drive's state: the lag's τ_a (nv, if it lags) and the delay line (d nv)."""
-        return (nv if self.lagged(nv) else 0) + int(self.delay_samples) * nv
+        """The size of the drive's state: the loops' (:meth:`continuous_size`), then the delay line (d nv)."""
+        return self.continuous_size(nv) + int(self.delay_samples) * nv
 
 
 # ----------------------------------------------------------------------- noise
@@ -488,22 +514,29 @@ class Plant:
         a, nv = self.actuator, self.robot.nv
         if a is None:
             return None
-        if a.lagged(nv) or a.delay_samples > 0 or a.peak_torque_nm is not None:
+        if a.continuous_size(nv) or a.delay_samples > 0 or a.peak_torque_nm is not None:
             return a
         return None
 
     @property
     def drive_state_size(self) -> int:
-        """The size of the drive's state (0: none): the lag's τ_a, then the delay line, oldest first."""
+        """The size of the drive's state (0: none): the loops' state, then the delay line, oldest first."""
         return 0 if self.drive is None else self.drive.state_size(self.robot.nv)
 
     def drive_start(self, q0: np.ndarray, payload_kg: float) -> np.ndarray:
-        """The drive's state at t = 0: it has held the arm at rest at ``q0``, its lag and delay line at g(q0)."""
+        """The drive's state at t = 0: it has held the arm at rest at ``q0``: its loops and delay line at g(q0).
+
+        A second-order loop starts at τ_a = g(q0), τ̇_a = 0.
+        """
         drive, nv = self.drive, self.robot.nv
         if drive is None:
             return np.zeros(0)
-        copies = (1 if drive.lagged(nv) else 0) + int(drive.delay_samples)
-        return np.tile(self.hold_torque(q0, payload_kg), copies)
+        hold = self.hold_torque(q0, payload_kg)
+        parts = [hold] if drive.lagged(nv) else []
+        if drive.second_order(nv):
+            parts += [hold, np.zeros(nv)]
+        parts += [hold] * int(drive.delay_samples)
+        return np.concatenate(parts) if parts else np.zeros(0)
 
     def hold_torque(self, q: np.ndarray, payload_kg: float) -> np.ndarray:
         """The torque that holds the plant at rest at ``q`` with ``payload_kg``: its gravity torque g(q) [N·m]."""
@@ -523,20 +556,27 @@ class Plant:
         d = 0 if drive is None else int(drive.delay_samples)
         if d == 0:
             return self.applied_torque(ops, tau), None
-        start = nv if drive is not None and drive.lagged(nv) else 0
+        start = 0 if drive is None else drive.continuous_size(nv)
         line = xa[start : start + d * nv]
         oldest = line[:nv]
         rest = ops.concat(line[nv:], tau) if d > 1 else tau
         return self.applied_torque(ops, oldest), rest
 
-    def _link_torque(self, ops: Backend, ta: Any, tau_in: Any, v: Any) -> Any:
-        """The torque at the link: the lag's (on joints that lag), limited by the speed."""
+    def _link_torque(self, ops: Backend, z: Any, tau_in: Any, v: Any) -> Any:
+        """The torque at the link: each joint's loop's (or ``tau_in`` where it has none), limited by the speed."""
         drive, nv = self.drive, self.robot.nv
         assert drive is not None
         tau = tau_in
-        if ta is not None:
+        row = 0
+        if drive.lagged(nv):
             mask = self._lag_mask
-            tau = ta if bool(np.all(mask)) else mask * ta + (1.0 - mask) * tau_in
+            ta = z[:nv]
+            tau = ta if bool(np.all(mask)) else mask * ta + (1.0 - mask) * tau
+            row = nv
+        if drive.second_order(nv):
+            mask2 = self._second_mask
+            tb = z[row : row + nv]
+            tau = tb if bool(np.all(mask2)) else mask2 * tb + (1.0 - mask2) * tau
         if drive.peak_torque_nm is not None:
             peak = drive.per_joint("peak_torque_nm", nv)
             speed = drive.per_joint("no_load_speed_rad_s", nv)
@@ -544,10 +584,38 @@ class Plant:
             tau = ops.clip(tau, -limit, limit)
         return tau
 
+    def _loops_rate(self, ops: Backend, z: Any, tau_in: Any) -> Any:
+        """ż of the loops' state: T_a τ̇_a = τ_in − τ_a; ẍ + 2ζω ẋ + ω² x = ω² τ_in."""
+        drive, nv = self.drive, self.robot.nv
+        assert drive is not None
+        parts = []
+        row = 0
+        if drive.lagged(nv):
+            parts.append(self._lag_rate * (tau_in - z[:nv]))
+            row = nv
+        if drive.second_order(nv):
+            w2, c = self._second_gains
+            x, xd = z[row : row + nv], z[row + nv : row + 2 * nv]
+            parts += [xd, w2 * (tau_in - x) - c * xd]
+        return parts[0] if len(parts) == 1 else ops.concat(*parts)
+
     @cached_property
     def _lag_mask(self) -> np.ndarray:
         assert self.actuator is not None
         return (self.actuator.per_joint("time_constant_s", self.robot.nv) > 0).astype(float)
+
+    @cached_property
+    def _second_mask(self) -> np.ndarray:
+        assert self.actuator is not None
+        return (self.actuator.per_joint("bandwidth_hz", self.robot.nv) > 0).astype(float)
+
+    @cached_property
+    def _second_gains(self) -> tuple[np.ndarray, np.ndarray]:
+        """ω² and 2ζω per joint (0 where the joint has no second-order loop)."""
+        assert self.actuator is not None
+        w = 2.0 * np.pi * self.actuator.per_joint("bandwidth_hz", self.robot.nv)
+        zeta = self.actuator.per_joint("damping", self.robot.nv)
+        return w * w, 2.0 * zeta * w
 
     @cached_property
     def _lag_rate(self) -> np.ndarray:
@@ -561,7 +629,7 @@ class Plant:
         ops: Backend,
         q: Any,
         v: Any,
-        ta: Any,
+        z: Any,
         tau_in: Any,
         d0: Any,
         d1: Any,
@@ -569,41 +637,40 @@ class Plant:
         payload_kg: Any,
         h_s: float,
     ) -> tuple[Any, Any, Any]:
-        """:meth:`rk4` with the drive: the lag's state ``ta`` (None without a lag) integrated with q and v.
+        """:meth:`rk4` with the drive: the loops' state ``z`` (None without a loop) integrated with q and v.
 
-        The drive's loop holds ``tau_in`` over the step; T_a τ̇_a = τ_in − τ_a; the link sees the
-        lag's torque limited by the speed at each stage. Returns (q, v, ta) after the step.
+        The drive's loops hold ``tau_in`` over the step (:meth:`_loops_rate`); the link sees their
+        torque limited by the speed at each stage. Returns (q, v, z) after the step.
         """
         h, hh, h6, h3 = self._steps(h_s)
         aba = ops.forward_dynamics(payload_kg)
         friction = self.friction
-        rate = self._lag_rate
         link = self._link_torque
 
-        def accel(qs: Any, vs: Any, tas: Any, d: Any) -> Any:
-            u = link(ops, tas, tau_in, vs) - d
+        def accel(qs: Any, vs: Any, zs: Any, d: Any) -> Any:
+            u = link(ops, zs, tau_in, vs) - d
             if friction is not None:
                 u = u - friction.torque(vs, ops)
             return aba(qs, vs, u)
 
-        def lag(tas: Any) -> Any:
-            return None if tas is None else rate * (tau_in - tas)
+        def rate(zs: Any) -> Any:
+            return None if zs is None else self._loops_rate(ops, zs, tau_in)
 
         integrate = ops.integrate
-        a1, t1 = accel(q, v, ta, d0), lag(ta)
+        a1, t1 = accel(q, v, z, d0), rate(z)
         v2 = v + hh * a1
-        ta2 = None if ta is None else ta + hh * t1
-        a2, t2 = accel(integrate(q, hh * v), v2, ta2, d1), lag(ta2)
+        z2 = None if z is None else z + hh[0] * t1
+        a2, t2 = accel(integrate(q, hh * v), v2, z2, d1), rate(z2)
         v3 = v + hh * a2
-        ta3 = None if ta is None else ta + hh * t2
-        a3, t3 = accel(integrate(q, hh * v2), v3, ta3, d1), lag(ta3)
+        z3 = None if z is None else z + hh[0] * t2
+        a3, t3 = accel(integrate(q, hh * v2), v3, z3, d1), rate(z3)
         v4 = v + h * a3
-        ta4 = None if ta is None else ta + h * t3
-        a4, t4 = accel(integrate(q, h * v3), v4, ta4, d2), lag(ta4)
+        z4 = None if z is None else z + h[0] * t3
+        a4, t4 = accel(integrate(q, h * v3), v4, z4, d2), rate(z4)
         q_next = integrate(q, h6 * (v + v4) + h3 * (v2 + v3))
         v_next = v + (h6 * (a1 + a4) + h3 * (a2 + a3))
-        ta_next = None if ta is None else ta + (h6 * (t1 + t4) + h3 * (t2 + t3))
-        return q_next, v_next, ta_next
+        z_next = None if z is None else z + (h6[0] * (t1 + t4) + h3[0] * (t2 + t3))
+        return q_next, v_next, z_next
 
     def drive_sample(
         self, ops: Backend, q: Any, v: Any, xa: Any, tau: Any, steps: Sequence[tuple[Any, Any, Any, Any]], h_s: float
@@ -617,10 +684,11 @@ class Plant:
         drive = self.drive
         assert drive is not None
         tau_in, line = self.drive_input(ops, xa, tau)
-        ta = xa[:nv] if drive.lagged(nv) else None
+        n = drive.continuous_size(nv)
+        z = xa[:n] if n else None
         for d0, d1, d2, payload in steps:
-            q, v, ta = self.rk4_drive(ops, q, v, ta, tau_in, d0, d1, d2, payload, h_s)
-        parts = [p for p in (ta, line) if p is not None]
+            q, v, z = self.rk4_drive(ops, q, v, z, tau_in, d0, d1, d2, payload, h_s)
+        parts = [p for p in (z, line) if p is not None]
         xa_next = ops.concat(*parts) if parts else xa
         return q, v, xa_next, tau_in
 

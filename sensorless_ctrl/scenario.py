@@ -550,6 +550,8 @@ def _actuator(a: Any) -> Actuator | None:
         a.delay_samples,
         _tuple(a.peak_torque_nm),
         _tuple(a.no_load_speed_rad_s),
+        _tuple(a.bandwidth_hz),
+        _tuple(a.damping),
     )
 
 

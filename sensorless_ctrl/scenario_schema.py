@@ -164,6 +164,13 @@ class ActuatorSection(_Table):
         default_of(Actuator, "time_constant_s"),
         description="Torque loop as a first-order lag: its time constant per joint [s] (0: no lag).",
     )
+    bandwidth_hz: NonNegativeOrList = Field(
+        default_of(Actuator, "bandwidth_hz"),
+        description="Torque loop as a second-order one instead: its natural frequency per joint [Hz] (0: none).",
+    )
+    damping: PositiveOrList = Field(
+        default_of(Actuator, "damping"), description="The second-order loop's damping ratio per joint."
+    )
     delay_samples: int = Field(
         default_of(Actuator, "delay_samples"),
         ge=0,

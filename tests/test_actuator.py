@@ -146,6 +146,32 @@ def test_a_lag_step_response_is_rk4s_polynomial_of_the_closed_form():
     np.testing.assert_allclose(ta, tau_in * (1 - np.exp(-40 * H / T)), rtol=1e-6)  # RK4's error at h/T <= 0.2
 
 
+def test_a_second_order_loop_is_rk4s_matrix_polynomial_of_the_exact_flow():
+    """ẍ + 2ζω ẋ + ω² x = ω² τ_in from rest: RK4 is P(hA) applied n times to the error, P = Σ (hA)^k / k!, k <= 4."""
+    from scipy.linalg import expm
+
+    robot = sc.load_robot("catalyst5")
+    f = np.array([200.0, 500.0, 100.0, 300.0, 800.0])
+    zeta = np.array([0.7, 0.3, 1.0, 0.5, 0.9])
+    plant = sc.Plant(robot=robot, actuator=Actuator(bandwidth_hz=tuple(f), damping=tuple(zeta)))
+    ops = NumpyBackend(plant.robot, payload=True)
+    tau_in = np.array([3.0, -2.0, 1.0, 0.5, -0.25])
+    q, v, z, d = robot.q_rest.copy(), np.zeros(5), np.zeros(10), np.zeros(5)
+    n = 50
+    for _ in range(n):
+        q, v, z = plant.rk4_drive(ops, q, v, z, tau_in, d, d, d, 0.0, H)
+    for j in range(5):
+        w = 2 * np.pi * f[j]
+        A = np.array([[0.0, 1.0], [-(w**2), -2 * zeta[j] * w]])
+        hA = H * A
+        P = np.eye(2) + hA + hA @ hA / 2 + hA @ hA @ hA / 6 + hA @ hA @ hA @ hA / 24
+        e0 = np.array([-tau_in[j], 0.0])  # the error from the steady state (τ_in, 0)
+        rk4 = np.linalg.matrix_power(P, n) @ e0 + [tau_in[j], 0.0]
+        exact = expm(n * hA) @ e0 + [tau_in[j], 0.0]
+        np.testing.assert_allclose([z[j], z[5 + j]], rk4, rtol=1e-10, atol=1e-12 * abs(tau_in[j]) * w)
+        np.testing.assert_allclose(z[j], exact[0], rtol=1e-4, atol=1e-6)  # RK4 at h ω <= 0.5
+
+
 def test_a_lag_on_some_joints_only_passes_the_others_through():
     robot = sc.load_robot("catalyst5")
     plant = sc.Plant(robot=robot, actuator=Actuator(time_constant_s=(1e-3, 0, 0, 0, 0)))
@@ -198,14 +224,21 @@ def test_both_engines_step_a_drive_alike(arm):
         }
         built = Scenario.from_dict(raw).build()
     nv = built.robot.nv
-    drive = Actuator(time_constant_s=1e-3, delay_samples=2, peak_torque_nm=200.0, no_load_speed_rad_s=4.0)
+    if arm == "catalyst5":  # a first-order loop
+        drive = Actuator(time_constant_s=1e-3, delay_samples=2, peak_torque_nm=200.0, no_load_speed_rad_s=4.0)
+        size = nv + 2 * nv
+    else:  # a second-order one
+        drive = Actuator(
+            bandwidth_hz=300.0, damping=0.6, delay_samples=2, peak_torque_nm=200.0, no_load_speed_rad_s=4.0
+        )
+        size = 2 * nv + 2 * nv
     plant = dataclasses.replace(built.plant, actuator=drive)
     python, compiled = _run(plant, built, 0.3, "python"), _run(plant, built, 0.3, "compiled")
     assert compiled.meta.engine == "compiled"
     assert python.meta["plant_step"] == "numpy"
     assert np.abs(python.q - compiled.q).max() < 1e-10
     assert np.abs(python.tau - compiled.tau).max() < 1e-8 * max(1.0, np.abs(python.tau).max())
-    assert plant.drive_state_size == nv + 2 * nv
+    assert plant.drive_state_size == size
 
 
 def test_the_speed_limit_is_the_closed_form():
@@ -272,12 +305,27 @@ def test_the_stribeck_curve_falls_from_static_to_coulomb():
         ({"armature_kgm2": float("nan")}, "actuator.armature_kgm2"),
         ({"peak_torque_nm": 10.0}, "actuator.no_load_speed_rad_s"),
         ({"peak_torque_nm": 0.0, "no_load_speed_rad_s": 1.0}, "actuator.peak_torque_nm"),
+        ({"damping": 0.0}, "actuator.damping"),
+        ({"bandwidth_hz": -1.0}, "actuator.bandwidth_hz"),
     ],
 )
 def test_bad_drive_parameters_name_the_key(kwargs, name):
     with pytest.raises(InvalidParameterError) as exc:
         Actuator(**kwargs)
     assert exc.value.name == name
+
+
+def test_a_joint_has_one_torque_loop():
+    with pytest.raises(InvalidParameterError, match="one loop per joint") as exc:
+        sc.Plant(
+            robot=sc.load_robot("catalyst5"), actuator=Actuator(time_constant_s=1e-3, bandwidth_hz=(0, 0, 0, 0, 200))
+        )
+    assert "(joints 5)" in str(exc.value)
+    mixed = sc.Plant(
+        robot=sc.load_robot("catalyst5"),
+        actuator=Actuator(time_constant_s=(1e-3, 0, 0, 0, 0), bandwidth_hz=(0, 100, 0, 0, 0)),
+    )
+    assert mixed.drive_state_size == 5 + 10
 
 
 def test_a_parameter_list_of_the_wrong_length_names_the_key():
