@@ -153,3 +153,32 @@ def test_the_architecture_page_lists_every_layer(layer):
     for n in names:
         if n:
             assert f"`{n}`" in row, f"docs/architecture.md's row {layer!r} lacks `{n}`"
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "name"),
+    [
+        ("sensorless_ctrl.bench", "sensorless_ctrl.study.bench", "run_bench"),
+        ("sensorless_ctrl.symbolic.deployment", "sensorless_ctrl.deploy", "deploy_parts"),
+        ("sensorless_ctrl.engine.plant_step", "sensorless_ctrl.native.plant_step", "plant_stepper"),
+        ("sensorless_ctrl.engine.batched_c", "sensorless_ctrl.native.batched_c", "generate"),
+    ],
+)
+def test_a_moved_module_still_works_for_one_release_and_says_where_it_went(old, new, name):
+    import importlib
+    import sys
+
+    sys.modules.pop(old, None)
+    with pytest.warns(DeprecationWarning, match=new.replace(".", r"\.")):
+        module = importlib.import_module(old)
+    assert getattr(module, name) is getattr(importlib.import_module(new), name)
+
+
+def test_the_symbolic_packages_moved_names_warn():
+    import sensorless_ctrl.deploy as deploy
+    import sensorless_ctrl.symbolic as symbolic
+
+    with pytest.warns(DeprecationWarning, match="sensorless_ctrl.deploy.deploy"):
+        assert symbolic.deploy is deploy.deploy
+    with pytest.raises(AttributeError):
+        _ = symbolic.no_such_name
