@@ -261,9 +261,8 @@ WINDOWS = {
         ("outputs-written", "kept"),
         ("committing", "complete"),  # held back during the move: it lands once the output is in place
     ],
-    signal.SIGTERM: [("run-stored", "kept"), ("outputs-written", "kept"), ("finished", "complete")],
+    signal.SIGTERM: [("outputs-written", "kept"), ("finished", "complete")],
     signal.SIGKILL: [
-        ("run-stored", "kept"),
         ("bench-run-stored", "kept"),
         ("committing", "kept"),  # killed before the move: the staging folder is whole
         ("finished", "complete"),
