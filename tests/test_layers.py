@@ -14,6 +14,8 @@ import pytest
 
 from sensorless_ctrl._layers import DEPRECATED, LAYERS
 
+from .test_imports import _cycles  # the one cycle finder (Tarjan) of the import tests
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "sensorless_ctrl"
 
@@ -93,37 +95,6 @@ def folder(name: str) -> str:
     return name.split(".")[0]
 
 
-def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
-    index: dict[str, int] = {}
-    low: dict[str, int] = {}
-    stack: list[str] = []
-    out: list[list[str]] = []
-
-    def visit(v: str) -> None:
-        index[v] = low[v] = len(index)
-        stack.append(v)
-        for w in graph.get(v, ()):
-            if w not in index:
-                visit(w)
-                low[v] = min(low[v], low[w])
-            elif w in stack:
-                low[v] = min(low[v], index[w])
-        if low[v] == index[v]:
-            comp = []
-            while True:
-                w = stack.pop()
-                comp.append(w)
-                if w == v:
-                    break
-            if len(comp) > 1:
-                out.append(sorted(comp))
-
-    for v in list(graph):
-        if v not in index:
-            visit(v)
-    return out
-
-
 def test_no_cycle_between_folders():
     """Collapsed to their top-level module or package, the imports form no cycle (deprecated re-exports aside)."""
     graph: dict[str, set[str]] = {}
@@ -133,6 +104,7 @@ def test_no_cycle_between_folders():
         for b in targets:
             if b and folder(a) != folder(b) and not _deprecated(a, b):
                 graph.setdefault(folder(a), set()).add(folder(b))
+                graph.setdefault(folder(b), set())
     assert _cycles(graph) == []
 
 
