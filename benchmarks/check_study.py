@@ -26,17 +26,10 @@ from pathlib import Path
 
 from _baseline import worktree
 
+from sensorless_ctrl.study.report import DATA_FILES
+
 ROOT = Path(__file__).resolve().parents[1]
-FILES = (
-    "calibration.json",
-    "prediction.csv",
-    "identification.json",
-    "verdicts.json",
-    "region.json",
-    "sensitivity.csv",
-    "failures.json",
-    "report.md",
-)
+FILES = (*DATA_FILES, "report.md")
 #: Lines of the report that hold a wall time (they differ between any two runs).
 TIMED = re.compile(r"wall time|\d+(\.\d+)? s\b.*(run|took|wall)|took \d", re.IGNORECASE)
 

@@ -11,18 +11,10 @@ import tempfile
 from pathlib import Path
 
 from sensorless_ctrl.cli import main as cli
+from sensorless_ctrl.study.report import DATA_FILES
 
 DOCS = Path(__file__).resolve().parent
-KEEP = (
-    "report.md",
-    "calibration.json",
-    "prediction.csv",
-    "identification.json",
-    "verdicts.json",
-    "region.json",
-    "sensitivity.csv",
-    "failures.json",
-)
+KEEP = ("report.md", *DATA_FILES)
 
 
 def main() -> int:

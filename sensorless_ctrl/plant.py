@@ -465,6 +465,19 @@ class MeasurementNoise:
 
 
 # ----------------------------------------------------------------------- plant
+@dataclass(frozen=True)
+class _DriveConstants:
+    """What a plant's drive step reads of its actuator, computed once per plant."""
+
+    lagged: bool
+    second: bool
+    n_continuous: int
+    delay: int
+    all_lag: bool
+    all_second: bool
+    limit: tuple[np.ndarray, np.ndarray] | None
+
+
 @dataclass(frozen=True, eq=False)
 class Plant:
     """Description of the true robot and its environment.
@@ -518,6 +531,20 @@ class Plant:
             return a
         return None
 
+    @cached_property
+    def _drive(self) -> _DriveConstants:
+        """The drive's constants, computed once (the step reads them at every RK4 stage)."""
+        drive, nv = self.drive, self.robot.nv
+        assert drive is not None
+        lag, second = drive.lagged(nv), drive.second_order(nv)
+        limit = None
+        if drive.peak_torque_nm is not None:
+            limit = (drive.per_joint("peak_torque_nm", nv), drive.per_joint("no_load_speed_rad_s", nv))
+        return _DriveConstants(
+            lag, second, drive.continuous_size(nv), int(drive.delay_samples), bool(np.all(self._lag_mask)),
+            bool(np.all(self._second_mask)), limit,
+        )  # fmt: skip
+
     @property
     def drive_state_size(self) -> int:
         """The size of the drive's state (0: none): the loops' state, then the delay line, oldest first."""
@@ -552,11 +579,11 @@ class Plant:
         at the effort limits (:meth:`applied_torque`). Without a delay, ``tau`` itself; ``line`` is
         then None.
         """
-        drive, nv = self.drive, self.robot.nv
-        d = 0 if drive is None else int(drive.delay_samples)
+        nv = self.robot.nv
+        d = 0 if self.drive is None else self._drive.delay
         if d == 0:
             return self.applied_torque(ops, tau), None
-        start = 0 if drive is None else drive.continuous_size(nv)
+        start = self._drive.n_continuous
         line = xa[start : start + d * nv]
         oldest = line[:nv]
         rest = ops.concat(line[nv:], tau) if d > 1 else tau
@@ -564,39 +591,34 @@ class Plant:
 
     def _link_torque(self, ops: Backend, z: Any, tau_in: Any, v: Any) -> Any:
         """The torque at the link: each joint's loop's (or ``tau_in`` where it has none), limited by the speed."""
-        drive, nv = self.drive, self.robot.nv
-        assert drive is not None
+        c, nv = self._drive, self.robot.nv
         tau = tau_in
         row = 0
-        if drive.lagged(nv):
-            mask = self._lag_mask
+        if c.lagged:
             ta = z[:nv]
-            tau = ta if bool(np.all(mask)) else mask * ta + (1.0 - mask) * tau
+            tau = ta if c.all_lag else self._lag_mask * ta + (1.0 - self._lag_mask) * tau
             row = nv
-        if drive.second_order(nv):
-            mask2 = self._second_mask
+        if c.second:
             tb = z[row : row + nv]
-            tau = tb if bool(np.all(mask2)) else mask2 * tb + (1.0 - mask2) * tau
-        if drive.peak_torque_nm is not None:
-            peak = drive.per_joint("peak_torque_nm", nv)
-            speed = drive.per_joint("no_load_speed_rad_s", nv)
+            tau = tb if c.all_second else self._second_mask * tb + (1.0 - self._second_mask) * tau
+        if c.limit is not None:
+            peak, speed = c.limit
             limit = peak * ops.maximum(1.0 - ops.abs(v) / speed, 0.0 * v)
             tau = ops.clip(tau, -limit, limit)
         return tau
 
     def _loops_rate(self, ops: Backend, z: Any, tau_in: Any) -> Any:
         """ż of the loops' state: T_a τ̇_a = τ_in − τ_a; ẍ + 2ζω ẋ + ω² x = ω² τ_in."""
-        drive, nv = self.drive, self.robot.nv
-        assert drive is not None
+        c, nv = self._drive, self.robot.nv
         parts = []
         row = 0
-        if drive.lagged(nv):
+        if c.lagged:
             parts.append(self._lag_rate * (tau_in - z[:nv]))
             row = nv
-        if drive.second_order(nv):
-            w2, c = self._second_gains
+        if c.second:
+            w2, damp = self._second_gains
             x, xd = z[row : row + nv], z[row + nv : row + 2 * nv]
-            parts += [xd, w2 * (tau_in - x) - c * xd]
+            parts += [xd, w2 * (tau_in - x) - damp * xd]
         return parts[0] if len(parts) == 1 else ops.concat(*parts)
 
     @cached_property
@@ -680,11 +702,8 @@ class Plant:
         ``steps`` holds each plant step's (d0, d1, d2, payload). Returns (q, v, xa, τ_in), τ_in
         being the torque the drive's loop was given (the recorded one).
         """
-        nv = self.robot.nv
-        drive = self.drive
-        assert drive is not None
         tau_in, line = self.drive_input(ops, xa, tau)
-        n = drive.continuous_size(nv)
+        n = self._drive.n_continuous
         z = xa[:n] if n else None
         for d0, d1, d2, payload in steps:
             q, v, z = self.rk4_drive(ops, q, v, z, tau_in, d0, d1, d2, payload, h_s)

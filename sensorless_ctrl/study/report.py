@@ -25,7 +25,18 @@ from sensorless_ctrl.study.paper import DO, PAPER_TABLE4, STA
 StudyResult = Any
 StudyConfig = Any
 
-__all__ = ["PREDICTION_COLUMNS", "study_summary", "write_outputs"]
+__all__ = ["DATA_FILES", "PREDICTION_COLUMNS", "study_summary", "write_outputs"]
+
+#: The study's data files a reader keeps beside report.md (docs/study/, benchmarks/check_study.py compare them).
+DATA_FILES = (
+    "calibration.json",
+    "prediction.csv",
+    "identification.json",
+    "verdicts.json",
+    "region.json",
+    "sensitivity.csv",
+    "failures.json",
+)
 
 PREDICTION_COLUMNS = ("joint", "paper_do_ctc", "fitted_do_ctc", "paper_sta", "predicted_sta", "rel_error_sta")
 
