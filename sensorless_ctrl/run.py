@@ -87,7 +87,12 @@ def steps_per_sample(h_s: float, Ts_s: float) -> int:
     """How many integration steps make one control sample; Ts must be a multiple of h."""
     h_s = positive_scalar("h_s", h_s)
     Ts_s = positive_scalar("Ts_s", Ts_s)
-    m = round(Ts_s / h_s)
+    ratio = Ts_s / h_s
+    if not ratio < 1e12:  # an overflow (or absurd) ratio: no whole number of steps to round to
+        raise InvalidParameterError(
+            "Ts_s", Ts_s, f"a whole multiple of the integration step h_s = {h_s:g} s, at most 1e12 steps"
+        )
+    m = round(ratio)
     if m < 1 or abs(m * h_s - Ts_s) > 1e-9 * Ts_s:
         raise InvalidParameterError(
             "Ts_s", Ts_s, f"a whole multiple of the integration step h_s = {h_s:g} s", "e.g. Ts_s = h_s or 10 * h_s"

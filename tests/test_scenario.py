@@ -241,3 +241,9 @@ def test_a_run_too_large_for_memory_is_refused_before_anything_is_allocated(monk
         scenario.with_overrides({"duration_s": 0.5}).build()
     monkeypatch.setattr(resources, "available_bytes", lambda: None)  # a system that does not say: no check
     assert scenario.with_overrides({"duration_s": 0.05}).build().robot.nv == 5
+
+
+def test_a_sample_time_far_beyond_the_step_is_refused_naming_the_key():
+    """Found by the garbage test: Ts_s / h_s overflowed into an OverflowError."""
+    with pytest.raises(ScenarioError, match="Ts_s"):
+        Scenario.from_dict({"Ts_s": 1.797693134862316e304})
