@@ -40,6 +40,7 @@ LAYERS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
         "parts",
         "the plant, references and IK, metrics, and the symbolic primitives (CasADi dynamics, export)",
         (
+            "drive",
             "plant",
             "references",
             "metrics",

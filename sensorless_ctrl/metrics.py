@@ -29,12 +29,13 @@ from sensorless_ctrl.kinematics import frame_positions
 from sensorless_ctrl.robot import Robot
 
 __all__ = [
-    "CHATTER_WINDOW_S",
+    "CHATTER_CUTOFF_HZ",
     "MIN_WINDOW_S",
     "MIN_WINDOW_SAMPLES",
     "Chattering",
     "Metrics",
     "ShortWindowWarning",
+    "chatter_filter",
     "chattering",
     "compute_metrics",
     "convergence_time",
@@ -131,6 +132,11 @@ class Metrics:
         tool_iae_mm_s: ∫|e_x| dt of the tool's position error [mm·s] (None without the robot).
         tool_rms_after_mm: RMS of |e_x| for t >= t_settle [mm].
         tool_peak_after_mm: max |e_x| for t >= t_settle [mm].
+        chatter_e_rad: Chattering (:class:`Chattering`) for t >= t_settle: the error's high-frequency amplitude [rad].
+        chatter_tau_nm: The torque's high-frequency amplitude [N·m].
+        chatter_hz: The torque's high-frequency part's frequency (zero crossings) [Hz].
+        chatter_power_rad2_s2: The averaged power criterion [rad²/s²].
+        chatter_tv_tau_per_s: The total variation of τ per second for t >= t_settle [N·m/s].
     """
 
     iae: list[float]
@@ -152,12 +158,35 @@ class Metrics:
     tool_iae_mm_s: float | None = None
     tool_rms_after_mm: float | None = None
     tool_peak_after_mm: float | None = None
+    chatter_e_rad: list[float] | None = None
+    chatter_tau_nm: list[float] | None = None
+    chatter_hz: list[float] | None = None
+    chatter_power_rad2_s2: list[float] | None = None
+    chatter_tv_tau_per_s: list[float] | None = None
+
+    @property
+    def chattering(self) -> Chattering | None:
+        """The chattering metrics as a :class:`Chattering` (None if the run did not compute them)."""
+        if self.chatter_e_rad is None:
+            return None
+        return Chattering(
+            self.chatter_e_rad,
+            self.chatter_tau_nm or [],
+            self.chatter_hz or [],
+            self.chatter_power_rad2_s2 or [],
+            self.chatter_tv_tau_per_s or [],
+            self.t_settle_s,
+            CHATTER_CUTOFF_HZ,
+        )
 
     def table(self, joint_names: Sequence[str]) -> str:
         """The metrics as the command line prints them: one row per metric, one column per joint."""
         d: dict[str, Any] = self.to_dict()
         rows = [f"{'metric':<20}" + "".join(f"{name[:10]:>12}" for name in joint_names)]
-        for key in ("iae", "ise", "rms_after", "peak_after", "convergence_time_s", "effort", "rms_est_v_after"):
+        keys = ["iae", "ise", "rms_after", "peak_after", "convergence_time_s", "effort", "rms_est_v_after"]
+        if self.chatter_e_rad is not None:
+            keys += ["chatter_e_rad", "chatter_tau_nm", "chatter_hz"]
+        for key in keys:
             rows.append(f"{key:<20}" + "".join(f"{'-' if v is None else format(v, '.4g'):>12}" for v in d[key]))
         if self.tool_iae_mm_s is not None:
             rows.append(
@@ -223,7 +252,7 @@ def compute_metrics(
             stacklevel=2,
         )
     est_q, est_v = result.e_hat_q[after], result.e_hat_v[after]
-    tool: dict[str, float | None] = {}
+    tool: dict[str, Any] = {}
     if robot is not None:
         ex = tool_error_mm(result, robot)
         tool = {
@@ -253,34 +282,48 @@ def compute_metrics(
         window_s=window_s,
         window_ok=window_ok,
         **tool,
+        **_chatter_fields(t, e, result.tau, after),
     )
 
 
+def _chatter_fields(t: np.ndarray, e: np.ndarray, tau: np.ndarray, after: np.ndarray) -> dict[str, Any]:
+    """:class:`Metrics`' chattering fields (none when the window has under 3 samples or the sampling is too slow)."""
+    if int(after.sum()) < 3 or len(t) < 2:
+        return {}
+    dt = float(t[1] - t[0])
+    if not 0 < CHATTER_CUTOFF_HZ < 0.45 / dt:
+        return {}
+    stats = _chatter_stats(t, np.asarray(e), np.asarray(tau), after, dt, CHATTER_CUTOFF_HZ)
+    names = ("chatter_e_rad", "chatter_tau_nm", "chatter_hz", "chatter_power_rad2_s2", "chatter_tv_tau_per_s")
+    return dict(zip(names, stats))
+
+
 # ------------------------------------------------------------------ chattering
-#: The window of the moving average whose residual is a signal's high-frequency part [s]: what
-#: oscillates faster than about 1 / CHATTER_WINDOW_S (50 Hz) counts as chattering.
-CHATTER_WINDOW_S = 0.02
+#: The high-pass filter's cutoff [Hz]: what oscillates faster than this counts as chattering.
+CHATTER_CUTOFF_HZ = 50.0
 
 
 @dataclass(frozen=True)
 class Chattering:
     """Per joint, the chattering of a run after the settling window (each a list with one value per joint).
 
-    A signal's high-frequency part is the signal minus its centred moving average over
-    :attr:`window_s` (what is slower than about 1 / window_s is the motion, not chattering),
-    taken over the whole run; its statistics are those of the samples after ``t_settle_s`` whose
-    window is whole (the last half window of the run is left out).
+    A signal's high-frequency part is its output through a second-order Butterworth high-pass of
+    cutoff :attr:`cutoff_hz` (the bilinear transform at the run's sample time, started in its
+    steady state for the first sample's value): what is slower is the motion, not chattering.
+    The filter is causal, so that the compiled rollout streams the same statistics as the loop
+    runs. Its statistics are those of the samples from ``t_settle_s`` on.
 
     Attributes:
         e_amplitude_rad: √2 × the RMS of the tracking error's high-frequency part (a sinusoid's amplitude).
         tau_amplitude_nm: The same of the torque [N·m].
-        frequency_hz: The dominant frequency of the torque's high-frequency part (the peak of its
-            Hann-windowed spectrum, to the spectrum's resolution, 1 / the window's length).
+        frequency_hz: The frequency of the torque's high-frequency part, from its zero crossings:
+            crossings / (2 × the window's length) (a sinusoid's frequency; 0 without crossings).
         power_rad2_s2: The averaged power criterion of Pérez-Ventura and Fridman: the mean square of
-            the time derivative of the error's high-frequency part, A² Ω² / 2 for A sin Ωt [rad²/s²].
-        tv_tau_per_s: The total variation of τ per second after the settling window [N·m/s].
+            the time derivative (a first difference) of the error's high-frequency part, A² Ω² / 2
+            for A sin Ωt [rad²/s²].
+        tv_tau_per_s: The total variation of τ per second from ``t_settle_s`` on [N·m/s].
         t_settle_s: Start of the window [s].
-        window_s: The moving average's window [s].
+        cutoff_hz: The high-pass filter's cutoff [Hz].
     """
 
     e_amplitude_rad: list[float]
@@ -289,65 +332,78 @@ class Chattering:
     power_rad2_s2: list[float]
     tv_tau_per_s: list[float]
     t_settle_s: float
-    window_s: float
+    cutoff_hz: float
 
     def to_dict(self) -> dict[str, object]:
         """A JSON-ready dictionary."""
         return asdict(self)
 
 
-def high_frequency(x: np.ndarray, n: int) -> np.ndarray:
-    """``x`` (samples × channels) minus its centred moving average over ``n`` samples (odd; shorter at the edges)."""
-    x = np.asarray(x, dtype=float)
-    n = max(1, int(n) | 1)
-    if n == 1 or len(x) < 2:
-        return x - x.mean(axis=0) if len(x) else x
-    c = np.cumsum(np.vstack([np.zeros((1, x.shape[1])), x]), axis=0)
-    half = n // 2
-    i = np.arange(len(x))
-    lo, hi = np.maximum(0, i - half), np.minimum(len(x), i + half + 1)
-    mean = (c[hi] - c[lo]) / (hi - lo)[:, None]
-    out: np.ndarray = x - mean
-    return out
-
-
-def chattering(result: RunHistories, t_settle_s: float = 2.0, window_s: float = CHATTER_WINDOW_S) -> Chattering:
-    """The chattering of a run after ``t_settle_s`` (see :class:`Chattering`).
+def chatter_filter(dt_s: float, cutoff_hz: float = CHATTER_CUTOFF_HZ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The high-pass filter of :class:`Chattering` at the sample time ``dt_s``: (b, a, zi), zi per unit input.
 
     Raises:
-        InvalidParameterError: ``t_settle_s`` or ``window_s`` not finite and >= 0 (> 0), or fewer than
-            three samples after ``t_settle_s``.
+        InvalidParameterError: ``cutoff_hz`` not below 0.45 × the sampling rate.
+    """
+    from scipy.signal import butter, lfilter_zi
+
+    if not (np.isfinite(cutoff_hz) and 0 < cutoff_hz < 0.45 / dt_s):
+        raise InvalidParameterError("cutoff_hz", cutoff_hz, f"a frequency in (0, {0.45 / dt_s:g}) Hz (below Nyquist)")
+    b, a = butter(2, cutoff_hz, btype="highpass", fs=1.0 / dt_s)
+    return np.asarray(b, dtype=float), np.asarray(a, dtype=float), np.asarray(lfilter_zi(b, a), dtype=float)
+
+
+def high_frequency(x: np.ndarray, dt_s: float, cutoff_hz: float = CHATTER_CUTOFF_HZ) -> np.ndarray:
+    """``x`` (samples × channels) through :func:`chatter_filter`, started in its steady state for ``x[0]``."""
+    from scipy.signal import lfilter
+
+    x = np.asarray(x, dtype=float)
+    if len(x) == 0:
+        return x
+    b, a, zi = chatter_filter(dt_s, cutoff_hz)
+    out, _ = lfilter(b, a, x, axis=0, zi=zi[:, None] * x[0][None, :])
+    result: np.ndarray = out
+    return result
+
+
+def chattering(result: RunHistories, t_settle_s: float = 2.0, cutoff_hz: float = CHATTER_CUTOFF_HZ) -> Chattering:
+    """The chattering of a run from ``t_settle_s`` on (see :class:`Chattering`).
+
+    Raises:
+        InvalidParameterError: ``t_settle_s`` not finite and >= 0, ``cutoff_hz`` not below Nyquist,
+            or fewer than three samples from ``t_settle_s`` on.
     """
     if not (isinstance(t_settle_s, int | float) and np.isfinite(t_settle_s) and t_settle_s >= 0):
         raise InvalidParameterError("t_settle_s", t_settle_s, "a finite time >= 0 [s]")
-    if not (isinstance(window_s, int | float) and np.isfinite(window_s) and window_s > 0):
-        raise InvalidParameterError("window_s", window_s, "a finite time > 0 [s]")
+    if not (isinstance(cutoff_hz, int | float) and np.isfinite(cutoff_hz) and cutoff_hz > 0):
+        raise InvalidParameterError("cutoff_hz", cutoff_hz, "a finite frequency > 0 [Hz]")
     t = np.asarray(result.t_s, dtype=float)
-    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
-    n = max(1, round(window_s / dt)) | 1  # odd: a centred window
-    # The moving average over the whole run, its statistics where its window is whole, after t_settle.
-    after = (t >= t_settle_s) & (t <= t[-1] - 0.5 * n * dt)
+    after = t >= t_settle_s
     if int(after.sum()) < 3:
         raise InvalidParameterError(
             "t_settle_s", t_settle_s, f"a time that leaves 3 samples or more (the run ends at {t[-1]:g} s)"
         )
-    t = t[after]
-    e_hf = high_frequency(np.asarray(result.e), n)[after]
-    tau = np.asarray(result.tau)[after]
-    tau_hf = high_frequency(np.asarray(result.tau), n)[after]
-    spectrum = np.abs(np.fft.rfft(tau_hf * np.hanning(len(tau_hf))[:, None], axis=0))
-    freqs = np.fft.rfftfreq(len(tau_hf), dt)
-    spectrum[0] = 0.0
-    frequency = freqs[np.argmax(spectrum, axis=0)]
-    frequency = np.where(np.abs(tau_hf).max(axis=0) > 0, frequency, 0.0)
-    de = np.diff(e_hf, axis=0) / dt
-    span = float(t[-1] - t[0])
-    return Chattering(
-        e_amplitude_rad=(np.sqrt(2.0) * np.sqrt(np.mean(e_hf**2, axis=0))).tolist(),
-        tau_amplitude_nm=(np.sqrt(2.0) * np.sqrt(np.mean(tau_hf**2, axis=0))).tolist(),
-        frequency_hz=frequency.tolist(),
-        power_rad2_s2=np.mean(de**2, axis=0).tolist(),
-        tv_tau_per_s=(np.abs(np.diff(tau, axis=0)).sum(axis=0) / span if span > 0 else np.zeros(tau.shape[1])).tolist(),
-        t_settle_s=float(t_settle_s),
-        window_s=float(window_s),
+    dt = float(t[1] - t[0])
+    stats = _chatter_stats(t, np.asarray(result.e), np.asarray(result.tau), after, dt, cutoff_hz)
+    return Chattering(*stats, t_settle_s=float(t_settle_s), cutoff_hz=float(cutoff_hz))
+
+
+def _chatter_stats(
+    t: np.ndarray, e: np.ndarray, tau: np.ndarray, after: np.ndarray, dt: float, cutoff_hz: float
+) -> tuple[list[float], list[float], list[float], list[float], list[float]]:
+    """(e amplitude, τ amplitude, frequency, power, TV τ per second), as the rollout streams them."""
+    e_hf = high_frequency(e, dt, cutoff_hz)[after]
+    tau_hf = high_frequency(tau, dt, cutoff_hz)[after]
+    tau = tau[after]
+    n = len(e_hf)
+    span = float(t[after][-1] - t[after][0]) if n else 0.0
+    crossings = np.sum(tau_hf[1:] * tau_hf[:-1] < 0.0, axis=0)
+    de = np.diff(e_hf, axis=0)
+    pairs = max(n - 1, 1)
+    return (
+        np.sqrt(2.0 * (e_hf * e_hf).sum(axis=0) / n).tolist(),
+        np.sqrt(2.0 * (tau_hf * tau_hf).sum(axis=0) / n).tolist(),
+        (crossings / (2.0 * span) if span > 0 else np.zeros(e.shape[1])).tolist(),
+        ((de * de).sum(axis=0) / (pairs * dt * dt)).tolist(),
+        (np.abs(np.diff(tau, axis=0)).sum(axis=0) / span if span > 0 else np.zeros(e.shape[1])).tolist(),
     )

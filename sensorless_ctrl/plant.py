@@ -26,6 +26,7 @@ import numpy as np
 
 from sensorless_ctrl._validate import boolean
 from sensorless_ctrl.backend import Backend
+from sensorless_ctrl.drive import Actuator, DriveLayout, Flexibility
 from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.robot import Robot
 
@@ -33,6 +34,7 @@ __all__ = [
     "Actuator",
     "Disturbance",
     "DisturbanceTerm",
+    "Flexibility",
     "Friction",
     "MeasurementNoise",
     "PayloadProfile",
@@ -251,12 +253,23 @@ class Friction:
     The sign is smoothed over ``smoothing_rad_s`` so that a fixed-step integrator sees a
     Lipschitz right-hand side.
 
+    With ``bristle_stiffness_nm_rad`` (σ0) it is LuGre's dynamic model instead, its bristle
+    deflection z integrated with the plant (from z = 0):
+
+        ż = q̇ − σ0 |q̇| z / g(q̇),   τf = σ0 z + σ1 ż + Fv q̇,   g(q̇) = Fc + (Fs − Fc) exp(−(q̇/vs)²)
+
+    (g = Fc without a Stribeck term; Fc > 0 on every joint), σ1 = ``bristle_damping_nms_rad``.
+    Its stiffness makes the bristle fast: RK4 at the step h is stable while σ0 |q̇| h / g stays
+    under about 2.7.
+
     Attributes:
         viscous: Fv per joint [N·m·s/rad], >= 0 (or one for all).
         coulomb_nm: Fc per joint [N·m], >= 0 (or one for all).
         smoothing_rad_s: ε [rad/s], > 0.
         static_nm: Fs per joint [N·m], >= 0, or None: no Stribeck term (Fs = Fc).
         stribeck_rad_s: vs per joint [rad/s], > 0 (required with ``static_nm``).
+        bristle_stiffness_nm_rad: LuGre's σ0 per joint [N·m/rad], > 0, or None: a static model.
+        bristle_damping_nms_rad: LuGre's σ1 per joint [N·m·s/rad], >= 0.
     """
 
     viscous: tuple[float, ...] | float = 0.0
@@ -264,6 +277,8 @@ class Friction:
     smoothing_rad_s: float = 1e-3
     static_nm: tuple[float, ...] | float | None = None
     stribeck_rad_s: tuple[float, ...] | float | None = None
+    bristle_stiffness_nm_rad: tuple[float, ...] | float | None = None
+    bristle_damping_nms_rad: tuple[float, ...] | float = 0.0
 
     def __post_init__(self) -> None:
         _positive("friction.smoothing_rad_s", self.smoothing_rad_s)
@@ -281,6 +296,59 @@ class Friction:
             vs = np.atleast_1d(np.asarray(self.stribeck_rad_s, dtype=float))
             if not np.all(np.isfinite(vs)) or np.any(vs <= 0):
                 raise InvalidParameterError("friction.stribeck_rad_s", self.stribeck_rad_s, "finite values > 0")
+        for name, low in (("bristle_stiffness_nm_rad", 0.0), ("bristle_damping_nms_rad", None)):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            try:
+                values = np.atleast_1d(np.asarray(value, dtype=float))
+            except (TypeError, ValueError):
+                values = np.array([np.nan])
+            bad = not np.all(np.isfinite(values)) or (np.any(values <= 0) if low is not None else np.any(values < 0))
+            if bad:
+                allowed = "finite values > 0" if low is not None else "finite values >= 0"
+                raise InvalidParameterError(f"friction.{name}", value, allowed)
+
+    def lugre(self, nv: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """LuGre's σ0 and σ1 as arrays of size nv, or None for a static model.
+
+        Raises:
+            InvalidParameterError: A list of the wrong length, or a joint without Coulomb friction.
+        """
+        if self.bristle_stiffness_nm_rad is None:
+            return None
+        try:
+            s0 = np.broadcast_to(np.asarray(self.bristle_stiffness_nm_rad, dtype=float), (nv,)).copy()
+            s1 = np.broadcast_to(np.asarray(self.bristle_damping_nms_rad, dtype=float), (nv,)).copy()
+        except ValueError:
+            raise InvalidParameterError(
+                "friction.bristle_stiffness_nm_rad",
+                (self.bristle_stiffness_nm_rad, self.bristle_damping_nms_rad),
+                f"one value or {nv} values per coefficient",
+            ) from None
+        _, fc = self.coefficients(nv)
+        if np.any(fc <= 0):
+            raise InvalidParameterError(
+                "friction.coulomb_nm", self.coulomb_nm, "> 0 on every joint with LuGre friction (it divides by it)"
+            )
+        return s0, s1
+
+    def lugre_torque(self, ops: Backend, v: Any, z: Any, rates: list[Any]) -> Any:
+        """LuGre's τf at the velocity ``v`` and bristle deflection ``z``; appends ż to ``rates``."""
+        nv = ops.nv
+        found = self.lugre(nv)
+        assert found is not None
+        s0, s1 = found
+        fv, fc = self.coefficients(nv)
+        level: Any = fc
+        stribeck = self.stribeck(nv)
+        if stribeck is not None:
+            dfs, vs = stribeck
+            ratio = v / vs
+            level = fc + dfs * ops.exp(-(ratio * ratio))
+        zdot = v - s0 * ops.abs(v) * z / level
+        rates.append(zdot)
+        return s0 * z + s1 * zdot + fv * v
 
     def stribeck(self, nv: int) -> tuple[np.ndarray, np.ndarray] | None:
         """Fs − Fc and vs as arrays of size nv, or None without a Stribeck term."""
@@ -324,108 +392,6 @@ class Friction:
         return out
 
 
-# -------------------------------------------------------------------- actuator
-@dataclass(frozen=True)
-class Actuator:
-    """The drive between the torque a law commands and the torque at the link, per joint.
-
-    Every part is off by default (an ideal torque source); each one enabled changes the plant:
-
-    - ``armature_kgm2``: the rotor's inertia through the gear (N² J_m), added to the joint's
-      diagonal of M (Pinocchio's ``model.armature``);
-    - ``delay_samples``: the command computed at sample k is applied from sample k + d (a
-      transport delay of whole samples);
-    - ``time_constant_s``: the torque (current) loop as a first-order lag, T_a τ̇_a = τ_c − τ_a,
-      its state τ_a integrated by the plant's RK4 with q and v (0 on a joint: no lag there);
-    - ``bandwidth_hz`` with ``damping``: the loop as a second-order one instead, τ̈_a + 2ζω τ̇_a +
-      ω² τ_a = ω² τ_c with ω = 2π × bandwidth (0 on a joint: none there; a joint has one loop);
-    - ``peak_torque_nm`` with ``no_load_speed_rad_s``: the motor's torque–speed limit, the torque
-      at the link clipped at ±τ_peak (1 − |q̇| / ω_0)⁺, on top of the effort saturation.
-
-    Order within a sample: the law's torque is delayed, saturated at the effort limits (when
-    the plant saturates), lagged, then limited by the speed. The state starts as if the drive
-    had held the arm at rest: its lag and its delay line hold the plant's gravity torque at q0.
-    The recorded torque ``tau`` is the drive's input (delayed and saturated), not the lagged one.
-
-    Attributes:
-        armature_kgm2: Reflected rotor inertia per joint [kg·m²], >= 0 (one, or one per joint).
-        time_constant_s: T_a per joint [s], >= 0.
-        delay_samples: d, whole samples >= 0.
-        peak_torque_nm: τ_peak per joint [N·m], > 0, or None: no torque–speed limit.
-        no_load_speed_rad_s: ω_0 per joint [rad/s], > 0 (given with ``peak_torque_nm``).
-        bandwidth_hz: The second-order loop's natural frequency per joint [Hz], >= 0.
-        damping: Its damping ratio ζ per joint, > 0.
-    """
-
-    armature_kgm2: tuple[float, ...] | float = 0.0
-    time_constant_s: tuple[float, ...] | float = 0.0
-    delay_samples: int = 0
-    peak_torque_nm: tuple[float, ...] | float | None = None
-    no_load_speed_rad_s: tuple[float, ...] | float | None = None
-    bandwidth_hz: tuple[float, ...] | float = 0.0
-    damping: tuple[float, ...] | float = 0.7
-
-    def __post_init__(self) -> None:
-        damping = np.atleast_1d(np.asarray(self.damping, dtype=float))
-        if damping.ndim != 1 or not np.all(np.isfinite(damping)) or np.any(damping <= 0):
-            raise InvalidParameterError("actuator.damping", self.damping, "finite values > 0")
-        for name in ("armature_kgm2", "time_constant_s", "bandwidth_hz"):
-            values = np.atleast_1d(np.asarray(getattr(self, name), dtype=float))
-            if values.ndim != 1 or not np.all(np.isfinite(values)) or np.any(values < 0):
-                raise InvalidParameterError(f"actuator.{name}", getattr(self, name), "finite values >= 0")
-        d = self.delay_samples
-        if isinstance(d, bool) or not isinstance(d, int | np.integer) or d < 0:
-            raise InvalidParameterError("actuator.delay_samples", d, "a whole number of samples >= 0")
-        if (self.peak_torque_nm is None) != (self.no_load_speed_rad_s is None):
-            raise InvalidParameterError(
-                "actuator.no_load_speed_rad_s", self.no_load_speed_rad_s, "given with peak_torque_nm (both, or neither)"
-            )
-        for name in ("peak_torque_nm", "no_load_speed_rad_s"):
-            if getattr(self, name) is not None:
-                values = np.atleast_1d(np.asarray(getattr(self, name), dtype=float))
-                if not np.all(np.isfinite(values)) or np.any(values <= 0):
-                    raise InvalidParameterError(f"actuator.{name}", getattr(self, name), "finite values > 0")
-
-    def per_joint(self, name: str, nv: int) -> np.ndarray:
-        """The parameter ``name`` as an array of size nv."""
-        value = getattr(self, name)
-        try:
-            return np.broadcast_to(np.asarray(value, dtype=float), (nv,)).copy()
-        except ValueError:
-            raise InvalidParameterError(f"actuator.{name}", value, f"one value or {nv} (one per joint)") from None
-
-    def check(self, nv: int) -> None:
-        """Raise if a per-joint parameter does not fit ``nv`` joints, or a joint has two loops."""
-        names = ("armature_kgm2", "time_constant_s", "peak_torque_nm", "no_load_speed_rad_s", "bandwidth_hz", "damping")
-        for name in names:
-            if getattr(self, name) is not None:
-                self.per_joint(name, nv)
-        both = (self.per_joint("time_constant_s", nv) > 0) & (self.per_joint("bandwidth_hz", nv) > 0)
-        if np.any(both):
-            raise InvalidParameterError(
-                "actuator.bandwidth_hz",
-                self.bandwidth_hz,
-                "one loop per joint: a first-order time_constant_s or a second-order bandwidth_hz, "
-                f"not both (joints {', '.join(str(j + 1) for j in np.flatnonzero(both))})",
-            )
-
-    def lagged(self, nv: int) -> bool:
-        """Whether any joint's torque loop is a first-order lag (its state τ_a is integrated)."""
-        return bool(np.any(self.per_joint("time_constant_s", nv) > 0))
-
-    def second_order(self, nv: int) -> bool:
-        """Whether any joint's torque loop is a second-order one (its state τ_a, τ̇_a is integrated)."""
-        return bool(np.any(self.per_joint("bandwidth_hz", nv) > 0))
-
-    def continuous_size(self, nv: int) -> int:
-        """The size of the loops' state, integrated with q and v: the lag's τ_a, then the second order's (τ_a, τ̇_a)."""
-        return (nv if self.lagged(nv) else 0) + (2 * nv if self.second_order(nv) else 0)
-
-    def state_size(self, nv: int) -> int:
-        """The size of the drive's state: the loops' (:meth:`continuous_size`), then the delay line (d nv)."""
-        return self.continuous_size(nv) + int(self.delay_samples) * nv
-
-
 # ----------------------------------------------------------------------- noise
 @dataclass(frozen=True)
 class MeasurementNoise:
@@ -435,17 +401,23 @@ class MeasurementNoise:
         kind: "uniform" (bounded by ``amplitude``) or "gaussian" (standard deviation ``amplitude``).
         amplitude: Bound or standard deviation [rad or rad/s]; 0 for none.
         quantization: Step of the sensor's resolution [rad or rad/s]; 0 for none.
+        delay_samples: The reading of sample k is the configuration of sample k − d (whole
+            samples >= 0; the plant's position sensor only).
     """
 
     kind: Literal["uniform", "gaussian"] = "uniform"
     amplitude: float = 0.0
     quantization: float = 0.0
+    delay_samples: int = 0
 
     def __post_init__(self) -> None:
         if self.kind not in ("uniform", "gaussian"):
             raise InvalidParameterError("noise.kind", self.kind, '"uniform" or "gaussian"')
         _positive("noise.amplitude", self.amplitude, allow_zero=True)
         _positive("noise.quantization", self.quantization, allow_zero=True)
+        d = self.delay_samples
+        if isinstance(d, bool) or not isinstance(d, int | np.integer) or d < 0:
+            raise InvalidParameterError("noise.delay_samples", d, "a whole number of samples >= 0")
 
     def sample(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
         """Noise samples of the given shape."""
@@ -465,19 +437,6 @@ class MeasurementNoise:
 
 
 # ----------------------------------------------------------------------- plant
-@dataclass(frozen=True)
-class _DriveConstants:
-    """What a plant's drive step reads of its actuator, computed once per plant."""
-
-    lagged: bool
-    second: bool
-    n_continuous: int
-    delay: int
-    all_lag: bool
-    all_second: bool
-    limit: tuple[np.ndarray, np.ndarray] | None
-
-
 @dataclass(frozen=True, eq=False)
 class Plant:
     """Description of the true robot and its environment.
@@ -491,8 +450,9 @@ class Plant:
         actuator: The drive between the law's torque and the link's (:class:`Actuator`), or None:
             an ideal torque source. Its armature is put into the plant's model.
         saturate: Clip the applied torque at the robot's effort limits.
-        position_noise: Noise on the joint position measurement [rad].
+        position_noise: Noise on the joint position measurement [rad] (and its delay).
         velocity_noise: Noise of the velocity sensor (used only by observers that read it) [rad/s].
+        flexibility: Flexible joints (:class:`Flexibility`, Spong's model), or None: rigid ones.
     """
 
     robot: Robot
@@ -503,6 +463,7 @@ class Plant:
     position_noise: MeasurementNoise = field(default_factory=MeasurementNoise)
     velocity_noise: MeasurementNoise = field(default_factory=MeasurementNoise)
     actuator: Actuator | None = None
+    flexibility: Flexibility | None = None
 
     def __post_init__(self) -> None:
         nv = self.robot.nv
@@ -511,11 +472,33 @@ class Plant:
         if self.friction is not None:
             self.friction.coefficients(nv)
             self.friction.stribeck(nv)
+            self.friction.lugre(nv)
+        if self.flexibility is not None:
+            self.flexibility.check(nv)
+        if self.velocity_noise.delay_samples:
+            raise InvalidParameterError(
+                "velocity_sensor.delay_samples", self.velocity_noise.delay_samples, "0 (only the position is delayed)"
+            )
         if self.actuator is not None:
             self.actuator.check(nv)
             armature = self.actuator.per_joint("armature_kgm2", nv)
-            if np.any(armature != np.asarray(self.robot.model.armature)):
-                object.__setattr__(self, "robot", self.robot.with_armature(armature))
+            if self.flexibility is not None and np.any(armature > 0):
+                raise InvalidParameterError(
+                    "actuator.armature_kgm2",
+                    self.actuator.armature_kgm2,
+                    "0 with flexible joints: the motor's inertia is flexibility.motor_inertia_kgm2",
+                )
+            self._put_armature(armature)
+        elif self.flexibility is not None:
+            self._put_armature(np.zeros(nv))
+
+    def _put_armature(self, armature: np.ndarray) -> None:
+        """The armature into the plant's model (a flexible plant's rigid joints: their motor inertia)."""
+        flex, nv = self.flexibility, self.robot.nv
+        if flex is not None:
+            armature = np.where(flex.rigid(nv), flex.per_joint("motor_inertia_kgm2", nv), armature)
+        if np.any(armature != np.asarray(self.robot.model.armature)):
+            object.__setattr__(self, "robot", self.robot.with_armature(armature))
 
     # ---------------------------------------------------------------- the drive
     @cached_property
@@ -524,46 +507,124 @@ class Plant:
 
         An armature alone changes only the model (its M), so the plant steps as an ideal source.
         """
-        a, nv = self.actuator, self.robot.nv
-        if a is None:
-            return None
-        if a.continuous_size(nv) or a.delay_samples > 0 or a.peak_torque_nm is not None:
-            return a
-        return None
+        a = self.actuator
+        return a if a is not None and a.has_dynamics else None
 
     @cached_property
-    def _drive(self) -> _DriveConstants:
-        """The drive's constants, computed once (the step reads them at every RK4 stage)."""
-        drive, nv = self.drive, self.robot.nv
-        assert drive is not None
-        lag, second = drive.lagged(nv), drive.second_order(nv)
-        limit = None
-        if drive.peak_torque_nm is not None:
-            limit = (drive.per_joint("peak_torque_nm", nv), drive.per_joint("no_load_speed_rad_s", nv))
-        return _DriveConstants(
-            lag, second, drive.continuous_size(nv), int(drive.delay_samples), bool(np.all(self._lag_mask)),
-            bool(np.all(self._second_mask)), limit,
-        )  # fmt: skip
+    def steps_drive(self) -> bool:
+        """Whether the plant steps a drive: an actuator with dynamics, flexible joints, LuGre or a measurement delay."""
+        lugre = self.friction is not None and self.friction.bristle_stiffness_nm_rad is not None
+        flexible = self.flexibility is not None and not np.all(self.flexibility.rigid(self.robot.nv))
+        return self.drive is not None or flexible or lugre or self.position_noise.delay_samples > 0
+
+    @cached_property
+    def drive_layout(self) -> DriveLayout | None:
+        """Where the drive keeps its state and parameters (None: the plant steps no drive)."""
+        if not self.steps_drive:
+            return None
+        nv, a = self.robot.nv, self.drive
+        lag = second = None
+        if a is not None and a.lagged(nv):
+            lag = tuple((a.per_joint("time_constant_s", nv) > 0).astype(float).tolist())
+        if a is not None and a.second_order(nv):
+            second = tuple((a.per_joint("bandwidth_hz", nv) > 0).astype(float).tolist())
+        flex = self.flexibility
+        flexible = None
+        if flex is not None and not np.all(flex.rigid(nv)):
+            flexible = tuple((~flex.rigid(nv)).astype(float).tolist())
+        return DriveLayout(
+            nv=nv,
+            nq=self.robot.nq,
+            lag_mask=lag,
+            second_mask=second,
+            limit=a is not None and a.peak_torque_nm is not None,
+            flexible=flexible,
+            backlash=flex is not None and flexible is not None and bool(np.any(flex.per_joint("backlash_rad", nv) > 0)),
+            lugre=self.friction is not None and self.friction.bristle_stiffness_nm_rad is not None,
+            delay=0 if a is None else int(a.delay_samples),
+            fraction=0.0 if a is None else float(a.computation_delay),
+            measurement_delay=int(self.position_noise.delay_samples),
+        )
+
+    @cached_property
+    def _offsets(self) -> dict[str, tuple[int, int]]:
+        layout = self.drive_layout
+        assert layout is not None
+        return layout.offsets()
 
     @property
     def drive_state_size(self) -> int:
-        """The size of the drive's state (0: none): the loops' state, then the delay line, oldest first."""
-        return 0 if self.drive is None else self.drive.state_size(self.robot.nv)
+        """The size of the drive's state (0: none), see :mod:`sensorless_ctrl.drive`."""
+        layout = self.drive_layout
+        return 0 if layout is None else layout.size
+
+    def drive_parameters(self) -> np.ndarray:
+        """The drive's parameters, as the last rows of its state hold them."""
+        layout, nv = self.drive_layout, self.robot.nv
+        if layout is None:
+            return np.zeros(0)
+        a, flex = self.actuator, self.flexibility
+        values: dict[str, np.ndarray] = {}
+        if a is not None:
+            T = a.per_joint("time_constant_s", nv)
+            values["lag_rate"] = np.where(T > 0, 1.0 / np.where(T > 0, T, 1.0), 0.0)
+            w = 2.0 * np.pi * a.per_joint("bandwidth_hz", nv)
+            values["w2"], values["damp2"] = w * w, 2.0 * a.per_joint("damping", nv) * w
+            if a.peak_torque_nm is not None:
+                values["peak"] = a.per_joint("peak_torque_nm", nv)
+                values["speed"] = a.per_joint("no_load_speed_rad_s", nv)
+        if flex is not None:
+            values["stiffness"] = np.where(flex.rigid(nv), 0.0, flex.per_joint("stiffness_nm_rad", nv))
+            values["damping"] = flex.per_joint("damping_nms_rad", nv)
+            values["inv_motor"] = 1.0 / flex.per_joint("motor_inertia_kgm2", nv)
+            values["backlash"] = flex.per_joint("backlash_rad", nv)
+        names = layout.param_names
+        return np.concatenate([values[n] for n in names]) if names else np.zeros(0)
+
+    def drive_parameter_map(self, xa: Any = None) -> dict[str, Any]:
+        """The drive's parameters by name (see :class:`~sensorless_ctrl.drive.DriveLayout`), from its state ``xa``.
+
+        Without ``xa``, this plant's own (:meth:`drive_parameters`).
+        """
+        layout = self.drive_layout
+        if layout is None:
+            return {}
+        if xa is None:
+            a = self._offsets["params"][0]
+            xa = np.concatenate([np.zeros(a), self.drive_parameters()])
+        return {name: self._part(xa, f"p.{name}") for name in layout.param_names}
+
+    def check_steps(self, m: int) -> None:
+        """Raise if the drive does not fit ``m`` plant steps a sample (a computation delay not a whole number)."""
+        if self.drive_layout is not None:
+            self.drive_layout.steps_before(m)
 
     def drive_start(self, q0: np.ndarray, payload_kg: float) -> np.ndarray:
-        """The drive's state at t = 0: it has held the arm at rest at ``q0``: its loops and delay line at g(q0).
+        """The drive's state at t = 0: it has held the arm at rest at ``q0`` (then its parameters).
 
-        A second-order loop starts at τ_a = g(q0), τ̇_a = 0.
+        Its loops and delay line at g(q0) (a second-order loop with τ̇_a = 0), a flexible joint's
+        spring holding g(q0) with the motor at rest, LuGre's bristles undeflected, the
+        measurement line at q0.
         """
-        drive, nv = self.drive, self.robot.nv
-        if drive is None:
+        layout, nv = self.drive_layout, self.robot.nv
+        if layout is None:
             return np.zeros(0)
+        q0 = np.asarray(q0, dtype=float)
         hold = self.hold_torque(q0, payload_kg)
-        parts = [hold] if drive.lagged(nv) else []
-        if drive.second_order(nv):
+        parts = []
+        if layout.lag_mask is not None:
+            parts.append(hold)
+        if layout.second_mask is not None:
             parts += [hold, np.zeros(nv)]
-        parts += [hold] * int(drive.delay_samples)
-        return np.concatenate(parts) if parts else np.zeros(0)
+        if layout.flexible is not None:
+            assert self.flexibility is not None
+            parts += [self.flexibility.deflection_at_rest(hold), np.zeros(nv)]
+        if layout.lugre:
+            parts.append(np.zeros(nv))
+        parts += [hold] * layout.line_length
+        parts += [q0] * layout.measurement_delay
+        parts.append(self.drive_parameters())
+        return np.concatenate(parts)
 
     def hold_torque(self, q: np.ndarray, payload_kg: float) -> np.ndarray:
         """The torque that holds the plant at rest at ``q`` with ``payload_kg``: its gravity torque g(q) [N·m]."""
@@ -572,79 +633,72 @@ class Plant:
         model = self.robot.with_payload(float(payload_kg)).model
         return np.asarray(pin.computeGeneralizedGravity(model, model.createData(), np.asarray(q, dtype=float)))
 
-    def drive_input(self, ops: Backend, xa: Any, tau: Any) -> tuple[Any, Any]:
-        """The torque the drive's loop is given this sample, and the delay line after it: (τ_in, line).
+    def measured_configuration(self, xa: Any, q: Any) -> Any:
+        """The configuration the position sensor reads this sample: q, or the oldest of the measurement line."""
+        layout = self.drive_layout
+        if layout is None or layout.measurement_delay == 0:
+            return q
+        start = self._offsets["mline"][0]
+        return xa[start : start + self.robot.nq]
 
-        ``tau`` (the law's) enters the delay line, the oldest command leaves it, and is saturated
-        at the effort limits (:meth:`applied_torque`). Without a delay, ``tau`` itself; ``line`` is
-        then None.
-        """
-        nv = self.robot.nv
-        d = 0 if self.drive is None else self._drive.delay
-        if d == 0:
-            return self.applied_torque(ops, tau), None
-        start = self._drive.n_continuous
-        line = xa[start : start + d * nv]
-        oldest = line[:nv]
-        rest = ops.concat(line[nv:], tau) if d > 1 else tau
-        return self.applied_torque(ops, oldest), rest
+    def _part(self, xa: Any, name: str) -> Any:
+        a, b = self._offsets[name]
+        return xa[a:b]
 
-    def _link_torque(self, ops: Backend, z: Any, tau_in: Any, v: Any) -> Any:
-        """The torque at the link: each joint's loop's (or ``tau_in`` where it has none), limited by the speed."""
-        c, nv = self._drive, self.robot.nv
+    def _drive_rates(
+        self, ops: Backend, aba: Any, q: Any, v: Any, z: Any, tau_in: Any, dist: Any, p: dict[str, Any]
+    ) -> tuple[Any, Any]:
+        """(q̈, ż) at one RK4 stage: the loops, the torque–speed limit, the flexible joint, friction, then ABA."""
+        layout, nv, off = self.drive_layout, self.robot.nv, self._offsets
+        assert layout is not None
+        rates = []
         tau = tau_in
-        row = 0
-        if c.lagged:
-            ta = z[:nv]
-            tau = ta if c.all_lag else self._lag_mask * ta + (1.0 - self._lag_mask) * tau
-            row = nv
-        if c.second:
-            tb = z[row : row + nv]
-            tau = tb if c.all_second else self._second_mask * tb + (1.0 - self._second_mask) * tau
-        if c.limit is not None:
-            peak, speed = c.limit
-            limit = peak * ops.maximum(1.0 - ops.abs(v) / speed, 0.0 * v)
+        if layout.lag_mask is not None:
+            a, _ = off["lag"]
+            ta = z[a : a + nv]
+            rates.append(p["lag_rate"] * (tau_in - ta))
+            mask = np.asarray(layout.lag_mask)
+            tau = ta if mask.all() else mask * ta + (1.0 - mask) * tau
+        if layout.second_mask is not None:
+            a, _ = off["second"]
+            x, xd = z[a : a + nv], z[a + nv : a + 2 * nv]
+            rates += [xd, p["w2"] * (tau_in - x) - p["damp2"] * xd]
+            mask = np.asarray(layout.second_mask)
+            tau = x if mask.all() else mask * x + (1.0 - mask) * tau
+        speed = v
+        flex = None if layout.flexible is None else np.asarray(layout.flexible)
+        if flex is not None:
+            a, _ = off["flex"]
+            delta, wm = z[a : a + nv], z[a + nv : a + 2 * nv]
+            speed = wm if flex.all() else flex * wm + (1.0 - flex) * v
+        if layout.limit:
+            limit = p["peak"] * ops.maximum(1.0 - ops.abs(speed) / p["speed"], 0.0 * speed)
             tau = ops.clip(tau, -limit, limit)
-        return tau
-
-    def _loops_rate(self, ops: Backend, z: Any, tau_in: Any) -> Any:
-        """ż of the loops' state: T_a τ̇_a = τ_in − τ_a; ẍ + 2ζω ẋ + ω² x = ω² τ_in."""
-        c, nv = self._drive, self.robot.nv
-        parts = []
-        row = 0
-        if c.lagged:
-            parts.append(self._lag_rate * (tau_in - z[:nv]))
-            row = nv
-        if c.second:
-            w2, damp = self._second_gains
-            x, xd = z[row : row + nv], z[row + nv : row + 2 * nv]
-            parts += [xd, w2 * (tau_in - x) - damp * xd]
-        return parts[0] if len(parts) == 1 else ops.concat(*parts)
-
-    @cached_property
-    def _lag_mask(self) -> np.ndarray:
-        assert self.actuator is not None
-        return (self.actuator.per_joint("time_constant_s", self.robot.nv) > 0).astype(float)
-
-    @cached_property
-    def _second_mask(self) -> np.ndarray:
-        assert self.actuator is not None
-        return (self.actuator.per_joint("bandwidth_hz", self.robot.nv) > 0).astype(float)
-
-    @cached_property
-    def _second_gains(self) -> tuple[np.ndarray, np.ndarray]:
-        """ω² and 2ζω per joint (0 where the joint has no second-order loop)."""
-        assert self.actuator is not None
-        w = 2.0 * np.pi * self.actuator.per_joint("bandwidth_hz", self.robot.nv)
-        zeta = self.actuator.per_joint("damping", self.robot.nv)
-        return w * w, 2.0 * zeta * w
-
-    @cached_property
-    def _lag_rate(self) -> np.ndarray:
-        """1 / T_a where the joint lags, 0 elsewhere."""
-        assert self.actuator is not None
-        T = self.actuator.per_joint("time_constant_s", self.robot.nv)
-        return np.where(T > 0, 1.0 / np.where(T > 0, T, 1.0), 0.0)
+        if flex is not None:
+            spring = delta
+            if layout.backlash:
+                b = p["backlash"]
+                spring = delta - ops.clip(delta, -b, b)
+            transmitted = p["stiffness"] * spring + p["damping"] * (wm - v)
+            slip, motor = wm - v, p["inv_motor"] * (tau - transmitted)
+            if flex.all():
+                rates += [slip, motor]
+                tau = transmitted
+            else:  # a rigid joint: the motor drives the link, its (δ, θ̇) stays at rest
+                rates += [flex * slip, flex * motor]
+                tau = flex * transmitted + (1.0 - flex) * tau
+        u = tau - dist
+        friction = self.friction
+        if layout.lugre:
+            assert friction is not None
+            a, _ = off["lugre"]
+            u = u - friction.lugre_torque(ops, v, z[a : a + nv], rates)
+        elif friction is not None:
+            u = u - friction.torque(v, ops)
+        acc = aba(q, v, u)
+        if not rates:
+            return acc, None
+        return acc, rates[0] if len(rates) == 1 else ops.concat(*rates)
 
     def rk4_drive(
         self,
@@ -658,37 +712,27 @@ class Plant:
         d2: Any,
         payload_kg: Any,
         h_s: float,
+        p: dict[str, Any],
     ) -> tuple[Any, Any, Any]:
-        """:meth:`rk4` with the drive: the loops' state ``z`` (None without a loop) integrated with q and v.
+        """:meth:`rk4` with the drive: its continuous state ``z`` (None if it has none) integrated with q and v.
 
-        The drive's loops hold ``tau_in`` over the step (:meth:`_loops_rate`); the link sees their
-        torque limited by the speed at each stage. Returns (q, v, z) after the step.
+        ``tau_in`` (the drive's input) is held over the step; ``p`` holds the drive's parameters.
+        Returns (q, v, z) after the step.
         """
         h, hh, h6, h3 = self._steps(h_s)
         aba = ops.forward_dynamics(payload_kg)
-        friction = self.friction
-        link = self._link_torque
-
-        def accel(qs: Any, vs: Any, zs: Any, d: Any) -> Any:
-            u = link(ops, zs, tau_in, vs) - d
-            if friction is not None:
-                u = u - friction.torque(vs, ops)
-            return aba(qs, vs, u)
-
-        def rate(zs: Any) -> Any:
-            return None if zs is None else self._loops_rate(ops, zs, tau_in)
-
         integrate = ops.integrate
-        a1, t1 = accel(q, v, z, d0), rate(z)
+        rates = self._drive_rates
+        a1, t1 = rates(ops, aba, q, v, z, tau_in, d0, p)
         v2 = v + hh * a1
         z2 = None if z is None else z + hh[0] * t1
-        a2, t2 = accel(integrate(q, hh * v), v2, z2, d1), rate(z2)
+        a2, t2 = rates(ops, aba, integrate(q, hh * v), v2, z2, tau_in, d1, p)
         v3 = v + hh * a2
         z3 = None if z is None else z + hh[0] * t2
-        a3, t3 = accel(integrate(q, hh * v2), v3, z3, d1), rate(z3)
+        a3, t3 = rates(ops, aba, integrate(q, hh * v2), v3, z3, tau_in, d1, p)
         v4 = v + h * a3
         z4 = None if z is None else z + h[0] * t3
-        a4, t4 = accel(integrate(q, h * v3), v4, z4, d2), rate(z4)
+        a4, t4 = rates(ops, aba, integrate(q, h * v3), v4, z4, tau_in, d2, p)
         q_next = integrate(q, h6 * (v + v4) + h3 * (v2 + v3))
         v_next = v + (h6 * (a1 + a4) + h3 * (a2 + a3))
         z_next = None if z is None else z + (h6[0] * (t1 + t4) + h3[0] * (t2 + t3))
@@ -697,19 +741,43 @@ class Plant:
     def drive_sample(
         self, ops: Backend, q: Any, v: Any, xa: Any, tau: Any, steps: Sequence[tuple[Any, Any, Any, Any]], h_s: float
     ) -> tuple[Any, Any, Any, Any]:
-        """One control sample of a plant with a drive: the delay line, then the RK4 steps.
+        """One control sample of a plant with a drive: the delay lines, then the RK4 steps.
 
-        ``steps`` holds each plant step's (d0, d1, d2, payload). Returns (q, v, xa, τ_in), τ_in
-        being the torque the drive's loop was given (the recorded one).
+        ``tau`` (the law's) enters the delay line and the oldest command leaves it, saturated at
+        the effort limits (:meth:`applied_torque`); with a computation delay, the command before
+        it is applied for the sample's first f m steps. ``steps`` holds each plant step's (d0, d1,
+        d2, payload). Returns (q, v, xa, τ_in), τ_in being the torque the drive's loop was given
+        at the sample's end (the recorded one).
         """
-        tau_in, line = self.drive_input(ops, xa, tau)
-        n = self._drive.n_continuous
-        z = xa[:n] if n else None
-        for d0, d1, d2, payload in steps:
-            q, v, z = self.rk4_drive(ops, q, v, z, tau_in, d0, d1, d2, payload, h_s)
-        parts = [p for p in (z, line) if p is not None]
+        layout, nv, nq, off = self.drive_layout, self.robot.nv, self.robot.nq, self._offsets
+        assert layout is not None
+        m = len(steps)
+        p = self.drive_parameter_map(xa)
+        D = layout.line_length
+        before = layout.steps_before(m)
+        if D == 0:
+            inputs = [self.applied_torque(ops, tau)] * m
+            line = None
+        else:
+            held = self._part(xa, "line")
+            old = self.applied_torque(ops, held[:nv])
+            new = self.applied_torque(ops, held[nv : 2 * nv] if D > 1 else tau) if before else old
+            inputs = [old] * before + [new] * (m - before)
+            line = ops.concat(held[nv:], tau) if D > 1 else tau
+        mline = None
+        if layout.measurement_delay:
+            held = self._part(xa, "mline")
+            mline = ops.concat(held[nq:], q) if layout.measurement_delay > 1 else q
+        c0, c1 = off["continuous"]
+        z = xa[c0:c1] if c1 > c0 else None
+        for (d0, d1, d2, payload), tau_in in zip(steps, inputs):
+            q, v, z = self.rk4_drive(ops, q, v, z, tau_in, d0, d1, d2, payload, h_s, p)
+        params = self._part(xa, "params")
+        parts = [x for x in (z, line, mline) if x is not None]
+        if layout.param_names:
+            parts.append(params)
         xa_next = ops.concat(*parts) if parts else xa
-        return q, v, xa_next, tau_in
+        return q, v, xa_next, inputs[-1]
 
     @classmethod
     def from_nominal(

@@ -203,6 +203,7 @@ def plan_run(run: Run) -> RunPlan:
     if Ts_s is None:
         Ts_s = observer.dt_s
     m = steps_per_sample(h_s, Ts_s)
+    plant.check_steps(m)
     for part in (observer, controller):
         if abs(part.dt_s - Ts_s) > 1e-12 * Ts_s:
             raise InvalidParameterError(

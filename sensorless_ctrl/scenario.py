@@ -39,6 +39,7 @@ from sensorless_ctrl.plant import (
     Actuator,
     Disturbance,
     DisturbanceTerm,
+    Flexibility,
     Friction,
     MeasurementNoise,
     PayloadProfile,
@@ -237,7 +238,9 @@ class Scenario:
         scaled = self._scaled_defaults(robot, plant, reference, cache)
         actuator = spec.plant.actuator
         law_robot = robot
-        if actuator.enabled and actuator.model_knows_armature and plant.actuator is not None:
+        if actuator.enabled and actuator.model_knows_armature and plant.flexibility is not None:
+            law_robot = robot.with_armature(plant.flexibility.per_joint("motor_inertia_kgm2", robot.nv))
+        elif actuator.enabled and actuator.model_knows_armature and plant.actuator is not None:
             law_robot = robot.with_armature(plant.actuator.per_joint("armature_kgm2", robot.nv))
         observer = self._build_part("observer", OBSERVERS, law_robot, scaled)
         controller = self._build_part("controller", CONTROLLERS, law_robot, scaled)
@@ -349,7 +352,8 @@ class Scenario:
             friction = None
             if f.enabled:
                 stribeck = (_tuple(f.static_nm), _tuple(f.stribeck_rad_s))
-                friction = Friction(_tuple(f.viscous), _tuple(f.coulomb_nm), f.smoothing_rad_s, *stribeck)
+                lugre = (_tuple(f.bristle_stiffness_nm_rad), _tuple(f.bristle_damping_nms_rad))
+                friction = Friction(_tuple(f.viscous), _tuple(f.coulomb_nm), f.smoothing_rad_s, *stribeck, *lugre)
             actuator = _actuator(a)
             terms = tuple(term(i, t) for i, t in enumerate(p.disturbance))
             n, vs = p.noise, p.velocity_sensor
@@ -360,9 +364,10 @@ class Scenario:
                 disturbance=Disturbance(terms),
                 friction=friction,
                 saturate=p.saturate,
-                position_noise=MeasurementNoise(n.kind, n.amplitude, _position_step(n)),
+                position_noise=MeasurementNoise(n.kind, n.amplitude, _position_step(n), n.delay_samples),
                 velocity_noise=MeasurementNoise(vs.kind, vs.amplitude, vs.quantization),
                 actuator=actuator,
+                flexibility=_flexibility(p.flexibility),
             )
 
         return self._wrap("plant", make)
@@ -552,6 +557,16 @@ def _actuator(a: Any) -> Actuator | None:
         _tuple(a.no_load_speed_rad_s),
         _tuple(a.bandwidth_hz),
         _tuple(a.damping),
+        a.computation_delay,
+    )
+
+
+def _flexibility(f: Any) -> Flexibility | None:
+    """The plant's :class:`~sensorless_ctrl.plant.Flexibility` of a ``[plant.flexibility]`` section (None when off)."""
+    if not f.enabled:
+        return None
+    return Flexibility(
+        _tuple(f.stiffness_nm_rad), _tuple(f.motor_inertia_kgm2), _tuple(f.damping_nms_rad), _tuple(f.backlash_rad)
     )
 
 

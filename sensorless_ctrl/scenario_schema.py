@@ -31,7 +31,7 @@ from sensorless_ctrl.engine.select import EngineName
 from sensorless_ctrl.errors import ScenarioError
 from sensorless_ctrl.gains import DEFAULT_INITIAL_ERROR_RAD
 from sensorless_ctrl.metrics import compute_metrics
-from sensorless_ctrl.plant import Actuator, Friction, MeasurementNoise, PayloadProfile, Pulse, Sinusoid
+from sensorless_ctrl.plant import Actuator, Flexibility, Friction, MeasurementNoise, PayloadProfile, Pulse, Sinusoid
 from sensorless_ctrl.references.defaults import PathKind, make_reference
 from sensorless_ctrl.references.ik import IKOptions
 from sensorless_ctrl.references.task import TaskSpaceReference
@@ -101,6 +101,12 @@ NonNegativeOrList = Annotated[
     Annotated[NonNegative, Tag("number")] | Annotated[list[NonNegative], Field(min_length=1), Tag("list")],
     Discriminator(_shape),
 ]
+#: A stiffness: > 0, or inf (a rigid joint); NaN is refused.
+Stiffness = Annotated[float, Field(gt=0, allow_inf_nan=True)]
+StiffnessOrList = Annotated[
+    Annotated[Stiffness, Tag("number")] | Annotated[list[Stiffness], Field(min_length=1), Tag("list")],
+    Discriminator(_shape),
+]
 _TAGS = ("number", "list")
 
 
@@ -150,6 +156,13 @@ class FrictionSection(_Table):
     stribeck_rad_s: PositiveOrList | None = Field(
         None, description="Stribeck: the speed over which friction falls from static_nm to coulomb_nm [rad/s]."
     )
+    bristle_stiffness_nm_rad: PositiveOrList | None = Field(
+        None, description="LuGre: the bristles' stiffness σ0 per joint [N·m/rad] (none: a static model)."
+    )
+    bristle_damping_nms_rad: NonNegativeOrList = Field(
+        default_of(Friction, "bristle_damping_nms_rad"),
+        description="LuGre: the bristles' damping σ1 per joint [N·m·s/rad].",
+    )
 
 
 class ActuatorSection(_Table):
@@ -183,8 +196,35 @@ class ActuatorSection(_Table):
     no_load_speed_rad_s: PositiveOrList | None = Field(
         None, description="Torque-speed limit: the speed at which the torque falls to zero per joint [rad/s]."
     )
+    computation_delay: Number = Field(
+        default_of(Actuator, "computation_delay"),
+        ge=0,
+        lt=1,
+        description="A further delay of this fraction of a sample (a whole number of plant steps h_s).",
+    )
     model_knows_armature: bool = Field(
-        False, description="Whether the laws' model has the armature (by default they do not know it)."
+        False,
+        description="Whether the laws' model has the armature, or a flexible joint's motor inertia "
+        "(by default they do not know it).",
+    )
+
+
+class FlexibilitySection(_Table):
+    """``[plant.flexibility]``: Spong's flexible joints, motor and link coupled by a spring and a damper."""
+
+    enabled: bool = Field(False, description="Whether the joints are flexible.")
+    stiffness_nm_rad: StiffnessOrList = Field(
+        1e4, description="The joint's stiffness K per joint [N·m/rad] (inf: rigid, its motor inertia an armature)."
+    )
+    motor_inertia_kgm2: PositiveOrList = Field(
+        0.1, description="The motor's inertia through the gear B = N² J_m per joint [kg·m²]."
+    )
+    damping_nms_rad: NonNegativeOrList = Field(
+        default_of(Flexibility, "damping_nms_rad"), description="The joint's damping D per joint [N·m·s/rad]."
+    )
+    backlash_rad: NonNegativeOrList = Field(
+        default_of(Flexibility, "backlash_rad"),
+        description="Half the width of the spring's dead zone per joint [rad] (0: no backlash).",
     )
 
 
@@ -215,6 +255,12 @@ class PositionNoise(Noise):
     gear_ratio: Number = Field(
         1.0, gt=0, description="The gear between the encoder and the link (1: on the link side; N: on the motor)."
     )
+    delay_samples: int = Field(
+        default_of(MeasurementNoise, "delay_samples"),
+        ge=0,
+        strict=True,
+        description="Measurement delay: the reading of sample k is the position of sample k - d (whole samples).",
+    )
 
 
 class DisturbanceSection(_Table):
@@ -239,6 +285,7 @@ class PlantSection(_Table):
     payload: Payload = Field(default_factory=Payload)
     friction: FrictionSection = Field(default_factory=FrictionSection)
     actuator: ActuatorSection = Field(default_factory=ActuatorSection)
+    flexibility: FlexibilitySection = Field(default_factory=FlexibilitySection)
     noise: PositionNoise = Field(
         default_factory=PositionNoise, description="Noise of the position measurement [rad or m]."
     )

@@ -132,8 +132,8 @@ def run_python(
     q, v = prep.q0.copy(), prep.v0.copy()
     stepper, why_not = None, ""
     if use_c_plant(plant_step, K * prep.m):
-        if plant.drive_state_size:
-            why_not = "its drive's state (a torque lag or a delay line) is stepped from Python"
+        if plant.steps_drive:
+            why_not = "its drive's state (a torque loop, a delay line, a flexible joint, LuGre) is stepped from Python"
         else:
             stepper, why_not = stepper_or_reason(plant, h_s, prep.m)
         if stepper is None and plant_step == "c":
@@ -205,11 +205,14 @@ def sample_function(
     if stepper is not None:
         stepper.bind(pay, tau_d)
         c_step, c_last = stepper.step, stepper.last_start
-    drive = plant.drive
+    drive = plant.steps_drive
     xa: list[Any] = [None]  # the drive's state (a lag, a delay line), carried from sample to sample
 
     def sample(k: int, q: np.ndarray, v: np.ndarray, ostate: Any, cstate: Any) -> tuple[Any, ...]:
-        y, yv = measure(ops, q, v, noise_q[k], None if noise_v is None else noise_v[k])
+        if drive and k == 0:
+            xa[0] = plant.drive_start(q, pay[0])
+        q_seen = plant.measured_configuration(xa[0], q) if drive else q
+        y, yv = measure(ops, q_seen, v, noise_q[k], None if noise_v is None else noise_v[k])
         meas = Measurement(reads, y, yv, q, v) if truth else Measurement(reads, y, yv)
         if k == 0:
             ostate, qh, vh = observer.start(ops_o, meas)
@@ -221,9 +224,7 @@ def sample_function(
         else:
             c_before = cstate if type(cstate) is np.ndarray else flatten_state(ops_c, cstate)
         cstate, tau = controller.update(ops_c, cstate, t[k], qh, vh, qd[k], dqd[k], ddqd[k])
-        if drive is not None:
-            if k == 0:
-                xa[0] = plant.drive_start(q, pay[0])
+        if drive:
             steps = []
             for j in range(k * m, k * m + m):
                 i2 = min(2 * j, last)

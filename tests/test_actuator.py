@@ -21,7 +21,7 @@ import sensorless_ctrl as sc
 from sensorless_ctrl.backend import NumpyBackend
 from sensorless_ctrl.cli import main
 from sensorless_ctrl.errors import InvalidParameterError, ScenarioError
-from sensorless_ctrl.metrics import chattering
+from sensorless_ctrl.metrics import chatter_filter, chattering
 from sensorless_ctrl.plant import Actuator, Friction
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
 from sensorless_ctrl.symbolic import c_compiler
@@ -118,7 +118,7 @@ def test_armature_and_a_first_order_lag_agree_with_mujoco():
     model.opt.timestep, model.opt.integrator = H, mujoco.mjtIntegrator.mjINT_RK4
     data = mujoco.MjData(model)
     data.qpos[:], data.qvel[:] = result.q[0], result.v[0]
-    data.act[:] = plant.drive_start(result.q[0], 0.0)
+    data.act[:] = plant.drive_start(result.q[0], 0.0)[: plant.robot.nv]  # τ_a (then the lag's parameters)
     q = np.empty_like(result.q)
     q[0] = data.qpos
     for k in range(len(result.t_s) - 1):
@@ -139,7 +139,7 @@ def test_a_lag_step_response_is_rk4s_polynomial_of_the_closed_form():
     tau_in = np.array([3.0, -2.0, 1.0, 0.5, -0.25])
     q, v, ta, z = robot.q_rest.copy(), np.zeros(5), np.zeros(5), np.zeros(5)
     for _ in range(40):
-        q, v, ta = plant.rk4_drive(ops, q, v, ta, tau_in, z, z, z, 0.0, H)
+        q, v, ta = plant.rk4_drive(ops, q, v, ta, tau_in, z, z, z, 0.0, H, plant.drive_parameter_map())
     x = -H / T
     R = 1 + x + x**2 / 2 + x**3 / 6 + x**4 / 24
     np.testing.assert_allclose(ta, tau_in * (1 - R**40), rtol=1e-12)
@@ -159,7 +159,7 @@ def test_a_second_order_loop_is_rk4s_matrix_polynomial_of_the_exact_flow():
     q, v, z, d = robot.q_rest.copy(), np.zeros(5), np.zeros(10), np.zeros(5)
     n = 50
     for _ in range(n):
-        q, v, z = plant.rk4_drive(ops, q, v, z, tau_in, d, d, d, 0.0, H)
+        q, v, z = plant.rk4_drive(ops, q, v, z, tau_in, d, d, d, 0.0, H, plant.drive_parameter_map())
     for j in range(5):
         w = 2 * np.pi * f[j]
         A = np.array([[0.0, 1.0], [-(w**2), -2 * zeta[j] * w]])
@@ -177,7 +177,12 @@ def test_a_lag_on_some_joints_only_passes_the_others_through():
     plant = sc.Plant(robot=robot, actuator=Actuator(time_constant_s=(1e-3, 0, 0, 0, 0)))
     ops = NumpyBackend(plant.robot, payload=True)
     tau = np.array([5.0, 1.0, 2.0, 3.0, 4.0])
-    assert np.array_equal(plant._link_torque(ops, np.zeros(5), tau, np.zeros(5))[1:], tau[1:])
+    identity = lambda q, v, u: u  # noqa: E731  (ABA replaced: what reaches the link)
+    link, rate = plant._drive_rates(
+        ops, identity, robot.q_rest, np.zeros(5), np.zeros(5), tau, np.zeros(5), plant.drive_parameter_map()
+    )
+    assert np.array_equal(link[1:], tau[1:]) and link[0] == 0.0
+    assert np.array_equal(rate, [5e3, 0, 0, 0, 0])  # τ̇_a = (τ_in − τ_a) / T_a on joint 1 only
 
 
 # ------------------------------------------------------------------ the delay
@@ -238,7 +243,7 @@ def test_both_engines_step_a_drive_alike(arm):
     assert python.meta["plant_step"] == "numpy"
     assert np.abs(python.q - compiled.q).max() < 1e-10
     assert np.abs(python.tau - compiled.tau).max() < 1e-8 * max(1.0, np.abs(python.tau).max())
-    assert plant.drive_state_size == size
+    assert plant.drive_layout.offsets()["params"][0] == size  # the state, then the parameters
 
 
 def test_the_speed_limit_is_the_closed_form():
@@ -246,9 +251,14 @@ def test_the_speed_limit_is_the_closed_form():
     plant = sc.Plant(robot=robot, actuator=Actuator(peak_torque_nm=10.0, no_load_speed_rad_s=2.0))
     ops = NumpyBackend(plant.robot, payload=True)
     v = np.array([0.0, 1.0, -1.5, 2.0, -3.0])
-    out = plant._link_torque(ops, None, np.full(5, 100.0), v)
-    np.testing.assert_array_equal(out, [10.0, 5.0, 2.5, 0.0, 0.0])
-    assert np.array_equal(plant._link_torque(ops, None, np.full(5, 1.0), np.zeros(5)), np.ones(5))
+    p = {"peak": np.full(5, 10.0), "speed": np.full(5, 2.0)}
+
+    def link(tau: np.ndarray, speed: np.ndarray) -> np.ndarray:  # the torque reaching ABA
+        return plant._drive_rates(ops, lambda q, v, u: u, robot.q_rest, speed, None, tau, np.zeros(5), p)[0]
+
+    np.testing.assert_array_equal(link(np.full(5, 100.0), v), [10.0, 5.0, 2.5, 0.0, 0.0])
+    assert np.array_equal(link(np.full(5, 1.0), np.zeros(5)), np.ones(5))
+    assert np.array_equal(plant.drive_start(robot.q_rest, 0.0), np.concatenate([p["peak"], p["speed"]]))
 
 
 # ------------------------------------------------------------------ Stribeck against SciPy
@@ -325,7 +335,7 @@ def test_a_joint_has_one_torque_loop():
         robot=sc.load_robot("catalyst5"),
         actuator=Actuator(time_constant_s=(1e-3, 0, 0, 0, 0), bandwidth_hz=(0, 100, 0, 0, 0)),
     )
-    assert mixed.drive_state_size == 5 + 10
+    assert mixed.drive_layout.offsets()["params"] == (5 + 10, 5 + 10 + 5 + 10)  # τ_a, (τ_b, τ̇_b); 1/T, ω², 2ζω
 
 
 def test_a_parameter_list_of_the_wrong_length_names_the_key():
@@ -369,23 +379,29 @@ def test_chattering_of_a_known_sinusoid_is_its_amplitude_frequency_and_power():
     h = Histories()
     h.e, h.tau = e, tau
     c = chattering(h, t_settle_s=0.5)
-    # The moving average of n samples leaves A (1 − sin(n π f dt) / (n sin(π f dt))) of the sinusoid;
-    # the slow motion is not chattering.
-    n_avg = round(0.02 / H) | 1
-    kept = 1 - np.sin(n_avg * np.pi * f * H) / (n_avg * np.sin(np.pi * f * H))
-    assert abs(c.tau_amplitude_nm[0] - A * kept) < 1e-4 * A
-    assert c.tau_amplitude_nm[1] < 1e-4  # the slow motion's residual: its curvature, 0.2 ω² w² / 24 ≈ 3e-5
-    assert abs(c.frequency_hz[0] - f) <= 1.0 / 1.5  # the spectrum's resolution: 1 / the window's length
-    kept = 1 - np.sin(n_avg * np.pi * 200.0 * H) / (n_avg * np.sin(np.pi * 200.0 * H))
-    assert abs(c.e_amplitude_rad[1] - 1e-4 * kept) < 1e-4 * 1e-4 and c.e_amplitude_rad[0] == 0.0
+    # The high-pass is a 2nd-order Butterworth at 50 Hz (bilinear): it keeps |H(f)| of a sinusoid,
+    # H from scipy's freqz (a closed form of the same coefficients); the slow motion is not chattering.
+    from scipy.signal import freqz
+
+    b, a, _ = chatter_filter(H)
+
+    def gain(freq):
+        return float(np.abs(freqz(b, a, worN=[freq], fs=1 / H)[1][0]))
+
+    assert abs(c.tau_amplitude_nm[0] - A * gain(f)) < 1e-4 * A
+    assert abs(c.tau_amplitude_nm[1] - 0.2 * gain(0.5)) < 0.01 * 0.2 * gain(0.5)  # the slow motion: ≈ 0.2 (0.5 / 50)²
+    assert abs(c.frequency_hz[0] - f) <= 1.0 / 1.5  # zero crossings: one count over the window
+    assert abs(c.e_amplitude_rad[1] - 1e-4 * gain(200.0)) < 1e-4 * 1e-4 and c.e_amplitude_rad[0] == 0.0
     omega = 2 * np.pi * 200.0
     sinc2 = (np.sin(omega * H / 2) / (omega * H / 2)) ** 2  # a difference quotient's gain at that frequency
-    expected = (1e-4 * kept * omega) ** 2 / 2 * sinc2
+    expected = (1e-4 * gain(200.0) * omega) ** 2 / 2 * sinc2
     assert abs(c.power_rad2_s2[1] - expected) < 1e-3 * expected
-    kept_t = t[(t >= 0.5) & (t <= t[-1] - 0.5 * n_avg * H)]
-    window = (t >= 0.5) & (t <= t[-1] - 0.5 * n_avg * H)
-    tv = np.abs(np.diff(tau[window, 1])).sum() / (kept_t[-1] - kept_t[0])
+    window = t >= 0.5
+    tv = np.abs(np.diff(tau[window, 1])).sum() / (t[window][-1] - t[window][0])
     np.testing.assert_allclose(c.tv_tau_per_s[1], tv, rtol=1e-12)
+    h.e_hat_q = h.e_hat_v = np.zeros((n, 2))
+    metrics = sc.compute_metrics(h, t_settle_s=0.5, warn=False)  # the same, as a run's metrics
+    np.testing.assert_allclose(metrics.chatter_tau_nm, c.tau_amplitude_nm, rtol=1e-12)
     with pytest.raises(InvalidParameterError, match="t_settle_s"):
         chattering(h, t_settle_s=float("nan"))
     with pytest.raises(InvalidParameterError, match="t_settle_s"):

@@ -365,7 +365,7 @@ def test_the_catalyst_keeps_the_papers_tables():
 def test_nested_typos_list_the_keys_of_their_own_table():
     with pytest.raises(sc.errors.ScenarioError) as exc:
         Scenario.from_dict({"plant": {"mass_factor": 1.0}})
-    assert "allowed keys in plant: actuator, disturbance, friction, mass_factors" in str(exc.value)
+    assert "allowed keys in plant: actuator, disturbance, flexibility, friction, mass_factors" in str(exc.value)
     with pytest.raises(sc.errors.ScenarioError) as exc:
         Scenario.from_dict({"plant": {"payload": {"mass_kg": 1.0}}})
     assert "allowed keys in plant.payload: masses_kg, times_s" in str(exc.value)

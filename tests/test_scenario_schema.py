@@ -187,7 +187,10 @@ def test_defaults_are_the_domain_classes_defaults():
         "quantization": plant_mod.MeasurementNoise().quantization,
         "counts_per_rev": None,  # an encoder's resolution: none, the step is quantization
         "gear_ratio": 1.0,
+        "delay_samples": plant_mod.MeasurementNoise().delay_samples,
     }
+    assert spec.plant.flexibility.model_dump()["enabled"] is False  # rigid joints
+    assert spec.plant.actuator.model_dump()["computation_delay"] == plant_mod.Actuator().computation_delay
     assert spec.plant.actuator.model_dump()["enabled"] is False  # an ideal torque source
     assert {k: v for k, v in spec.plant.actuator.model_dump().items() if k in ("armature_kgm2", "delay_samples")} == {
         "armature_kgm2": plant_mod.Actuator().armature_kgm2,

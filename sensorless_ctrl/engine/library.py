@@ -107,7 +107,9 @@ def build_sample_parts(plant: Plant, observer: Observer, controller: Controller,
     o_state, c_state = x[n_plant : n_plant + n_o], x[n_plant + n_o :]
     law_ops = CasadiBackend(robot, payload=True)
     sensor = "velocity_sensor" in observer.reads
-    y, yv = plant.measure(law_ops, q, v, noise_q, noise_v if sensor else None)
+    xa = x[nq + nv + n_p : n_plant]  # the drive's state: a measurement delay line, if any
+    q_seen = plant.measured_configuration(xa, q)
+    y, yv = plant.measure(law_ops, q_seen, v, noise_q, noise_v if sensor else None)
     given = {"y": y, "y_v": yv, "q": q, "v": v}
     args = {name: given[name] for name in obs.start.name_in()}
     start = obs.start.call(args)

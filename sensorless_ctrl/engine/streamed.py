@@ -8,8 +8,9 @@ metrics as the loop runs, so that a run's memory is that of its inputs.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -20,7 +21,7 @@ from sensorless_ctrl.errors import (
     NotCompilableError,
     SimulationDivergedError,
 )
-from sensorless_ctrl.metrics import MIN_WINDOW_S, MIN_WINDOW_SAMPLES, Metrics
+from sensorless_ctrl.metrics import CHATTER_CUTOFF_HZ, MIN_WINDOW_S, MIN_WINDOW_SAMPLES, Metrics, chatter_filter
 from sensorless_ctrl.run import Run, RunPlan, plan_run, prepare_run
 
 __all__ = [
@@ -189,6 +190,10 @@ def streamed_runs_batch(
                 steps[lane] = max(1, round(envelope_s / plan.Ts_s))
                 par[row["env_step"], lane] = steps[lane]
                 par[row["env_rows"], lane] = plan.K // steps[lane] + 1
+            hp = chatter_parameters(plan.Ts_s)
+            if hp is not None:
+                for name, value in zip(("hp_b0", "hp_b1", "hp_b2", "hp_a1", "hp_a2", "hp_z1", "hp_z2"), hp):
+                    par[row[name], lane] = value
             par[len(PAR_ROWS) : len(PAR_ROWS) + len(bands), lane] = bands
         env = None
         if envelope_s > 0:
@@ -306,4 +311,29 @@ def _streamed(
         tool_iae_mm_s=float(slot("T_IAE")[0]),
         tool_rms_after_mm=float(np.sqrt(slot("T_R")[0] / n)),
         tool_peak_after_mm=float(slot("T_K")[0]),
+        **_chatter(slot, plan),
     )
+
+
+def chatter_parameters(Ts_s: float) -> tuple[float, ...] | None:
+    """The chattering high-pass's (b0, b1, b2, a1, a2, z1, z2) at ``Ts_s`` (None: sampled too slowly for it)."""
+    if not 0 < CHATTER_CUTOFF_HZ < 0.45 / Ts_s:
+        return None
+    b, a, zi = chatter_filter(Ts_s)
+    return (float(b[0]), float(b[1]), float(b[2]), float(a[1]), float(a[2]), float(zi[0]), float(zi[1]))
+
+
+def _chatter(slot: Callable[[str], np.ndarray], plan: RunPlan) -> dict[str, Any]:
+    """The streamed chattering fields of :class:`Metrics`, as compute_metrics has them."""
+    n = float(slot("C_N")[0])
+    if n < 3 or chatter_parameters(plan.Ts_s) is None:
+        return {}
+    span = plan.K * plan.Ts_s - float(slot("C_T0")[0])
+    dt = plan.Ts_s
+    return {
+        "chatter_e_rad": np.sqrt(2.0 * slot("C_E2") / n).tolist(),
+        "chatter_tau_nm": np.sqrt(2.0 * slot("C_T2") / n).tolist(),
+        "chatter_hz": (slot("C_ZC") / (2.0 * span) if span > 0 else 0.0 * slot("C_ZC")).tolist(),
+        "chatter_power_rad2_s2": (slot("C_DE2") / ((n - 1) * dt * dt)).tolist(),
+        "chatter_tv_tau_per_s": (slot("C_TV") / span if span > 0 else 0.0 * slot("C_TV")).tolist(),
+    }

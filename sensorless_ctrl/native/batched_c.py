@@ -251,7 +251,13 @@ ACC_SLOTS = (
     ("T_IAE", 1), ("T_PREV", 1), ("T_R", 1), ("T_K", 1),
     ("N_AFTER", 1), ("PREV_T", 1), ("BAD_K", 1), ("BAD_J", 1), ("BAD_WHY", 1), ("BAD_V", 1),
     ("BC_CONV", "bands"), ("BC_OUT", "bands"), ("BC_EVER", "bands"), ("K_HELD", 1), ("N_HELD", 1),
+    ("HE1", "nv"), ("HE2", "nv"), ("HT1", "nv"), ("HT2", "nv"), ("P_EH", "nv"), ("P_TH", "nv"),
+    ("C_E2", "nv"), ("C_T2", "nv"), ("C_DE2", "nv"), ("C_ZC", "nv"), ("C_TV", "nv"),
+    ("C_T0", 1), ("C_N", 1),
 )  # fmt: skip
+#: ``HE*``, ``HT*``: the chattering high-pass's state (error, torque; metrics.chatter_filter),
+#: ``P_EH``, ``P_TH`` its previous outputs, ``C_*`` its sums from t_settle on (squares, squared
+#: differences, zero crossings, |Δτ|), ``C_T0`` the window's first time, ``C_N`` its samples.
 #: Convergence times at up to this many more bands (each nv entries per slot above).
 MAX_BANDS = 8
 #: The inputs that ``rollout_stream`` makes itself, per lane (see :func:`_stream`): rows of its
@@ -278,8 +284,10 @@ def stream_f_rows(nv: int) -> tuple[str, ...]:
 
 #: Rows of the per-lane parameters ``par[N_PAR][B]``: band, start of the "after" window, squared speed
 #: bound, start of the "held" peak, number of extra bands, envelope window [samples], envelope rows,
-#: then the extra bands.
-PAR_ROWS = ("band", "start", "vb2", "held_start", "n_bands", "env_step", "env_rows")
+#: the chattering high-pass's coefficients (b0, b1, b2, a1, a2) and steady state per unit input (z1,
+#: z2), then the extra bands.
+PAR_ROWS = ("band", "start", "vb2", "held_start", "n_bands", "env_step", "env_rows",
+            "hp_b0", "hp_b1", "hp_b2", "hp_a1", "hp_a2", "hp_z1", "hp_z2")  # fmt: skip
 N_PAR = len(PAR_ROWS) + MAX_BANDS
 
 
@@ -319,6 +327,8 @@ def _accumulator(layout: dict[str, tuple[int, int]], n_y: int, n_u: int) -> list
         "    const int n_bands = (int)par[4 * B + i];",
         "    const long long env_step = (long long)par[5 * B + i], env_rows = (long long)par[6 * B + i];",
         "    const long long env_row = env_step <= 0 ? -1 : (k == 0 ? 0 : 1 + (k - 1) / env_step);",
+        "    const double hb0 = par[7 * B + i], hb1 = par[8 * B + i], hb2 = par[9 * B + i];",
+        "    const double ha1 = par[10 * B + i], ha2 = par[11 * B + i], hz1 = par[12 * B + i], hz2 = par[13 * B + i];",
         f"    const double t = u[{t_col} * B + i];",
         "    double vv = 0.0; int finite = 1, jbad = -1;",
         "    for (int r = 0; r < NY; ++r) if (!isfinite(y[r * B + i])) { finite = 0; if (jbad < 0) jbad = r; }",
@@ -335,7 +345,7 @@ def _accumulator(layout: dict[str, tuple[int, int]], n_y: int, n_u: int) -> list
         "    const double d = t - A(PREV_T, 0);",
         "    for (int j = 0; j < NV; ++j) {",
         f"      const double e = y[({y['y.e']} + j) * B + i], a = fabs(e), sq = e * e, ta = t * a;",
-        f"      const double tau = y[({y['y.tau']} + j) * B + i], tau2 = tau * tau;",
+        f"      const double tau = y[({y['y.tau']} + j) * B + i], tau2 = tau * tau, tau_prev = A(P_TAU, j);",
         f"      const double eq = y[({y['y.e_hat_q']} + j) * B + i];",
         f"      const double ev = y[({y['y.v']} + j) * B + i] - y[({y['y.v_hat']} + j) * B + i];",
         "      if (k > 0) {",
@@ -357,6 +367,21 @@ def _accumulator(layout: dict[str, tuple[int, int]], n_y: int, n_u: int) -> list
         "        if (k == 0) A(BC_CONV, jb) = t;",
         "      }",
         "      if (t >= held_start) { if (!(a <= A(K_HELD, 0))) A(K_HELD, 0) = a; }",
+        # The chattering high-pass (direct form II transposed, as scipy's lfilter) and its sums.
+        "      if (k == 0) { A(HE1, j) = hz1 * e; A(HE2, j) = hz2 * e; A(HT1, j) = hz1 * tau; A(HT2, j) = hz2 * tau; }",
+        "      const double eh = A(HE1, j) + hb0 * e, th = A(HT1, j) + hb0 * tau;",
+        "      A(HE1, j) = A(HE2, j) + e * hb1 - eh * ha1; A(HE2, j) = e * hb2 - eh * ha2;",
+        "      A(HT1, j) = A(HT2, j) + tau * hb1 - th * ha1; A(HT2, j) = tau * hb2 - th * ha2;",
+        "      if (after) {",
+        "        A(C_E2, j) = A(C_E2, j) + eh * eh; A(C_T2, j) = A(C_T2, j) + th * th;",
+        "        if (A(C_N, 0) > 0.0) {",
+        "          const double de = eh - A(P_EH, j);",
+        "          A(C_DE2, j) = A(C_DE2, j) + de * de;",
+        "          if (th * A(P_TH, j) < 0.0) A(C_ZC, j) = A(C_ZC, j) + 1.0;",
+        "          A(C_TV, j) = A(C_TV, j) + fabs(tau - tau_prev);",
+        "        }",
+        "      }",
+        "      A(P_EH, j) = eh; A(P_TH, j) = th;",
         "      if (env != 0 && env_row >= 0 && env_row < env_rows) {",
         "        double* cell = &env[(env_row * NV + j) * B + i];",
         "        if (k == 0 || (k - 1) % env_step == 0 || !(a <= *cell)) *cell = a;",
@@ -378,6 +403,7 @@ def _accumulator(layout: dict[str, tuple[int, int]], n_y: int, n_u: int) -> list
         "    if (after) { A(T_R, 0) = A(T_R, 0) + ex * ex; if (!(ex <= A(T_K, 0))) A(T_K, 0) = ex;"
         " A(N_AFTER, 0) = A(N_AFTER, 0) + 1.0; }",
         "    if (t >= held_start) A(N_HELD, 0) = A(N_HELD, 0) + 1.0;",
+        "    if (after) { if (A(C_N, 0) == 0.0) A(C_T0, 0) = t; A(C_N, 0) = A(C_N, 0) + 1.0; }",
         "    A(PREV_T, 0) = t;",
         "  }",
         "}",

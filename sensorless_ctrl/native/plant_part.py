@@ -12,7 +12,6 @@ need and imports neither engine.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import hashlib
 import json
 import os
@@ -24,6 +23,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from sensorless_ctrl.drive import DriveLayout
 from sensorless_ctrl.errors import MissingDependencyError, NotCompilableError, SensorlessCtrlError
 from sensorless_ctrl.outputs import remove_dead_folders
 from sensorless_ctrl.plant import Plant
@@ -49,7 +49,7 @@ __all__ = [
 ]
 
 #: Part of every compiled library's key: a change of the generated code's meaning bumps it.
-ENGINE_VERSION = "8"
+ENGINE_VERSION = "9"
 
 
 def cache_dir() -> Path:
@@ -107,13 +107,18 @@ def plant_signature(plant: Plant) -> dict[str, Any]:
         "code": code_signature(*(type(p) for p in parts if p is not None)),
         **(
             {}
-            if plant.drive is None and (plant.friction is None or plant.friction.static_nm is None)
+            if not plant.steps_drive and (plant.friction is None or plant.friction.static_nm is None)
             else {  # an armature alone is in the model's fingerprint; an inert drive keeps the ideal key
-                "actuator": None if plant.drive is None else dataclasses.asdict(plant.drive),
+                "drive": None if plant.drive_layout is None else plant.drive_layout.signature(),
                 "stribeck": None
                 if plant.friction is None
                 else [plant.friction.static_nm, plant.friction.stribeck_rad_s],
-                "drive_code": code_signature(type(plant.drive)) if plant.drive is not None else "",
+                "lugre": None
+                if plant.friction is None or plant.friction.bristle_stiffness_nm_rad is None
+                else [plant.friction.bristle_stiffness_nm_rad, plant.friction.bristle_damping_nms_rad],
+                "drive_code": code_signature(
+                    *(type(x) for x in (plant.actuator, plant.flexibility) if x is not None), DriveLayout
+                ),
             }
         ),
     }
@@ -299,7 +304,7 @@ def build_plant_part(plant: Plant, h_s: float, m: int) -> ca.Function:
     xa = xp[nq + 11 * nv :]  # the drive's state (empty for an ideal torque source)
     ops = CasadiBackend(robot, payload=True, inertias=inertias)
     disturbance = [tuple(tau_d[(2 * j + i) * nv : (2 * j + i + 1) * nv] for i in range(3)) for j in range(m)]
-    if plant.drive is None:
+    if not plant.steps_drive:
         tau = plant.applied_torque(ops, tau_in)
         qk, vk, xa_next = q, v, xa
         for j, (d0, d1, d2) in enumerate(disturbance):
