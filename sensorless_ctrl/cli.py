@@ -128,11 +128,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     chatter = scenario.chattering_of(result)
     if chatter is not None:
         print(
-            "chattering after t_settle (amplitude of the part above 50 Hz): e "
+            "chattering after t_settle (the part above 50 Hz): e "
             + ", ".join(f"{1e3 * x:.3g}" for x in chatter.e_amplitude_rad)
             + " mrad; tau "
             + ", ".join(f"{x:.3g}" for x in chatter.tau_amplitude_nm)
-            + " N·m"
+            + " N·m; at "
+            + ", ".join(f"{x:.3g}" for x in chatter.frequency_hz)
+            + " Hz"
         )
     engine = f"{result.meta.get('engine', '')} engine" + (
         ", plant in C" if result.meta.get("plant_step") == "c" else ""
@@ -577,7 +579,8 @@ def _add_tune(sub: Any) -> None:
     p = sub.add_parser(
         "tune",
         help="tune controller gains",
-        description="Minimise IAE + w·effort over a few payload/disturbance cases (bounded Nelder-Mead).",
+        description="Minimise IAE + w·effort (+ w_c·chattering) over a few payload/disturbance cases "
+        "(bounded Nelder-Mead).",
     )
     p.add_argument("scenario", help="scenario file whose controller is tuned")
     p.add_argument("--params", required=True, help="comma-separated gains, e.g. a,b,c or kp,observer.L")
@@ -590,6 +593,12 @@ def _add_tune(sub: Any) -> None:
         help="bounds of a gain (default: a decade either side of the start)",
     )
     p.add_argument("--effort-weight", type=_nonnegative_float, default=1e-5, help="weight of ∫τ² dt (default 1e-5)")
+    p.add_argument(
+        "--chatter-weight",
+        type=_nonnegative_float,
+        default=0.0,
+        help="weight of the chattering (amplitude of e above 50 Hz × the window after t_settle; default 0)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the cases' noise and the initial simplex")
     p.add_argument("--duration", type=_positive_float, help="override the scenario's duration [s]")
     p.add_argument("--single-case", action="store_true", help="tune on the scenario alone (no robust cases)")
@@ -631,6 +640,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
             args.effort_weight,
             args.seed,
             progress=lambda i, v: bar.update(i / args.budget, f"objective {v:.5g}"),
+            chatter_weight=args.chatter_weight,
         )
         bar.close()
         write_tuning(result, tmp)

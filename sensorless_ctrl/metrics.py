@@ -183,10 +183,7 @@ class Metrics:
         """The metrics as the command line prints them: one row per metric, one column per joint."""
         d: dict[str, Any] = self.to_dict()
         rows = [f"{'metric':<20}" + "".join(f"{name[:10]:>12}" for name in joint_names)]
-        keys = ["iae", "ise", "rms_after", "peak_after", "convergence_time_s", "effort", "rms_est_v_after"]
-        if self.chatter_e_rad is not None:
-            keys += ["chatter_e_rad", "chatter_tau_nm", "chatter_hz"]
-        for key in keys:
+        for key in ("iae", "ise", "rms_after", "peak_after", "convergence_time_s", "effort", "rms_est_v_after"):
             rows.append(f"{key:<20}" + "".join(f"{'-' if v is None else format(v, '.4g'):>12}" for v in d[key]))
         if self.tool_iae_mm_s is not None:
             rows.append(

@@ -33,7 +33,7 @@ from sensorless_ctrl.errors import (
     UnknownNameError,
 )
 from sensorless_ctrl.gains import design_gains, scaled_defaults, scaled_parameters, wants_scaled
-from sensorless_ctrl.metrics import Chattering, Metrics, chattering, compute_metrics
+from sensorless_ctrl.metrics import Chattering, Metrics, compute_metrics
 from sensorless_ctrl.observers.base import OBSERVERS, Observer
 from sensorless_ctrl.plant import (
     Actuator,
@@ -490,10 +490,7 @@ class Scenario:
 
     def chattering_of(self, result: SimulationResult) -> Chattering | None:
         """The run's chattering after the scenario's ``[metrics] t_settle_s`` (None when too little is left)."""
-        try:
-            return chattering(result, min(self.spec.metrics.t_settle_s, float(result.t_s[-1])))
-        except InvalidParameterError:
-            return None
+        return self.metrics_of(result, warn=False).chattering
 
     def write_run(self, result: SimulationResult, folder: Path, wall_s: float) -> Metrics:
         """Write a run of this scenario into ``folder`` (which exists): what ``sensorless-ctrl run`` leaves.
@@ -510,7 +507,7 @@ class Scenario:
         result.save_csv(folder / "result.csv")
         metrics = self.metrics_of(result, warn=False)  # the caller's table says it
         doc: dict[str, Any] = {"scenario": self.data, "wall_s": wall_s, "metrics": metrics.to_dict()}
-        chatter = self.chattering_of(result)
+        chatter = metrics.chattering
         if chatter is not None:
             doc["chattering"] = chatter.to_dict()
         write_text_atomic(folder / "metrics.json", json.dumps(doc, indent=1))

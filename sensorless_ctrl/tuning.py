@@ -111,9 +111,17 @@ def _apply(scenario: Scenario, values: dict[str, Any]) -> Scenario:
 
 
 def _evaluate(
-    cases: Sequence[Scenario], values: dict[str, Any], effort_weight: float, cache: dict[str, Any] | None = None
+    cases: Sequence[Scenario],
+    values: dict[str, Any],
+    effort_weight: float,
+    cache: dict[str, Any] | None = None,
+    chatter_weight: float = 0.0,
 ) -> tuple[float, list[dict[str, Any]]]:
-    """The mean objective over ``cases`` with the gains ``values``; ``cache`` keeps robots and IK between calls."""
+    """The mean objective over ``cases`` with the gains ``values``; ``cache`` keeps robots and IK between calls.
+
+    Per case: Σ IAE + effort_weight Σ ∫τ² dt + chatter_weight Σ (chattering amplitude of e × the
+    window after t_settle) [rad·s], and a penalty on torques above the effort limits.
+    """
     total = 0.0
     rows: list[dict[str, Any]] = []
     for case in cases:
@@ -128,9 +136,10 @@ def _evaluate(
         met = scen.metrics_of(result)
         limit = built.robot.effort_limit
         excess = np.maximum(np.asarray(met.peak_tau) / limit - 1.0, 0.0)
-        cost = sum(met.iae) + effort_weight * sum(met.effort) + PENALTY * float(excess.sum())
+        chatter = sum(met.chatter_e_rad) * met.window_s if met.chatter_e_rad is not None else 0.0
+        cost = sum(met.iae) + effort_weight * sum(met.effort) + chatter_weight * chatter + PENALTY * float(excess.sum())
         total += cost
-        row: dict[str, Any] = {"case": case.name, "iae": met.iae, "effort": sum(met.effort)}
+        row: dict[str, Any] = {"case": case.name, "iae": met.iae, "effort": sum(met.effort), "chatter": chatter}
         rows.append({**row, "peak_tau": met.peak_tau, "objective": cost})
     return total / len(cases), rows
 
@@ -165,6 +174,7 @@ def tune(
     effort_weight: float = 1e-5,
     seed: int = 0,
     progress: Callable[[int, float], None] | None = None,
+    chatter_weight: float = 0.0,
 ) -> TuningResult:
     """Tune gains of a scenario's controller (and observer).
 
@@ -177,6 +187,9 @@ def tune(
         effort_weight: Weight of ∫τ² dt [1/(N²m²s)] against the IAE [rad·s].
         seed: Seed of the cases' noise and of the initial simplex.
         progress: Called with (evaluation index, objective).
+        chatter_weight: Weight of the chattering (:class:`~sensorless_ctrl.metrics.Chattering`'s
+            amplitude of e summed over the joints, times the window after t_settle) [rad·s]
+            against the IAE (0: not in the objective).
 
     Returns:
         The :class:`TuningResult`.
@@ -206,7 +219,7 @@ def tune(
 
     def objective(x: np.ndarray) -> float:
         vals = start if not history else values_of(x)
-        value, _ = _evaluate(cases, vals, effort_weight, cache)
+        value, _ = _evaluate(cases, vals, effort_weight, cache, chatter_weight)
         history.append({"values": vals, "objective": value})
         if progress is not None:
             progress(len(history), value)
@@ -234,7 +247,7 @@ def tune(
     start_obj = history[0]["objective"]
     table = []
     for label, vals in (("start", history[0]["values"]), ("tuned", best["values"])):
-        _, rows = _evaluate(cases, vals, effort_weight, cache)
+        _, rows = _evaluate(cases, vals, effort_weight, cache, chatter_weight)
         table += [{"gains": label, **r} for r in rows]
     return TuningResult(
         list(params), history[0]["values"], best["values"], bounds, start_obj, best["objective"], history, table
@@ -285,15 +298,20 @@ def write_tuning(result: TuningResult, out: Path) -> None:
 def table_text(result: TuningResult) -> str:
     """The bench-style table: per case, the start and the tuned gains, IAE per joint."""
     lines = [
-        "| case | gains | " + " | ".join(f"j{j + 1}" for j in range(_n_joints(result))) + " | effort | objective |"
+        "| case | gains | "
+        + " | ".join(f"j{j + 1}" for j in range(_n_joints(result)))
+        + " | effort | chattering [rad·s] | objective |"
     ]
-    lines.append("|" + "---|" * (4 + _n_joints(result)))
+    lines.append("|" + "---|" * (5 + _n_joints(result)))
     for row in result.table:
         if "error" in row:
             lines.append(f"| {row['case']} | {row['gains']} | failed: {row['error'][:60]} |")
             continue
         iae = " | ".join(f"{x:.4f}" for x in row["iae"])
-        lines.append(f"| {row['case']} | {row['gains']} | {iae} | {row['effort']:.4g} | {row['objective']:.5g} |")
+        chatter = row.get("chatter", 0.0)
+        lines.append(
+            f"| {row['case']} | {row['gains']} | {iae} | {row['effort']:.4g} | {chatter:.3g} | {row['objective']:.5g} |"
+        )
     return "\n".join(lines) + "\n"
 
 

@@ -36,6 +36,7 @@ STUDY_FIGURES = {
     "verdict_vs_band",
     "identification",
     "region_map",
+    "actuator_map",
     "iae_distributions",
     "error_envelopes",
     "stability_map",

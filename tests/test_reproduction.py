@@ -99,14 +99,14 @@ def test_wilson_interval_against_scipy_and_clopper_pearson(k, n):
 
 # --------------------------------------------------------------- end to end
 
-#: The smallest study that exercises every stage (3 s runs: every claim can be judged).
+#: The smallest study that exercises every stage (3.2 s runs: every claim can be judged, chattering measured).
 TINY = StudyConfig(
     quick=True,
     n_monte_carlo=3,
     n_prior=2,
     n_region=2,
     n_sensitivity=1,
-    duration_s=3.0,
+    duration_s=3.2,  # 3 s for the claims, and a window after them for the chattering
     failure_duration_s=1.0,
     id_noise=(0.0, 1e-5, 1e-4),
     id_scales=(1.0, 10.0),
@@ -117,6 +117,10 @@ TINY = StudyConfig(
     n_spread=1,
     map_noise=(1e-4,),
     map_L_factors=(1.0,),
+    n_actuator=1,
+    actuator_bandwidths_hz=(0.0, 50.0),
+    actuator_delays=(0, 1),
+    flex_stiffness_nm_rad=(float("inf"), 1e4),
 )
 
 
@@ -262,6 +266,76 @@ def test_the_identified_conditions_draw_the_monte_carlo_and_the_map_is_recompute
     assert region["summary"].startswith(
         "All the paper's claims hold together" + (" on both" if holds_together else " nowhere")
     )
+
+
+@pytest.mark.slow
+def test_the_actuator_maps_are_recomputed_from_their_runs_and_run_what_they_say(study):
+    from sensorless_ctrl.metrics import compute_metrics
+    from sensorless_ctrl.study.actuators import drive_overrides
+    from sensorless_ctrl.study.config import overrides
+    from sensorless_ctrl.study.runner import BANDS_RAD, T_STEADY_S
+
+    out = study
+    maps = json.loads((out / "actuators.json").read_text())
+    records = _records(out)
+    band = maps["band_rad"]
+    assert len(maps["drive"]) == len(TINY.actuator_bandwidths_hz) * len(TINY.actuator_delays)
+    assert len(maps["flexible"]) == len(TINY.flex_stiffness_nm_rad)
+    assert maps["runs"] == 2 * TINY.n_actuator * (len(maps["drive"]) + len(maps["flexible"]))  # both laws, rose
+    for cell in [*maps["drive"], *maps["flexible"]]:
+        if "bandwidth_hz" in cell:
+            group = f"actuator:bandwidth={cell['bandwidth_hz']:g},delay={cell['delay_samples']}"
+        else:
+            group = f"flexible:stiffness={cell['stiffness_nm_rad']:g}"
+        recs = [r for r in records if r["group"] == group]
+        assert len(recs) == 2 * TINY.n_actuator
+        for v in cell["verdicts"]:
+            _assert_verdict(v, _outcomes_from_records(recs, v["path"], band)[v["claim"]])
+        for label, key in (("super_twisting+levant", "proposed"), ("do_ctc+velocity_sensor", "do_ctc")):
+            amps = [np.sqrt(np.mean(np.square(r["metrics"]["chatter_e_rad"]))) for r in recs if r["label"] == label]
+            assert amps and cell["chatter_e_rad"][key] == pytest.approx(np.median(amps), rel=1e-12)
+            share = np.mean([r["diverged"] for r in recs if r["label"] == label])
+            assert cell["diverged"][key] == share
+        ratio = cell["chatter_e_rad"]["ratio"]
+        assert ratio == pytest.approx(cell["chatter_e_rad"]["proposed"] / cell["chatter_e_rad"]["do_ctc"])
+    # One run of the slowest loop with the longest delay, again from its scenario: the record is that run's.
+    cell = next(c for c in maps["drive"] if c["bandwidth_hz"] == 50.0 and c["delay_samples"] == 1)
+    rec = next(r for r in records if r["group"] == "actuator:bandwidth=50,delay=1" and r["label"].startswith("super"))
+    cal = json.loads((out / "calibration.json").read_text())
+    over = {**overrides(rec["path"], rec["label"], rec["info"], cal, TINY.duration_s), **drive_overrides(50.0, 1)}
+    scenario = base_scenario(rec["path"], rec["label"]).with_overrides(over)
+    again = compute_metrics(scenario.run(), BANDS_RAD[-1], T_STEADY_S)
+    np.testing.assert_allclose(again.iae, rec["metrics"]["iae"], rtol=1e-9)
+    np.testing.assert_allclose(again.chatter_e_rad, rec["metrics"]["chatter_e_rad"], rtol=1e-9)
+    ideal = next(r for r in records if r["group"] == "actuator:bandwidth=0,delay=0" and r["info"] == rec["info"]
+                 and r["label"] == rec["label"])  # fmt: skip
+    assert ideal["metrics"]["iae"] != rec["metrics"]["iae"]  # the drive changed the run
+    text = (out / "report.md").read_text()
+    assert "## 8. The claims on a real actuator" in text and maps["summary"] in text
+
+
+def test_the_actuator_maps_sentence_is_computed_from_the_cells():
+    from sensorless_ctrl.study.actuators import map_sentence
+
+    def cell(bw, d, holding, ratio, diverged=0.0):
+        verdicts = [
+            {"path": "rose", "claim": c, "verdict": "holds" if c in holding else "does not hold"}
+            for c in ("estimation_converges", "lower_iae_4_of_5")
+        ]
+        chat = {"proposed": ratio, "do_ctc": 1.0, "ratio": ratio}
+        return {"bandwidth_hz": bw, "delay_samples": d, "verdicts": verdicts, "chatter_e_rad": chat,
+                "diverged": {"proposed": diverged, "do_ctc": 0.0}}  # fmt: skip
+
+    both = {"estimation_converges", "lower_iae_4_of_5"}
+    drive = [
+        cell(0, 0, both, 2.0), cell(500, 0, both, 3.0), cell(50, 0, {"estimation_converges"}, 4.0),
+        cell(0, 2, {"lower_iae_4_of_5"}, 0.5), cell(500, 2, both, 5.0), cell(50, 2, both, 6.0, 0.5),
+    ]  # fmt: skip
+    text = map_sentence(drive, [])
+    assert "0 samples: down to 500 Hz; 2 samples: nowhere." in text  # the ideal cell at 2 samples lost one
+    assert "more than DO-CTC's in 5 of 6 cells" in text and "0.5 to 6" in text and "2 on the ideal plant" in text
+    assert "50 Hz, 2 samples (50 % of the proposed scheme's runs" in text
+    assert "lower IAE on at least four of five joints, at 50 Hz with 0 samples" in text
 
 
 @pytest.mark.slow

@@ -91,3 +91,18 @@ def test_tune_command(tmp_path, capsys):
     for name in ("best.json", "history.csv", "objective.png", "table.md"):
         assert (out / name).is_file()
     assert "best gains" in capsys.readouterr().out
+
+
+def test_the_chattering_term_is_the_runs_chattering(short):
+    """The objective's chattering term is Σ chatter_e_rad × the window after t_settle, from the run's own metrics."""
+    from sensorless_ctrl.tuning import _evaluate
+
+    case = short.with_overrides({"metrics.t_settle_s": 0.1})
+    values = {"a": 40.0, "c": 5.0}
+    base, rows = _evaluate([case], values, 1e-5)
+    weighted, _ = _evaluate([case], values, 1e-5, None, 10.0)
+    met = case.metrics_of(case.with_overrides({"controller.params": values}).run())
+    chatter = sum(met.chatter_e_rad) * met.window_s
+    assert chatter > 0
+    assert rows[0]["chatter"] == pytest.approx(chatter, rel=1e-12)
+    assert weighted == pytest.approx(base + 10.0 * chatter, rel=1e-12)

@@ -49,6 +49,10 @@ class StudyConfig:
         n_spread: Perturbed starts (1e-15 rad apart) for the numerical spread of the figures.
         map_noise: Noise bounds of the failure analysis' stability map [rad].
         map_L_factors: Factors on Table 2's L of the stability map.
+        n_actuator: Conditions per path and cell of the actuator maps.
+        actuator_bandwidths_hz: The drive map's torque-loop bandwidths [Hz] (0: the ideal source).
+        actuator_delays: The drive map's transport delays [samples].
+        flex_stiffness_nm_rad: The stiffness map's joint stiffnesses [N·m/rad] (inf: rigid).
         seed: Seed of every draw.
     """
 
@@ -69,6 +73,10 @@ class StudyConfig:
     n_spread: int = 3
     map_noise: tuple[float, ...] = (0.0, 1e-5, 3e-5, 1e-4)
     map_L_factors: tuple[float, ...] = (1.0, 4.0, 20.0, 100.0)
+    n_actuator: int = 6
+    actuator_bandwidths_hz: tuple[float, ...] = (0.0, 2000.0, 500.0, 200.0, 50.0)
+    actuator_delays: tuple[int, ...] = (0, 1, 3)
+    flex_stiffness_nm_rad: tuple[float, ...] = (float("inf"), 1e5, 3e4, 1e4, 3e3)
     seed: int = 2025
 
     @classmethod
@@ -88,24 +96,42 @@ class StudyConfig:
             n_spread=2,
             map_noise=(0.0, 1e-4),
             map_L_factors=(1.0, 20.0),
+            n_actuator=5,
+            actuator_bandwidths_hz=(0.0, 500.0, 50.0),
+            actuator_delays=(0, 2),
+            flex_stiffness_nm_rad=(float("inf"), 1e4),
         )
 
     def with_conditions(self, n: int) -> StudyConfig:
         """The same study with ``n`` Monte Carlo conditions per path, the other samples in proportion.
 
-        The broad prior gets n/2 conditions, the region map and the offset scan n/4 per level, and
-        the identification min(its seeds, n/8) seeds per cell (each at least 1).
+        The broad prior gets n/2 conditions, the region map and the offset scan n/4 per level, the
+        actuator maps n/16 per cell (below 8, only their corners: the ideal source and the slowest
+        loop, no delay and the longest, rigid and the softest joints), and the identification
+        min(its seeds, n/8) seeds per cell (each at least 1).
         """
         from sensorless_ctrl.errors import InvalidParameterError
 
         if not isinstance(n, int) or isinstance(n, bool) or n < 1:
             raise InvalidParameterError("conditions", n, "a whole number >= 1")
+        small = n < 8  # the actuator maps keep their corners: the ideal and the slowest, no delay and the longest
+        maps = {}
+        if small:
+            slowest = [b for b in self.actuator_bandwidths_hz if b > 0]
+            softest = [k for k in self.flex_stiffness_nm_rad if np.isfinite(k)]
+            maps = {
+                "actuator_bandwidths_hz": (0.0, *([min(slowest)] if slowest else [])),
+                "actuator_delays": tuple(sorted({0, max(self.actuator_delays)})),
+                "flex_stiffness_nm_rad": (float("inf"), *([min(softest)] if softest else [])),
+            }
         return replace(
             self,
+            **maps,
             n_monte_carlo=n,
             n_prior=max(1, n // 2),
             n_region=max(1, n // 4),
             n_sensitivity=max(1, n // 4),
+            n_actuator=max(1, n // 16),
             id_seeds=min(self.id_seeds, max(1, n // 8)),
         )
 
@@ -113,7 +139,7 @@ class StudyConfig:
         """Itself, if its sizes make a study; raises InvalidParameterError naming the first bad field."""
         from sensorless_ctrl.errors import InvalidParameterError
 
-        for name in ("n_monte_carlo", "n_prior", "n_region", "n_sensitivity", "id_seeds"):
+        for name in ("n_monte_carlo", "n_prior", "n_region", "n_sensitivity", "id_seeds", "n_actuator"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise InvalidParameterError(name, value, "an integer >= 1")
@@ -125,6 +151,15 @@ class StudyConfig:
             raise InvalidParameterError(
                 "id_noise / id_scales", (self.id_noise, self.id_scales), "at least two levels each, scales > 0"
             )
+        bws, delays, ks = self.actuator_bandwidths_hz, self.actuator_delays, self.flex_stiffness_nm_rad
+        if 0.0 not in bws or 0 not in delays or any(not (np.isfinite(b) and b >= 0) for b in bws):
+            raise InvalidParameterError(
+                "actuator_bandwidths_hz / actuator_delays", (bws, delays), "bandwidths >= 0 and delays with 0 in each"
+            )
+        if any(isinstance(d, bool) or not isinstance(d, int) or d < 0 for d in delays):
+            raise InvalidParameterError("actuator_delays", delays, "whole numbers of samples >= 0")
+        if any(not k > 0 for k in ks):
+            raise InvalidParameterError("flex_stiffness_nm_rad", ks, "stiffnesses > 0 (inf: rigid)")
         return self
 
 
@@ -219,13 +254,14 @@ def pairs(
     calibration: dict[str, Any],
     duration_s: float,
     paths: tuple[str, ...] = PATHS,
+    plant: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
-    """Both controllers under each condition, on each path."""
+    """Both controllers under each condition, on each path (``plant``: more scenario changes, an actuator's)."""
     cases = []
     for path in paths:
         for i, cond in enumerate(conds):
             for label in (STA, DO):
-                over = overrides(path, label, cond, calibration, duration_s)
+                over = {**overrides(path, label, cond, calibration, duration_s), **(plant or {})}
                 cases.append(case(group, path, label, over, index=i, **cond))
     return cases
 

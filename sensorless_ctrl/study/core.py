@@ -18,6 +18,8 @@ the units of its Table 4. The study treats them as unknowns:
 5. **Numerical spread** of the reported figures under 1e-15 rad perturbations of the start, from
    which the report prints only the stable digits; **sensitivity** to the offset scale; **failure
    analysis** of DO-CTC on the differentiator.
+6. **On a real actuator** (:mod:`.actuators`): the claims, the chattering of both schemes and
+   divergence over a torque loop's bandwidth × transport delay, and over joint stiffness.
 
 Every number the report states is computed here and stored in the output folder. The runs go
 through the batched compiled engine (:mod:`.runner`), 8 runs per rollout.
@@ -40,6 +42,7 @@ from sensorless_ctrl._workers import interruptible, signal_of, worker_count
 from sensorless_ctrl.errors import Interrupted
 from sensorless_ctrl.outputs import ResumableFolder, checkpoint, write_text_atomic
 from sensorless_ctrl.progress import Progress, reporter
+from sensorless_ctrl.study.actuators import actuator_maps
 from sensorless_ctrl.study.calibration import HYPOTHESES, calibrate, predict
 from sensorless_ctrl.study.claims import verdict_of, verdicts
 from sensorless_ctrl.study.config import (
@@ -92,6 +95,8 @@ class StudyResult:
     #: Report sections and figures added by the benchmark (its runs with histories).
     sections: list[str] = field(default_factory=list)
     figures: dict[str, str] = field(default_factory=dict)
+    #: The paper's claims on a real actuator (:func:`~sensorless_ctrl.study.actuators.actuator_maps`).
+    actuators: dict[str, Any] = field(default_factory=dict)
 
 
 def run_study(
@@ -172,6 +177,7 @@ STAGES = (
     "region map",
     "sensitivity",
     "failures",
+    "actuator maps",
 )
 
 
@@ -245,6 +251,7 @@ def _study(
         sens_records = runner.run("sensitivity", sens_cases)
         sensitivity = offset_sensitivity(mc, sens_records, band, base_noise)
         failures = failure_analysis(runner, calibration, point, config)
+        actuators = actuator_maps(runner, calibration, ident, config, band, base_noise)
     result = StudyResult(
         out_dir,
         calibration,
@@ -270,6 +277,7 @@ def _study(
         },
         command=command + (" --quick" if config.quick and command.endswith("reproduce") else ""),
         config=config,
+        actuators=actuators,
     )
     result.counts = {
         "monte_carlo_runs": len(mc),
@@ -277,6 +285,7 @@ def _study(
         "identification_runs": config.id_seeds * 2 * len(config.id_noise) * len(config.id_scales),
         "region_runs": len(config.region_noise) * config.n_region * 2 * len(PATHS),
         "sensitivity_runs": len(sens_records),
+        "actuator_runs": int(actuators["runs"]),
         "runs": len(list((work / "records").glob("*.json"))),
     }
     from sensorless_ctrl.study.report import write_outputs

@@ -36,6 +36,7 @@ DATA_FILES = (
     "region.json",
     "sensitivity.csv",
     "failures.json",
+    "actuators.json",
 )
 
 PREDICTION_COLUMNS = ("joint", "paper_do_ctc", "fitted_do_ctc", "paper_sta", "predicted_sta", "rel_error_sta")
@@ -106,6 +107,7 @@ def write_outputs(
                 ]
             )
     write_text_atomic(folder / "failures.json", _json(result.failures))
+    write_text_atomic(folder / "actuators.json", _json(result.actuators))
     write_text_atomic(
         folder / "montecarlo.json", _json([{k: v for k, v in r.items() if not k.startswith("envelope")} for r in mc])
     )
@@ -125,10 +127,11 @@ FIGURES = (
     "error_envelopes",
     "stability_map",
     "sensitivity",
+    "actuator_map",
 )
 #: The same in two groups of about equal drawing time, drawn side by side.
 FIGURE_GROUPS = (
-    ("region_map", "calibration", "verdict_vs_band", "stability_map"),
+    ("region_map", "calibration", "verdict_vs_band", "stability_map", "actuator_map"),
     ("iae_distributions", "error_envelopes", "identification", "sensitivity"),
 )
 
@@ -315,6 +318,9 @@ def _figures(
             fig.tight_layout()
             save("stability_map", fig)
 
+    if want("actuator_map") and result.actuators.get("drive"):
+        save("actuator_map", _actuator_figure(result.actuators))
+
     if want("sensitivity"):
         rows = [
             r
@@ -400,6 +406,8 @@ def report_text(result: StudyResult, figures: dict[str, str], config: StudyConfi
     lines += _sensitivity_lines(result)
     lines += ["", "## 7. Failure analysis: DO-CTC on the differentiator", ""]
     lines += _failure_lines(result)
+    if result.actuators:
+        lines += ["", "## 8. The claims on a real actuator", "", *_actuator_lines(result)]
     lines += ["", "## Figures", ""]
     if not drawn:
         lines += ["None: the figures were not asked for (`--no-figures`).", ""]
@@ -446,6 +454,8 @@ def _summary_lines(result: StudyResult) -> list[str]:
     )
     if result.region:
         out.append(f"- {result.region['summary']}")
+    if result.actuators:
+        out.append(f"- On a real actuator: {result.actuators['summary']}")
     return out
 
 
@@ -890,4 +900,126 @@ def study_summary(result: Any) -> str:
             f"(95 % CI {100 * v['ci_low']:.0f}-{100 * v['ci_high']:.0f} %)"
         )
     lines.append(f"where the claims hold: {result.region['summary']}")
+    if getattr(result, "actuators", None):
+        lines.append(f"on a real actuator: {result.actuators['summary']}")
     return "\n".join(lines)
+
+
+# ----------------------------------------------------------------- the actuator maps
+def _holds_count(cell: dict[str, Any], path: str) -> tuple[int, int]:
+    """(claims of the paper that hold, claims judged) on ``path`` in a cell."""
+    from sensorless_ctrl.study.claims import PAPER_CLAIMS
+
+    mine = [v for v in cell["verdicts"] if v["path"] == path and v["claim"] in PAPER_CLAIMS]
+    return sum(1 for v in mine if v["verdict"] == "holds"), len(mine)
+
+
+def _ratio_text(x: Any) -> str:
+    return "-" if x is None else f"{x:.2g}"
+
+
+def _actuator_lines(result: StudyResult) -> list[str]:
+    a = result.actuators
+    n = a["n_conditions"]
+    paths = ", ".join(a["paths"])
+    out = [
+        f"At the identified conditions ({n} Monte Carlo conditions per cell and path, {paths}; {a['runs']} runs; "
+        f"band {a['band_rad'] * 1e3:.3g} mrad). The drive map's torque loop is a first-order lag of bandwidth f "
+        "(T_a = 1 / (2π f); 'ideal': none) after d samples of transport delay; the stiffness map's joints 1–4 are "
+        f"Spong's flexible joints (damping ratio {a['damping_ratio']:g}, motor inertias "
+        f"{', '.join(f'{b:g}' for b in a['motor_inertia_kgm2'])} kg·m², known to the laws; the wrist roll stays "
+        "rigid), K = inf the rigid arm with the same motor inertias. Chattering: the tracking error's part above "
+        "50 Hz (√2 RMS, the RMS over joints, the median over runs; docs/actuators.md).",
+        "",
+        a["summary"],
+        "",
+    ]
+    header = "| torque loop | delay [samples] | " + " | ".join(f"claims holding ({p})" for p in a["paths"])
+    header += " | all claims together | chattering e: proposed / DO-CTC [µrad] | ratio | diverged (proposed, DO-CTC) |"
+    out += [header, "|" + "---|" * (5 + len(a["paths"]))]
+    for c in a["drive"]:
+        counts = " | ".join("{} of {}".format(*_holds_count(c, p)) for p in a["paths"])
+        together = [v for v in c["verdicts"] if v["claim"] == "all_paper_claims"]
+        tog = ", ".join(f"{100 * v['fraction']:.0f} % ({v['verdict']})" for v in together) or "-"
+        ch = c["chatter_e_rad"]
+        amp = "{} / {}".format(
+            "-" if ch["proposed"] is None else f"{1e6 * ch['proposed']:.3g}",
+            "-" if ch["do_ctc"] is None else f"{1e6 * ch['do_ctc']:.3g}",
+        )
+        bw = "ideal" if c["bandwidth_hz"] == 0 else f"{c['bandwidth_hz']:g} Hz"
+        div = f"{100 * c['diverged']['proposed']:.0f} %, {100 * c['diverged']['do_ctc']:.0f} %"
+        out.append(f"| {bw} | {c['delay_samples']} | {counts} | {tog} | {amp} | {_ratio_text(ch['ratio'])} | {div} |")
+    if a["flexible"]:
+        out += ["", "| stiffness [N·m/rad] | " + " | ".join(f"claims holding ({p})" for p in a["paths"])]
+        out[-1] += " | chattering e: proposed / DO-CTC [µrad] | ratio | diverged (proposed, DO-CTC) |"
+        out.append("|" + "---|" * (4 + len(a["paths"])))
+        for c in a["flexible"]:
+            counts = " | ".join("{} of {}".format(*_holds_count(c, p)) for p in a["paths"])
+            ch = c["chatter_e_rad"]
+            amp = "{} / {}".format(
+                "-" if ch["proposed"] is None else f"{1e6 * ch['proposed']:.3g}",
+                "-" if ch["do_ctc"] is None else f"{1e6 * ch['do_ctc']:.3g}",
+            )
+            k = "inf (rigid)" if not np.isfinite(c["stiffness_nm_rad"]) else f"{c['stiffness_nm_rad']:g}"
+            div = f"{100 * c['diverged']['proposed']:.0f} %, {100 * c['diverged']['do_ctc']:.0f} %"
+            out.append(f"| {k} | {counts} | {amp} | {_ratio_text(ch['ratio'])} | {div} |")
+    out += ["", "Every verdict, interval and chattering figure per cell is in actuators.json."]
+    return out
+
+
+def _actuator_figure(a: dict[str, Any]) -> Any:
+    """The drive map (claims holding, chattering ratio) and the stiffness map, one column each."""
+    import matplotlib.pyplot as plt
+
+    bws, delays = a["bandwidths_hz"], a["delays_samples"]
+    paths = a["paths"]
+    fig, axes = plt.subplots(1, len(paths) + 2, figsize=(3.4 * (len(paths) + 2), 3.4), squeeze=False)
+    labels = ["ideal" if b == 0 else f"{b:g}" for b in bws]
+    for ax, path in zip(axes[0], paths):
+        grid = np.full((len(delays), len(bws)), np.nan)
+        for c in a["drive"]:
+            held, judged = _holds_count(c, path)
+            i, j = delays.index(c["delay_samples"]), bws.index(c["bandwidth_hz"])
+            grid[i, j] = held / judged if judged else np.nan
+            ax.text(j, i, f"{held}/{judged}", ha="center", va="center", fontsize=7)
+        ax.imshow(grid, cmap="RdYlGn", vmin=0, vmax=1, origin="lower", aspect="auto")
+        ax.set_xticks(range(len(bws)), labels, fontsize=7)
+        ax.set_yticks(range(len(delays)), [str(d) for d in delays], fontsize=7)
+        ax.set_xlabel("torque-loop bandwidth [Hz]", fontsize=7)
+        ax.set_ylabel("transport delay [samples]", fontsize=7)
+        ax.set_title(f"{path}: the paper's claims holding", fontsize=8)
+    ax = axes[0][len(paths)]
+    grid = np.full((len(delays), len(bws)), np.nan)
+    for c in a["drive"]:
+        r = c["chatter_e_rad"]["ratio"]
+        i, j = delays.index(c["delay_samples"]), bws.index(c["bandwidth_hz"])
+        if r is not None:
+            grid[i, j] = np.log10(r)
+            ax.text(j, i, f"{r:.2g}", ha="center", va="center", fontsize=7)
+    lim = max(1.0, float(np.nanmax(np.abs(grid)))) if np.isfinite(grid).any() else 1.0
+    im = ax.imshow(grid, cmap="coolwarm", vmin=-lim, vmax=lim, origin="lower", aspect="auto")
+    fig.colorbar(im, ax=ax, label="log10 ratio")
+    ax.set_xticks(range(len(bws)), labels, fontsize=7)
+    ax.set_yticks(range(len(delays)), [str(d) for d in delays], fontsize=7)
+    ax.set_xlabel("torque-loop bandwidth [Hz]", fontsize=7)
+    ax.set_title("chattering of e: proposed / DO-CTC", fontsize=8)
+    ax = axes[0][len(paths) + 1]
+    flex = a.get("flexible", [])
+    if flex:
+        ks = [c["stiffness_nm_rad"] for c in flex]
+        x = np.arange(len(ks))
+        for lab, key, style in (("proposed", "proposed", "o-"), ("DO-CTC", "do_ctc", "s--")):
+            y = [np.nan if c["chatter_e_rad"][key] is None else 1e6 * c["chatter_e_rad"][key] for c in flex]
+            ax.plot(x, y, style, label=lab)
+        ax.set_yscale("log")
+        ax.set_xticks(x, ["rigid" if not np.isfinite(k) else f"{k:g}" for k in ks], fontsize=7)
+        ax.set_xlabel("joint stiffness K [N·m/rad]", fontsize=7)
+        ax.set_ylabel("chattering of e [µrad]", fontsize=7)
+        for xi, c in zip(x, flex):
+            held = sum(_holds_count(c, p)[0] for p in paths)
+            judged = sum(_holds_count(c, p)[1] for p in paths)
+            ax.annotate(f"{held}/{judged}", (xi, ax.get_ylim()[0]), fontsize=6, ha="center", va="bottom")
+        ax.legend(fontsize=7)
+        ax.set_title("flexible joints (claims holding at the bottom)", fontsize=8)
+    fig.tight_layout()
+    return fig

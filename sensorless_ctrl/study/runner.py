@@ -158,8 +158,15 @@ def run_cases(cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 def _group_key(c: dict[str, Any]) -> str:
     """Cases with equal keys share a compiled library (what is not an input of the engine)."""
     over = c["overrides"]
+    drive = [  # an actuator's structure (its values are inputs)
+        over.get("plant.actuator.enabled"),
+        over.get("plant.actuator.delay_samples"),
+        bool(over.get("plant.actuator.time_constant_s")),
+        over.get("plant.actuator.model_knows_armature"),
+        over.get("plant.flexibility.enabled"),
+    ]
     return json.dumps(
-        [c["path"], c["label"], over.get("observer.params"), over.get("controller.params")], sort_keys=True
+        [c["path"], c["label"], over.get("observer.params"), over.get("controller.params"), *drive], sort_keys=True
     )
 
 
