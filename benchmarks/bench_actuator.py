@@ -105,7 +105,7 @@ def main() -> None:
         "(targets: <= 1.3 with a lag and a delay, <= 2.5 with flexible joints)"
     )
     if args.bench:
-        for attempt in ("first (new libraries compiled)", "second (warm cache)"):
+        for attempt in ("run 1 (the cache as found)", "run 2 (a warm cache)"):
             wall, stage = bench_wall()
             print(
                 f"bench, {attempt}: {wall:.1f} s, of which the actuator maps {stage:.1f} s: "

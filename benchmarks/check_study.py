@@ -8,7 +8,9 @@ Runs ``sensorless-ctrl reproduce`` (``--quick``: the reduced study) with this tr
 compares its data files (and the report, but for its wall-time lines) with those of the
 documented study in ``docs/study/`` or, with ``--baseline REV``, with those of the same command
 run with that revision's package (a temporary git worktree, removed afterwards). Prints one line
-per file, ``same`` or ``DIFFERS``, and exits 1 if any differs. The chattering of the loops
+per file: ``same``, ``same, and N lines added`` (a new section, a new key: every line of the
+baseline is kept), ``new`` (a file the baseline has not), or ``DIFFERS`` (a line of the baseline
+changed or removed), and exits 1 if any differs. The chattering of the loops
 amplifies last-bit differences, so the check holds on one machine, not across machines: the
 documented study was made by an older build on another machine, and a refactoring is checked
 with ``--baseline``.
@@ -36,8 +38,14 @@ TIMED = re.compile(r"wall time|\d+(\.\d+)? s\b.*(run|took|wall)|took \d", re.IGN
 
 def reproduce(tree: Path, out: Path, quick: bool) -> None:
     env = {**os.environ, "PYTHONPATH": str(tree), "MPLBACKEND": "Agg"}
+    # Run from a folder that holds no package: ``python -m`` puts the working folder first on the
+    # path, before PYTHONPATH, and a run from the repository's root would import its own tree.
+    where = dict(env=env, cwd=out.parent, capture_output=True, text=True)
+    probe = subprocess.run([sys.executable, "-c", "import sensorless_ctrl; print(sensorless_ctrl.__file__)"], **where)
+    if not Path(probe.stdout.strip()).resolve().is_relative_to(tree.resolve()):
+        sys.exit(f"the child imports {probe.stdout.strip() or probe.stderr[-500:]!r}, not {tree}'s package")
     cmd = [sys.executable, "-m", "sensorless_ctrl.cli", "reproduce", "--out", str(out), "--quiet"]
-    proc = subprocess.run([*cmd, *(["--quick"] if quick else [])], env=env, capture_output=True, text=True)
+    proc = subprocess.run([*cmd, *(["--quick"] if quick else [])], **where)
     if proc.returncode != 0:
         sys.exit(f"reproduce failed in {tree}:\n{proc.stderr[-2000:]}")
 
@@ -70,11 +78,33 @@ def main() -> int:
             theirs = ROOT / "docs" / "study"
         differ = 0
         for name in FILES:
-            same = text_of(mine / name, name) == text_of(theirs / name, name)
-            differ += not same
-            print(f"{name:<22} {'same' if same else 'DIFFERS'}")
-        print(f"{len(FILES) - differ} of {len(FILES)} files the same as {args.baseline or 'docs/study/'}")
+            if not (theirs / name).is_file():
+                print(f"{name:<22} new (the baseline has no such file)")
+                continue
+            a, b = text_of(mine / name, name), text_of(theirs / name, name)
+            if a == b:
+                print(f"{name:<22} same")
+                continue
+            added, removed = _changed_lines(b, a)
+            if removed:
+                differ += 1
+                print(f"{name:<22} DIFFERS: {removed[0][:100]!r} (and {len(removed) - 1} more lines) changed")
+            else:
+                print(f"{name:<22} same, and {len(added)} lines added")
+        print(f"{len(FILES) - differ} of {len(FILES)} files keep every line of {args.baseline or 'docs/study/'}")
     return 1 if differ else 0
+
+
+def _changed_lines(old: str, new: str) -> tuple[list[str], list[str]]:
+    """The lines ``new`` adds to ``old``, and the lines of ``old`` it changes or removes."""
+    import difflib
+
+    added, removed = [], []
+    for line in difflib.unified_diff(old.splitlines(), new.splitlines(), lineterm="", n=0):
+        if line.startswith(("+++", "---", "@@")):
+            continue
+        (added if line.startswith("+") else removed).append(line[1:])
+    return added, removed
 
 
 if __name__ == "__main__":
