@@ -132,10 +132,7 @@ def run_python(
     q, v = prep.q0.copy(), prep.v0.copy()
     stepper, why_not = None, ""
     if use_c_plant(plant_step, K * prep.m):
-        if plant.steps_drive:
-            why_not = "its drive's state (a torque loop, a delay line, a flexible joint, LuGre) is stepped from Python"
-        else:
-            stepper, why_not = stepper_or_reason(plant, h_s, prep.m)
+        stepper, why_not = stepper_or_reason(plant, h_s, prep.m)
         if stepper is None and plant_step == "c":
             raise NotCompilableError(plant, f"its plant cannot run in C: {why_not}")
     sample = sample_function(plant, observer, controller, prep, h_s, stepper)
@@ -204,7 +201,7 @@ def sample_function(
     c_last = -1  # the last plant step from which the plant runs in C (-1: it does not)
     if stepper is not None:
         stepper.bind(pay, tau_d)
-        c_step, c_last = stepper.step, stepper.last_start
+        c_step, c_drive, c_last = stepper.step, stepper.step_drive, stepper.last_start
     drive = plant.steps_drive
     xa: list[Any] = [None]  # the drive's state (a lag, a delay line), carried from sample to sample
 
@@ -225,6 +222,9 @@ def sample_function(
             c_before = cstate if type(cstate) is np.ndarray else flatten_state(ops_c, cstate)
         cstate, tau = controller.update(ops_c, cstate, t[k], qh, vh, qd[k], dqd[k], ddqd[k])
         if drive:
+            if k * m <= c_last:
+                q, v, xa[0], tau = c_drive(q, v, xa[0], tau, k * m)
+                return q, v, ostate, cstate, tau, y, qh, vh, c_before
             steps = []
             for j in range(k * m, k * m + m):
                 i2 = min(2 * j, last)

@@ -126,6 +126,7 @@ def plan_sweep(
     seeds = np.random.SeedSequence(seed).generate_state(n, dtype=np.uint32)
     plan = []
     for s_idx, scenario in enumerate(scenarios):
+        _check_enabled(scenario, variations)
         for i in range(n):
             overrides: dict[str, Any] = {"seed": int(seeds[i])}
             for v, x in zip(variations, values[i]):
@@ -141,6 +142,29 @@ def plan_sweep(
                 }
             )
     return plan
+
+
+#: Sections whose keys act only when their ``enabled`` is true.
+_SWITCHED = ("plant.actuator", "plant.friction", "plant.flexibility")
+
+
+def _check_enabled(scenario: Scenario, variations: Sequence[Variation]) -> None:
+    """Refuse to vary a key of a section the scenario leaves off: the runs would not use the values."""
+    varied = {v.key for v in variations}
+    for key in varied:
+        section = next((s for s in _SWITCHED if key.startswith(s + ".")), None)
+        if section is None or key == f"{section}.enabled" or f"{section}.enabled" in varied:
+            continue
+        table = scenario.data
+        for part in section.split("."):
+            table = table.get(part, {}) if isinstance(table, dict) else {}
+        if not (isinstance(table, dict) and table.get("enabled")):
+            raise InvalidParameterError(
+                "--vary",
+                key,
+                f"a key of a section the scenario {scenario.name!r} enables: [{section}] has enabled = false, "
+                "so the runs would not use the values (set enabled = true in the file)",
+            )
 
 
 def _run_batch(cases: list[tuple[Any, ...]], lanes: int = 8, plugins: Sequence[str] = ()) -> list[dict[str, Any]]:

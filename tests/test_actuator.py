@@ -92,21 +92,37 @@ def test_the_laws_model_knows_the_armature_only_when_the_scenario_says_so():
 
 
 # ------------------------------------------------------------------ MuJoCo
-def test_armature_and_a_first_order_lag_agree_with_mujoco():
+@pytest.mark.parametrize("arm", ["catalyst5", "arm3_revolute"])
+def test_armature_and_a_first_order_lag_agree_with_mujoco(arm):
     """The same URDF in MuJoCo, joint armature and dyntype="filter" actuators, the torques replayed.
 
-    Measured: 1.1e-12 rad over 1 s (largest |Δq|); the bound leaves room for another libm.
+    The Catalyst under DO-CTC, the 3-DOF arm under an open-loop torque (its gravity torque at the
+    start and a 70 Hz sinusoid). Measured: 1.1e-12 rad over 1 s (largest |Δq|); the bound leaves
+    room for another libm.
     """
     mujoco = pytest.importorskip("mujoco")
+    from sensorless_ctrl.observers import VelocitySensor
     from sensorless_ctrl.robot import BUNDLED_URDF_DIR
 
     T = 2e-3
-    robot = sc.load_robot("catalyst5")
-    plant = sc.Plant(robot=robot, actuator=Actuator(armature_kgm2=ARMATURE, time_constant_s=T))
-    built = _do_ctc(1.0).build()
-    result = _run(plant, built, 1.0, "python")
-    spec = mujoco.MjSpec.from_file(str(BUNDLED_URDF_DIR / "catalyst5.urdf"))
-    for joint, armature in zip(spec.joints, ARMATURE):
+    if arm == "catalyst5":
+        urdf, armature_kgm2 = BUNDLED_URDF_DIR / "catalyst5.urdf", ARMATURE
+        robot = sc.load_robot("catalyst5")
+        plant = sc.Plant(robot=robot, actuator=Actuator(armature_kgm2=armature_kgm2, time_constant_s=T))
+        built = _do_ctc(1.0).build()
+        result = _run(plant, built, 1.0, "python")
+    else:
+        urdf, armature_kgm2 = DATA / "arm3_revolute.urdf", (0.02, 0.01, 0.005)
+        raw = {"duration_s": 1.0, "robot": {"name": str(urdf)}, "observer": {"name": "velocity_sensor"},
+               "controller": {"name": "computed_torque"}}  # fmt: skip
+        built = Scenario.from_dict(raw).build()
+        plant = sc.Plant(robot=built.robot, actuator=Actuator(armature_kgm2=armature_kgm2, time_constant_s=T))
+        hold = plant.hold_torque(built.q0, 0.0) * 0.9  # not quite held: the arm sags and swings
+        law = OpenLoop(built.robot, H, hold)
+        run = sc.Run(plant, VelocitySensor(built.robot, H), law, built.reference, 1.0, built.q0, None, 1, H, H)
+        result = sc.run_on_engine("python", run, plant_step="numpy")
+    spec = mujoco.MjSpec.from_file(str(urdf))
+    for joint, armature in zip(spec.joints, armature_kgm2):
         joint.armature = armature
         joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE  # our plant has no joint-limit forces
         joint.actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE  # nor the URDF's effort limits as a clamp

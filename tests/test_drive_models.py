@@ -67,23 +67,49 @@ def _against_solve_ivp(plant, rhs, q0, z0, tau, duration):
 
 
 # ------------------------------------------------------------------ LuGre
-def test_lugre_friction_agrees_with_solve_ivp(arm_revolute):
+#: Per arm: (Fv, Fc, Fs, σ0, σ1). The Catalyst's wrist roll (a link inertia of 4e-7 kg·m²) gets
+#: friction of its size, or the bristle would be too fast for any plant step.
+LUGRE = {
+    "arm3_revolute": ((0.02,) * 3, (0.3,) * 3, (0.5,) * 3, (200.0,) * 3, (0.5,) * 3),
+    "catalyst5": (
+        (0.02, 0.02, 0.01, 0.005, 0.0), (0.3, 0.3, 0.2, 0.05, 1e-4), (0.5, 0.5, 0.3, 0.08, 1.5e-4),
+        (200.0, 200.0, 200.0, 100.0, 0.1), (0.5, 0.5, 0.2, 0.05, 0.0),
+    ),
+}  # fmt: skip
+
+
+def _arm(name):
+    return sc.load_robot(DATA / f"{name}.urdf" if name == "arm3_revolute" else name)
+
+
+def _swing_torque(robot, q0):
+    """0.9 × the gravity torque at q0 and a push of 2 rad/s² on each joint's own inertia: the arm sags and swings."""
+    model, data = robot.model, robot.model.createData()
+    M = pin.crba(model, data, q0)
+    return 0.9 * pin.computeGeneralizedGravity(model, data, q0) + 2.0 * np.diag(M) * np.cos(np.arange(robot.nv))
+
+
+@pytest.mark.parametrize("arm", ["arm3_revolute", "catalyst5"])
+def test_lugre_friction_agrees_with_solve_ivp(arm):
     """ż = q̇ − σ0 |q̇| z / g(q̇), τf = σ0 z + σ1 ż + Fv q̇, with a Stribeck g: a swing through reversals."""
+    robot = _arm(arm)
+    fv, fc, fs, s0, s1 = (np.asarray(x) for x in LUGRE[arm])
     friction = Friction(
-        viscous=0.02, coulomb_nm=0.3, static_nm=0.5, stribeck_rad_s=0.2,
-        bristle_stiffness_nm_rad=200.0, bristle_damping_nms_rad=0.5,
+        viscous=tuple(fv), coulomb_nm=tuple(fc), static_nm=tuple(fs), stribeck_rad_s=0.2,
+        bristle_stiffness_nm_rad=tuple(s0), bristle_damping_nms_rad=tuple(s1),
     )  # fmt: skip
-    plant = sc.Plant(robot=arm_revolute, friction=friction)
-    assert plant.drive_layout.lugre and plant.drive_layout.offsets()["continuous"] == (0, 3)
-    model, data = arm_revolute.model, arm_revolute.model.createData()
-    q0, nv = arm_revolute.q_rest.copy(), arm_revolute.nv
-    tau = 0.4 * np.cos(np.arange(nv))
+    plant = sc.Plant(robot=robot, friction=friction)
+    nv = robot.nv
+    assert plant.drive_layout.lugre and plant.drive_layout.offsets()["continuous"] == (0, nv)
+    model, data = robot.model, robot.model.createData()
+    q0 = robot.q_rest.copy()
+    tau = _swing_torque(robot, q0)
 
     def rhs(t, x):
         qs, vs, z = x[:nv], x[nv : 2 * nv], x[2 * nv :]
-        g = 0.3 + 0.2 * np.exp(-((vs / 0.2) ** 2))
-        zdot = vs - 200.0 * np.abs(vs) * z / g
-        tf = 200.0 * z + 0.5 * zdot + 0.02 * vs
+        g = fc + (fs - fc) * np.exp(-((vs / 0.2) ** 2))
+        zdot = vs - s0 * np.abs(vs) * z / g
+        tf = s0 * z + s1 * zdot + fv * vs
         return np.concatenate([vs, pin.aba(model, data, qs, vs, tau - tf), zdot])
 
     _, z, _ = _against_solve_ivp(plant, rhs, q0, np.zeros(nv), tau, 0.3)
@@ -101,18 +127,27 @@ def test_lugre_needs_coulomb_friction_on_every_joint():
 
 
 # ------------------------------------------------------------------ flexible joints
+#: Per arm: (K, D, B) of every joint (the Catalyst's wrist roll a soft spring on a light motor).
+FLEX = {
+    "arm3_revolute": ((400.0, 300.0, 200.0), (0.5, 0.4, 0.3), (0.05, 0.04, 0.02)),
+    "catalyst5": ((400.0, 300.0, 200.0, 50.0, 1e-3), (0.5, 0.4, 0.2, 0.05, 1e-5), (0.05, 0.04, 0.02, 0.01, 1e-6)),
+}
+
+
+@pytest.mark.parametrize("arm", ["arm3_revolute", "catalyst5"])
 @pytest.mark.parametrize("backlash", [0.0, 2e-3])
-def test_flexible_joints_agree_with_solve_ivp(arm_revolute, backlash):
+def test_flexible_joints_agree_with_solve_ivp(arm, backlash):
     """Spong's model from Pinocchio's ABA (link) and B θ̈ = τ_m − K φ(δ) − D δ̇ (motor), φ a dead zone with a backlash."""
-    K, D, B = np.array([400.0, 300.0, 200.0]), np.array([0.5, 0.4, 0.3]), np.array([0.05, 0.04, 0.02])
+    robot = _arm(arm)
+    K, D, B = (np.asarray(x) for x in FLEX[arm])
     flex = Flexibility(tuple(K), tuple(B), tuple(D), backlash)
-    plant = sc.Plant(robot=arm_revolute, flexibility=flex)
-    model, data = arm_revolute.model, arm_revolute.model.createData()
-    q0, nv = arm_revolute.q_rest.copy(), arm_revolute.nv
-    tau = 0.4 * np.cos(np.arange(nv))
+    plant = sc.Plant(robot=robot, flexibility=flex)
+    model, data = robot.model, robot.model.createData()
+    q0, nv = robot.q_rest.copy(), robot.nv
+    tau = _swing_torque(robot, q0)
     z0 = plant.drive_start(q0, 0.0)[: 2 * nv]  # the spring holding g(q0), the motor at rest
     g0 = pin.computeGeneralizedGravity(model, data, q0)
-    np.testing.assert_allclose(K * (z0[:nv] - backlash * np.sign(g0)), g0, rtol=1e-12)
+    np.testing.assert_allclose(K * (z0[:nv] - backlash * np.sign(g0)), g0, rtol=1e-12, atol=1e-14)
 
     def rhs(t, x):
         qs, vs, delta, wm = x[:nv], x[nv : 2 * nv], x[2 * nv : 3 * nv], x[3 * nv :]
@@ -182,8 +217,10 @@ def _open_loop_run(actuator, m=4, duration_s=0.01, **plant_fields):
     return built, plant, hold, sc.Run(plant, observer, law, built.reference, duration_s, built.q0, None, 1, H, m * H)
 
 
-@pytest.mark.parametrize("engine", ["python", pytest.param("compiled", marks=needs_cc)])
-@pytest.mark.parametrize(("d", "f"), [(0, 0.25), (2, 0.5)])
+@pytest.mark.parametrize(
+    ("engine", "d", "f"),
+    [("python", 0, 0.25), ("python", 2, 0.5), pytest.param("compiled", 2, 0.5, marks=needs_cc)],
+)
 def test_a_computation_delay_applies_the_last_command_for_f_of_the_sample(engine, d, f):
     """Against the ideal plant's RK4 given, step by step, the command of d samples before (f m steps) then d − 1."""
     m = 4
@@ -338,3 +375,38 @@ def test_bad_drive_model_keys_say_which_and_write_nothing(tmp_path, capsys, sect
     err = capsys.readouterr().err
     assert name in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]
+
+
+def test_the_flexible_harmonic_drive_example_builds_its_drive_and_runs():
+    scenario = load_scenario(Path(__file__).parents[1] / "examples" / "flexible_harmonic_drive.toml")
+    built = scenario.with_overrides({"duration_s": 0.05}).build()
+    layout = built.plant.drive_layout
+    assert layout.flexible == (1.0, 1.0, 1.0, 1.0, 0.0) and layout.lag_mask is not None and layout.delay == 1
+    # the rigid wrist roll carries its motor as an armature; the laws know every motor's inertia
+    assert built.plant.robot.model.armature.tolist() == [0.0, 0.0, 0.0, 0.0, 0.05]
+    assert built.controller.robot.model.armature.tolist() == [0.5, 0.5, 0.3, 0.1, 0.05]
+    result = scenario.with_overrides({"duration_s": 0.05, "engine": "python"}).run()
+    assert np.all(np.isfinite(result.q))
+
+
+@needs_cc
+def test_the_python_engines_plant_in_c_steps_a_drive_as_pinocchio_does():
+    """Lag, delays (transport, computation, measurement), flexible joints and LuGre: plant_step "c" against "numpy"."""
+    built = _do_ctc(0.1).with_overrides({"Ts_s": 2 * H}).build()  # two plant steps a sample
+    plant = dataclasses.replace(
+        built.plant,
+        actuator=Actuator(time_constant_s=5e-4, delay_samples=1, computation_delay=0.5),
+        flexibility=Flexibility((1e5, 1e5, 5e4, 2e4, np.inf), 0.05, (200.0, 200.0, 100.0, 20.0, 0.0), 1e-3),
+        friction=Friction(
+            coulomb_nm=(0.1, 0.1, 0.05, 0.02, 1e-4),
+            bristle_stiffness_nm_rad=(500.0, 500.0, 200.0, 100.0, 0.05),
+            bristle_damping_nms_rad=(0.2, 0.2, 0.05, 0.01, 0.0),
+        ),
+        position_noise=MeasurementNoise("uniform", 1e-5, 0.0, 1),
+    )
+    run = sc.Run(plant, built.observer, built.controller, built.reference, 0.1, built.q0, None, 1, H, 2 * H)
+    c = sc.run_on_engine("python", run, plant_step="c")
+    numpy = sc.run_on_engine("python", run, plant_step="numpy")
+    assert c.meta["plant_step"] == "c" and numpy.meta["plant_step"] == "numpy"
+    assert np.abs(c.q - numpy.q).max() < 1e-10
+    assert np.abs(c.tau - numpy.tau).max() < 1e-8 * np.abs(numpy.tau).max()

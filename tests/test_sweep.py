@@ -220,3 +220,44 @@ def test_histories_on_request(tmp_path):
         np.testing.assert_allclose(record["metrics"]["iae"], np.trapezoid(np.abs(data.e), data.t_s, axis=0), rtol=0.05)
     with pytest.raises(InvalidParameterError, match="histories"):
         run_sweep([scenario], tmp_path / "bad", 2, [], workers=1, show_progress=False, histories_every=-1)
+
+
+@pytest.mark.skipif(c_compiler() is None, reason="the compiled engine needs a C compiler")
+def test_a_sweep_over_a_drive_parameter_has_the_chattering_in_runs_csv_and_the_summary(tmp_path):
+    """The torque loop's time constant varied: one library (an input), the chattering of each run as run alone."""
+    import csv
+
+    scenario = load_scenario(STA).with_overrides(
+        {
+            "duration_s": 0.3,
+            "engine": "compiled",
+            "metrics.t_settle_s": 0.1,
+            "plant.actuator.enabled": True,
+            "plant.actuator.delay_samples": 1,
+        }
+    )
+    variations = [parse_vary("plant.actuator.time_constant_s=2e-4:3e-3")]
+    out = tmp_path / "sw"
+    summary = run_sweep([scenario], out, 4, variations, seed=3, workers=1, show_progress=False)
+    rows = list(csv.DictReader((out / "runs.csv").open()))
+    assert {f"chatter_{m}_j{j}" for m in ("e_rad", "tau_nm", "hz") for j in (1, 5)} <= set(rows[0])
+    entry = next(iter(summary["scenarios"].values()))
+    assert {"chatter_e_rad", "chatter_power_rad2_s2", "chatter_tv_tau_per_s"} <= set(entry["metrics"])
+    for case in plan_sweep([scenario], 4, variations, seed=3):
+        alone = scenario.with_overrides(case["overrides"])
+        m = alone.metrics_of(alone.run())
+        row = rows[case["index"]]
+        got = [float(row[f"chatter_e_rad_j{j + 1}"]) for j in range(5)]
+        np.testing.assert_allclose(got, m.chatter_e_rad, rtol=1e-8)  # runs.csv keeps 9 digits
+    values = sorted(float(r["chatter_e_rad_j1"]) for r in rows)
+    assert values[-1] > values[0]  # the time constants made a difference
+
+
+def test_varying_a_key_of_a_section_left_off_is_refused():
+    with pytest.raises(InvalidParameterError, match=r"\[plant.flexibility\] has enabled = false") as exc:
+        plan_sweep([short()], 2, [parse_vary("plant.flexibility.stiffness_nm_rad=1e3:1e4")], seed=1)
+    assert exc.value.name == "--vary"
+    with pytest.raises(InvalidParameterError, match=r"\[plant.actuator\]"):
+        plan_sweep([short()], 2, [parse_vary("plant.actuator.time_constant_s=1e-4:1e-3")], seed=1)
+    on = short().with_overrides({"plant.actuator.enabled": True})
+    assert len(plan_sweep([on], 2, [parse_vary("plant.actuator.time_constant_s=1e-4:1e-3")], seed=1)) == 2

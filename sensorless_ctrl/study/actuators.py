@@ -125,11 +125,14 @@ def actuator_maps(
     conds = draw_conditions(config, config.n_actuator, 47, noise_range, scale_range)
     paths = PATHS if not config.quick else ("rose",)
     cases, groups = [], []
-    for bw in config.actuator_bandwidths_hz:
-        for d in config.actuator_delays:
-            group = f"actuator:bandwidth={bw:g},delay={d}"
-            cases += pairs(group, conds, calibration, config.duration_s, paths, drive_overrides(bw, d))
-            groups.append((group, {"bandwidth_hz": float(bw), "delay_samples": int(d)}))
+    cells = [(bw, d) for bw in config.actuator_bandwidths_hz for d in config.actuator_delays]
+    if config.actuator_cells == "extremes":
+        slow = min((b for b in config.actuator_bandwidths_hz if b > 0), default=0.0)
+        cells = [(0.0, 0), (slow, max(config.actuator_delays))]
+    for bw, d in cells:
+        group = f"actuator:bandwidth={bw:g},delay={d}"
+        cases += pairs(group, conds, calibration, config.duration_s, paths, drive_overrides(bw, d))
+        groups.append((group, {"bandwidth_hz": float(bw), "delay_samples": int(d)}))
     inertia = _link_inertia()
     for K in config.flex_stiffness_nm_rad:
         group = f"flexible:stiffness={K:g}"
@@ -162,6 +165,11 @@ def _holding(cell: dict[str, Any]) -> set[tuple[str, str]]:
     return {(v["path"], v["claim"]) for v in cell["verdicts"] if v["verdict"] == "holds" and v["claim"] in PAPER_CLAIMS}
 
 
+def _statement(claim: str) -> str:
+    """A claim in words, without its parenthesis (the report's tables give it whole)."""
+    return CLAIMS[claim].split(" (")[0]
+
+
 def _bandwidth(bw: float) -> str:
     return "the ideal source" if bw == 0 else f"{bw:g} Hz"
 
@@ -178,7 +186,7 @@ def map_sentence(drive: list[dict[str, Any]], flexible: list[dict[str, Any]]) ->
     if not kept:
         parts.append("None of the paper's claims holds on the ideal plant in this map's runs, so none can be followed.")
     else:
-        names = ", ".join(f"{p} {c}" for p, c in sorted(kept))
+        names = "; ".join(f"{p}: {_statement(c)}" for p, c in sorted(kept))
         # Per delay: the lowest bandwidth down to which (from the fastest) every one still holds.
         reach = []
         for d in sorted({c["delay_samples"] for c in drive}):
@@ -206,13 +214,13 @@ def map_sentence(drive: list[dict[str, Any]], flexible: list[dict[str, Any]]) ->
         lost = ""
         if first:
             c, gone = first[0]
-            names_gone = ", ".join(f"{p}: {CLAIMS[k]}" for p, k in gone[:2])
+            names_gone = "; ".join(f"{p}: {_statement(k)}" for p, k in gone[:2])
             lost = (
                 f" The first to fail (smallest delay, then highest bandwidth) is {names_gone}, at "
                 f"{_bandwidth(c['bandwidth_hz'])} with {c['delay_samples']} samples of delay."
             )
         parts.append(
-            f"The claims that hold on the ideal plant ({names}) all still hold, by transport delay, "
+            f"The claims that hold on the ideal plant ({names}) all still hold, by transport delay: "
             + "; ".join(reach)
             + "."
             + lost
@@ -249,12 +257,18 @@ def map_sentence(drive: list[dict[str, Any]], flexible: list[dict[str, Any]]) ->
                 else:
                     break
             n_r = len(kept_r)
-            where = "at no stiffness of the map" if lowest is None else f"down to K = {lowest:g} N·m/rad"
-            parts.append(
-                f"On flexible joints (damping ratio {FLEX_DAMPING_RATIO:g}), the {n_r} claim{'s' if n_r != 1 else ''} "
-                f"holding on the rigid arm with the same motor inertias still hold {where}"
-                + ("." if n_r else " (none holds on the rigid arm).")
-            )
+            if n_r == 0:
+                parts.append(
+                    "None of the paper's claims holds on the rigid arm with the stiffness map's motor inertias, so "
+                    "that map follows none."
+                )
+            else:
+                where = "at no stiffness of the map" if lowest is None else f"down to K = {lowest:g} N·m/rad"
+                these = "the claim" if n_r == 1 else f"the {n_r} claims"
+                parts.append(
+                    f"On flexible joints (damping ratio {FLEX_DAMPING_RATIO:g}), {these} holding on the rigid arm with "
+                    f"the same motor inertias still hold{'s' if n_r == 1 else ''} {where}."
+                )
         flex_div = [c for c in flexible if c["diverged"]["proposed"] > 0 or c["diverged"]["do_ctc"] > 0]
         if flex_div:
             parts.append(

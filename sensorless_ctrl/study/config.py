@@ -53,6 +53,8 @@ class StudyConfig:
         actuator_bandwidths_hz: The drive map's torque-loop bandwidths [Hz] (0: the ideal source).
         actuator_delays: The drive map's transport delays [samples].
         flex_stiffness_nm_rad: The stiffness map's joint stiffnesses [N·m/rad] (inf: rigid).
+        actuator_cells: ``"grid"``: every bandwidth with every delay; ``"extremes"``: the ideal
+            source without delay and the slowest loop with the longest delay only.
         seed: Seed of every draw.
     """
 
@@ -77,6 +79,7 @@ class StudyConfig:
     actuator_bandwidths_hz: tuple[float, ...] = (0.0, 2000.0, 500.0, 200.0, 50.0)
     actuator_delays: tuple[int, ...] = (0, 1, 3)
     flex_stiffness_nm_rad: tuple[float, ...] = (float("inf"), 1e5, 3e4, 1e4, 3e3)
+    actuator_cells: str = "grid"
     seed: int = 2025
 
     @classmethod
@@ -106,15 +109,15 @@ class StudyConfig:
         """The same study with ``n`` Monte Carlo conditions per path, the other samples in proportion.
 
         The broad prior gets n/2 conditions, the region map and the offset scan n/4 per level, the
-        actuator maps n/16 per cell (below 8, only their corners: the ideal source and the slowest
-        loop, no delay and the longest, rigid and the softest joints), and the identification
+        actuator maps n/16 per cell (below 8, only their extremes: the ideal source without delay
+        and the slowest loop with the longest delay, rigid and the softest joints), and the identification
         min(its seeds, n/8) seeds per cell (each at least 1).
         """
         from sensorless_ctrl.errors import InvalidParameterError
 
         if not isinstance(n, int) or isinstance(n, bool) or n < 1:
             raise InvalidParameterError("conditions", n, "a whole number >= 1")
-        small = n < 8  # the actuator maps keep their corners: the ideal and the slowest, no delay and the longest
+        small = n < 8  # the actuator maps keep their extremes: the ideal and the slowest loop with the longest delay
         maps = {}
         if small:
             slowest = [b for b in self.actuator_bandwidths_hz if b > 0]
@@ -122,6 +125,7 @@ class StudyConfig:
             maps = {
                 "actuator_bandwidths_hz": (0.0, *([min(slowest)] if slowest else [])),
                 "actuator_delays": tuple(sorted({0, max(self.actuator_delays)})),
+                "actuator_cells": "extremes",
                 "flex_stiffness_nm_rad": (float("inf"), *([min(softest)] if softest else [])),
             }
         return replace(
@@ -160,6 +164,8 @@ class StudyConfig:
             raise InvalidParameterError("actuator_delays", delays, "whole numbers of samples >= 0")
         if any(not k > 0 for k in ks):
             raise InvalidParameterError("flex_stiffness_nm_rad", ks, "stiffnesses > 0 (inf: rigid)")
+        if self.actuator_cells not in ("grid", "extremes"):
+            raise InvalidParameterError("actuator_cells", self.actuator_cells, '"grid" or "extremes"')
         return self
 
 

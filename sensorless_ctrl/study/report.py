@@ -940,7 +940,7 @@ def _actuator_lines(result: StudyResult) -> list[str]:
     for c in a["drive"]:
         counts = " | ".join("{} of {}".format(*_holds_count(c, p)) for p in a["paths"])
         together = [v for v in c["verdicts"] if v["claim"] == "all_paper_claims"]
-        tog = ", ".join(f"{100 * v['fraction']:.0f} % ({v['verdict']})" for v in together) or "-"
+        tog = "; ".join(f"{v['path']} {100 * v['fraction']:.0f} % ({v['verdict']})" for v in together) or "-"
         ch = c["chatter_e_rad"]
         amp = "{} / {}".format(
             "-" if ch["proposed"] is None else f"{1e6 * ch['proposed']:.3g}",
