@@ -835,6 +835,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _print_notes(exc)
         return 2
     except KeyboardInterrupt as exc:
+        _forget_unhandled_interrupt()
         if getattr(args, "func", None) is _cmd_view and not args.html:
             return 0  # the viewer runs until Ctrl-C
         ProgressBar.end_line()
@@ -842,6 +843,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         kept = getattr(exc, "kept", "") or _completed_note()
         print(f"sensorless-ctrl: interrupted by {signal.Signals(signum).name}; {kept}", file=sys.stderr)
         return 128 + signum
+
+
+def _forget_unhandled_interrupt() -> None:
+    """Clear CPython's note that a KeyboardInterrupt went unhandled (the command handled it).
+
+    A KeyboardInterrupt that passes through code run by ``exec`` of a string (SciPy's lazy
+    imports do that) makes CPython note it as unhandled, and the interpreter then kills itself
+    with SIGINT as it exits, whatever exit code the command returns. Each ``exec`` of a string
+    starts by clearing that note, so one that raises nothing leaves it cleared.
+    """
+    exec("pass")  # a constant: what matters is that it runs
 
 
 #: The library's parameter names that the command line sets through a flag.

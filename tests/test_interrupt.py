@@ -338,3 +338,26 @@ def test_a_stopped_pool_leaves_no_pipe_for_the_exit_hook_to_write_to():
     assert not manager.is_alive()
     wakeup = process._threads_wakeups.get(manager)
     assert wakeup is None or wakeup._closed
+
+
+def test_an_interruption_handled_after_passing_through_exec_exits_with_its_code(tmp_path):
+    """CPython notes a KeyboardInterrupt that passed through ``exec`` of a string (SciPy's lazy imports) as
+    unhandled, and ``python -m`` then dies by SIGINT at exit whatever it returns: the CLI clears the note.
+
+    Measured on 3.11: without the clearing the module exits by SIGINT (-2); with it, with its code.
+    """
+    (tmp_path / "lands_in_exec.py").write_text(
+        "import sys\n"
+        "from sensorless_ctrl.cli import _forget_unhandled_interrupt\n"
+        "try:\n"
+        "    exec('raise KeyboardInterrupt')\n"
+        "except KeyboardInterrupt:\n"
+        "    if sys.argv[1] == 'forget':\n"
+        "        _forget_unhandled_interrupt()\n"
+        "sys.exit(130)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path])}
+    run = [sys.executable, "-m", "lands_in_exec"]
+    assert subprocess.run([*run, "forget"], env=env, cwd=tmp_path).returncode == 130
+    quirk = subprocess.run([*run, "keep"], env=env, cwd=tmp_path).returncode
+    assert quirk in (130, -signal.SIGINT)  # -2 where CPython has the quirk (3.11), 130 where it does not
