@@ -12,9 +12,18 @@ __all__ = ["boolean", "integer_in", "per_joint", "positive_scalar"]
 
 
 def per_joint(
-    name: str, value: float | Sequence[float] | np.ndarray, n: int, *, positive: bool = True, minimum: float = 0.0
+    name: str,
+    value: float | Sequence[float] | np.ndarray,
+    n: int,
+    *,
+    positive: bool = True,
+    minimum: float = 0.0,
+    each: str = "",
 ) -> np.ndarray:
     """A per-joint gain as an array of size ``n`` (a scalar is used for every joint).
+
+    ``each`` names what the ``n`` values are for, when they are not the robot's joints (e.g.
+    ``"the 3 task axes (x, y, z)"``).
 
     Raises:
         InvalidParameterError: Wrong size, non-finite, or not > ``minimum`` (``positive``) /
@@ -27,7 +36,8 @@ def per_joint(
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
-        raise InvalidParameterError(name, value, f"one value for every one of the robot's {n} joints, or a scalar")
+        what = each or f"the robot's {n} joints"
+        raise InvalidParameterError(name, value, f"one value for each of {what}, or a scalar")
     if not np.all(np.isfinite(arr)):
         raise InvalidParameterError(name, value, "finite values")
     if positive and np.any(arr <= minimum):

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 from sensorless_ctrl._workers import interruptible, signal_of
 from sensorless_ctrl.engine.select import ENGINES
 from sensorless_ctrl.errors import InvalidParameterError, OutputExistsError, SensorlessCtrlError
+from sensorless_ctrl.metrics import MIN_WINDOW_S, MIN_WINDOW_SAMPLES
 from sensorless_ctrl.outputs import checkpoint
 from sensorless_ctrl.progress import ProgressBar
 from sensorless_ctrl.references.defaults import PATH_KINDS
@@ -219,6 +220,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     for r in bench.runs:
         if r.engine_note:
             print(f"note: {r.case.path}, {r.case.label} {r.engine_note}")
+    short = [r for r in bench.runs if r.metrics and not r.metrics.get("window_ok", True)]
+    if short:
+        print(
+            f"note: {len(short)} of the benchmark's {len(bench.runs)} runs have a window after t_settle shorter than "
+            f"{MIN_WINDOW_S:g} s or {MIN_WINDOW_SAMPLES} samples: their RMS and peak after it say little "
+            "(run longer: --duration)"
+        )
     parts = [f"{k[:-2]} {v:.1f} s" for k, v in timings.items() if k.endswith("_s")]
     if parts:
         print(
@@ -565,6 +573,14 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             if stat in entry:
                 print(f"  {stat:<11}" + "".join(f"{x:10.4f}" for x in entry[stat]))
     print(f"sweep wall time {time.perf_counter() - start:.1f} s; summary in {Path(args.out) / 'summary.json'}")
+    for key, entry in summary["scenarios"].items():
+        if entry.get("short_windows"):
+            print(
+                f"note: {key}: {entry['short_windows']} of {entry['runs']} runs have a window after t_settle "
+                f"shorter than {MIN_WINDOW_S:g} s or {MIN_WINDOW_SAMPLES} samples: their RMS and peak after it say "
+                "little (run longer, or lower [metrics] t_settle_s)",
+                file=sys.stderr,
+            )
     entries = list(summary["scenarios"].values())
     errors = [(key, e["errors"]) for key, e in summary["scenarios"].items() if e.get("errors")]
     if entries and all(e["failed_share"] == 1.0 for e in entries):
@@ -910,5 +926,33 @@ def _print_notes(exc: BaseException) -> None:
         print(f"sensorless-ctrl: {note}", file=sys.stderr)
 
 
+#: How long an interrupted command may take to exit once it has said what it kept [s].
+EXIT_GRACE_S = 5.0
+
+
+def entry() -> None:
+    """The ``sensorless-ctrl`` program: :func:`main`, then exit with its code.
+
+    An interrupted command (128 + the signal) has stopped its workers, kept its work and said so
+    when :func:`main` returns; if the interpreter's shutdown then blocks (a thread of a worker
+    pool waiting on a pipe of a killed worker was seen, rarely), it exits with its code after
+    :data:`EXIT_GRACE_S` regardless, so that a stopped command never hangs.
+    """
+    code = main()
+    if code > 128:
+        import os
+        import threading
+
+        def leave() -> None:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
+
+        timer = threading.Timer(EXIT_GRACE_S, leave)
+        timer.daemon = True
+        timer.start()
+    sys.exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    entry()

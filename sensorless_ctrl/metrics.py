@@ -232,8 +232,10 @@ def compute_metrics(
         robot: The robot the run was recorded on: adds the tool-position metrics.
         warn: Warn (:class:`ShortWindowWarning`) when the "after" window is too short.
     """
-    if not band_rad > 0:
-        raise InvalidParameterError("band_rad", band_rad, "a number > 0 [rad]")
+    if not (isinstance(band_rad, int | float | np.number) and np.isfinite(band_rad) and band_rad > 0):
+        raise InvalidParameterError("band_rad", band_rad, "a finite number > 0 [rad]")
+    if not (isinstance(t_settle_s, int | float | np.number) and np.isfinite(t_settle_s) and t_settle_s >= 0):
+        raise InvalidParameterError("t_settle_s", t_settle_s, "a finite time >= 0 [s] (clipped to the run's end)")
     t, e = result.t_s, result.e
     start = min(t_settle_s, t[-1])
     after = t >= start

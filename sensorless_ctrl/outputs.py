@@ -169,6 +169,16 @@ def check_output_folder(
         InvalidParameterError: ``out_dir`` is a file.
     """
     out_dir = Path(out_dir)
+    resolved = out_dir.resolve()
+    here = Path.cwd().resolve()
+    if here == resolved or here.is_relative_to(resolved):
+        raise InvalidParameterError(
+            name,
+            str(out_dir),
+            "a new folder, not the current folder or one that holds it (the output replaces its folder)",
+        )
+    if not out_dir.name:  # "..", "/x/.": the folder's own name
+        out_dir = resolved
     if out_dir.exists() and not out_dir.is_dir():
         raise InvalidParameterError(name, str(out_dir), "a folder; this is a file")
     if out_dir.exists() and not force:

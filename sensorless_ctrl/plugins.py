@@ -70,6 +70,11 @@ def load_plugin(entry: str, folder: str | Path | None = None) -> str:
         key = str(path)
         if key in _LOADED:
             return key
+        if path.is_dir():
+            raise PluginError(
+                f"plugin {str(path)!r} is a folder (named as {entry!r}): a plugin is a .py file, or the name of "
+                "an installed module"
+            )
         if not path.is_file():
             raise PluginError(f"plugin file {str(path)!r} does not exist (named as {entry!r})")
         digest = hashlib.sha1(key.encode()).hexdigest()[:8]
@@ -86,8 +91,10 @@ def load_plugin(entry: str, folder: str | Path | None = None) -> str:
             spec.loader.exec_module(module)
         except BaseException as exc:
             del sys.modules[name]
-            if isinstance(exc, KeyboardInterrupt | SystemExit):
+            if isinstance(exc, KeyboardInterrupt):
                 raise
+            if isinstance(exc, SystemExit):
+                raise _exited(key, exc) from None
             raise PluginError(f"plugin {key!r} failed to import: {_cause(exc)}") from exc
         _LOADED[key] = name
         return key
@@ -96,16 +103,32 @@ def load_plugin(entry: str, folder: str | Path | None = None) -> str:
     try:
         importlib.import_module(entry)
     except ModuleNotFoundError as exc:
+        here = Path(folder or ".") / entry
+        if here.is_dir():
+            raise PluginError(
+                f"plugin {entry!r} is a folder ({str(here.resolve())!r}), not an installed module: a plugin is a .py "
+                "file, or the name of an installed module"
+            ) from None
         if exc.name and (entry == exc.name or entry.startswith(exc.name + ".")):
             raise PluginError(
                 f"plugin module {entry!r} is not installed (no module named {exc.name!r}); "
                 "give a .py file's path, or install the package"
             ) from exc
         raise PluginError(f"plugin {entry!r} failed to import: {_cause(exc)}") from exc
+    except SystemExit as exc:
+        raise _exited(entry, exc) from None
     except Exception as exc:
         raise PluginError(f"plugin {entry!r} failed to import: {_cause(exc)}") from exc
     _LOADED[entry] = entry
     return entry
+
+
+def _exited(key: str, exc: SystemExit) -> PluginError:
+    """The error of a plugin that ended the program while it was imported (``sys.exit``, ``exit()``)."""
+    return PluginError(
+        f"plugin {key!r} called sys.exit({exc.code!r}) while it was imported: a plugin defines laws and must not "
+        "end the program (remove the call, or put it under if __name__ == '__main__')"
+    )
 
 
 def load_plugins(entries: Iterable[str], folder: str | Path | None = None) -> list[str]:
@@ -129,6 +152,8 @@ def load_entry_points() -> list[str]:
             continue
         try:
             ep.load()
+        except SystemExit as exc:
+            raise _exited(f"{ep.name} ({ep.value})", exc) from None
         except Exception as exc:
             dist = getattr(ep.dist, "name", "?")
             raise PluginError(

@@ -659,15 +659,24 @@ def _resolve_plugin(entry: Any, folder: Path) -> Any:
 def _parse_scenario(text: str, source: str) -> Scenario:
     """The scenario of a file's text (parsed once per process and text: a study reads its files often)."""
     path = Path(source)
+    text = text.removeprefix("\ufeff")  # a byte-order mark some editors write: not part of the TOML
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{str(path)!r} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(
+            f"{str(path)!r} nests arrays or tables too deeply to read (a scenario needs a few levels)"
+        ) from None
     raw = resolve_paths(raw, path.parent)
     try:
         scenario = Scenario.from_dict(raw, source=str(path))
     except ScenarioError as exc:  # say which file: a sweep or a benchmark reads several
         raise ScenarioError(f"{path}: {exc}", key=exc.key, value=exc.value, allowed=exc.allowed) from exc
+    except RecursionError:
+        raise ScenarioError(
+            f"{str(path)!r} nests arrays or tables too deeply (a scenario needs a few levels)"
+        ) from None
     # A file states what it runs: an empty file, or one cut short before a table, is refused
     # rather than run with the defaults (defaults apply only inside a stated table).
     for section in EXPLICIT_SECTIONS:

@@ -607,7 +607,8 @@ def _expected(info: FieldInfo, where: str) -> str:
         item = _unwrap(get_args(annotation)[0])
         if isinstance(item, type) and issubclass(item, BaseModel):
             return f"an array of tables ([[{where}]])"
-        return "a list of integers" if item is int else "a list of numbers"
+        words = {int: "a list of integers", str: "a list of strings", bool: "a list of true/false values"}
+        return words.get(item, "a list of numbers")
     if (isinstance(annotation, type) and issubclass(annotation, BaseModel)) or get_origin(annotation) is dict:
         return "a table"
     return {float: "a finite number", int: "an integer", str: "a string", bool: "true or false"}.get(
@@ -738,5 +739,17 @@ def scenario_error(exc: ValidationError, raw: Any) -> ScenarioError:
             seen.add(message[0])
             messages.append(message)
     first, key, value, allowed = messages[0]
-    more = "".join(f"\n  and: {m[0]}" for m in messages[1:])
-    return ScenarioError(first + more, key=key, value=value, allowed=allowed)
+    shown = messages[1:MAX_MESSAGES]
+    more = "".join(f"\n  and: {_short(m[0])}" for m in shown)
+    if len(messages) > MAX_MESSAGES:
+        more += f"\n  and {len(messages) - MAX_MESSAGES} more problems of the same file (fix these first)"
+    return ScenarioError(_short(first) + more, key=key, value=value, allowed=allowed)
+
+
+#: The problems of one file a message lists (a file of thousands of unknown keys says how many more).
+MAX_MESSAGES = 10
+
+
+def _short(message: str, limit: int = 400) -> str:
+    """One problem's line, cut at ``limit`` characters (a value of megabytes is not printed whole)."""
+    return message if len(message) <= limit else message[: limit - 25] + f" … ({len(message)} characters)"

@@ -194,7 +194,7 @@ def _run_batch(cases: list[tuple[Any, ...]], lanes: int = 8, plugins: Sequence[s
         elif streamed:
             record.update(metrics=out.to_dict(), error="", diverged=False)
         else:
-            record.update(metrics=m.scenario.metrics_of(out).to_dict(), error="", diverged=False)
+            record.update(metrics=m.scenario.metrics_of(out, warn=False).to_dict(), error="", diverged=False)
             _save_history(out, cases[m.index])
         record["wall_s"] = wall_s
         return record
@@ -240,7 +240,7 @@ def _run_one(
     try:
         scenario = Scenario.from_dict(scenario_data).with_overrides(overrides)
         result = scenario.run(cache=BUILD_CACHE)
-        record["metrics"] = scenario.metrics_of(result).to_dict()
+        record["metrics"] = scenario.metrics_of(result, warn=False).to_dict()  # the summary says it once
         _save_history(result, (scenario_data, overrides, history))
         record["error"] = ""
         record["diverged"] = False
@@ -623,6 +623,8 @@ def summarize(out: Path, plan: Sequence[dict[str, Any]], variations: Sequence[Va
             "diverged_share": sum(1 for r in recs if r.get("diverged")) / len(recs),
             "failed_share": sum(1 for r in recs if r["metrics"] is None) / len(recs),
             "left_band_share": (sum(left) / len(recs)) if recs else 0.0,
+            # runs whose window after t_settle is too short for its RMS and peak (compute_metrics' warning)
+            "short_windows": sum(1 for r in ok if not r["metrics"].get("window_ok", True)),
             "errors": {str(r["index"]): r["error"] for r in recs if r["error"]},
         }
         if iae.size:

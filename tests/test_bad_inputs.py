@@ -642,3 +642,30 @@ def test_a_commit_refuses_a_folder_that_appeared_meanwhile(tmp_path):
     with staged_output(out, force=True) as tmp:  # --force replaces it
         (tmp / "mine.txt").write_text("this run")
     assert [p.name for p in out.iterdir()] == ["mine.txt"]
+
+
+@pytest.mark.parametrize("out", [".", "..", "./", "here/.."])
+def test_the_current_folder_or_one_holding_it_is_never_an_output(out, tmp_path, monkeypatch, capsys):
+    """``run --out . --force`` failed on an empty name; it must refuse, since --force replaces the output folder."""
+    here = tmp_path / "work" / "here"
+    here.mkdir(parents=True)
+    (here / "keep.txt").write_text("mine")
+    monkeypatch.chdir(here)
+    got, output = _cli(["run", str(DO), "--duration", "0.05", "--out", out, "--force", "--quiet"], capsys)
+    assert got == 2 and "not the current folder or one that holds it" in output and "Traceback" not in output
+    assert (here / "keep.txt").read_text() == "mine" and sorted(p.name for p in tmp_path.rglob("*")) == [
+        "here", "keep.txt", "work",
+    ]  # fmt: skip
+
+
+def test_a_task_space_gain_of_the_wrong_length_speaks_of_task_axes_and_plugins_of_strings():
+    from sensorless_ctrl.controllers.task_space import TaskSpaceSuperTwisting
+    from sensorless_ctrl.errors import InvalidParameterError, ScenarioError
+    from sensorless_ctrl.robot import load_robot
+    from sensorless_ctrl.scenario import Scenario
+
+    with pytest.raises(InvalidParameterError, match=r"the 3 task axes \(x, y, z\)") as exc:
+        TaskSpaceSuperTwisting(load_robot("catalyst5"), 1e-4, a=[1.0, 2.0])
+    assert "joints" not in str(exc.value)
+    with pytest.raises(ScenarioError, match="expected a list of strings"):
+        Scenario.from_dict({"plugins": [1, 2]})

@@ -103,7 +103,7 @@ def test_baselines_track_on_nominal_model(catalyst, cls):
     [
         (SuperTwisting, {"a": -1.0}, "a = -1.0"),
         (SuperTwisting, {"b": 0.0}, "b = 0.0"),
-        (SuperTwisting, {"c": [1.0, 2.0]}, "one value for every one of the robot's 5 joints"),
+        (SuperTwisting, {"c": [1.0, 2.0]}, "one value for each of the robot's 5 joints"),
         (DisturbanceObserverCTC, {"kp": [1, 2, 3, 4, -5]}, "kp"),
         (DisturbanceObserverCTC, {"observer_bandwidth_rad_s": 0}, "observer_bandwidth_rad_s"),
         (ComputedTorque, {"kd": float("nan")}, "finite"),

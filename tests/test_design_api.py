@@ -539,3 +539,21 @@ def test_an_arm_without_a_default_path_keeps_the_fixed_defaults_and_is_told_once
         warnings.simplefilter("error")
         again = sc.SuperTwisting(robot, 1e-4)  # the failure is remembered: no second search, no warning
     assert first.a.tolist() == again.a.tolist() == [40.0, 40.0]
+
+
+@pytest.mark.parametrize("code", [0, 3, "'done'"])
+def test_a_plugin_that_ends_the_program_at_import_is_an_error_naming_it(tmp_path, capsys, monkeypatch, code):
+    """sys.exit(0) in a plugin made the command exit 0 having done nothing; sys.exit(3), exit 3 with no word."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "quits.py").write_text(f"import sys\nsys.exit({code})\n")
+    got, _, err = _main(capsys, "list", "--plugin", "quits.py")
+    assert got == 2 and "quits.py" in err and "sys.exit" in err and "must not end the program" in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_a_folder_given_as_a_plugin_is_named_a_folder(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "laws").mkdir()
+    for given in ("laws", "laws/", str(tmp_path / "laws")):
+        got, _, err = _main(capsys, "list", "--plugin", given)
+        assert got == 2 and "is a folder" in err and "does not exist" not in err, given

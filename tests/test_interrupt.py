@@ -361,3 +361,21 @@ def test_an_interruption_handled_after_passing_through_exec_exits_with_its_code(
     assert subprocess.run([*run, "forget"], env=env, cwd=tmp_path).returncode == 130
     quirk = subprocess.run([*run, "keep"], env=env, cwd=tmp_path).returncode
     assert quirk in (130, -signal.SIGINT)  # -2 where CPython has the quirk (3.11), 130 where it does not
+
+
+def test_an_interrupted_command_exits_even_if_the_shutdown_blocks(tmp_path):
+    """A thread that never ends would hold the interpreter's exit forever: the program leaves after its grace."""
+    from sensorless_ctrl.cli import EXIT_GRACE_S
+
+    (tmp_path / "blocked_exit.py").write_text(
+        "import threading, sys\n"
+        "import sensorless_ctrl.cli as cli\n"
+        "threading.Thread(target=threading.Event().wait).start()  # not a daemon: the exit waits for it\n"
+        "cli.main = lambda argv=None: 130  # a command interrupted by SIGINT, its work kept\n"
+        "cli.EXIT_GRACE_S = 0.5  # (the program's is longer)\n"
+        "cli.entry()\n"
+    )
+    start = time.monotonic()
+    proc = subprocess.run([sys.executable, str(tmp_path / "blocked_exit.py")], timeout=60)
+    assert proc.returncode == 130
+    assert 0.5 <= time.monotonic() - start < 10 and EXIT_GRACE_S >= 1.0

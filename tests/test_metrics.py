@@ -102,3 +102,18 @@ def test_compute_metrics_refuses_a_bad_band():
     e = np.zeros((11, 1))
     with pytest.raises(InvalidParameterError, match="band_rad"):
         compute_metrics(_synthetic(t, e, e, e), band_rad=0.0)
+    for bad in (float("nan"), float("inf"), -1e-3):
+        with pytest.raises(InvalidParameterError, match="band_rad"):
+            compute_metrics(_synthetic(t, e, e, e), band_rad=bad)
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("-inf"), float("inf"), "2"])
+def test_compute_metrics_refuses_a_bad_settling_time(bad):
+    """A negative window start would make a window longer than the run look whole; nan had no window at all."""
+    from sensorless_ctrl.metrics import compute_metrics
+
+    t = np.linspace(0, 1, 11)
+    e = np.zeros((11, 1))
+    with pytest.raises(InvalidParameterError, match="t_settle_s") as exc:
+        compute_metrics(_synthetic(t, e, e, e), t_settle_s=bad)
+    assert "a finite time >= 0" in str(exc.value)

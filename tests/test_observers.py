@@ -147,7 +147,7 @@ def test_arbitrary_order_one_matches_first_order(robot1):
         ({"lambda0": 0.5}, "lambda0"),
         ({"L": 0.0}, "L = 0.0"),
         ({"L": -2.0}, "L = -2.0"),
-        ({"lambda1": [1.0, 2.0]}, "one value for every one of the robot's 5 joints"),
+        ({"lambda1": [1.0, 2.0]}, "one value for each of the robot's 5 joints"),
         ({"scheme": "rk4"}, "scheme"),
     ],
 )

@@ -83,7 +83,7 @@ def test_bad_values_rejected_with_full_path(path, value, match):
 
 def test_bad_values_found_when_building():
     raw = mutate("controller.params", {"a": [1.0, 2.0]})
-    with pytest.raises(ScenarioError, match=r"controller.params.a = .* one value for every one of the robot's 5"):
+    with pytest.raises(ScenarioError, match=r"controller.params.a = .* one value for each of the robot's 5"):
         Scenario.from_dict(raw).build()
     raw = mutate("robot.name", "no_such_robot")
     with pytest.raises(ScenarioError, match="robot.name = 'no_such_robot'"):

@@ -261,3 +261,16 @@ def test_varying_a_key_of_a_section_left_off_is_refused():
         plan_sweep([short()], 2, [parse_vary("plant.actuator.time_constant_s=1e-4:1e-3")], seed=1)
     on = short().with_overrides({"plant.actuator.enabled": True})
     assert len(plan_sweep([on], 2, [parse_vary("plant.actuator.time_constant_s=1e-4:1e-3")], seed=1)) == 2
+
+
+def test_a_sweep_of_short_runs_notes_their_short_window_once_without_raw_warnings(tmp_path):
+    """Sweeps printed a raw ShortWindowWarning, source line and all, from every worker; now one note per scenario."""
+    out = subprocess.run(
+        [sys.executable, "-m", "sensorless_ctrl.cli", "sweep", str(STA), "--vary", "plant.payload.masses_kg[0]=0:1",
+         "--n", "2", "--duration", "0.05", "--workers", "2", "--out", str(tmp_path / "s"), "--quiet"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "ShortWindowWarning" not in out.stderr and "warnings.warn" not in out.stderr
+    notes = [line for line in out.stderr.splitlines() if line.startswith("note:")]
+    assert len(notes) == 1 and "2 of 2 runs have a window after t_settle shorter than 0.5 s" in notes[0]

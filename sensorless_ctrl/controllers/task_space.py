@@ -39,6 +39,9 @@ from sensorless_ctrl.robot import Robot
 
 __all__ = ["OperationalSpace", "TaskSpaceController", "TaskSpaceSuperTwisting"]
 
+#: What a task-space gain's three values are for (in messages).
+TASK_AXES = "the 3 task axes (x, y, z)"
+
 
 class TaskSpaceController(Controller):
     """Base of the tool-position laws: the task reference, and the operational-space torque of a task acceleration.
@@ -136,8 +139,8 @@ class OperationalSpace(TaskSpaceController):
         saturate: bool = False,
     ) -> None:
         super().__init__(robot, dt_s, kp_null, kd_null, damping, frame, saturate)
-        self.kp = per_joint("kp", kp, 3)
-        self.kd = per_joint("kd", 2.0 * self.kp**0.5 if kd is None else kd, 3)
+        self.kp = per_joint("kp", kp, 3, each=TASK_AXES)
+        self.kd = per_joint("kd", 2.0 * self.kp**0.5 if kd is None else kd, 3, each=TASK_AXES)
 
     def update(
         self, ops: Backend, state: Any, t_s: Any, q_hat: Any, v_hat: Any, qd: Any, dqd: Any, ddqd: Any
@@ -185,9 +188,9 @@ class TaskSpaceSuperTwisting(TaskSpaceController):
         saturate: bool = False,
     ) -> None:
         super().__init__(robot, dt_s, kp_null, kd_null, damping, frame, saturate)
-        self.a = per_joint("a", a, 3)
-        self.b = per_joint("b", b, 3)
-        self.c = per_joint("c", c, 3)
+        self.a = per_joint("a", a, 3, each=TASK_AXES)
+        self.b = per_joint("b", b, 3, each=TASK_AXES)
+        self.c = per_joint("c", c, 3, each=TASK_AXES)
         self._tsb = self.dt_s * self.b
 
     def initial_state(self, ops: Backend, q_hat: Any, v_hat: Any) -> Any:

@@ -167,7 +167,7 @@ def _execute(index: int, case: BenchCase, runs_dir: str, full_histories: bool = 
         return BenchRun(case, {}, time.perf_counter() - start, data_file if partial is not None else "", error=str(exc))
     result = result.with_meta(label=case.label)
     wall = time.perf_counter() - start
-    metrics = case.scenario.metrics_of(result).to_dict()  # on every sample
+    metrics = case.scenario.metrics_of(result, warn=False).to_dict()  # on every sample (the CLI notes a short window)
     every = 1 if full_histories else max(1, round(STORED_SAMPLE_S / case.scenario.spec.Ts_s))
     # The tool's path is stored with the histories: the report draws it without the robot.
     stored = result.decimated(every).with_tool_path(case.scenario.robot(BUILD_CACHE))

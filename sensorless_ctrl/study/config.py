@@ -109,24 +109,23 @@ class StudyConfig:
         """The same study with ``n`` Monte Carlo conditions per path, the other samples in proportion.
 
         The broad prior gets n/2 conditions, the region map and the offset scan n/4 per level, the
-        actuator maps n/16 per cell (below 8, only their extremes: the ideal source without delay
-        and the slowest loop with the longest delay, rigid and the softest joints), and the identification
+        actuator maps n/16 per cell (below 8, only the drive map's extremes: the ideal source without
+        delay and the slowest loop with the longest delay; no stiffness map), and the identification
         min(its seeds, n/8) seeds per cell (each at least 1).
         """
         from sensorless_ctrl.errors import InvalidParameterError
 
         if not isinstance(n, int) or isinstance(n, bool) or n < 1:
             raise InvalidParameterError("conditions", n, "a whole number >= 1")
-        small = n < 8  # the actuator maps keep their extremes: the ideal and the slowest loop with the longest delay
-        maps = {}
+        small = n < 8  # the drive map keeps its extremes: the ideal and the slowest loop with the longest delay
+        maps: dict[str, Any] = {}
         if small:
             slowest = [b for b in self.actuator_bandwidths_hz if b > 0]
-            softest = [k for k in self.flex_stiffness_nm_rad if np.isfinite(k)]
             maps = {
                 "actuator_bandwidths_hz": (0.0, *([min(slowest)] if slowest else [])),
                 "actuator_delays": tuple(sorted({0, max(self.actuator_delays)})),
                 "actuator_cells": "extremes",
-                "flex_stiffness_nm_rad": (float("inf"), *([min(softest)] if softest else [])),
+                "flex_stiffness_nm_rad": (),
             }
         return replace(
             self,

@@ -96,7 +96,7 @@ def compile_c(c_file: Path, library: Path, optimize: tuple[str, ...] = ("-O2",))
     if cc is None:
         raise MissingDependencyError(
             f"no C compiler found (looked for {os.environ.get('CC', 'cc')!r}): install one (e.g. apt-get install gcc) "
-            "or set $CC; --format casadi needs none"
+            "or set $CC (`sensorless-ctrl export --format casadi` needs none)"
         )
     cmd = [cc, *optimize, "-shared", "-fPIC", str(c_file), "-o", str(library), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
@@ -127,7 +127,7 @@ def _compiler() -> str:
     if cc is None:
         raise MissingDependencyError(
             f"no C compiler found (looked for {os.environ.get('CC', 'cc')!r}): install one (e.g. apt-get install gcc) "
-            "or set $CC; --format casadi needs none"
+            "or set $CC (`sensorless-ctrl export --format casadi` needs none)"
         )
     return cc
 
