@@ -257,8 +257,9 @@ class NumpyBackend(Backend):
 
     def frame_jacobian(self, q: np.ndarray, frame: str | None = None) -> np.ndarray:
         fid = self.frame_id(frame)
-        J: np.ndarray = pin.computeFrameJacobian(self._model, self._data, q, fid, _WORLD_ALIGNED)
-        return J
+        J = pin.computeFrameJacobian(self._model, self._data, q, fid, _WORLD_ALIGNED)
+        out: np.ndarray = np.reshape(J, (6, self.nv))  # Pinocchio gives a one-joint arm's as a vector (6,)
+        return out
 
     def frame_jdot_v(self, q: np.ndarray, v: np.ndarray, frame: str | None = None) -> np.ndarray:
         fid = self.frame_id(frame)

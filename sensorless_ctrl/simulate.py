@@ -25,6 +25,7 @@ import numpy as np
 from sensorless_ctrl.backend import Measurement, NumpyBackend, flatten_state
 from sensorless_ctrl.controllers.base import Controller
 from sensorless_ctrl.errors import (
+    InvalidParameterError,
     NotCompilableError,
     SimulationDivergedError,
 )
@@ -187,6 +188,7 @@ def sample_function(
     :class:`~sensorless_ctrl.native.plant_step.PlantStepper`, the plant's steps run in C.
     """
     ops = NumpyBackend(plant.robot, payload=True)
+    nq, nv = plant.robot.nq, plant.robot.nv
     ops_o, ops_c = observer.ops, controller.ops
     reads = observer.reads
     truth = "truth" in reads
@@ -221,6 +223,8 @@ def sample_function(
         else:
             c_before = cstate if type(cstate) is np.ndarray else flatten_state(ops_c, cstate)
         cstate, tau = controller.update(ops_c, cstate, t[k], qh, vh, qd[k], dqd[k], ddqd[k])
+        if k == 0:
+            _check_outputs(observer, controller, qh, vh, tau, nq, nv)
         if drive:
             if k * m <= c_last:
                 q, v, xa[0], tau = c_drive(q, v, xa[0], tau, k * m)
@@ -241,6 +245,26 @@ def sample_function(
         return q, v, ostate, cstate, tau, y, qh, vh, c_before
 
     return sample
+
+
+def _check_outputs(observer: Observer, controller: Controller, qh: Any, vh: Any, tau: Any, nq: int, nv: int) -> None:
+    """Refuse a law whose first outputs have the wrong shape (they would fail inside the plant, or broadcast).
+
+    Raises:
+        InvalidParameterError: The observer's q̂ is not nq values or v̂ not nv, or the torque not nv.
+    """
+    for part, what, value, n in (
+        (observer, "q_hat", qh, nq),
+        (observer, "v_hat", vh, nv),
+        (controller, "torque", tau, nv),
+    ):
+        shape = np.shape(value)
+        if shape != (n,):
+            name = type(part).__name__
+            per = "coordinate" if what == "q_hat" else "joint"
+            raise InvalidParameterError(
+                f"{name} {what}", f"shape {shape}", f"{n} values, one per {per} of the arm (it returned {shape})"
+            )
 
 
 @dataclass

@@ -669,3 +669,60 @@ def test_a_task_space_gain_of_the_wrong_length_speaks_of_task_axes_and_plugins_o
     assert "joints" not in str(exc.value)
     with pytest.raises(ScenarioError, match="expected a list of strings"):
         Scenario.from_dict({"plugins": [1, 2]})
+
+
+def test_a_law_returning_the_wrong_number_of_torques_is_named_not_broadcast():
+    """A controller returning nv + 1 torques failed inside the plant with a broadcast error."""
+    import sensorless_ctrl as sc
+
+    class TooMany(sc.Controller):
+        scaled_defaults: dict = {}  # noqa: RUF012
+
+        def update(self, ops, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
+            return state, ops.concat(0.0 * v_hat, 0.0 * v_hat[:1])
+
+    built = _built()
+    law = TooMany(built.robot, built.controller.dt_s)
+    run = sc.Run(built.plant, built.observer, law, built.reference, 0.01, built.q0, None, 1, 1e-4, 1e-4)
+    with pytest.raises(errors.InvalidParameterError, match=r"TooMany torque.*5 values, one per joint") as exc:
+        sc.run_on_engine("python", run)
+    assert "(6,)" in str(exc.value)
+
+
+def test_a_task_space_law_on_a_frame_the_joints_do_not_move_is_refused():
+    """base_link never moves: Λ⁻¹ = 0 and the damping proportional to its trace too (LinAlgError)."""
+    from sensorless_ctrl.controllers.task_space import TaskSpaceSuperTwisting
+    from sensorless_ctrl.robot import load_robot
+
+    robot = load_robot("catalyst5")
+    base = robot.model.frames[1].name  # the first frame after the universe: the fixed base
+    with pytest.raises(errors.InvalidParameterError, match="a frame the joints move") as exc:
+        TaskSpaceSuperTwisting(robot, 1e-4, frame=base)
+    assert exc.value.name == "frame"
+    TaskSpaceSuperTwisting(robot, 1e-4)  # the tool frame moves
+
+
+def test_a_one_joint_arms_jacobian_is_six_by_one(tmp_path):
+    """Pinocchio gives a one-joint arm's frame Jacobian as a vector: the backend keeps it 6 × nv."""
+    from sensorless_ctrl.backend import NumpyBackend
+    from sensorless_ctrl.robot import load_robot
+
+    urdf = tmp_path / "pendulum.urdf"
+    urdf.write_text(
+        '<robot name="pendulum"><link name="base"/>'
+        '<link name="arm"><inertial><mass value="1"/><origin xyz="0 0 0.25"/>'
+        '<inertia ixx="0.01" iyy="0.01" izz="0.001" ixy="0" ixz="0" iyz="0"/></inertial></link>'
+        '<link name="tip"/>'
+        '<joint name="j1" type="revolute"><parent link="base"/><child link="arm"/><axis xyz="0 1 0"/>'
+        '<limit lower="-3" upper="3" effort="10" velocity="5"/></joint>'
+        '<joint name="tip_joint" type="fixed"><parent link="arm"/><child link="tip"/><origin xyz="0 0 0.5"/></joint>'
+        "</robot>"
+    )
+    robot = load_robot(urdf)
+    ops = NumpyBackend(robot)
+    q = np.array([0.3])
+    J = ops.frame_jacobian(q)
+    assert J.shape == (6, 1) and robot.model.nv == 1
+    eps = 1e-7  # the tool's linear velocity by a central difference of its position
+    dp = (ops.frame_position(q + eps) - ops.frame_position(q - eps)) / (2 * eps)
+    np.testing.assert_allclose(J[:3, 0], dp, atol=1e-7)

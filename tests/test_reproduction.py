@@ -119,7 +119,8 @@ TINY = StudyConfig(
     map_L_factors=(1.0,),
     n_actuator=1,
     actuator_bandwidths_hz=(0.0, 50.0),
-    actuator_delays=(0, 1),
+    actuator_delays=(0, 2),
+    actuator_cells="extremes",  # the ideal cell and (50 Hz, 2 samples): one library, the bench's
     flex_stiffness_nm_rad=(float("inf"), 1e4),
 )
 
@@ -279,7 +280,7 @@ def test_the_actuator_maps_are_recomputed_from_their_runs_and_run_what_they_say(
     maps = json.loads((out / "actuators.json").read_text())
     records = _records(out)
     band = maps["band_rad"]
-    assert len(maps["drive"]) == len(TINY.actuator_bandwidths_hz) * len(TINY.actuator_delays)
+    assert [(c["bandwidth_hz"], c["delay_samples"]) for c in maps["drive"]] == [(0.0, 0), (50.0, 2)]
     assert len(maps["flexible"]) == len(TINY.flex_stiffness_nm_rad)
     assert maps["runs"] == 2 * TINY.n_actuator * (len(maps["drive"]) + len(maps["flexible"]))  # both laws, rose
     for cell in [*maps["drive"], *maps["flexible"]]:
@@ -299,10 +300,9 @@ def test_the_actuator_maps_are_recomputed_from_their_runs_and_run_what_they_say(
         ratio = cell["chatter_e_rad"]["ratio"]
         assert ratio == pytest.approx(cell["chatter_e_rad"]["proposed"] / cell["chatter_e_rad"]["do_ctc"])
     # One run of the slowest loop with the longest delay, again from its scenario: the record is that run's.
-    cell = next(c for c in maps["drive"] if c["bandwidth_hz"] == 50.0 and c["delay_samples"] == 1)
-    rec = next(r for r in records if r["group"] == "actuator:bandwidth=50,delay=1" and r["label"].startswith("super"))
+    rec = next(r for r in records if r["group"] == "actuator:bandwidth=50,delay=2" and r["label"].startswith("super"))
     cal = json.loads((out / "calibration.json").read_text())
-    over = {**overrides(rec["path"], rec["label"], rec["info"], cal, TINY.duration_s), **drive_overrides(50.0, 1)}
+    over = {**overrides(rec["path"], rec["label"], rec["info"], cal, TINY.duration_s), **drive_overrides(50.0, 2)}
     scenario = base_scenario(rec["path"], rec["label"]).with_overrides(over)
     again = compute_metrics(scenario.run(), BANDS_RAD[-1], T_STEADY_S)
     np.testing.assert_allclose(again.iae, rec["metrics"]["iae"], rtol=1e-9)

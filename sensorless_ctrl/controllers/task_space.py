@@ -30,6 +30,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from sensorless_ctrl._validate import per_joint, positive_scalar
 from sensorless_ctrl.backend import Backend
 from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
@@ -74,6 +76,28 @@ class TaskSpaceController(Controller):
             raise InvalidParameterError("frame", frame, "a frame's name ('' for the tool frame)")
         self.frame = frame or None
         self.ops.frame_id(self.frame)  # an unknown frame is refused now, not at the first sample
+        self._check_moves()
+
+    def _check_moves(self) -> None:
+        """Refuse a frame the joints do not move (its positional Jacobian is zero: no task can be tracked).
+
+        Checked at the rest configuration and at two seeded random ones (a frame on every joint axis
+        at one posture may move at another).
+        """
+        import pinocchio as pin
+
+        from sensorless_ctrl.backend import NumpyBackend
+
+        model = self.robot.model
+        numpy_ops = NumpyBackend(self.robot)
+        rng = np.random.default_rng(0)
+        rest = self.robot.q_rest
+        configs = [rest, *(pin.integrate(model, rest, rng.uniform(-1.0, 1.0, model.nv)) for _ in range(2))]
+        if all(np.abs(numpy_ops.frame_jacobian(q, self.frame)[:3, :]).max() < 1e-12 for q in configs):
+            name = self.frame or "the tool frame"
+            raise InvalidParameterError(
+                "frame", self.frame or "", f"a frame the joints move ({name!r} does not move: its Jacobian is zero)"
+            )
 
     def task_reference(self, ops: Backend, qd: Any, dqd: Any, ddqd: Any) -> tuple[Any, Any, Any]:
         """(p_d, ṗ_d, p̈_d) of the joint reference, by the model's kinematics."""
