@@ -112,7 +112,7 @@ def test_lugre_friction_agrees_with_solve_ivp(arm):
         tf = s0 * z + s1 * zdot + fv * vs
         return np.concatenate([vs, pin.aba(model, data, qs, vs, tau - tf), zdot])
 
-    _, z, _ = _against_solve_ivp(plant, rhs, q0, np.zeros(nv), tau, 0.3)
+    _, z, _ = _against_solve_ivp(plant, rhs, q0, np.zeros(nv), tau, 0.2)
     assert np.abs(z).max() > 1e-4  # the bristles deflected
 
 
@@ -155,7 +155,7 @@ def test_flexible_joints_agree_with_solve_ivp(arm, backlash):
         ts = K * phi + D * (wm - vs)
         return np.concatenate([vs, pin.aba(model, data, qs, vs, ts), wm - vs, (tau - ts) / B])
 
-    _against_solve_ivp(plant, rhs, q0, z0, tau, 0.3)
+    _against_solve_ivp(plant, rhs, q0, z0, tau, 0.2)
 
 
 def test_a_stiff_flexible_joint_tends_to_the_rigid_arm(arm_revolute):

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -221,6 +222,9 @@ def check_stopped_bench(first: subprocess.CompletedProcess, out: Path, sig: int)
             assert not partial.exists()
         else:
             assert "kept" in err and partial.is_dir() and str(partial) in err, err
+            # the count said is the records on disk: the study's (records/) and the bench's own (runs/)
+            said = int(re.search(r"kept (\d+) finished runs", err).group(1))
+            assert said == sum(len(list((partial / sub).glob("*.json"))) for sub in ("records", "runs")), err
     if complete:
         assert out.is_dir() and (out / "report.md").is_file() and not partial.exists()
         assert not (out / ".lock").exists()

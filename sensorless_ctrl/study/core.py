@@ -159,7 +159,8 @@ def _kept(folder: ResumableFolder, out_dir: Path) -> str:
     """What an interrupted study kept, and how to go on; removes a staging folder that holds no run."""
     if folder.committed:
         return f"its output {out_dir} was complete before the signal arrived: nothing to resume"
-    n = len(list((folder.path / "records").glob("*.json")))
+    # The study's records, and the benchmark's own runs when it is a benchmark (runs/*.json)
+    n = sum(len(list((folder.path / sub).glob("*.json"))) for sub in ("records", "runs"))
     if n == 0:
         folder.discard()
         return "no run had finished, so nothing was kept"
