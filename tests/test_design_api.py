@@ -557,3 +557,38 @@ def test_a_folder_given_as_a_plugin_is_named_a_folder(tmp_path, capsys, monkeypa
     for given in ("laws", "laws/", str(tmp_path / "laws")):
         got, _, err = _main(capsys, "list", "--plugin", given)
         assert got == 2 and "is a folder" in err and "does not exist" not in err, given
+
+
+def test_a_laws_module_constant_is_part_of_its_compiled_signature(tmp_path):
+    """A plugin law reading a module-level constant: editing the constant must not reuse the old library."""
+    import importlib.util
+
+    from sensorless_ctrl.engine.library import law_signature
+    from sensorless_ctrl.robot import load_robot
+
+    source = """
+import numpy as np
+import sensorless_ctrl as sc
+
+GAIN = {gain}
+OFFSETS = np.array([0.0, {gain}])
+
+def shaped(x):
+    return GAIN * x
+
+class ConstantLaw(sc.Controller):
+    scaled_defaults = {{}}
+
+    def update(self, ops, state, t_s, q_hat, v_hat, qd, dqd, ddqd):
+        return state, shaped(qd - q_hat) + 0.0 * OFFSETS.sum()
+"""
+    signatures = []
+    path = tmp_path / "user_law.py"
+    for gain in (1.0, 2.0, 1.0):  # the user edits the file between two runs, then edits it back
+        path.write_text(source.format(gain=gain))
+        spec = importlib.util.spec_from_file_location("user_law", path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        signatures.append(law_signature(module.ConstantLaw(load_robot("catalyst5"), 1e-4))["code"])
+    assert signatures[0] != signatures[1]  # the constant changed: another library
+    assert signatures[0] == signatures[2]  # the same code and constants: the same library

@@ -196,9 +196,10 @@ def law_signature(part: Observer | Controller) -> dict[str, Any]:
 
     The code is that of every method of the class and its bases up to the contract (so that
     editing a user's law, or defining two laws under one name, never reuses a stale library);
-    the parameters are the instance's numbers, arrays, strings and tuples of them. A module-level
-    function that a method calls is not part of it: after editing one, clear the cache
-    (:func:`cache_dir`) or give the law a parameter that changes.
+    the parameters are the instance's numbers, arrays, strings and tuples of them. The module-level
+    constants a method reads, and the code of its own module's functions it calls, are part of the
+    code (:func:`~sensorless_ctrl.native.plant_part.code_signature`); a function of another module
+    is not: after editing one, clear the cache (:func:`cache_dir`).
     """
     code = code_signature(type(part), skip=(Observer, Controller))
     params = {}

@@ -128,7 +128,9 @@ def code_signature(*classes: type, skip: tuple[type, ...] = ()) -> str:
     """A hash of the code of every method of ``classes`` and their bases (but ``object`` and ``skip``).
 
     Part of a compiled library's key: editing a method, or two classes of one name, never reuses
-    a stale library. A module-level function that a method calls is not part of it.
+    a stale library. With each method's code go the module-level values it reads (numbers,
+    strings, arrays and containers of them: a constant edited in a user's law file changes the
+    key) and the code of the module's own functions it calls (:func:`_globals_read`).
     """
     import marshal
 
@@ -142,7 +144,62 @@ def code_signature(*classes: type, skip: tuple[type, ...] = ()) -> str:
                 func = getattr(member, "__func__", member)
                 if hasattr(func, "__code__"):
                     code.update(name.encode() + marshal.dumps(func.__code__))
+                    code.update(_globals_read(func).encode())
     return code.hexdigest()
+
+
+def _names(code: Any) -> set[str]:
+    """The global names a code object (and the code nested in it: comprehensions, lambdas) reads."""
+    out = set(code.co_names)
+    for const in code.co_consts:
+        if hasattr(const, "co_names"):
+            out |= _names(const)
+    return out
+
+
+def _digest(value: Any, depth: int = 0) -> str | None:
+    """A stable text of a module-level value a law may read (None: not a value, e.g. a module or a class)."""
+    if depth > 4:
+        return "…"
+    if value is None or isinstance(value, bool | int | float | complex | str | bytes):
+        return repr(value)
+    if isinstance(value, np.ndarray):
+        return f"ndarray{value.shape}{value.dtype}:{hashlib.sha256(np.ascontiguousarray(value).tobytes()).hexdigest()}"
+    if isinstance(value, tuple | list | frozenset | set):
+        items = [_digest(v, depth + 1) for v in value]
+        if any(i is None for i in items):
+            return None  # holds something that is not a value (a class, a registry's entries): not a constant
+        texts = sorted(str(i) for i in items) if isinstance(value, set | frozenset) else [str(i) for i in items]
+        return f"{type(value).__name__}({','.join(texts)})"
+    if isinstance(value, dict):
+        pairs = [(repr(k), _digest(v, depth + 1)) for k, v in value.items()]
+        if any(text is None for _, text in pairs):
+            return None
+        return "dict(" + ",".join(f"{k}:{text}" for k, text in sorted(pairs)) + ")"
+    return None
+
+
+def _globals_read(func: Any, seen: set[int] | None = None) -> str:
+    """The module-level values ``func`` reads, and the code of the functions of its own module it calls."""
+    import marshal
+
+    seen = set() if seen is None else seen
+    if id(func) in seen:
+        return ""
+    seen.add(id(func))
+    namespace = getattr(func, "__globals__", {})
+    parts = []
+    for name in sorted(_names(func.__code__)):
+        if name not in namespace:
+            continue
+        value = namespace[name]
+        text = _digest(value)
+        if text is not None:
+            parts.append(f"{name}={text}")
+        elif callable(value) and hasattr(value, "__code__") and getattr(value, "__module__", None) == func.__module__:
+            digest = hashlib.sha256(marshal.dumps(value.__code__)).hexdigest()[:16]
+            parts.append(f"{name}()={digest}[{_globals_read(value, seen)}]")
+    return ";".join(parts)
 
 
 def build_signature(lanes: int) -> dict[str, Any]:
