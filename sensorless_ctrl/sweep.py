@@ -450,17 +450,38 @@ def check_scheduler(address: str, timeout_s: float = 3.0) -> None:
     if m is None:
         raise InvalidParameterError("scheduler", address, "a Dask scheduler address, e.g. tcp://host:8786")
     host, port = m.group(1), int(m.group(2))
+    greeting = b""
     try:
-        with socket.create_connection((host, port), timeout=timeout_s):
-            pass
+        with socket.create_connection((host, port), timeout=timeout_s) as sock:
+            if not address.strip().startswith("tls://"):  # (over TLS the greeting is encrypted)
+                deadline = time.monotonic() + timeout_s
+                while len(greeting) < 8 and time.monotonic() < deadline:
+                    sock.settimeout(max(0.01, deadline - time.monotonic()))
+                    try:
+                        chunk = sock.recv(8 - len(greeting))
+                    except TimeoutError:
+                        break
+                    if not chunk:
+                        break
+                    greeting += chunk
+                if len(greeting) < 8:
+                    raise TimeoutError("it accepted the connection but did not greet as a Dask scheduler does")
     except OSError as exc:
-        why = exc.strerror or type(exc).__name__
+        why = str(exc) if isinstance(exc, TimeoutError) and str(exc) else exc.strerror or type(exc).__name__
         raise InvalidParameterError(
             "scheduler",
             address,
             "the address of a running Dask scheduler",
             f"no answer within {timeout_s:g} s: {why}",
         ) from None
+    # A Dask scheduler speaks first: its handshake's length, a small number (an HTTP server, say, waits)
+    if greeting and int.from_bytes(greeting, "little") > 1 << 24:
+        raise InvalidParameterError(
+            "scheduler",
+            address,
+            "the address of a running Dask scheduler",
+            f"what answers there does not speak Dask's protocol (it began with {greeting!r})",
+        )
 
 
 def _batches(

@@ -274,3 +274,37 @@ def test_a_sweep_of_short_runs_notes_their_short_window_once_without_raw_warning
     assert "ShortWindowWarning" not in out.stderr and "warnings.warn" not in out.stderr
     notes = [line for line in out.stderr.splitlines() if line.startswith("note:")]
     assert len(notes) == 1 and "2 of 2 runs have a window after t_settle shorter than 0.5 s" in notes[0]
+
+
+@pytest.mark.parametrize(("greeting", "says"), [(None, "did not greet"), (b"HTTP/1.1 400 Bad Request\r\n", "protocol")])
+def test_a_scheduler_address_that_is_not_a_dask_scheduler_is_refused_in_bounded_time(greeting, says):
+    """A port that accepts and never answers hung the sweep past 120 s; one that speaks HTTP allocated 3 EiB."""
+    import socket
+    import threading
+
+    from sensorless_ctrl.sweep import check_scheduler
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    port = server.getsockname()[1]
+    done = threading.Event()
+
+    def serve():
+        conn, _ = server.accept()
+        if greeting is not None:
+            conn.sendall(greeting)
+        done.wait(5.0)
+        conn.close()
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    start = time.monotonic()
+    try:
+        with pytest.raises(InvalidParameterError, match=says) as exc:
+            check_scheduler(f"tcp://127.0.0.1:{port}", timeout_s=0.5)
+    finally:
+        done.set()
+        thread.join(2.0)
+        server.close()
+    assert time.monotonic() - start < 3.0 and exc.value.name == "scheduler"
