@@ -333,23 +333,6 @@ class Friction:
             )
         return s0, s1
 
-    def lugre_torque(self, ops: Backend, v: Any, z: Any, rates: list[Any]) -> Any:
-        """LuGre's τf at the velocity ``v`` and bristle deflection ``z``; appends ż to ``rates``."""
-        nv = ops.nv
-        found = self.lugre(nv)
-        assert found is not None
-        s0, s1 = found
-        fv, fc = self.coefficients(nv)
-        level: Any = fc
-        stribeck = self.stribeck(nv)
-        if stribeck is not None:
-            dfs, vs = stribeck
-            ratio = v / vs
-            level = fc + dfs * ops.exp(-(ratio * ratio))
-        zdot = v - s0 * ops.abs(v) * z / level
-        rates.append(zdot)
-        return s0 * z + s1 * zdot + fv * v
-
     def stribeck(self, nv: int) -> tuple[np.ndarray, np.ndarray] | None:
         """Fs − Fc and vs as arrays of size nv, or None without a Stribeck term."""
         if self.static_nm is None or self.stribeck_rad_s is None:
@@ -437,6 +420,17 @@ class MeasurementNoise:
 
 
 # ----------------------------------------------------------------------- plant
+@dataclass(frozen=True)
+class _StageConstants:
+    """What a drive's RK4 stage reads, once per plant: each part's (start in the state, mask or None: every joint)."""
+
+    lag: tuple[int, np.ndarray | None]
+    second: tuple[int, np.ndarray | None]
+    flex: tuple[int, np.ndarray | None]
+    lugre_start: int
+    lugre: tuple[Any, ...] | None
+
+
 @dataclass(frozen=True, eq=False)
 class Plant:
     """Description of the true robot and its environment.
@@ -645,56 +639,82 @@ class Plant:
         a, b = self._offsets[name]
         return xa[a:b]
 
+    @cached_property
+    def _stage(self) -> _StageConstants:
+        """What :meth:`_drive_rates` reads of the layout, once per plant (it runs at every RK4 stage)."""
+        layout, off, nv = self.drive_layout, self._offsets, self.robot.nv
+        assert layout is not None
+
+        def part(name: str, mask: tuple[float, ...] | None) -> tuple[int, np.ndarray | None]:
+            if mask is None:
+                return -1, None
+            m = np.asarray(mask)
+            return off[name][0], None if m.all() else m
+
+        lugre = None
+        if layout.lugre:
+            assert self.friction is not None
+            found = self.friction.lugre(nv)
+            assert found is not None
+            fv, fc = self.friction.coefficients(nv)
+            lugre = (*found, fv, fc, self.friction.stribeck(nv))
+        return _StageConstants(
+            part("lag", layout.lag_mask), part("second", layout.second_mask), part("flex", layout.flexible),
+            off["lugre"][0] if layout.lugre else -1, lugre,
+        )  # fmt: skip
+
     def _drive_rates(
         self, ops: Backend, aba: Any, q: Any, v: Any, z: Any, tau_in: Any, dist: Any, p: dict[str, Any]
     ) -> tuple[Any, Any]:
         """(q̈, ż) at one RK4 stage: the loops, the torque–speed limit, the flexible joint, friction, then ABA."""
-        layout, nv, off = self.drive_layout, self.robot.nv, self._offsets
+        c, nv, layout = self._stage, self.robot.nv, self.drive_layout
         assert layout is not None
         rates = []
         tau = tau_in
-        if layout.lag_mask is not None:
-            a, _ = off["lag"]
+        a, mask = c.lag
+        if a >= 0:
             ta = z[a : a + nv]
             rates.append(p["lag_rate"] * (tau_in - ta))
-            mask = np.asarray(layout.lag_mask)
-            tau = ta if mask.all() else mask * ta + (1.0 - mask) * tau
-        if layout.second_mask is not None:
-            a, _ = off["second"]
+            tau = ta if mask is None else mask * ta + (1.0 - mask) * tau
+        a, mask = c.second
+        if a >= 0:
             x, xd = z[a : a + nv], z[a + nv : a + 2 * nv]
             rates += [xd, p["w2"] * (tau_in - x) - p["damp2"] * xd]
-            mask = np.asarray(layout.second_mask)
-            tau = x if mask.all() else mask * x + (1.0 - mask) * tau
+            tau = x if mask is None else mask * x + (1.0 - mask) * tau
         speed = v
-        flex = None if layout.flexible is None else np.asarray(layout.flexible)
-        if flex is not None:
-            a, _ = off["flex"]
+        a, flex = c.flex
+        if a >= 0:
             delta, wm = z[a : a + nv], z[a + nv : a + 2 * nv]
-            speed = wm if flex.all() else flex * wm + (1.0 - flex) * v
+            speed = wm if flex is None else flex * wm + (1.0 - flex) * v
         if layout.limit:
             limit = p["peak"] * ops.maximum(1.0 - ops.abs(speed) / p["speed"], 0.0 * speed)
             tau = ops.clip(tau, -limit, limit)
-        if flex is not None:
+        if a >= 0:
             spring = delta
             if layout.backlash:
                 b = p["backlash"]
                 spring = delta - ops.clip(delta, -b, b)
             transmitted = p["stiffness"] * spring + p["damping"] * (wm - v)
             slip, motor = wm - v, p["inv_motor"] * (tau - transmitted)
-            if flex.all():
+            if flex is None:
                 rates += [slip, motor]
                 tau = transmitted
             else:  # a rigid joint: the motor drives the link, its (δ, θ̇) stays at rest
                 rates += [flex * slip, flex * motor]
                 tau = flex * transmitted + (1.0 - flex) * tau
         u = tau - dist
-        friction = self.friction
-        if layout.lugre:
-            assert friction is not None
-            a, _ = off["lugre"]
-            u = u - friction.lugre_torque(ops, v, z[a : a + nv], rates)
-        elif friction is not None:
-            u = u - friction.torque(v, ops)
+        if c.lugre is not None:  # LuGre (see Friction): ż = q̇ − σ0 |q̇| z / g(q̇), τf = σ0 z + σ1 ż + Fv q̇
+            s0, s1, fv, fc, stribeck = c.lugre
+            zb = z[c.lugre_start : c.lugre_start + nv]
+            level: Any = fc
+            if stribeck is not None:
+                ratio = v / stribeck[1]
+                level = fc + stribeck[0] * ops.exp(-(ratio * ratio))
+            zdot = v - s0 * ops.abs(v) * zb / level
+            rates.append(zdot)
+            u = u - (s0 * zb + s1 * zdot + fv * v)
+        elif self.friction is not None:
+            u = u - self.friction.torque(v, ops)
         acc = aba(q, v, u)
         if not rates:
             return acc, None
