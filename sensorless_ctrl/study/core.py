@@ -40,7 +40,7 @@ import numpy as np
 
 from sensorless_ctrl._workers import interruptible, signal_of, worker_count
 from sensorless_ctrl.errors import Interrupted
-from sensorless_ctrl.outputs import ResumableFolder, checkpoint, write_text_atomic
+from sensorless_ctrl.outputs import ResumableFolder, checkpoint, remove_partial_files, write_text_atomic
 from sensorless_ctrl.progress import Progress, reporter
 from sensorless_ctrl.study.actuators import actuator_maps
 from sensorless_ctrl.study.calibration import HYPOTHESES, calibrate, predict
@@ -159,6 +159,7 @@ def _kept(folder: ResumableFolder, out_dir: Path) -> str:
     """What an interrupted study kept, and how to go on; removes a staging folder that holds no run."""
     if folder.committed:
         return f"its output {out_dir} was complete before the signal arrived: nothing to resume"
+    remove_partial_files(folder.path)  # a killed worker's half-written file (the workers are stopped)
     # The study's records, and the benchmark's own runs when it is a benchmark (runs/*.json)
     n = sum(len(list((folder.path / sub).glob("*.json"))) for sub in ("records", "runs"))
     if n == 0:
