@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 from sensorless_ctrl._workers import interruptible, signal_of
 from sensorless_ctrl.engine.select import ENGINES
 from sensorless_ctrl.errors import InvalidParameterError, OutputExistsError, SensorlessCtrlError
-from sensorless_ctrl.metrics import MIN_WINDOW_S, MIN_WINDOW_SAMPLES
+from sensorless_ctrl.metrics import CHATTER_CUTOFF_HZ, MIN_WINDOW_S, MIN_WINDOW_SAMPLES
 from sensorless_ctrl.outputs import checkpoint
 from sensorless_ctrl.progress import ProgressBar
 from sensorless_ctrl.references.defaults import PATH_KINDS
@@ -129,7 +129,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     chatter = scenario.chattering_of(result)
     if chatter is not None:
         print(
-            "chattering after t_settle (the part above 50 Hz): e "
+            f"chattering after t_settle (the part above {chatter.cutoff_hz:g} Hz): e "
             + ", ".join(f"{1e3 * x:.3g}" for x in chatter.e_amplitude_rad)
             + " mrad; tau "
             + ", ".join(f"{x:.3g}" for x in chatter.tau_amplitude_nm)
@@ -613,7 +613,8 @@ def _add_tune(sub: Any) -> None:
         "--chatter-weight",
         type=_nonnegative_float,
         default=0.0,
-        help="weight of the chattering (amplitude of e above 50 Hz × the window after t_settle; default 0)",
+        help=f"weight of the chattering (amplitude of e above {CHATTER_CUTOFF_HZ:g} Hz × the window after t_settle; "
+        "default 0)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the cases' noise and the initial simplex")
     p.add_argument("--duration", type=_positive_float, help="override the scenario's duration [s]")

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from sensorless_ctrl.metrics import CHATTER_CUTOFF_HZ
 from sensorless_ctrl.outputs import atomic_file, write_text_atomic
 from sensorless_ctrl.plots import draw_in_parallel
 from sensorless_ctrl.study.paper import DO, PAPER_TABLE4, STA
@@ -930,7 +931,7 @@ def _actuator_lines(result: StudyResult) -> list[str]:
         f"Spong's flexible joints (damping ratio {a['damping_ratio']:g}, motor inertias "
         f"{', '.join(f'{b:g}' for b in a['motor_inertia_kgm2'])} kg·m², known to the laws; the wrist roll stays "
         "rigid), K = inf the rigid arm with the same motor inertias. Chattering: the tracking error's part above "
-        "50 Hz (√2 RMS, the RMS over joints, the median over runs; docs/actuators.md).",
+        f"{CHATTER_CUTOFF_HZ:g} Hz (√2 RMS, the RMS over joints, the median over runs; docs/actuators.md).",
         "",
         a["summary"],
         "",
