@@ -17,7 +17,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from sensorless_ctrl.deploy import AGREEMENT, DEPLOY_FLAGS, deploy, timing
+from sensorless_ctrl.deploy import AGREEMENT, DEPLOY_FLAGS, deploy, stack_usage, timing
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR
 from sensorless_ctrl.symbolic.export import c_compiler
 
@@ -40,10 +40,13 @@ def main(argv=None) -> int:
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-deploy-") as tmp:
         for name, file in SCENARIOS.items():
-            package = deploy(PAPER_SCENARIO_DIR / file, Path(tmp) / file, record_s=args.record_s)
+            package = deploy(PAPER_SCENARIO_DIR / file, Path(tmp) / file, record_s=args.record_s, timing_steps=0)
             rep = package.replay
             agree = "agrees" if rep.first_sample < 0 else f"exceeds {AGREEMENT:g} at sample {rep.first_sample}"
             print(f"{name}: replay of {rep.samples} samples, {rep.relative:.1g} of max |tau| ({agree})")
+            stack = stack_usage(package.folder)
+            if stack is not None:
+                print(f"  ctrl_step stack: {stack.bytes} bytes ({' -> '.join(stack.path)}; plus libm's)")
             rows.append((name, timing(package.folder, args.steps)))
     print(header)
     for name, t in rows:

@@ -75,6 +75,7 @@ LAYERS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
             "study",
             "bench",
             "deploy",
+            "deploy_checks",
             "symbolic.deployment",
             "viewer",
             "cli",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import inspect
+import json
 import os
 import signal
 import sys
@@ -72,6 +73,17 @@ def _positive_int(text: str) -> int:
 
 
 _nonnegative_float = _float_arg(0.0, strict=False)
+
+
+def _nonnegative_int(text: str) -> int:
+    """An argparse type: a whole number >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a whole number >= 0")
+    return value
 
 
 def _add_plugin(p: argparse.ArgumentParser) -> None:
@@ -739,6 +751,32 @@ def _add_deploy(sub: Any) -> None:
         "python: Pinocchio's numerics)",
     )
     p.add_argument("--no-build", action="store_true", help="do not compile and replay (no C compiler needed)")
+    p.add_argument(
+        "--safe-torque",
+        choices=["gravity", "hold", "zero"],
+        default="gravity",
+        help="the torque ctrl_step returns on a sample it refuses (a NaN, a jump, a reference outside the limits): "
+        "the nominal model's gravity at the last accepted estimate (default), the last accepted torque, or zero",
+    )
+    p.add_argument(
+        "--speed-margin",
+        type=_positive_float,
+        default=1.5,
+        help="a position may move by this factor x the joint's speed limit in one sample, plus the sensor's noise "
+        "(default 1.5; >= 1)",
+    )
+    p.add_argument(
+        "--max-missed",
+        type=_nonnegative_int,
+        default=10,
+        help="refused samples in a row after which ctrl_step requires ctrl_init again (default 10)",
+    )
+    p.add_argument(
+        "--timing-steps",
+        type=_nonnegative_int,
+        default=1_000_000,
+        help="steps of the timing measurement stated in the package's README (default 1000000; 0: none)",
+    )
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     _add_plugin(p)
     p.set_defaults(func=_cmd_deploy)
@@ -755,6 +793,10 @@ def _cmd_deploy(args: argparse.Namespace) -> int:
         engine=args.engine,
         build=not args.no_build,
         force=args.force,
+        safe_torque=args.safe_torque,
+        speed_margin=args.speed_margin,
+        max_missed=args.max_missed,
+        timing_steps=args.timing_steps,
     )
     out = Path(args.out)
     velocity = ", v_meas" if package.reads_velocity else ""
@@ -771,6 +813,18 @@ def _cmd_deploy(args: argparse.Namespace) -> int:
             f"replay of recording.bin ({report.samples} samples, {args.engine} engine): max |tau_C - tau_sim| = "
             f"{report.max_abs_nm:.2g} N·m, {report.relative:.2g} of max |tau| ({verdict})"
         )
+    measured = json.loads((out / "deploy.json").read_text(encoding="utf-8")).get("measured")
+    if measured:
+        stack, t = measured.get("stack"), measured["timing"]
+        words = f"stack {stack['bytes']} bytes, " if stack else "stack not measured (no gcc), "
+        print(
+            f"ctrl_step: {words}{t['median_us']:.2f} us median, {t['p999_us']:.2f} us at 99.9 %, "
+            f"{t['max_us']:.1f} us max over {t['steps']} steps (README.md, 'Measured bounds')"
+        )
+    print(
+        f"bad inputs: ctrl_step refuses them with a fault code and returns the {args.safe_torque} torque "
+        "(README.md, 'Bad measurements')"
+    )
     then = "make && ./replay && ./timing"
     if args.no_recording:
         then = "make (no recording.bin: replay and timing take one, see write_recording)"
