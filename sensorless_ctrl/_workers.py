@@ -80,6 +80,21 @@ def worker_count(workers: int | None, jobs: int, name: str = "workers") -> int:
     return max(1, min(workers or os.cpu_count() or 1, jobs))
 
 
+#: How long :meth:`WorkerPool.stop` waits for the executor's manager thread to end [s].
+MANAGER_JOIN_S = 0.5
+
+_STUCK: list[threading.Thread] = []
+
+
+def stuck_threads() -> int:
+    """Manager threads of stopped pools that did not end (a killed worker left a half-written result).
+
+    Such a thread blocks forever on the result pipe, and the interpreter's exit would wait for it;
+    an interrupted command that sees one exits at once instead (:func:`sensorless_ctrl.cli.entry`).
+    """
+    return sum(t.is_alive() for t in _STUCK)
+
+
 class WorkerPool:
     """A process pool whose workers cannot outlive it (see the module docstring).
 
@@ -127,7 +142,9 @@ class WorkerPool:
         # here leaves the pipe closed and marked so before the hook runs.
         if manager is not None:
             with contextlib.suppress(Exception):
-                manager.join(timeout=2.0)
+                manager.join(timeout=MANAGER_JOIN_S)
+            if manager.is_alive():  # blocked on a half-written result of a killed worker: it never ends
+                _STUCK.append(manager)
 
 
 def signal_of(exc: BaseException) -> int:

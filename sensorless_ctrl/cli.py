@@ -989,19 +989,25 @@ def entry() -> None:
     """The ``sensorless-ctrl`` program: :func:`main`, then exit with its code.
 
     An interrupted command (128 + the signal) has stopped its workers, kept its work and said so
-    when :func:`main` returns; if the interpreter's shutdown then blocks (a thread of a worker
-    pool waiting on a pipe of a killed worker was seen, rarely), it exits with its code after
-    :data:`EXIT_GRACE_S` regardless, so that a stopped command never hangs.
+    when :func:`main` returns. A stopped pool whose manager thread is still blocked on the pipe
+    of a killed worker (:func:`~sensorless_ctrl._workers.stuck_threads`; seen rarely on a loaded
+    machine, where the interpreter's exit then waited 5 s for it) makes it exit at once; any other
+    shutdown that blocks ends after :data:`EXIT_GRACE_S`, so that a stopped command never hangs.
     """
     code = main()
     if code > 128:
         import os
         import threading
 
+        from sensorless_ctrl._workers import stuck_threads
+
         def leave() -> None:
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(code)
+
+        if stuck_threads():  # the exit would wait for a thread that never ends: the work is kept, leave now
+            leave()
 
         timer = threading.Timer(EXIT_GRACE_S, leave)
         timer.daemon = True

@@ -383,3 +383,32 @@ def test_an_interrupted_command_exits_even_if_the_shutdown_blocks(tmp_path):
     proc = subprocess.run([sys.executable, str(tmp_path / "blocked_exit.py")], timeout=60)
     assert proc.returncode == 130
     assert 0.5 <= time.monotonic() - start < 10 and EXIT_GRACE_S >= 1.0
+
+
+def test_an_interrupted_command_with_a_stuck_pool_thread_exits_at_once(tmp_path):
+    """A killed worker that was writing its result leaves the pool's manager thread blocked for good
+    (reproduced: a 400 MB result, the worker killed mid-write); the interpreter's exit would wait for
+    that thread, so ``entry`` exits at once with the command's code when a stopped pool reports one.
+    The stand-in here is a non-daemon thread that never ends, registered as a stopped pool's."""
+    script = tmp_path / "stuck.py"
+    script.write_text(
+        "import sys, threading\n"
+        "from sensorless_ctrl import _workers, cli\n"
+        "never = threading.Event()\n"
+        "thread = threading.Thread(target=never.wait)\n"
+        "thread.start()\n"
+        "if sys.argv[1] == 'stuck':\n"
+        "    _workers._STUCK.append(thread)\n"
+        "cli.main = lambda argv=None: 130\n"
+        "cli.entry()\n"
+    )
+    for case, longest in (("stuck", 2.0), ("other", 30.0)):
+        start = time.monotonic()
+        proc = subprocess.run([sys.executable, str(script), case], capture_output=True, text=True, timeout=60)
+        took = time.monotonic() - start
+        assert proc.returncode == 130, (case, proc.stderr)
+        assert took < longest, (case, took)
+        if case == "other":  # any other blocked exit waits for the grace, then leaves
+            from sensorless_ctrl.cli import EXIT_GRACE_S
+
+            assert took >= EXIT_GRACE_S
