@@ -842,7 +842,8 @@ cppcheck:
 \tcppcheck --std=c99 --enable=warning,style,performance,portability --error-exitcode=1 --quiet $(SOURCES)
 
 clean:
-\trm -f replay timing replay-san timing-san fuzz-recording fuzz-step *.o *.su
+\trm -f replay timing replay-san timing-san fuzz-recording fuzz-step fuzz-*-cov libcontroller.so *.o *.su
+\trm -rf fuzz-corpus-* fuzz-crashes-*
 
 .PHONY: all strict sanitize fuzz cppcheck clean
 """
