@@ -97,7 +97,13 @@ def _add_plugin(p: argparse.ArgumentParser) -> None:
 
 
 def _add_run(sub: Any) -> None:
-    p = sub.add_parser("run", help="simulate one scenario file", description="Simulate one scenario (TOML) file.")
+    p = sub.add_parser(
+        "run",
+        help="simulate one scenario file",
+        description="Simulate one scenario (TOML) file: OUT/result.npz and result.csv (the histories), "
+        "metrics.json, figures/*.png. A run that diverges keeps what it simulated up to the last good sample "
+        "(the same files, marked diverged) and OUT/diverged.json (when, why, the fastest joint), and exits 2.",
+    )
     p.add_argument("scenario", help="scenario file (.toml)")
     p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
     p.add_argument("--duration", type=_positive_float, help="override the scenario's duration [s]")
@@ -110,9 +116,10 @@ def _add_run(sub: Any) -> None:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from sensorless_ctrl.engine.select import EngineFallbackWarning
+    from sensorless_ctrl.errors import SimulationDivergedError
     from sensorless_ctrl.observers import observer_label
     from sensorless_ctrl.outputs import staged_output
-    from sensorless_ctrl.scenario import load_scenario
+    from sensorless_ctrl.scenario import load_scenario, write_diverged
 
     scenario = load_scenario(args.scenario)
     if args.duration is not None:
@@ -122,21 +129,42 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     bar = ProgressBar(f"run {scenario.name}", enabled=not args.quiet)
     start = time.perf_counter()
-    # One run: nothing of it is worth keeping if it fails, so no staging folder is left behind.
+    label = f"{scenario.spec.controller.name}+{observer_label(scenario.spec.observer.name)}"
+    # One run: nothing of it is worth keeping if it fails, so no staging folder is left behind; a
+    # run that diverges keeps what it simulated up to the divergence, marked so, and exits 2.
+    diverged: dict[str, Any] | None = None
     with staged_output(out, args.force) as tmp:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", EngineFallbackWarning)  # said below, from the result
-            result = scenario.run(bar.update)
-        bar.close()
-        wall = time.perf_counter() - start
-        if result.meta.get("engine_note"):
-            print(f"note: {scenario.name} {result.meta['engine_note']}", file=sys.stderr)
-        if result.meta.get("plant_step_note"):
-            note = result.meta["plant_step_note"]
-            print(f"note: {scenario.name}: its plant ran on Pinocchio from Python, not in C: {note}", file=sys.stderr)
-        label = f"{scenario.spec.controller.name}+{observer_label(scenario.spec.observer.name)}"
-        result = result.with_meta(label=label)
-        metrics = scenario.write_run(result, tmp, wall)
+            try:
+                result = scenario.run(bar.update)
+            except SimulationDivergedError as exc:
+                bar.close()
+                diverged = write_diverged(scenario, exc, tmp, time.perf_counter() - start, label)
+        if diverged is None:
+            bar.close()
+            wall = time.perf_counter() - start
+            if result.meta.get("engine_note"):
+                print(f"note: {scenario.name} {result.meta['engine_note']}", file=sys.stderr)
+            if result.meta.get("plant_step_note"):
+                note = result.meta["plant_step_note"]
+                why = f"its plant ran on Pinocchio from Python, not in C: {note}"
+                print(f"note: {scenario.name}: {why}", file=sys.stderr)
+            result = result.with_meta(label=label)
+            metrics = scenario.write_run(result, tmp, wall)
+    if diverged is not None:
+        print(f"sensorless-ctrl: error: {diverged['cause']}", file=sys.stderr)
+        fastest = diverged.get("fastest_joint")
+        if fastest is not None:
+            print(
+                f"  the fastest joint at the last good sample (t = {diverged['last_good_s']:.6g} s): joint "
+                f"{fastest['number']} ({fastest['name']}), |v| = {fastest['speed_rad_s']:.3g} rad/s, "
+                f"|e| = {fastest['error_rad']:.3g} rad",
+                file=sys.stderr,
+            )
+        kept = "its history up to then, its figures and diverged.json" if diverged["samples"] else "diverged.json"
+        print(f"  kept in {out}: {kept}", file=sys.stderr)
+        return 2
     print(metrics.table(result.joint_names))
     chatter = scenario.chattering_of(result)
     if chatter is not None:

@@ -30,6 +30,7 @@ from sensorless_ctrl.errors import (
     PluginError,
     ScenarioError,
     SensorlessCtrlError,
+    SimulationDivergedError,
     UnknownNameError,
 )
 from sensorless_ctrl.gains import design_gains, scaled_defaults, scaled_parameters, wants_scaled
@@ -522,6 +523,51 @@ class Scenario:
         spec = self.spec
         result = run_on_engine(spec.engine, self.run_of(built), progress=progress)
         return result.with_meta(scenario=self.name, path=spec.reference.path)
+
+
+def write_diverged(
+    scenario: Scenario, exc: SimulationDivergedError, folder: Path, wall_s: float, label: str = ""
+) -> dict[str, Any]:
+    """Write what a diverged run simulated into ``folder``, marked diverged: what ``run`` keeps of it.
+
+    ``diverged.json`` (the time, the cause, the last good sample, the fastest joint there), and,
+    when the divergence left a history (``exc.result``: the Python engine's and the compiled
+    engine's single runs do), what a finished run writes (:meth:`Scenario.write_run`) up to the
+    last good sample, its ``meta`` saying ``diverged``. Returns the ``diverged.json`` document.
+    """
+    from sensorless_ctrl.outputs import write_text_atomic
+
+    folder = Path(folder)
+    partial = exc.result
+    doc: dict[str, Any] = {
+        "diverged": True,
+        "cause": str(exc),
+        "time_s": float(exc.time_s),
+        "samples": 0,
+        "scenario": scenario.data,
+        "wall_s": wall_s,
+    }
+    if partial is not None and len(partial.t_s) >= 2:
+        partial = partial.with_meta(label=label, diverged=True, diverged_at_s=float(exc.time_s), cause=str(exc))
+        scenario.write_run(partial, folder, wall_s)
+        written = json.loads((folder / "metrics.json").read_text(encoding="utf-8"))
+        written["diverged"] = {"cause": str(exc), "time_s": float(exc.time_s)}  # its metrics are of a part
+        write_text_atomic(folder / "metrics.json", json.dumps(written, indent=1))
+        v, e = np.abs(partial.v[-1]), np.abs(partial.e[-1])
+        j = int(np.argmax(np.where(np.isfinite(v), v, np.inf)))
+        names = partial.joint_names
+        doc.update(
+            samples=len(partial.t_s),
+            last_good_s=float(partial.t_s[-1]),
+            fastest_joint={
+                "number": j + 1,
+                "name": names[j] if j < len(names) else f"j{j + 1}",
+                "speed_rad_s": float(v[j]),
+                "error_rad": float(e[j]),
+            },
+        )
+    write_text_atomic(folder / "diverged.json", json.dumps(doc, indent=1))
+    return doc
 
 
 def _tuple(x: Any) -> Any:

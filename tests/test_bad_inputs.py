@@ -7,6 +7,7 @@ file behind.
 
 from __future__ import annotations
 
+import json
 import re
 import zipfile
 from pathlib import Path
@@ -16,6 +17,7 @@ import pytest
 
 from sensorless_ctrl import errors
 from sensorless_ctrl.cli import main
+from sensorless_ctrl.result import SimulationResult
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
 
 DO = PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml"
@@ -726,3 +728,27 @@ def test_a_one_joint_arms_jacobian_is_six_by_one(tmp_path):
     eps = 1e-7  # the tool's linear velocity by a central difference of its position
     dp = (ops.frame_position(q + eps) - ops.frame_position(q - eps)) / (2 * eps)
     np.testing.assert_allclose(J[:3, 0], dp, atol=1e-7)
+
+
+@pytest.mark.parametrize("engine", ["python", "compiled"])
+def test_a_diverged_run_keeps_its_history_marked_diverged_and_exits_2(engine, tmp_path, capsys):
+    """DO-CTC's Kv = 900 on the Levant differentiator diverges at 0.14 s: the folder holds what it simulated."""
+    scenario = tmp_path / "diverging.toml"
+    text = _edit(_edit(DO_TEXT, 'name = "velocity_sensor"', 'name = "levant"'), "duration_s = 10.0", "duration_s = 0.3")
+    scenario.write_text(text)
+    out = tmp_path / "run"
+    assert main(["run", str(scenario), "--out", str(out), "--engine", engine, "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "diverged at t = " in err and "the fastest joint" in err and f"kept in {out}" in err
+    doc = json.loads((out / "diverged.json").read_text())
+    assert doc["diverged"] and 0 < doc["last_good_s"] < doc["time_s"] < 0.3
+    assert doc["samples"] == round(doc["last_good_s"] / 1e-4) + 1
+    result = SimulationResult.load(out / "result.npz")
+    assert result.meta["diverged"] and result.t_s[-1] == doc["last_good_s"]
+    assert np.isfinite(result.q).all()
+    fastest = doc["fastest_joint"]
+    assert fastest["speed_rad_s"] == pytest.approx(np.abs(result.v[-1]).max())
+    assert fastest["number"] == int(np.argmax(np.abs(result.v[-1]))) + 1
+    assert json.loads((out / "metrics.json").read_text())["diverged"]["time_s"] == doc["time_s"]
+    assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(f"{k}.png" for k in SimulationResult.PLOTS)
+    assert not list(tmp_path.glob(".run.partial-*"))
