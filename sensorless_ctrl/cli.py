@@ -636,7 +636,8 @@ def _add_tune(sub: Any) -> None:
         "tune",
         help="tune controller gains",
         description="Minimise IAE + w·effort (+ w_c·chattering) over a few payload/disturbance cases "
-        "(bounded Nelder-Mead).",
+        "(bounded Nelder-Mead; each gain set evaluated once). Writes best.json, history.csv, objective.png, "
+        "table.md and tuned.toml: the scenario file with the tuned gains, for run, sweep or deploy.",
     )
     p.add_argument("scenario", help="scenario file whose controller is tuned")
     p.add_argument("--params", required=True, help="comma-separated gains, e.g. a,b,c or kp,observer.L")
@@ -659,6 +660,12 @@ def _add_tune(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the cases' noise and the initial simplex")
     p.add_argument("--duration", type=_positive_float, help="override the scenario's duration [s]")
     p.add_argument("--single-case", action="store_true", help="tune on the scenario alone (no robust cases)")
+    p.add_argument(
+        "--engine",
+        choices=ENGINES,
+        help="override the scenario's engine (compiled: about 10x faster on the paper's circle; auto: compiled if "
+        "it compiles)",
+    )
     p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -674,6 +681,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     if args.duration is not None:
         scenario = scenario.with_overrides({"duration_s": args.duration})
+    if args.engine is not None:
+        scenario = scenario.with_overrides({"engine": args.engine})
     params = [p.strip() for p in args.params.split(",") if p.strip()]
     bounds = {}
     for text in args.bounds:
@@ -700,11 +709,11 @@ def _cmd_tune(args: argparse.Namespace) -> int:
             chatter_weight=args.chatter_weight,
         )
         bar.close()
-        write_tuning(result, tmp)
+        write_tuning(result, tmp, scenario)
     print(f"start gains {result.start}: objective {result.start_objective:.6g}")
     print(f"best gains  {result.best}: objective {result.best_objective:.6g}")
     print(table_text(result))
-    print(f"results in {out}")
+    print(f"results in {out}; the scenario with the tuned gains: {out / 'tuned.toml'}")
     return 0
 
 

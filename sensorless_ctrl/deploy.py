@@ -39,6 +39,7 @@ import os
 import re
 import shutil
 import subprocess
+import sys
 import tempfile
 import textwrap
 from dataclasses import asdict, dataclass
@@ -66,6 +67,7 @@ __all__ = [
     "SAFE_TORQUES",
     "WARNING_FLAGS",
     "DeployedController",
+    "LoopReport",
     "ReplayReport",
     "StackReport",
     "TimingReport",
@@ -75,6 +77,7 @@ __all__ = [
     "measure_package",
     "replay",
     "robot_id",
+    "run_loop",
     "safety_defaults",
     "stack_usage",
     "timing",
@@ -121,7 +124,7 @@ WARNING_FLAGS = ("-Wall", "-Wextra", "-Wpedantic")
 SANITIZE_FLAGS = ("-O1", "-g", "-fno-omit-frame-pointer", "-fsanitize=address,undefined", "-fno-sanitize-recover=all")
 
 #: The C files every package holds as they are (``sensorless_ctrl/data/deploy``); the rest is generated.
-STATIC_FILES = ("recording.h", "recording.c", "replay.c", "timing.c", "fuzz_recording.c", "fuzz_step.c")
+STATIC_FILES = ("recording.h", "recording.c", "replay.c", "timing.c", "loop.c", "fuzz_recording.c", "fuzz_step.c")
 _STATIC = Path(__file__).parent / "data" / "deploy"
 
 _MAGIC = b"SCREC001"
@@ -385,6 +388,7 @@ def deploy_parts(
         "observer_params": _params(observer),
         "controller_params": _params(controller),
         "safety": safety,
+        "simulated_drive": _drive_of(plant),
     }
     (out / "controller.h").write_text(_header(info, sizes), encoding="utf-8")
     (out / "controller.c").write_text(_source(info), encoding="utf-8")
@@ -396,12 +400,40 @@ def deploy_parts(
     return DeployedController(out, info["observer"], info["controller"], nq, nv, Ts_s, velocity)
 
 
+def _drive_of(plant: Plant) -> dict[str, Any]:
+    """The drive the simulation put between the torque and the link (none: an ideal torque source)."""
+    from dataclasses import asdict as fields_of
+
+    out: dict[str, Any] = {}
+    for name in ("actuator", "flexibility", "friction"):
+        part = getattr(plant, name, None)
+        if part is not None:
+            out[name] = json.loads(json.dumps(fields_of(part), default=lambda x: np.asarray(x).tolist()))
+    return out
+
+
 def _params(part: Any) -> dict[str, Any]:
+    """Every parameter that went into a law's code: what it describes, and each constructor parameter's value."""
+    from sensorless_ctrl.registry import user_parameters
+
     try:
         described = part.describe()
     except Exception:  # a user's law may not describe itself
-        return {}
-    return {k: v for k, v in described.items() if isinstance(v, (int, float, str, list))}
+        described = {}
+    out = {k: v for k, v in described.items() if isinstance(v, (int, float, str, list))}
+    for name in user_parameters(type(part)):
+        value = getattr(part, name, getattr(part, f"_{name}", None))
+        if isinstance(value, np.ndarray):
+            value = value.tolist()
+        elif isinstance(value, np.generic):
+            value = value.item()
+        if name not in out and isinstance(value, (bool, int, float, str, list)):
+            out[name] = value
+    source = getattr(sys.modules.get(type(part).__module__), "__file__", None)
+    out.setdefault("class", f"{type(part).__module__}.{type(part).__qualname__}")
+    if source and "sensorless_ctrl" not in Path(source).parts:
+        out.setdefault("source", str(Path(source).resolve()))  # a user's law: the file its code came from
+    return out
 
 
 def _c_array(values: list[float] | list[int], fmt: str = "{!r}") -> str:
@@ -803,9 +835,9 @@ SAN = {san}
 FUZZ_CC ?= clang
 LIB = controller.c laws.c
 HDR = controller.h laws.h recording.h
-SOURCES = controller.c laws.c recording.c replay.c timing.c
+SOURCES = controller.c laws.c recording.c replay.c timing.c loop.c
 
-all: replay timing
+all: replay timing loop
 
 %.o: %.c $(HDR)
 \t$(CC) $(CFLAGS) $(WARN) -c $< -o $@
@@ -814,6 +846,10 @@ replay: replay.o recording.o controller.o laws.o
 \t$(CC) $(CFLAGS) -o $@ $^ -lm
 
 timing: timing.o recording.o controller.o laws.o
+\t$(CC) $(CFLAGS) -o $@ $^ -lm
+
+# A fixed-rate loop to start from (clock_nanosleep at CTRL_TS_S, overruns counted): ./loop 2
+loop: loop.o recording.o controller.o laws.o
 \t$(CC) $(CFLAGS) -o $@ $^ -lm
 
 # Warnings as errors (gcc and clang: make strict CC=clang).
@@ -842,7 +878,7 @@ cppcheck:
 \tcppcheck --std=c99 --enable=warning,style,performance,portability --error-exitcode=1 --quiet $(SOURCES)
 
 clean:
-\trm -f replay timing replay-san timing-san fuzz-recording fuzz-step fuzz-*-cov libcontroller.so *.o *.su
+\trm -f replay timing loop replay-san timing-san fuzz-recording fuzz-step fuzz-*-cov libcontroller.so *.o *.su
 \trm -rf fuzz-corpus-* fuzz-crashes-*
 
 .PHONY: all strict sanitize fuzz cppcheck clean
@@ -858,6 +894,7 @@ def _readme(info: dict[str, Any], measured: dict[str, Any] | None = None) -> str
     )
     clipped = f"clipped at the effort limits ({limits})" if info["saturate"] else "not clipped"
     safety = info["safety"]
+    drive = ", ".join(info.get("simulated_drive", {})) or "none (an ideal torque source)"
     rows = []
     for j, name in enumerate(info["joints"]):
         lo, hi = safety["lower"][j], safety["upper"][j]
@@ -924,10 +961,35 @@ def _readme(info: dict[str, Any], measured: dict[str, Any] | None = None) -> str
 
         To change them, fill a `ctrl_config` from `ctrl_default_config` and pass it to `ctrl_init`.
 
+        ## Time, missed samples, saturation, current, gains
+
+        - **`t`** is the sample's time in seconds; the recording's starts at 0 at `ctrl_init`'s
+          sample. The laws read it only where a law depends on time; `ctrl_step` requires it to
+          increase. The laws' discrete-time equations assume the samples are CTRL_TS_S apart.
+        - **Jitter and missed deadlines**: call `ctrl_step` once per sample period. If a step ends
+          late, run the next sample at once rather than skipping it (`loop.c` does so and counts
+          overruns); a sample you drop is a gap the observer does not know of, and the next
+          measurement may then be refused as a jump (`CTRL_E_JUMP`). Jitter within the period does
+          not matter to the laws: they see the samples, not the clock.
+        - **Saturation**: `tau_out` is {clipped}.
+        - **Torque and current**: `tau_out` is the joint-side torque [N·m]. The motor current is
+          `tau_out / (N · k_t · η)` for your drive's gear ratio N, torque constant k_t [N·m/A] and
+          efficiency η, which the scenario does not hold; what the simulation put between the torque
+          and the link (its torque loop, delays, flexible joints, friction; none: an ideal torque
+          source) is `simulated_drive` in `deploy.json`: {drive}.
+        - **Gains and payload** are compiled in (`deploy.json` lists every parameter the laws were
+          generated with); to change them, deploy again. Only the safety configuration
+          (`ctrl_config`) is set at run time.
+
+        `loop.c` is a fixed-rate loop to start from: it wakes at absolute times with
+        `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`, reads the sensors, calls `ctrl_step`,
+        writes the torques and counts overruns; `make loop && ./loop 2` runs it for 2 s on the
+        recording. Replace its `read_sample` and `write_torques` with the robot's I/O.
+
         ## Build and check
 
         ```console
-        make                 # replay and timing, with portable flags (CFLAGS, CC to change)
+        make                 # replay, timing and loop, with portable flags (CFLAGS, CC to change)
         ./replay             # recording.bin through ctrl_step: the largest |τ_C − τ_sim|; exit 3 if a sample is refused
         ./timing             # 10^6 steps: min / median / 99.9 % / max µs per step
         make strict          # -Wall -Wextra -Wpedantic -Werror (CC=gcc or CC=clang)
@@ -1014,7 +1076,7 @@ def _run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
 
 
 def build_package(folder: str | Path) -> Path:
-    """Compile ``replay`` and ``timing`` in a package folder with the system's C compiler (the Makefile's flags).
+    """Compile ``replay``, ``timing`` and ``loop`` in a package folder with the C compiler (the Makefile's flags).
 
     Raises:
         MissingDependencyError: No C compiler.
@@ -1028,7 +1090,7 @@ def build_package(folder: str | Path) -> Path:
     flags = [*DEPLOY_FLAGS, *WARNING_FLAGS]
     steps = [[cc, *flags, "-c", f"{unit}.c", "-o", f"{unit}.o"] for unit in units]
     link = [f"{unit}.o" for unit in units] + ["-lm"]
-    steps += [[cc, *flags, "-o", prog, f"{prog}.c", *link] for prog in ("replay", "timing")]
+    steps += [[cc, *flags, "-o", prog, f"{prog}.c", *link] for prog in ("replay", "timing", "loop")]
     try:
         for cmd in steps:
             proc = _run(cmd, folder)
@@ -1170,6 +1232,30 @@ def stack_usage(folder: str | Path) -> StackReport | None:
     size, path, external, bounded = deepest("ctrl_step", ())
     init_size, _, init_ext, init_ok = deepest("ctrl_init", ())
     return StackReport(size, path, tuple(sorted(external | init_ext)), bounded and init_ok, init_size)
+
+
+@dataclass(frozen=True)
+class LoopReport:
+    """What the package's example loop (``./loop``) printed: its samples at the sample time, overruns, refusals."""
+
+    samples: int
+    period_us: float
+    overruns: int
+    behind: int
+    worst_late_us: float
+    refused: int
+
+
+def run_loop(folder: str | Path, seconds: float = 2.0) -> LoopReport:
+    """Run the package's fixed-rate example loop (``loop.c``, built by :func:`build_package`) for ``seconds``."""
+    folder = Path(folder).resolve()
+    proc = _run([str(folder / "loop"), repr(float(seconds)), "recording.bin"], folder)
+    if proc.returncode != 0:
+        raise SensorlessCtrlError(proc.stderr.strip().removeprefix("error: ") or f"loop exited {proc.returncode}")
+    f = _fields(proc.stdout)
+    return LoopReport(
+        int(f["samples"]), f["period_us"], int(f["overruns"]), int(f["behind"]), f["worst_late_us"], int(f["refused"])
+    )
 
 
 def measure_package(folder: str | Path, steps: int = 1_000_000) -> dict[str, Any]:

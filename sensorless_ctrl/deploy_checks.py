@@ -58,7 +58,7 @@ __all__ = [
 #: The fault bits of ``ctrl_step`` (``controller.h``), by name: "measurement", "jump", "reference", ...
 FAULTS = {name.removeprefix("CTRL_E_").lower(): bit for bit, name, _ in FAULT_BITS}
 
-_SOURCES = ("controller.c", "laws.c", "recording.c", "replay.c", "timing.c")
+_SOURCES = ("controller.c", "laws.c", "recording.c", "replay.c", "timing.c", "loop.c")
 _FUZZ_SOURCES = ("fuzz_recording.c", "fuzz_step.c")
 
 

@@ -129,6 +129,26 @@ class Scenario:
             del out["plugins"]  # the same data, and so the same keys of stored work, as before plugins existed
         return out
 
+    def write_toml(self, path: str | Path) -> Path:
+        """Write this scenario as a scenario file (every key explicit; paths absolute, as loaded).
+
+        :func:`load_scenario` of the file gives this scenario back (the same :attr:`data`).
+        """
+        import tomli_w
+
+        from sensorless_ctrl.outputs import write_text_atomic
+
+        def plain(value: Any) -> Any:  # TOML has no null: an unset optional key is left out
+            if isinstance(value, dict):
+                return {k: plain(v) for k, v in value.items() if v is not None}
+            if isinstance(value, list | tuple):
+                return [plain(v) for v in value]
+            return value
+
+        text = f"# {self.name}: written by sensorless_ctrl (Scenario.write_toml)\n" + tomli_w.dumps(plain(self.data))
+        write_text_atomic(Path(path), text)
+        return Path(path)
+
     @property
     def name(self) -> str:
         """The scenario's name."""

@@ -216,13 +216,23 @@ def tune(
 
     history: list[dict[str, Any]] = []
     cache: dict[str, Any] = {}  # the robot and each case's reference (its IK) are built once
+    seen: dict[str, tuple[float, list[dict[str, Any]]]] = {}  # gains already evaluated: once each
+
+    def evaluate(vals: dict[str, Any]) -> tuple[float, list[dict[str, Any]]]:
+        key = json.dumps(vals, sort_keys=True)
+        if key not in seen:
+            seen[key] = _evaluate(cases, vals, effort_weight, cache, chatter_weight)
+        return seen[key]
 
     def objective(x: np.ndarray) -> float:
         vals = start if not history else values_of(x)
-        value, _ = _evaluate(cases, vals, effort_weight, cache, chatter_weight)
-        history.append({"values": vals, "objective": value})
-        if progress is not None:
-            progress(len(history), value)
+        key = json.dumps(vals, sort_keys=True)
+        fresh = key not in seen
+        value, _ = evaluate(vals)
+        if fresh:  # Nelder-Mead asks for its simplex's first vertex, the start, again: not a new evaluation
+            history.append({"values": vals, "objective": value})
+            if progress is not None:
+                progress(len(history), value)
         return value
 
     x0 = np.array([math.log(scale[p]) for p in params])
@@ -234,28 +244,37 @@ def tune(
     ]
     simplex = np.clip(simplex, [b[0] for b in log_bounds], [b[1] for b in log_bounds])
     objective(x0)
-    if budget > 1:
-        minimize(
-            objective,
-            x0,
-            method="Nelder-Mead",
-            bounds=log_bounds,
-            options={"maxfev": budget - 1, "initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-9},
-        )
+    # Nelder-Mead counts its repeat of the start as an evaluation: one more call gives `budget` in all.
+    minimize(
+        objective,
+        x0,
+        method="Nelder-Mead",
+        bounds=log_bounds,
+        options={"maxfev": budget, "initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-9},
+    )
     history = history[:budget]
     best = min(history, key=lambda h: h["objective"])
     start_obj = history[0]["objective"]
     table = []
     for label, vals in (("start", history[0]["values"]), ("tuned", best["values"])):
-        _, rows = _evaluate(cases, vals, effort_weight, cache, chatter_weight)
+        _, rows = evaluate(vals)  # evaluated already
         table += [{"gains": label, **r} for r in rows]
     return TuningResult(
         list(params), history[0]["values"], best["values"], bounds, start_obj, best["objective"], history, table
     )
 
 
-def write_tuning(result: TuningResult, out: Path) -> None:
-    """best.json, history.csv, objective.png and table.md into ``out`` (which must exist)."""
+def tuned_scenario(scenario: Scenario, result: TuningResult) -> Scenario:
+    """``scenario`` with the tuned gains of ``result`` in its ``[controller.params]`` and ``[observer.params]``."""
+    return _apply(scenario, result.best)
+
+
+def write_tuning(result: TuningResult, out: Path, scenario: Scenario | None = None) -> None:
+    """best.json, history.csv, objective.png and table.md into ``out`` (which must exist).
+
+    With ``scenario`` (the tuned one), also ``tuned.toml``: that scenario file with the tuned gains,
+    ready for ``run``, ``sweep`` or ``deploy`` (:meth:`~sensorless_ctrl.scenario.Scenario.write_toml`).
+    """
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -293,6 +312,8 @@ def write_tuning(result: TuningResult, out: Path) -> None:
     fig.tight_layout()
     save_figure(fig, out / "objective.png")
     (out / "table.md").write_text(table_text(result), encoding="utf-8")
+    if scenario is not None:
+        tuned_scenario(scenario, result).write_toml(out / "tuned.toml")
 
 
 def table_text(result: TuningResult) -> str:

@@ -14,6 +14,7 @@ Two references:
 """
 
 import importlib.util
+import json
 import shutil
 import subprocess
 import sys
@@ -133,6 +134,9 @@ def test_a_users_law_deploys_and_replays(tmp_path):
     assert_agrees_with_python_at_first(folder, built.plant, parts, built.reference, built.q0, tmp_path)
     t = timing(folder, steps=20_000)
     assert t.steps == 20_000 and 0 < t.min_us <= t.median_us <= t.p999_us <= t.max_us
+    params = json.loads((folder / "deploy.json").read_text())["controller_params"]
+    assert params["c"] == law.c == 12.0 and params["k"] == law.k == 80.0  # every parameter in its code
+    assert params["source"] == str((ROOT / "examples" / "custom_controller.py").resolve())
 
 
 def test_a_recording_of_another_robot_or_sensor_is_refused(tmp_path):

@@ -23,7 +23,7 @@ import pinocchio as pin
 import pytest
 
 from sensorless_ctrl.cli import main
-from sensorless_ctrl.deploy import deploy, replay
+from sensorless_ctrl.deploy import deploy, replay, run_loop
 from sensorless_ctrl.deploy_checks import (
     FAULTS,
     CPackage,
@@ -331,3 +331,15 @@ def test_the_fuzzer_finds_a_planted_bug(packages, tmp_path):
     source.write_text(text.replace(refusal, "  s->t_last = t;\n" + refusal))
     report = fuzz(broken, "step", 50_000, seed=3)
     assert report.crashes == 1 and "check failed" in report.report
+
+
+def test_the_example_loop_runs_at_the_sample_time_and_counts_its_overruns(packages):
+    """``loop.c``: clock_nanosleep at absolute times; 0.5 s of wall time is 5 000 samples at 10 kHz."""
+    folder = packages["sta"]
+    report = run_loop(folder, 0.5)
+    assert report.samples == 5_000 and report.period_us == pytest.approx(100.0)
+    assert report.refused == 0  # the recording over and over, each pass from ctrl_init
+    assert 0 <= report.behind <= report.overruns <= report.samples
+    readme = (folder / "README.md").read_text()
+    assert "clock_nanosleep" in readme and "Jitter and missed deadlines" in readme
+    assert "not clipped" in readme and "simulated_drive" in readme

@@ -1,5 +1,8 @@
 """Gain tuning: it improves on the start, is reproducible, stays inside the bounds."""
 
+import csv
+import json
+
 import pytest
 
 from sensorless_ctrl.cli import main
@@ -88,9 +91,33 @@ def test_tune_command(tmp_path, capsys):
         ]
     )
     assert code == 0
-    for name in ("best.json", "history.csv", "objective.png", "table.md"):
+    for name in ("best.json", "history.csv", "objective.png", "table.md", "tuned.toml"):
         assert (out / name).is_file()
     assert "best gains" in capsys.readouterr().out
+
+
+def test_each_gain_set_is_evaluated_once_and_the_tuned_scenario_runs_them(tmp_path, capsys):
+    """history.csv has ``budget`` distinct gain sets (the start once); tuned.toml holds the best, on the engine."""
+    out = tmp_path / "t"
+    argv = ["tune", str(SCEN), "--params", "a,c", "--budget", "6", "--duration", "0.2", "--single-case"]
+    argv += ["--bounds", "a=20:80", "--bounds", "c=1:20", "--engine", "compiled", "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    rows = list(csv.DictReader((out / "history.csv").open()))
+    assert len(rows) == 6
+    assert len({(r["a"], r["c"]) for r in rows}) == 6  # the start is not evaluated twice
+    best = json.loads((out / "best.json").read_text())
+    assert min(float(r["objective"]) for r in rows) == pytest.approx(best["best_objective"], rel=1e-8)
+    tuned = load_scenario(out / "tuned.toml")
+    assert tuned.spec.engine == "compiled" and tuned.spec.duration_s == 0.2
+    assert tuned.spec.controller.params["a"] == pytest.approx(best["best"]["a"])
+    assert tuned.spec.controller.params["c"] == pytest.approx(best["best"]["c"])
+    start = load_scenario(SCEN).with_overrides({"duration_s": 0.2, "engine": "compiled"})
+    base = {k: v for k, v in start.data.items() if k != "controller"}
+    assert {k: v for k, v in tuned.data.items() if k != "controller"} == base  # nothing else changed
+    # The tuned file runs, and scores the best objective's IAE (single case, same seed as tuning's 0).
+    rerun = tuned.with_overrides({"seed": 0})
+    met = rerun.metrics_of(rerun.run())
+    assert sum(met.iae) <= best["best_objective"] * (1 + 1e-9)
 
 
 def test_the_chattering_term_is_the_runs_chattering(short):
