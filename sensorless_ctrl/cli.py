@@ -100,15 +100,23 @@ def _add_run(sub: Any) -> None:
     p = sub.add_parser(
         "run",
         help="simulate one scenario file",
-        description="Simulate one scenario (TOML) file: OUT/result.npz and result.csv (the histories), "
-        "metrics.json, figures/*.png. A run that diverges keeps what it simulated up to the last good sample "
-        "(the same files, marked diverged) and OUT/diverged.json (when, why, the fastest joint), and exits 2.",
+        description="Simulate one scenario (TOML) file: OUT/result.npz (the histories), metrics.json, "
+        "figures/*.png, and with --csv result.csv. A run that diverges keeps what it simulated up to the last good "
+        "sample (the same files, marked diverged) and OUT/diverged.json (when, why, the fastest joint), and exits 2.",
     )
     p.add_argument("scenario", help="scenario file (.toml)")
     p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
     p.add_argument("--duration", type=_positive_float, help="override the scenario's duration [s]")
     p.add_argument("--engine", choices=ENGINES, help="override the scenario's engine (auto: compiled if it compiles)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    p.add_argument("--csv", action="store_true", help="also write result.csv (the histories as text)")
+    p.add_argument("--no-figures", action="store_true", help="do not draw figures/*.png (about 2 s of a run)")
+    p.add_argument(
+        "--csv-every",
+        type=_positive_int,
+        default=1,
+        help="with --csv, every N-th sample only (default 1: all; the npz keeps them all)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_plugin(p)
     p.set_defaults(func=_cmd_run)
@@ -119,6 +127,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from sensorless_ctrl.errors import SimulationDivergedError
     from sensorless_ctrl.observers import observer_label
     from sensorless_ctrl.outputs import staged_output
+    from sensorless_ctrl.progress import bar_listener, compile_notices
     from sensorless_ctrl.scenario import load_scenario, write_diverged
 
     scenario = load_scenario(args.scenario)
@@ -137,10 +146,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", EngineFallbackWarning)  # said below, from the result
             try:
-                result = scenario.run(bar.update)
+                with compile_notices(bar_listener(bar)):
+                    result = scenario.run(bar.update)
             except SimulationDivergedError as exc:
                 bar.close()
-                diverged = write_diverged(scenario, exc, tmp, time.perf_counter() - start, label)
+                diverged = write_diverged(scenario, exc, tmp, time.perf_counter() - start, label, args.csv)
         if diverged is None:
             bar.close()
             wall = time.perf_counter() - start
@@ -151,7 +161,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 why = f"its plant ran on Pinocchio from Python, not in C: {note}"
                 print(f"note: {scenario.name}: {why}", file=sys.stderr)
             result = result.with_meta(label=label)
-            metrics = scenario.write_run(result, tmp, wall)
+            metrics = scenario.write_run(result, tmp, wall, figures=not args.no_figures)
+            if args.csv:
+                result.decimated(args.csv_every).save_csv(tmp / "result.csv")
     if diverged is not None:
         print(f"sensorless-ctrl: error: {diverged['cause']}", file=sys.stderr)
         fastest = diverged.get("fastest_joint")

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import TextIO
 
-__all__ = ["Progress", "ProgressBar", "reporter"]
+__all__ = ["Progress", "ProgressBar", "bar_listener", "compile_notices", "compiling", "reporter"]
 
 #: A progress callback: the fraction done (0 to 1) and a short description of where the work is.
 Progress = Callable[[float, str], None]
@@ -72,6 +73,17 @@ class ProgressBar:
         """Finish the bar at 100 %."""
         self.update(1.0)
 
+    def note(self, text: str) -> None:
+        """A line of its own above the bar (the bar is drawn again at the next update)."""
+        if not self.enabled:
+            return
+        if self.tty and ProgressBar._mid_line:
+            self.stream.write("\r\x1b[K")
+            ProgressBar._mid_line = False
+            self._last_draw = 0.0
+        self.stream.write(f"{text}\n")
+        self.stream.flush()
+
     @staticmethod
     def end_line(stream: TextIO | None = None) -> None:
         """End a bar left mid-line (work stopped by an error or a signal) before a message is printed."""
@@ -102,3 +114,40 @@ def reporter(label: str, progress: Progress | None = None, show: bool = False) -
     if progress is not None:
         return _Forward(label, progress)
     return ProgressBar(label, enabled=show)
+
+
+#: Who hears of a compilation: called with (what, None) as it starts and (what, seconds) as it ends.
+_COMPILE_LISTENERS: list[Callable[[str, float | None], None]] = []
+
+
+@contextmanager
+def compile_notices(listener: Callable[[str, float | None], None]) -> Iterator[None]:
+    """Tell ``listener`` of every compilation of C in this process while the block runs."""
+    _COMPILE_LISTENERS.append(listener)
+    try:
+        yield
+    finally:
+        _COMPILE_LISTENERS.remove(listener)
+
+
+@contextmanager
+def compiling(what: str) -> Iterator[None]:
+    """Mark a compilation of ``what`` (the compiled parts call it), for :func:`compile_notices`' listeners."""
+    for listener in list(_COMPILE_LISTENERS):
+        listener(what, None)
+    start = time.perf_counter()
+    yield
+    for listener in list(_COMPILE_LISTENERS):
+        listener(what, time.perf_counter() - start)
+
+
+def bar_listener(bar: ProgressBar) -> Callable[[str, float | None], None]:
+    """A :func:`compile_notices` listener that writes a line above ``bar`` at each start and end."""
+
+    def hear(what: str, seconds: float | None) -> None:
+        if seconds is None:
+            bar.note(f"compiling {what} (once: the cache keeps it) ...")
+        else:
+            bar.note(f"compiled {what} in {seconds:.1f} s")
+
+    return hear

@@ -513,29 +513,34 @@ class Scenario:
         """The run's chattering after the scenario's ``[metrics] t_settle_s`` (None when too little is left)."""
         return self.metrics_of(result, warn=False).chattering
 
-    def write_run(self, result: SimulationResult, folder: Path, wall_s: float) -> Metrics:
+    def write_run(
+        self, result: SimulationResult, folder: Path, wall_s: float, csv: bool = False, figures: bool = True
+    ) -> Metrics:
         """Write a run of this scenario into ``folder`` (which exists): what ``sensorless-ctrl run`` leaves.
 
-        ``result.npz`` and ``result.csv`` (the histories), ``metrics.json`` (this scenario's file,
-        the wall time and the metrics), and ``figures/`` (one PNG per :attr:`SimulationResult.PLOTS`).
-        Returns the metrics, scored as the scenario's ``[metrics]`` says.
+        ``result.npz`` (the histories; :meth:`SimulationResult.load` reads it back), ``metrics.json``
+        (this scenario's file, the wall time and the metrics), ``figures/`` (one PNG per
+        :attr:`SimulationResult.PLOTS`), and with ``csv`` ``result.csv`` (the same histories as text,
+        about 1.4 times the npz). Returns the metrics, scored as the scenario's ``[metrics]`` says.
         """
         from sensorless_ctrl import plots
         from sensorless_ctrl.outputs import write_text_atomic
 
         folder = Path(folder)
         result.save(folder / "result.npz")
-        result.save_csv(folder / "result.csv")
+        if csv:
+            result.save_csv(folder / "result.csv")
         metrics = self.metrics_of(result, warn=False)  # the caller's table says it
         doc: dict[str, Any] = {"scenario": self.data, "wall_s": wall_s, "metrics": metrics.to_dict()}
         chatter = metrics.chattering
         if chatter is not None:
             doc["chattering"] = chatter.to_dict()
         write_text_atomic(folder / "metrics.json", json.dumps(doc, indent=1))
-        fig_dir = folder / "figures"
-        fig_dir.mkdir(exist_ok=True)
-        for kind in result.PLOTS:
-            plots.save_figure(result.plot(kind), fig_dir / f"{kind}.png")
+        if figures:
+            fig_dir = folder / "figures"
+            fig_dir.mkdir(exist_ok=True)
+            for kind in result.PLOTS:
+                plots.save_figure(result.plot(kind), fig_dir / f"{kind}.png")
         return metrics
 
     def run_built(self, built: BuiltScenario, progress: Callable[[float], None] | None = None) -> SimulationResult:
@@ -546,7 +551,7 @@ class Scenario:
 
 
 def write_diverged(
-    scenario: Scenario, exc: SimulationDivergedError, folder: Path, wall_s: float, label: str = ""
+    scenario: Scenario, exc: SimulationDivergedError, folder: Path, wall_s: float, label: str = "", csv: bool = False
 ) -> dict[str, Any]:
     """Write what a diverged run simulated into ``folder``, marked diverged: what ``run`` keeps of it.
 
@@ -569,7 +574,7 @@ def write_diverged(
     }
     if partial is not None and len(partial.t_s) >= 2:
         partial = partial.with_meta(label=label, diverged=True, diverged_at_s=float(exc.time_s), cause=str(exc))
-        scenario.write_run(partial, folder, wall_s)
+        scenario.write_run(partial, folder, wall_s, csv=csv)
         written = json.loads((folder / "metrics.json").read_text(encoding="utf-8"))
         written["diverged"] = {"cause": str(exc), "time_s": float(exc.time_s)}  # its metrics are of a part
         write_text_atomic(folder / "metrics.json", json.dumps(written, indent=1))

@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import re
 
 import numpy as np
 import pytest
@@ -135,15 +136,16 @@ def test_no_overwrite_without_force(bench_dirs, capsys):
 
 def test_run_command(tmp_path, capsys):
     out = tmp_path / "run"
-    code = main(
-        ["run", str(PAPER_SCENARIO_DIR / "paper_rose_do_ctc.toml"), "--out", str(out), "--duration", "0.3", "--quiet"]
-    )
+    argv = ["run", str(PAPER_SCENARIO_DIR / "paper_rose_do_ctc.toml"), "--out", str(out), "--duration", "0.3"]
+    code = main([*argv, "--quiet", "--csv"])
     assert code == 0
     for name in ("result.npz", "result.csv", "metrics.json", "figures/joints.png", "figures/errors.png"):
         assert (out / name).is_file(), name
     res = SimulationResult.load(out / "result.npz")
-    header = (out / "result.csv").read_text().splitlines()[0].split(",")
+    lines = (out / "result.csv").read_text().splitlines()
+    header = lines[0].split(",")
     assert header[:2] == ["t", "q1"] and len(header) == 1 + 9 * 5 + 1
+    assert len(lines) == 1 + len(res.t_s)
     assert res.t_s[-1] == pytest.approx(0.3)
     out_text = capsys.readouterr().out
     assert "iae" in out_text
@@ -151,6 +153,14 @@ def test_run_command(tmp_path, capsys):
     assert f"simulated ({res.meta['engine']} engine)" in out_text.strip().splitlines()[-1]
     assert res.meta["engine"] != "python" or res.meta["plant_step"] == "numpy"
     assert main(["run", str(PAPER_SCENARIO_DIR / "paper_rose_do_ctc.toml"), "--out", str(out), "--quiet"]) == 2
+    # Light by default: no CSV; --csv-every N keeps every N-th sample of it (the npz keeps them all).
+    light = tmp_path / "light"
+    assert main([*argv[:3], str(light), *argv[4:], "--quiet"]) == 0
+    assert not (light / "result.csv").exists() and (light / "result.npz").is_file()
+    every = tmp_path / "every"
+    assert main([*argv[:3], str(every), *argv[4:], "--quiet", "--csv", "--csv-every", "10"]) == 0
+    rows = (every / "result.csv").read_text().splitlines()[1:]
+    assert len(rows) == len(res.t_s[::10]) and float(rows[1].split(",")[0]) == pytest.approx(res.t_s[10])
 
 
 def test_run_bad_scenario(tmp_path, capsys):
@@ -263,3 +273,15 @@ def test_reference_shows_the_ik_progress_unless_quiet(tmp_path, capsys):
     assert capsys.readouterr().err == ""
     table = np.loadtxt(out, delimiter=",", skiprows=1)
     assert table.shape == (1001, 1 + 3 + 3 * 5) and np.isclose(table[-1, 0], 1.0)
+
+
+def test_run_says_when_it_compiles(tmp_path, capsys, monkeypatch):
+    """On a cold cache the compiled engine's build is a line before and after, not a silent wait."""
+    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path / "cache"))
+    argv = ["run", str(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml"), "--duration", "0.02"]
+    assert main([*argv, "--engine", "compiled", "--out", str(tmp_path / "cold")]) == 0
+    err = capsys.readouterr().err
+    assert "compiling the rollout of super_twisting and its plant (once: the cache keeps it)" in err
+    assert re.search(r"compiled the rollout of super_twisting and its plant in \d+\.\d s", err)
+    assert main([*argv, "--engine", "compiled", "--out", str(tmp_path / "warm")]) == 0
+    assert "compiling" not in capsys.readouterr().err  # kept: nothing to say

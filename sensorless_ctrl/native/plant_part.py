@@ -249,12 +249,19 @@ def compile_and_link(
     npyrandom: str | None,
 ) -> None:
     """Compile the law's units (and the plant's, when not stored) side by side, and link them."""
+    from sensorless_ctrl.progress import compiling
     from sensorless_ctrl.symbolic.export import compile_objects, link_objects
 
+    if isinstance(part, Plant):
+        what = f"the plant of {part.robot.name} in C"
+    else:
+        name = getattr(part, "registered_name", None) or type(part).__name__
+        what = f"the rollout of {name} and its plant" if plant_files else f"the rollout of {name}"
     try:
-        objects = compile_objects([*files, *plant_files], flags)
-        archives = [Path(npyrandom)] if npyrandom else []
-        link_objects([*objects, *(stored or []), *archives], library, flags)
+        with compiling(what):
+            objects = compile_objects([*files, *plant_files], flags)
+            archives = [Path(npyrandom)] if npyrandom else []
+            link_objects([*objects, *(stored or []), *archives], library, flags)
     except MissingDependencyError:
         raise
     except (SensorlessCtrlError, OSError) as exc:  # e.g. a compiler without GCC's vector extensions
