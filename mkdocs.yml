@@ -39,6 +39,8 @@ markdown_extensions:
 exclude_docs: |
   make_dataflow.py
   gen_cli.py
+  gen_api.py
+  reference/
   gen_scenario.py
   make_reproduction.py
   study/report.md

@@ -1170,6 +1170,7 @@ class StackReport:
     init_bytes: int
 
     def as_dict(self) -> dict[str, Any]:
+        """The report as JSON-ready data (``deploy.json``'s ``measured.stack``)."""
         d = asdict(self)
         d["path"], d["external"] = list(self.path), list(self.external)
         return d

@@ -405,10 +405,12 @@ class CPackage:
 
     @property
     def q_hat(self) -> np.ndarray:
+        """The configuration estimate of the last accepted sample (``ctrl_q_hat``)."""
         return np.ctypeslib.as_array(self._lib.ctrl_q_hat(self._state), (self.nq,)).copy()
 
     @property
     def v_hat(self) -> np.ndarray:
+        """The velocity estimate of the last accepted sample (``ctrl_v_hat``)."""
         return np.ctypeslib.as_array(self._lib.ctrl_v_hat(self._state), (self.nv,)).copy()
 
     @staticmethod

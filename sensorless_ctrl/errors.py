@@ -10,6 +10,25 @@ from __future__ import annotations
 
 from typing import Any
 
+__all__ = [
+    "Interrupted",
+    "InvalidParameterError",
+    "InverseKinematicsError",
+    "MissingDependencyError",
+    "NotCompilableError",
+    "OutputExistsError",
+    "PluginError",
+    "ResultFileError",
+    "RobotFileError",
+    "RobotLoadError",
+    "ScenarioError",
+    "SensorlessCtrlError",
+    "SimulationDivergedError",
+    "UndeclaredReadError",
+    "UnknownNameError",
+    "WorkspaceError",
+]
+
 
 class SensorlessCtrlError(Exception):
     """Base class of every error raised by sensorless_ctrl."""

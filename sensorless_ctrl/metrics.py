@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -32,6 +32,7 @@ __all__ = [
     "CHATTER_CUTOFF_HZ",
     "MIN_WINDOW_S",
     "MIN_WINDOW_SAMPLES",
+    "PER_JOINT",
     "Chattering",
     "Metrics",
     "ShortWindowWarning",
@@ -107,9 +108,34 @@ def convergence_time(t: np.ndarray, e: np.ndarray, band: float | np.ndarray) -> 
     return out
 
 
-@dataclass(frozen=True)
+#: The per-joint fields of :class:`Metrics`: numpy arrays of one value per joint.
+PER_JOINT = (
+    "iae",
+    "ise",
+    "itae",
+    "rms_after",
+    "peak_after",
+    "convergence_time_s",
+    "effort",
+    "tv_tau",
+    "peak_tau",
+    "rms_est_q_after",
+    "rms_est_v_after",
+    "peak_est_v_after",
+    "chatter_e_rad",
+    "chatter_tau_nm",
+    "chatter_hz",
+    "chatter_power_rad2_s2",
+    "chatter_tv_tau_per_s",
+)
+
+
+@dataclass(frozen=True, eq=False)
 class Metrics:
-    """Per-joint metrics of one run (each a list with one value per joint).
+    """Per-joint metrics of one run: each per-joint field a numpy array with one value per joint.
+
+    ``m.iae.sum()``, ``m.iae[0]`` and ``m.peak_tau / limit`` work as on any array; :meth:`to_dict`
+    gives plain lists for JSON. Two Metrics are equal when every field is (nan equal to nan).
 
     Attributes:
         iae: ∫|e| dt [rad·s].
@@ -139,18 +165,18 @@ class Metrics:
         chatter_tv_tau_per_s: The total variation of τ per second for t >= t_settle [N·m/s].
     """
 
-    iae: list[float]
-    ise: list[float]
-    itae: list[float]
-    rms_after: list[float]
-    peak_after: list[float]
-    convergence_time_s: list[float]
-    effort: list[float]
-    tv_tau: list[float]
-    peak_tau: list[float]
-    rms_est_q_after: list[float]
-    rms_est_v_after: list[float]
-    peak_est_v_after: list[float]
+    iae: np.ndarray
+    ise: np.ndarray
+    itae: np.ndarray
+    rms_after: np.ndarray
+    peak_after: np.ndarray
+    convergence_time_s: np.ndarray
+    effort: np.ndarray
+    tv_tau: np.ndarray
+    peak_tau: np.ndarray
+    rms_est_q_after: np.ndarray
+    rms_est_v_after: np.ndarray
+    peak_est_v_after: np.ndarray
     band_rad: float
     t_settle_s: float
     window_s: float = float("nan")
@@ -158,23 +184,44 @@ class Metrics:
     tool_iae_mm_s: float | None = None
     tool_rms_after_mm: float | None = None
     tool_peak_after_mm: float | None = None
-    chatter_e_rad: list[float] | None = None
-    chatter_tau_nm: list[float] | None = None
-    chatter_hz: list[float] | None = None
-    chatter_power_rad2_s2: list[float] | None = None
-    chatter_tv_tau_per_s: list[float] | None = None
+    chatter_e_rad: np.ndarray | None = None
+    chatter_tau_nm: np.ndarray | None = None
+    chatter_hz: np.ndarray | None = None
+    chatter_power_rad2_s2: np.ndarray | None = None
+    chatter_tv_tau_per_s: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        for name in PER_JOINT:  # lists (from JSON, the streamed engine) become float arrays
+            value = getattr(self, name)
+            if value is not None:
+                arr = np.array([np.nan if x is None else x for x in value], dtype=float)
+                arr.flags.writeable = False  # frozen, like the dataclass
+                object.__setattr__(self, name, arr)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Metrics):
+            return NotImplemented
+        for f in fields(self):
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+                if a is None or b is None or not np.array_equal(a, b, equal_nan=True):
+                    return False
+            elif not (a == b or (isinstance(a, float) and isinstance(b, float) and np.isnan(a) and np.isnan(b))):
+                return False
+        return True
 
     @property
     def chattering(self) -> Chattering | None:
         """The chattering metrics as a :class:`Chattering` (None if the run did not compute them)."""
         if self.chatter_e_rad is None:
             return None
+        empty: list[float] = []
         return Chattering(
-            self.chatter_e_rad,
-            self.chatter_tau_nm or [],
-            self.chatter_hz or [],
-            self.chatter_power_rad2_s2 or [],
-            self.chatter_tv_tau_per_s or [],
+            self.chatter_e_rad.tolist(),
+            empty if self.chatter_tau_nm is None else self.chatter_tau_nm.tolist(),
+            empty if self.chatter_hz is None else self.chatter_hz.tolist(),
+            empty if self.chatter_power_rad2_s2 is None else self.chatter_power_rad2_s2.tolist(),
+            empty if self.chatter_tv_tau_per_s is None else self.chatter_tv_tau_per_s.tolist(),
             self.t_settle_s,
             CHATTER_CUTOFF_HZ,
         )
@@ -201,6 +248,8 @@ class Metrics:
         """A JSON-ready dictionary (nan becomes None)."""
         out = asdict(self)
         for key, value in out.items():
+            if isinstance(value, np.ndarray):
+                value = value.tolist()
             if isinstance(value, list):
                 out[key] = [None if not np.isfinite(x) else float(x) for x in value]
             elif isinstance(value, float) and not np.isfinite(value):
@@ -260,22 +309,23 @@ def compute_metrics(
             "tool_peak_after_mm": float(ex[after].max()),
         }
 
-    def rms(x: np.ndarray) -> list[float]:
-        return [float(r) for r in np.sqrt(np.mean(x * x, axis=0))]
+    def rms(x: np.ndarray) -> np.ndarray:
+        out: np.ndarray = np.sqrt(np.mean(x * x, axis=0))
+        return out
 
     return Metrics(
-        iae=iae(t, e).tolist(),
-        ise=ise(t, e).tolist(),
-        itae=itae(t, e).tolist(),
+        iae=iae(t, e),
+        ise=ise(t, e),
+        itae=itae(t, e),
         rms_after=rms(e[after]),
-        peak_after=np.abs(e[after]).max(axis=0).tolist(),
-        convergence_time_s=convergence_time(t, e, band_rad).tolist(),
-        effort=ise(t, result.tau).tolist(),
-        tv_tau=total_variation(result.tau).tolist(),
-        peak_tau=np.abs(result.tau).max(axis=0).tolist(),
+        peak_after=np.abs(e[after]).max(axis=0),
+        convergence_time_s=convergence_time(t, e, band_rad),
+        effort=ise(t, result.tau),
+        tv_tau=total_variation(result.tau),
+        peak_tau=np.abs(result.tau).max(axis=0),
         rms_est_q_after=rms(est_q),
         rms_est_v_after=rms(est_v),
-        peak_est_v_after=np.abs(est_v).max(axis=0).tolist(),
+        peak_est_v_after=np.abs(est_v).max(axis=0),
         band_rad=float(band_rad),
         t_settle_s=float(start),
         window_s=window_s,

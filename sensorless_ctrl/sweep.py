@@ -39,7 +39,7 @@ from sensorless_ctrl.errors import (
     ScenarioError,
     SensorlessCtrlError,
 )
-from sensorless_ctrl.metrics import Metrics
+from sensorless_ctrl.metrics import PER_JOINT, Metrics
 from sensorless_ctrl.outputs import LOCK_FILE, lock_folder, remove_partial_files
 from sensorless_ctrl.plugins import load_plugins, loaded_plugins
 from sensorless_ctrl.progress import Progress, reporter
@@ -588,9 +588,7 @@ def _load_records(out: Path, plan: Sequence[dict[str, Any]]) -> list[dict[str, A
 
 
 #: The metrics a sweep summarises, in Metrics' order: every per-joint one, and the tool's (one value each).
-SUMMARIZED = tuple(
-    f.name for f in dataclasses.fields(Metrics) if f.name.startswith("tool_") or str(f.type).startswith("list")
-)
+SUMMARIZED = tuple(f.name for f in dataclasses.fields(Metrics) if f.name.startswith("tool_") or f.name in PER_JOINT)
 #: The statistics of each, over a scenario's runs that finished.
 STATISTICS = ("mean", "median", "p95", "worst")
 

@@ -274,7 +274,7 @@ def test_a_short_after_window_is_flagged_and_warned():
         warnings.simplefilter("error", ShortWindowWarning)
         ok = compute_metrics(r, t_settle_s=0.1)
     assert ok.window_ok and ok.window_s == pytest.approx(0.6)
-    assert m.rms_after == m.peak_after  # what the flag warns of: one sample, RMS = peak
+    assert np.array_equal(m.rms_after, m.peak_after)  # what the flag warns of: one sample, RMS = peak
 
 
 def test_the_readme_example_has_a_meaningful_window():

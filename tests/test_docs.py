@@ -161,3 +161,23 @@ def test_user_examples_on_the_design_api_run_sensorless_on_both_engines_and_expo
     tree = ast.parse((ROOT / "examples" / script).read_text())
     cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == law)
     assert cls.end_lineno - cls.lineno + 1 < 30  # the law itself is short
+
+
+def test_the_markdown_api_reference_is_current_and_documents_every_public_name():
+    """docs/reference/ holds every public module's names with their docstrings, as the code has them now."""
+    sys.path.insert(0, str(ROOT / "docs"))
+    try:
+        import gen_api
+    finally:
+        sys.path.pop(0)
+    pages = gen_api.pages()
+    stale = [n for n, text in pages.items() if (ROOT / "docs" / "reference" / n).read_text() != text]
+    assert stale == [], f"run python docs/gen_api.py: stale {stale}"
+    assert {"sensorless_ctrl.result.md", "sensorless_ctrl.errors.md", "sensorless_ctrl.controllers.md"} <= set(pages)
+    undocumented = [n for n, text in pages.items() if "(no docstring)" in text]
+    assert undocumented == []
+    controllers = pages["sensorless_ctrl.controllers.md"]
+    assert "## `TaskSpaceSuperTwisting`" in controllers
+    result = pages["sensorless_ctrl.result.md"]
+    assert "SimulationResult.save(" in result and "SimulationResult.load(" in result and "controller_state" in result
+    assert "result: The partial" in pages["sensorless_ctrl.errors.md"]  # SimulationDivergedError.result

@@ -64,7 +64,7 @@ def test_streamed_metrics_are_compute_metrics_single_and_batched(name):
             _close(want, m, floor=1e-12 if name == "continuous" else 0.0)
     # the joint metrics of a vector-space arm are sums in numpy's own order: the same bits
     if name == "catalyst5":
-        assert streamed[0].iae == compute_metrics(results[0], 5e-3, 0.3).iae
+        assert np.array_equal(streamed[0].iae, compute_metrics(results[0], 5e-3, 0.3).iae)
 
 
 def test_a_divergence_is_found_in_the_rollout_with_its_time():

@@ -96,18 +96,22 @@ class CasadiBackend(Backend):
         return fn
 
     def where(self, condition: Any, a: Any, b: Any) -> ca.SX:
+        """``a`` where ``condition`` holds, else ``b``, elementwise (``casadi.if_else``)."""
         return ca.if_else(_sx(condition), _sx(a), _sx(b))
 
     def zeros(self, n: int) -> ca.SX:
+        """A column of ``n`` zeros."""
         return ca.SX.zeros(n)
 
     def eye(self, n: int) -> ca.SX:
+        """The identity matrix of size ``n``."""
         return ca.SX.eye(n)
 
     def concat(self, *parts: Any) -> ca.SX:
         return ca.vertcat(*(_sx(p) for p in parts))
 
     def rnea(self, q: Any, v: Any, a: Any) -> ca.SX:
+        """Inverse dynamics (Pinocchio's RNEA traced): the torque for the acceleration ``a``."""
         return self._call("rnea", q, v, a)
 
     def mass(self, q: Any) -> ca.SX:
@@ -139,12 +143,15 @@ class CasadiBackend(Backend):
         return self._frame_fn("frame_jdot_v", frame)(_sx(q), _sx(v))
 
     def nle(self, q: Any, v: Any) -> ca.SX:
+        """The nonlinear effects C(q, v) v + g(q) (RNEA at zero acceleration)."""
         return self._call("nle", q, v)
 
     def gravity(self, q: Any) -> ca.SX:
+        """The generalized gravity torque g(q) (RNEA at zero velocity and acceleration)."""
         return self._call("gravity", q)
 
     def aba(self, q: Any, v: Any, tau: Any) -> ca.SX:
+        """Forward dynamics (Pinocchio's ABA traced): the acceleration under ``tau``."""
         return self._call("aba", q, v, tau)
 
     def forward_dynamics(self, payload_kg: Any) -> Any:
@@ -162,12 +169,14 @@ class CasadiBackend(Backend):
         return self._fn(name)(*inputs)
 
     def integrate(self, q: Any, dv: Any) -> ca.SX:
+        """The configuration reached from ``q`` by the displacement ``dv`` (``pin.integrate``)."""
         if self.is_vector_space:
             out: ca.SX = q + dv
             return out
         return sym_integrate(self.robot, _sx(q), _sx(dv))
 
     def difference(self, q0: Any, q1: Any) -> ca.SX:
+        """The displacement that takes ``q0`` to ``q1`` on the configuration manifold (``pin.difference``)."""
         if self.is_vector_space:
             out: ca.SX = q1 - q0
             return out
