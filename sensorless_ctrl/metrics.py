@@ -19,6 +19,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
+from html import escape
 from typing import Any
 
 import numpy as np
@@ -243,6 +244,32 @@ class Metrics:
                 "too short for its RMS and peak to mean much; run longer or lower [metrics] t_settle_s"
             )
         return "\n".join(rows)
+
+    #: The rows of :meth:`_repr_html_`.
+    HTML_ROWS = ("iae", "ise", "rms_after", "peak_after", "convergence_time_s", "effort", "peak_tau", "rms_est_v_after")
+
+    def html(self, joint_names: Sequence[str] | None = None) -> str:
+        """The metrics as an HTML table, one row per metric, one column per joint (Jupyter shows it)."""
+        names = list(joint_names) if joint_names is not None else [f"j{j + 1}" for j in range(len(self.iae))]
+        head = "<tr><th>metric</th>" + "".join(f"<th>{escape(n)}</th>" for n in names) + "</tr>"
+        rows = [head]
+        d: dict[str, Any] = self.to_dict()
+        for key in self.HTML_ROWS:
+            cells = "".join(f"<td>{'-' if v is None else format(v, '.4g')}</td>" for v in d[key])
+            rows.append(f"<tr><td>{key}</td>{cells}</tr>")
+        notes = []
+        if self.tool_iae_mm_s is not None:
+            notes.append(
+                f"tool position error: IAE {self.tool_iae_mm_s:.4g} mm·s, after {self.t_settle_s:g} s RMS "
+                f"{self.tool_rms_after_mm:.4g} mm"
+            )
+        if not self.window_ok:
+            notes.append(f"the 'after' window is {self.window_s:.3g} s long: its RMS and peak say little")
+        tail = "".join(f"<p>{escape(n)}</p>" for n in notes)
+        return f"<table>{''.join(rows)}</table>{tail}"
+
+    def _repr_html_(self) -> str:
+        return self.html()
 
     def to_dict(self) -> dict[str, object]:
         """A JSON-ready dictionary (nan becomes None)."""

@@ -126,6 +126,32 @@ class SimulationResult:
 
         return compute_metrics(self, band_rad, t_settle_s, robot=robot)
 
+    def _repr_html_(self) -> str:
+        """The run at a glance in Jupyter: what ran, how long, and its metrics (default band and window)."""
+        from html import escape
+
+        meta = self.meta
+
+        def name(part: Any) -> str:
+            return str(part.get("name", "?")) if isinstance(part, dict | Mapping) else str(part or "?")
+
+        what = meta.get("label") or f"{name(meta.get('controller'))} + {name(meta.get('observer'))}"
+        engine = str(meta.get("engine", "?")) + (", plant in C" if meta.get("plant_step") == "c" else "")
+        facts = [
+            ("run", f"{meta.get('scenario', '')} ({what})"),
+            ("robot", str(meta.get("robot", "?"))),
+            ("engine", engine),
+            ("length", f"{self.t_s[-1]:.4g} s, {len(self.t_s)} samples"),
+        ]
+        if meta.get("diverged"):
+            facts.append(("diverged", str(meta.get("cause", f"at {meta.get('diverged_at_s')} s"))))
+        head = "".join(f"<tr><th style='text-align:left'>{k}</th><td>{escape(v)}</td></tr>" for k, v in facts)
+        settle = min(2.0, float(self.t_s[-1]) / 2)  # the default window, or the run's second half if shorter
+        from sensorless_ctrl.metrics import compute_metrics
+
+        metrics = compute_metrics(self, t_settle_s=settle, warn=False)
+        return f"<table>{head}</table>{metrics.html(self.joint_names)}"
+
     #: The figures :meth:`plot` draws, by name.
     PLOTS = ("joints", "errors", "torques", "estimation", "payload", "disturbance")
 

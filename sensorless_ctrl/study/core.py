@@ -98,6 +98,20 @@ class StudyResult:
     #: The paper's claims on a real actuator (:func:`~sensorless_ctrl.study.actuators.actuator_maps`).
     actuators: dict[str, Any] = field(default_factory=dict)
 
+    def _repr_html_(self) -> str:
+        """The verdicts over the identified conditions as a table, each claim in words (Jupyter shows it)."""
+        from html import escape
+
+        head = "<tr><th>claim</th><th>path</th><th>verdict</th><th>share of runs [95 % interval]</th><th>runs</th></tr>"
+        rows = [head]
+        for v in self.verdicts:
+            share = f"{v['fraction']:.2f} [{v['ci_low']:.2f}, {v['ci_high']:.2f}]"
+            cells = [str(v.get("statement", "")), str(v.get("path", "")), str(v.get("verdict", "")), share]
+            tds = "".join(f"<td>{escape(c, quote=False)}</td>" for c in cells)
+            rows.append(f"<tr>{tds}<td>{v.get('n', '')}</td></tr>")
+        where = escape(str(self.out_dir))
+        return f"<p>{escape(self.command)}: {self.wall_s:.0f} s; outputs in {where}</p><table>{''.join(rows)}</table>"
+
 
 def run_study(
     out_dir: str | Path,
