@@ -57,7 +57,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="alternating rounds, best of (default 3)")
     parser.add_argument("--bench", action="store_true", help="also time the whole benchmark and its actuator maps")
     args = parser.parse_args()
-    scenario = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml").with_overrides(
+    scenario = load_scenario(PAPER_SCENARIO_DIR / "gentle_circle_super_twisting.toml").with_overrides(
         {"duration_s": args.duration}
     )
     built = scenario.build()

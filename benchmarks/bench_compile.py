@@ -86,8 +86,10 @@ def engine_builds(lanes_list, repeat):
     from sensorless_ctrl.engine.compiled import build_sample_parts
     from sensorless_ctrl.symbolic.export import compile_objects
 
-    sta = load_scenario(PAPER_SCENARIO_DIR / "repro_circle_super_twisting.toml").with_overrides({"duration_s": 1.0})
-    do = load_scenario(PAPER_SCENARIO_DIR / "repro_circle_do_ctc.toml").with_overrides({"duration_s": 1.0})
+    sta = load_scenario(PAPER_SCENARIO_DIR / "paper_geometry_circle_super_twisting.toml").with_overrides(
+        {"duration_s": 1.0}
+    )
+    do = load_scenario(PAPER_SCENARIO_DIR / "paper_geometry_circle_do_ctc.toml").with_overrides({"duration_s": 1.0})
     b, d = sta.build(), do.build()
     slotine_li = _example("slotine_li", "UserSlotineLi")(b.robot, 1e-4)
     sets = [
@@ -124,8 +126,10 @@ def engine_builds(lanes_list, repeat):
 
 
 def law_sets():
-    sta = load_scenario(PAPER_SCENARIO_DIR / "repro_circle_super_twisting.toml").with_overrides({"duration_s": 1.0})
-    do = load_scenario(PAPER_SCENARIO_DIR / "repro_circle_do_ctc.toml").with_overrides({"duration_s": 1.0})
+    sta = load_scenario(PAPER_SCENARIO_DIR / "paper_geometry_circle_super_twisting.toml").with_overrides(
+        {"duration_s": 1.0}
+    )
+    do = load_scenario(PAPER_SCENARIO_DIR / "paper_geometry_circle_do_ctc.toml").with_overrides({"duration_s": 1.0})
     out = []
     for name, scenario in (("super-twisting + Levant", sta), ("DO-CTC + velocity sensor", do)):
         b = scenario.build()

@@ -22,8 +22,8 @@ from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR
 from sensorless_ctrl.symbolic.export import c_compiler
 
 SCENARIOS = {
-    "super-twisting + Levant": "repro_circle_super_twisting.toml",
-    "DO-CTC + velocity sensor": "repro_circle_do_ctc.toml",
+    "super-twisting + Levant": "paper_geometry_circle_super_twisting.toml",
+    "DO-CTC + velocity sensor": "paper_geometry_circle_do_ctc.toml",
 }
 
 

@@ -14,7 +14,7 @@ whose sample is too long to gain from compiling.
 
 **Closed loop.** On the compiled engine (``--engine``; the baseline also runs on the other engine,
 side by side), the paper's sensorless super-twisting scenarios on the paper's geometry
-(``repro_circle`` and ``repro_rose``, 10 s, Ts = 1e-4 s, position noise 1e-4 rad) with each
+(``paper_geometry_circle`` and ``paper_geometry_rose``, 10 s, Ts = 1e-4 s, position noise 1e-4 rad) with each
 estimator in place of the implicit Levant differentiator with Table 2 gains. Every family is run
 at the bound L that Table 2 implies (λ0 L / 1.1) times each factor of a small scan; per run:
 steady-state RMS and peak tracking error (after 3 s), IAE, reaching time (into the 5 mrad band),
@@ -157,7 +157,9 @@ _REFERENCE = {}
 
 def _paper_reference(robot):
     if "ref" not in _REFERENCE:
-        _REFERENCE["ref"] = load_scenario(PAPER_SCENARIO_DIR / "repro_circle_super_twisting.toml").build().reference
+        _REFERENCE["ref"] = (
+            load_scenario(PAPER_SCENARIO_DIR / "paper_geometry_circle_super_twisting.toml").build().reference
+        )
     return _REFERENCE["ref"]
 
 
@@ -289,7 +291,7 @@ def closed_loop_case(path: str, family: str, factor: float, duration: float, eng
     On the compiled engine each estimator compiles its own law (the plant's part is compiled once
     and linked into each: about 0.4 s a law); one that does not compile runs on the Python engine.
     """
-    scen = load_scenario(PAPER_SCENARIO_DIR / f"repro_{path}_super_twisting.toml")
+    scen = load_scenario(PAPER_SCENARIO_DIR / f"paper_geometry_{path}_super_twisting.toml")
     if duration < scen.data["duration_s"]:
         scen = scen.with_overrides({"duration_s": duration})
     built = scen.build(_BUILD_CACHE)
@@ -689,7 +691,7 @@ def explain(lines: list[dict], selection: dict) -> str:
         )
     diverged = [ln for ln in lines if ln["diverged"]]
     if diverged:
-        scen = load_scenario(PAPER_SCENARIO_DIR / "repro_circle_super_twisting.toml").data["plant"]["payload"]
+        scen = load_scenario(PAPER_SCENARIO_DIR / "paper_geometry_circle_super_twisting.toml").data["plant"]["payload"]
         steps = [t for t, a, b in zip(scen["times_s"][1:], scen["masses_kg"], scen["masses_kg"][1:], strict=False)
                  if b > a]  # fmt: skip
         after = [ln for ln in diverged if any(0.0 <= ln["diverged_at_s"] - t <= 0.5 for t in steps)]

@@ -42,7 +42,7 @@ def timed(fn, *args, repeat=1, **kw):
 def per_step(duration: float) -> dict[str, float]:
     """µs per step of both engines on both paper controllers (the compiled library built first)."""
     out = {}
-    for name in ("paper_circle_super_twisting.toml", "paper_circle_do_ctc.toml"):
+    for name in ("gentle_circle_super_twisting.toml", "gentle_circle_do_ctc.toml"):
         scen = load_scenario(PAPER_SCENARIO_DIR / name).with_overrides({"duration_s": duration})
         b, d = scen.build(), scen.data
         call = (b.plant, b.observer, b.controller, b.reference, d["duration_s"])
@@ -99,7 +99,7 @@ def main() -> None:
     os.environ["SENSORLESS_CTRL_CACHE"] = tempfile.mkdtemp(prefix="sc-engine-cache-")
     print(f"paper circle, {args.duration:g} s at h = Ts = 1e-4 s (best of 2 python runs, of 5 compiled runs)")
     print(f"{'case':<44}{'wall [s]':>10}{'µs/step':>10}{'realtime x':>12}")
-    for name in ("paper_circle_super_twisting.toml", "paper_circle_do_ctc.toml"):
+    for name in ("gentle_circle_super_twisting.toml", "gentle_circle_do_ctc.toml"):
         scen = load_scenario(PAPER_SCENARIO_DIR / name).with_overrides({"duration_s": args.duration})
         b, d = scen.build(), scen.data
         call = (b.plant, b.observer, b.controller, b.reference, d["duration_s"])
@@ -121,10 +121,10 @@ def main() -> None:
         if d["controller"]["name"] == "super_twisting":
             nudged = simulate(*call, **{**kw, "q0": b.q0 + 1e-15})
             print(f"{'  python vs python(q0 + 1e-15) [rad]':<44}{np.abs(py.q - nudged.q).max():10.2e}")
-    scen = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml").with_overrides(
+    scen = load_scenario(PAPER_SCENARIO_DIR / "gentle_circle_super_twisting.toml").with_overrides(
         {"duration_s": args.duration, "engine": "compiled"}
     )
-    vary = [parse_vary("plant.payload.masses_kg[1]=0:1")]
+    vary = [parse_vary("plant.payload.masses_kg.2=0:1")]
     print(f"sweep of {args.sweep_runs} runs ({args.duration:g} s each, compiled engine, cached library)")
     rates = {}
     for workers in (1, 2):

@@ -28,7 +28,7 @@ COMMANDS = {
     "bench": ["bench", "--duration", "2", "--engine", "python", "--no-animation", "--quiet", "--workers", "2"],
     "sweep": [
         "sweep",
-        str(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml"),
+        str(PAPER_SCENARIO_DIR / "gentle_circle_super_twisting.toml"),
         "--n",
         "8",
         "--duration",

@@ -37,7 +37,7 @@ CHILD = textwrap.dedent(
     from sensorless_ctrl.metrics import compute_metrics
 
     duration, engine = float(sys.argv[1]), sys.argv[2]
-    scenario = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml").with_overrides(
+    scenario = load_scenario(PAPER_SCENARIO_DIR / "gentle_circle_super_twisting.toml").with_overrides(
         {"duration_s": duration, "engine": "compiled" if engine == "streamed" else "python"}
     )
     start = time.perf_counter()

@@ -51,7 +51,7 @@ from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
 from sensorless_ctrl.simulate import prepare_run, simulate
 from sensorless_ctrl.sweep import parse_vary, run_sweep
 
-VARY = ["plant.payload.masses_kg[1]=0:1.5", "plant.mass_factors[1]=0.9:1.1"]
+VARY = ["plant.payload.masses_kg.2=0:1.5", "plant.mass_factors.2=0.9:1.1"]
 
 
 def best_of(fn, repeat: int) -> float:
@@ -74,7 +74,7 @@ def main() -> None:
     sections = {int(x) for x in args.sections.split(",") if x.strip()}
     cache = tempfile.mkdtemp(prefix="sc-engine-cache-")
     os.environ["SENSORLESS_CTRL_CACHE"] = cache
-    scen = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml").with_overrides(
+    scen = load_scenario(PAPER_SCENARIO_DIR / "gentle_circle_super_twisting.toml").with_overrides(
         {"duration_s": args.duration, "engine": "compiled"}
     )
     b, d = scen.build(), scen.data

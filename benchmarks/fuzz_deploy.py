@@ -40,8 +40,8 @@ def _scenarios() -> dict[str, object]:
         }
     )
     return {
-        "super-twisting + Levant": PAPER_SCENARIO_DIR / "repro_circle_super_twisting.toml",
-        "DO-CTC + velocity sensor": PAPER_SCENARIO_DIR / "repro_circle_do_ctc.toml",
+        "super-twisting + Levant": PAPER_SCENARIO_DIR / "paper_geometry_circle_super_twisting.toml",
+        "DO-CTC + velocity sensor": PAPER_SCENARIO_DIR / "paper_geometry_circle_do_ctc.toml",
         "3-DOF arm, continuous joint": arm,
     }
 

@@ -43,7 +43,7 @@ Defaults are read from the classes that use them (e.g. a pulse's width from
 ```python
 from sensorless_ctrl.scenario import load_scenario
 
-scenario = load_scenario("benchmarks/scenarios/paper_circle_super_twisting.toml")
+scenario = load_scenario("benchmarks/scenarios/gentle_circle_super_twisting.toml")
 scenario.spec.plant.noise.amplitude          # typed and immutable (pydantic models)
 short = scenario.with_overrides({"duration_s": 1.0, "plant.payload.masses_kg": [0.0, 0.5, 0.2]})
 result = short.run()                         # build the parts and simulate

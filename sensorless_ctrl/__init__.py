@@ -87,7 +87,7 @@ from sensorless_ctrl.references import (
 )
 from sensorless_ctrl.robot import Robot, load_robot
 from sensorless_ctrl.run import Run
-from sensorless_ctrl.scenario import Scenario, load_scenario, paper_scenarios
+from sensorless_ctrl.scenario import Scenario, gentle_scenarios, load_scenario, paper_geometry_scenarios
 from sensorless_ctrl.simulate import SimulationResult, simulate
 
 __version__ = "0.1.0"
@@ -154,12 +154,13 @@ __all__ = [
     "UnknownNameError",
     "VelocitySensor",
     "compute_metrics",
+    "gentle_scenarios",
     "load_robot",
     "load_scenario",
     "make_reference",
     "observer_label",
     "paper_disturbance",
-    "paper_scenarios",
+    "paper_geometry_scenarios",
     "run_on_engine",
     "simulate",
 ]

@@ -1,5 +1,8 @@
 """Animations of runs: the arm moving, the reference path, the traced tool path, a readout.
 
+The readout shows the time, the tool's position error (what a task-space law controls) and the
+largest joint error.
+
 Drawn with matplotlib (3D axes) and written by its pillow writer (GIF) or ffmpeg (MP4). The
 arm is drawn from its description's visual geometry (else its collision geometry) where Pinocchio
 can load it (primitives: cylinders, boxes, spheres, capsules; meshes, thinned to at most
@@ -336,6 +339,8 @@ class Animator:
             ax = fig.add_subplot(1, len(runs), i + 1, projection="3d")
             ref = tool_positions(robot, r.qd[idx])
             panel = {"ax": ax, "run": r, "tool": tool_positions(robot, r.q[idx]), "data": robot.model.createData()}
+            # the tool's position error at each frame [mm], what a task-space law controls
+            panel["tool_error_mm"] = 1e3 * np.linalg.norm(ref - panel["tool"], axis=1)
             ax.plot(*ref.T, color="tab:green", lw=1.0, ls="--", label="reference")
             panel["trace"] = ax.plot([], [], [], color="tab:red", lw=1.2, label="tool")[0]
             panel["stick"] = ax.plot([], [], [], "o-", color="0.2", lw=2.0, ms=3)[0]
@@ -380,7 +385,8 @@ class Animator:
                 p["mesh"].set_verts(polys)
                 p["mesh"].set_facecolor(self._colors)
             err = float(np.abs(p["run"].e[k]).max())
-            p["readout"].set_text(f"t = {self.t[k]:5.2f} s\nmax|e| = {err:.1e} rad")
+            tool = float(p["tool_error_mm"][frame])
+            p["readout"].set_text(f"t = {self.t[k]:5.2f} s\n|e tool| = {tool:.2g} mm\nmax|e joint| = {err:.1e} rad")
             artists += [p["stick"], p["tip"], p["trace"], p["mesh"], p["readout"]]
         return artists
 

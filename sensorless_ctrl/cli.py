@@ -558,7 +558,7 @@ def _add_sweep(sub: Any) -> None:
         action="append",
         default=[],
         metavar="KEY=LOW:HIGH",
-        help="a scenario key to vary, e.g. plant.payload.masses_kg[1]=0:1 (repeatable)",
+        help="a scenario key to vary, e.g. plant.payload.masses_kg.2=0:1 (repeatable)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the sampling and of the runs' noise")
     p.add_argument("--workers", type=_workers, default=None, help="local processes: 1 to the cores, or auto (default)")

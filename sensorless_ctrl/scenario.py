@@ -13,6 +13,7 @@ import copy
 import functools
 import inspect
 import json
+import re
 import tomllib
 from collections.abc import Callable, Mapping, MutableMapping, Sequence
 from dataclasses import dataclass
@@ -68,9 +69,10 @@ __all__ = [
     "BuiltScenario",
     "Scenario",
     "ScenarioFile",
+    "gentle_scenarios",
     "json_schema",
     "load_scenario",
-    "paper_scenarios",
+    "paper_geometry_scenarios",
 ]
 
 T = TypeVar("T")
@@ -690,10 +692,28 @@ def load_scenario(path: str | Path) -> Scenario:
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise ScenarioError(f"scenario file {str(path)!r} does not exist") from None
+        raise ScenarioError(f"scenario file {str(path)!r} does not exist{_renamed(path)}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"cannot read scenario file {str(path)!r}: {exc}") from None
     return _parse_scenario(text, str(path))
+
+
+#: The bundled scenarios' former names: ``paper_*`` were the gentle examples, ``repro_*`` the paper's geometry.
+_FORMER = re.compile(r"^(paper|repro)_(circle|rose)_(super_twisting|do_ctc)\.toml$")
+
+
+def _renamed(path: Path) -> str:
+    """The hint for a former name of a bundled scenario ('' for any other file)."""
+    match = _FORMER.match(path.name)
+    if not match:
+        return ""
+    kind, rest = match.group(1), f"{match.group(2)}_{match.group(3)}.toml"
+    new = f"gentle_{rest}" if kind == "paper" else f"paper_geometry_{rest}"
+    what = "the gentle example" if kind == "paper" else "the paper's geometry"
+    return (
+        f": the bundled scenarios were renamed for what they are, and {path.name} ({what}) is now {new} "
+        f"(gentle_*.toml: gentle example paths; paper_geometry_*.toml: the paper's geometry), in {PAPER_SCENARIO_DIR}"
+    )
 
 
 def _is_path(name: str) -> bool:
@@ -768,6 +788,11 @@ def _parse_scenario(text: str, source: str) -> Scenario:
     return scenario
 
 
-def paper_scenarios() -> list[Path]:
-    """The paper's scenario files: both paths × both controllers."""
-    return sorted(PAPER_SCENARIO_DIR.glob("paper_*.toml"))
+def gentle_scenarios() -> list[Path]:
+    """The gentle example scenario files (gentle paths, not the paper's geometry): both paths × both controllers."""
+    return sorted(PAPER_SCENARIO_DIR.glob("gentle_*.toml"))
+
+
+def paper_geometry_scenarios() -> list[Path]:
+    """The scenario files on the paper's geometry (the study's): both paths × both controllers."""
+    return sorted(PAPER_SCENARIO_DIR.glob("paper_geometry_*.toml"))

@@ -14,6 +14,7 @@ existing Dask distributed cluster (``pip install 'sensorless-ctrl[cluster]'``).
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import json
 import os
@@ -47,7 +48,10 @@ from sensorless_ctrl.scenario import Scenario
 
 __all__ = ["Variation", "check_scheduler", "parse_vary", "plan_sweep", "run_sweep", "summarize"]
 
-_KEY = re.compile(r"^([A-Za-z_][A-Za-z0-9_.]*?)(?:\[(\d+)\])?$")
+#: A varied key: dotted names, a list's element by its number from 1 (``plant.mass_factors.2``: joint 2).
+_KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(?:\.(?:[A-Za-z_][A-Za-z0-9_]*|[1-9][0-9]*))*$")
+#: The former 0-based form ``KEY[i]``, refused with the key it now reads as.
+_ZERO_BASED = re.compile(r"\[(\d+)\]")
 
 
 @dataclass(frozen=True)
@@ -55,7 +59,8 @@ class Variation:
     """One varied scenario key.
 
     Attributes:
-        key: Dotted scenario key, optionally with a list index, e.g. ``plant.payload.masses_kg[1]``.
+        key: Dotted scenario key; a list's element is its number from 1, as joints are numbered,
+            e.g. ``plant.mass_factors.2`` (joint 2) or ``plant.payload.masses_kg.2``.
         low: Lower end of the range.
         high: Upper end of the range (> low).
     """
@@ -68,7 +73,7 @@ class Variation:
 def parse_vary(text: str) -> Variation:
     """Parse ``KEY=LOW:HIGH``."""
     if "=" not in text or ":" not in text.split("=", 1)[1]:
-        raise InvalidParameterError("variation", text, "KEY=LOW:HIGH, e.g. plant.payload.masses_kg[1]=0:1")
+        raise InvalidParameterError("variation", text, "KEY=LOW:HIGH, e.g. plant.payload.masses_kg.2=0:1")
     key, rng = text.split("=", 1)
     lo_text, hi_text = rng.split(":", 1)
     try:
@@ -77,31 +82,71 @@ def parse_vary(text: str) -> Variation:
         raise InvalidParameterError("variation", text, "numbers LOW and HIGH in KEY=LOW:HIGH") from None
     if not (np.isfinite(low) and np.isfinite(high)) or not high > low:
         raise InvalidParameterError("variation", text, "a non-empty range LOW:HIGH with LOW < HIGH")
-    if not _KEY.match(key.strip()):
-        raise InvalidParameterError("variation", text, "a dotted scenario key, optionally with [index]")
-    return Variation(key.strip(), low, high)
+    key = key.strip()
+    if _ZERO_BASED.search(key):
+        numbered = _ZERO_BASED.sub(lambda m: f".{int(m.group(1)) + 1}", key)
+        raise InvalidParameterError(
+            "variation",
+            text,
+            f"a list's element numbered from 1, as joints are, and written KEY.N: {key} (from 0) is {numbered}",
+        )
+    if not _KEY.match(key):
+        raise InvalidParameterError(
+            "variation", text, "a dotted scenario key, a list's element by its number from 1 (KEY.N)"
+        )
+    return Variation(key, low, high)
 
 
 def _override(scenario: Scenario, key: str, value: float) -> dict[str, Any]:
-    """The override that sets ``key`` (maybe indexed) to ``value``; raises if the key does not exist."""
-    match = _KEY.match(key)
-    assert match is not None
-    dotted, index = match.group(1), match.group(2)
+    """The override that sets ``key`` to ``value``; raises if the key does not exist or is not a number.
+
+    A key through a list (``plant.mass_factors.2``, ``plant.disturbance.1.amplitude_nm``) overrides
+    the whole list, a copy with that one element changed.
+    """
+    parts = key.split(".")
     node: Any = scenario.data
-    for part in dotted.split("."):
+    first_list: int | None = None
+    root: Any = None
+    for i, part in enumerate(parts):
+        where = ".".join(parts[:i]) or "the scenario"
+        if isinstance(node, list):
+            if not part.isdigit():
+                raise ScenarioError(f"variation {key}: {where!r} is a list; number its elements from 1 ({where}.1)")
+            n = int(part)
+            if not 1 <= n <= len(node):
+                raise ScenarioError(
+                    f"variation {key}: {where!r} is not a list with an element {n} (it has elements 1 to "
+                    f"{len(node)}: {node!r})"
+                )
+            if first_list is None:
+                first_list, root = i, copy.deepcopy(node)
+                node = root
+            if i == len(parts) - 1:
+                node[n - 1] = _number_at(key, node[n - 1], value)
+            else:
+                node = node[n - 1]
+            continue
         if not isinstance(node, dict) or part not in node:
-            raise ScenarioError(f"variation {key}: the scenario has no key {dotted!r}")
-        node = node[part]
-    if index is None:
-        if isinstance(node, list | dict) or isinstance(node, bool) or node is None:
-            raise ScenarioError(f"variation {key}: {dotted!r} is not a number (it is {node!r}); index a list with [i]")
-        return {dotted: value}
-    i = int(index)
-    if not isinstance(node, list) or i >= len(node):
-        raise ScenarioError(f"variation {key}: {dotted!r} is not a list with an element {i} (it is {node!r})")
-    new = list(node)
-    new[i] = value
-    return {dotted: new}
+            if part.isdigit():
+                raise ScenarioError(f"variation {key}: {where!r} is not a list (it is {node!r})")
+            raise ScenarioError(f"variation {key}: the scenario has no key {'.'.join(parts[: i + 1])!r}")
+        if i == len(parts) - 1:
+            if first_list is None:
+                _number_at(key, node[part], value)
+                return {key: value}
+            node[part] = _number_at(key, node[part], value)
+        else:
+            node = node[part]
+    assert first_list is not None
+    return {".".join(parts[:first_list]): root}
+
+
+def _number_at(key: str, old: Any, value: float) -> float:
+    """``value``, if what ``key`` replaces is a number (raises otherwise)."""
+    if isinstance(old, list | dict) or isinstance(old, bool) or old is None:
+        hint = "; take one of its elements, numbered from 1 (KEY.1)" if isinstance(old, list) else ""
+        raise ScenarioError(f"variation {key}: {key!r} is not a number (it is {old!r}){hint}")
+    return value
 
 
 def plan_sweep(
@@ -637,6 +682,9 @@ def summarize(out: Path, plan: Sequence[dict[str, Any]], variations: Sequence[Va
         band = [r["metrics"]["band_rad"] for r in ok]
         left = [any(p is None or p > b for p in r["metrics"]["peak_after"]) for r, b in zip(ok, band)]
         entry = {
+            # as runs.csv names it: the scenario's position on the command line (from 0) and its name
+            "scenario": recs[0]["scenario"],
+            "name": recs[0]["name"],
             "runs": len(recs),
             "failed": sum(1 for r in recs if r["metrics"] is None),
             "diverged_share": sum(1 for r in recs if r.get("diverged")) / len(recs),
@@ -711,11 +759,17 @@ def _label(name: str, width: int = 16) -> str:
 
 
 def _write_summary_csv(path: Path, summary: dict[str, Any]) -> None:
-    lines = ["scenario,statistic,joint,value"]
-    for key, entry in summary["scenarios"].items():
+    import csv
+    import io
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["scenario", "name", "statistic", "joint", "value"])  # scenario and name as in runs.csv
+    for entry in summary["scenarios"].values():
+        label = [entry["scenario"], entry["name"]]
         for stat in ("iae_mean", "iae_median", "iae_p95", "iae_worst"):
             for j, value in enumerate(entry.get(stat, [])):
-                lines.append(f"{key},{stat},j{j + 1},{value:.9g}")
+                w.writerow([*label, stat, f"j{j + 1}", f"{value:.9g}"])
         for name, stats in entry.get("metrics", {}).items():
             if name == "iae" or not stats:
                 continue  # the IAE's rows are above
@@ -723,11 +777,11 @@ def _write_summary_csv(path: Path, summary: dict[str, Any]) -> None:
                 values = stats[stat]
                 joints = ["tool"] if name.startswith("tool_") else [f"j{j + 1}" for j in range(len(values))]
                 for joint, value in zip(joints, values):
-                    lines.append(f"{key},{name}_{stat},{joint},{'' if value is None else format(value, '.9g')}")
+                    w.writerow([*label, f"{name}_{stat}", joint, "" if value is None else format(value, ".9g")])
         for stat in ("diverged_share", "failed_share", "left_band_share"):
-            lines.append(f"{key},{stat},,{entry[stat]:.6g}")
+            w.writerow([*label, stat, "", f"{entry[stat]:.6g}"])
     tmp = path.with_name(path.name + ".part")
-    tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    tmp.write_text(buf.getvalue(), encoding="utf-8")
     tmp.replace(path)
 
 

@@ -33,7 +33,7 @@ ARMATURE = (0.02, 0.03, 0.02, 0.01, 0.005)
 
 
 def _do_ctc(duration_s: float = 0.3):
-    return load_scenario(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml").with_overrides({"duration_s": duration_s})
+    return load_scenario(PAPER_SCENARIO_DIR / "gentle_circle_do_ctc.toml").with_overrides({"duration_s": duration_s})
 
 
 def _run(plant, built, duration_s, engine, seed=1):
@@ -427,7 +427,7 @@ def test_chattering_of_a_known_sinusoid_is_its_amplitude_frequency_and_power():
 @needs_cc
 def test_a_lagging_drive_makes_the_sensorless_loop_chatter_more():
     """The phenomenon the drive is for: super-twisting on a 2 ms lag and a sample of delay oscillates."""
-    scenario = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml").with_overrides(
+    scenario = load_scenario(PAPER_SCENARIO_DIR / "gentle_circle_super_twisting.toml").with_overrides(
         {"duration_s": 1.0, "engine": "compiled"}
     )
     ideal = scenario.run()

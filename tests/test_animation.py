@@ -28,7 +28,9 @@ def catalyst():
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory):
     """0.4 s of the paper's sensorless circle, saved and loaded back."""
-    scen = sc.load_scenario(Path(sc.__file__).parent / "data" / "scenarios" / "repro_circle_super_twisting.toml")
+    scen = sc.load_scenario(
+        Path(sc.__file__).parent / "data" / "scenarios" / "paper_geometry_circle_super_twisting.toml"
+    )
     result = scen.with_overrides({"duration_s": 0.4}).run()
     path = tmp_path_factory.mktemp("anim") / "run.npz"
     result.save(path)
@@ -111,6 +113,11 @@ def test_drawn_tool_tip_is_where_forward_kinematics_puts_it(catalyst, short_run,
         assert np.linalg.norm(_tip_pixel(animator, panel) - _projected(panel, fk)) < 2.0 * dpi_scale
     readout = animator.panels[0]["readout"].get_text()
     assert re.search(rf"t = +{result.t_s[k]:.2f} s", readout)
+    # the tool's position error, from Pinocchio's forward kinematics of the reference here
+    pin.forwardKinematics(model, data, result.qd[k])
+    ref = pin.updateFramePlacement(model, data, model.getFrameId(catalyst.tool_frame)).translation
+    assert f"|e tool| = {1e3 * np.linalg.norm(ref - fk):.2g} mm" in readout
+    assert f"max|e joint| = {np.abs(result.e[k]).max():.1e} rad" in readout
 
 
 def test_gif_is_written_decimated_and_small(short_run, tmp_path):

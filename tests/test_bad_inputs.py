@@ -20,8 +20,8 @@ from sensorless_ctrl.cli import main
 from sensorless_ctrl.result import SimulationResult
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
 
-DO = PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml"
-STA = PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml"
+DO = PAPER_SCENARIO_DIR / "gentle_circle_do_ctc.toml"
+STA = PAPER_SCENARIO_DIR / "gentle_circle_super_twisting.toml"
 DO_TEXT = DO.read_text(encoding="utf-8")
 STA_TEXT = STA.read_text(encoding="utf-8")
 
@@ -212,9 +212,9 @@ CLI_CASES = [
     ),
     (
         "sweep-vary-index",
-        lambda f: ["sweep", str(DO), "--n", "2", "--vary", "plant.mass_factors[9]=0:1", "--out", at(f, "s")],
+        lambda f: ["sweep", str(DO), "--n", "2", "--vary", "plant.mass_factors.10=0:1", "--out", at(f, "s")],
         2,
-        "element 9",
+        "element 10",
     ),
     ("sweep-lanes", lambda f: ["sweep", str(DO), "--n", "2", "--lanes", "3", "--out", at(f, "s")], 2, "--lanes"),
     ("sweep-histories", lambda f: ["sweep", str(DO), "--n", "2", "--histories", "-1", "--out", at(f, "s")], 2, "hist"),

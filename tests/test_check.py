@@ -187,7 +187,7 @@ def test_computed_torque_defaults_hold_the_payload_on_a_long_arm():
 
 
 def test_the_catalyst_keeps_the_paper_gains():
-    b = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml").build()
+    b = load_scenario(PAPER_SCENARIO_DIR / "gentle_circle_super_twisting.toml").build()
     assert b.controller.describe()["a"] == [40.0] * 5 and b.controller.describe()["b"] == [150.0] * 5
     assert b.observer.describe()["L"] == [15.0, 5.0, 5.0, 5.0, 15.0]
 

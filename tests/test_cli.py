@@ -136,7 +136,7 @@ def test_no_overwrite_without_force(bench_dirs, capsys):
 
 def test_run_command(tmp_path, capsys):
     out = tmp_path / "run"
-    argv = ["run", str(PAPER_SCENARIO_DIR / "paper_rose_do_ctc.toml"), "--out", str(out), "--duration", "0.3"]
+    argv = ["run", str(PAPER_SCENARIO_DIR / "gentle_rose_do_ctc.toml"), "--out", str(out), "--duration", "0.3"]
     code = main([*argv, "--quiet", "--csv"])
     assert code == 0
     for name in ("result.npz", "result.csv", "metrics.json", "figures/joints.png", "figures/errors.png"):
@@ -152,7 +152,7 @@ def test_run_command(tmp_path, capsys):
     # the last line names the engine that ran (a 0.3 s run steps its plant on Pinocchio)
     assert f"simulated ({res.meta['engine']} engine)" in out_text.strip().splitlines()[-1]
     assert res.meta["engine"] != "python" or res.meta["plant_step"] == "numpy"
-    assert main(["run", str(PAPER_SCENARIO_DIR / "paper_rose_do_ctc.toml"), "--out", str(out), "--quiet"]) == 2
+    assert main(["run", str(PAPER_SCENARIO_DIR / "gentle_rose_do_ctc.toml"), "--out", str(out), "--quiet"]) == 2
     # Light by default: no CSV; --csv-every N keeps every N-th sample of it (the npz keeps them all).
     light = tmp_path / "light"
     assert main([*argv[:3], str(light), *argv[4:], "--quiet"]) == 0
@@ -240,7 +240,7 @@ def test_workers_auto_is_every_core():
 def test_paths_that_cannot_be_used_give_one_line(tmp_path, capsys):
     """--out /proc/x gave FileNotFoundError, sweep --out onto a file FileExistsError, reference --out onto a
     folder IsADirectoryError, and a URDF without joints 'max() arg is an empty sequence'."""
-    scenario = str(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml")
+    scenario = str(PAPER_SCENARIO_DIR / "gentle_circle_do_ctc.toml")
     afile, adir = tmp_path / "afile", tmp_path / "adir"
     afile.write_text("")
     adir.mkdir()
@@ -258,7 +258,7 @@ def test_paths_that_cannot_be_used_give_one_line(tmp_path, capsys):
 
 
 def test_a_failed_run_leaves_no_staging_folder(tmp_path, capsys):
-    scenario = str(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml")
+    scenario = str(PAPER_SCENARIO_DIR / "gentle_circle_do_ctc.toml")
     assert main(["run", scenario, "--duration", "1e9", "--out", str(tmp_path / "r"), "--quiet"]) == 2
     assert "fits in memory" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []  # neither r nor .r.partial-PID
@@ -278,7 +278,7 @@ def test_reference_shows_the_ik_progress_unless_quiet(tmp_path, capsys):
 def test_run_says_when_it_compiles(tmp_path, capsys, monkeypatch):
     """On a cold cache the compiled engine's build is a line before and after, not a silent wait."""
     monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path / "cache"))
-    argv = ["run", str(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml"), "--duration", "0.02"]
+    argv = ["run", str(PAPER_SCENARIO_DIR / "gentle_circle_super_twisting.toml"), "--duration", "0.02"]
     assert main([*argv, "--engine", "compiled", "--out", str(tmp_path / "cold")]) == 0
     err = capsys.readouterr().err
     assert "compiling the rollout of super_twisting and its plant (once: the cache keeps it)" in err

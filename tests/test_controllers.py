@@ -81,7 +81,7 @@ def test_chen_observer_follows_a_slow_sinusoid(catalyst):
 
 
 def test_paper_circle_sensorless_inside_band_after_1_25_s():
-    scen = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml").with_overrides({"duration_s": 4.0})
+    scen = load_scenario(PAPER_SCENARIO_DIR / "gentle_circle_super_twisting.toml").with_overrides({"duration_s": 4.0})
     res = scen.run()
     after = res.t_s >= 1.25
     # Payload steps to 1 kg at 2 s and a torque pulse hits at 3 s: the error stays within 5 mrad.

@@ -68,7 +68,9 @@ def assert_standalone(folder: Path):
 
 
 @pytest.mark.parametrize(
-    "scenario", ["repro_circle_super_twisting.toml", "repro_circle_do_ctc.toml"], ids=["super-twisting", "do-ctc"]
+    "scenario",
+    ["paper_geometry_circle_super_twisting.toml", "paper_geometry_circle_do_ctc.toml"],
+    ids=["super-twisting", "do-ctc"],
 )
 def test_paper_controllers_replay_the_simulations_torques(scenario, tmp_path):
     package = deploy(PAPER_SCENARIO_DIR / scenario, tmp_path / "pkg", record_s=0.3)
@@ -140,8 +142,8 @@ def test_a_users_law_deploys_and_replays(tmp_path):
 
 
 def test_a_recording_of_another_robot_or_sensor_is_refused(tmp_path):
-    cat = deploy(PAPER_SCENARIO_DIR / "repro_circle_super_twisting.toml", tmp_path / "cat", record_s=0.05)
-    do = deploy(PAPER_SCENARIO_DIR / "repro_circle_do_ctc.toml", tmp_path / "do", record_s=0.05)
+    cat = deploy(PAPER_SCENARIO_DIR / "paper_geometry_circle_super_twisting.toml", tmp_path / "cat", record_s=0.05)
+    do = deploy(PAPER_SCENARIO_DIR / "paper_geometry_circle_do_ctc.toml", tmp_path / "do", record_s=0.05)
     other = deploy(
         Scenario.from_dict(
             {
@@ -170,7 +172,7 @@ def test_a_recording_of_another_robot_or_sensor_is_refused(tmp_path):
 @pytest.mark.skipif(shutil.which("make") is None, reason="no make")
 def test_the_makefile_builds_the_package_as_the_python_build_does(tmp_path, capsys):
     out = tmp_path / "pkg"
-    argv = ["deploy", str(PAPER_SCENARIO_DIR / "repro_circle_super_twisting.toml"), "--out", str(out)]
+    argv = ["deploy", str(PAPER_SCENARIO_DIR / "paper_geometry_circle_super_twisting.toml"), "--out", str(out)]
     assert main([*argv, "--record-s", "0.1", "--no-build"]) == 0
     assert not (out / "replay").exists()
     proc = subprocess.run(["make"], cwd=out, capture_output=True, text=True, check=False)
@@ -185,7 +187,7 @@ def test_the_makefile_builds_the_package_as_the_python_build_does(tmp_path, caps
 
 def test_bad_requests_are_refused_clearly(tmp_path, capsys):
     with pytest.raises(InvalidParameterError, match="record_s"):
-        deploy(PAPER_SCENARIO_DIR / "repro_circle_super_twisting.toml", tmp_path / "x", record_s=-1.0)
+        deploy(PAPER_SCENARIO_DIR / "paper_geometry_circle_super_twisting.toml", tmp_path / "x", record_s=-1.0)
     truth = Scenario.from_dict(
         {
             "duration_s": 0.05,

@@ -39,8 +39,8 @@ from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
 from sensorless_ctrl.symbolic.export import c_compiler
 
 DATA = Path(__file__).parent / "data"
-STA = PAPER_SCENARIO_DIR / "repro_circle_super_twisting.toml"
-DO = PAPER_SCENARIO_DIR / "repro_circle_do_ctc.toml"
+STA = PAPER_SCENARIO_DIR / "paper_geometry_circle_super_twisting.toml"
+DO = PAPER_SCENARIO_DIR / "paper_geometry_circle_do_ctc.toml"
 
 pytestmark = pytest.mark.skipif(c_compiler() is None, reason="no C compiler")
 

@@ -482,14 +482,14 @@ def test_plugin_on_the_command_line_list_export_and_errors(tmp_path, capsys, mon
 def test_a_plugin_scenario_sweeps_on_two_workers(tmp_path):
     scenario = _project(tmp_path / "p")
     out = _cli(
-        "sweep", scenario, "--vary", "plant.payload.masses_kg[1]=0:1", "--n", "4", "--workers", "2",
+        "sweep", scenario, "--vary", "plant.payload.masses_kg.2=0:1", "--n", "4", "--workers", "2",
         "--out", "sw", cwd=tmp_path / "p",
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
     rows = list(csv.DictReader((tmp_path / "p" / "sw" / "runs.csv").open()))
     assert len(rows) == 4 and all(r["error"] == "" for r in rows)
     assert {"iae_j1", "peak_after_j3", "tool_rms_after_mm", "convergence_time_s_j2"} <= set(rows[0])
-    assert len({r["plant.payload.masses_kg[1]"] for r in rows}) == 4
+    assert len({r["plant.payload.masses_kg.2"] for r in rows}) == 4
     summary = json.loads((tmp_path / "p" / "sw" / "summary.json").read_text())
     entry = next(iter(summary["scenarios"].values()))
     assert {"rms_after", "tool_peak_after_mm", "tv_tau"} <= set(entry["metrics"])

@@ -32,7 +32,7 @@ H = 1e-4
 
 
 def _do_ctc(duration_s: float):
-    return load_scenario(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml").with_overrides({"duration_s": duration_s})
+    return load_scenario(PAPER_SCENARIO_DIR / "gentle_circle_do_ctc.toml").with_overrides({"duration_s": duration_s})
 
 
 def _plant_rk4(plant, q0, tau, duration, h, z0):

@@ -27,7 +27,7 @@ def paper(name, **overrides):
 
 
 def test_do_ctc_agrees_to_1e_8():
-    py, comp = both(paper("paper_circle_do_ctc.toml"))
+    py, comp = both(paper("gentle_circle_do_ctc.toml"))
     assert np.abs(py.q - comp.q).max() < 1e-8
     assert np.abs(py.tau - comp.tau).max() < 1e-6
     np.testing.assert_allclose(comp.controller_state, py.controller_state, atol=1e-8)
@@ -37,7 +37,7 @@ def test_do_ctc_agrees_to_1e_8():
 
 
 def test_super_twisting_with_true_state_agrees_to_1e_8():
-    py, comp = both(paper("paper_rose_super_twisting.toml", **{"observer.name": "true_state"}))
+    py, comp = both(paper("gentle_rose_super_twisting.toml", **{"observer.name": "true_state"}))
     assert np.abs(py.q - comp.q).max() < 1e-8
 
 
@@ -47,7 +47,7 @@ def test_sensorless_loop_agrees_until_its_own_sensitivity_takes_over():
     The Python engine against itself started 1e-15 rad away drifts as far as the compiled engine
     does from it; before that drift builds up (the first 20 ms) the engines agree to 1e-8.
     """
-    scen = paper("paper_circle_super_twisting.toml")
+    scen = paper("gentle_circle_super_twisting.toml")
     py, comp = both(scen)
     b = scen.build()
     d = scen.data
@@ -65,14 +65,14 @@ def test_sensorless_loop_agrees_until_its_own_sensitivity_takes_over():
 
 
 def test_ts_multiple_of_h_and_payload_switch_mid_sample():
-    scen = paper("paper_circle_do_ctc.toml", **{"Ts_s": 2e-4, "plant.payload.times_s": [0.0, 0.30015, 0.6]})
+    scen = paper("gentle_circle_do_ctc.toml", **{"Ts_s": 2e-4, "plant.payload.times_s": [0.0, 0.30015, 0.6]})
     py, comp = both(scen)
     assert np.abs(py.q - comp.q).max() < 1e-8
 
 
 def test_saturation_and_friction_in_compiled_engine():
     scen = paper(
-        "paper_circle_do_ctc.toml",
+        "gentle_circle_do_ctc.toml",
         **{
             "plant.saturate": True,
             "plant.friction.enabled": True,
@@ -87,7 +87,7 @@ def test_saturation_and_friction_in_compiled_engine():
 
 
 def test_cache_reuses_the_library():
-    b = paper("paper_rose_do_ctc.toml").build()
+    b = paper("gentle_rose_do_ctc.toml").build()
     first = get_engine(b.plant, b.observer, b.controller, 1e-4, 1)
     again = get_engine(b.plant, b.observer, b.controller, 1e-4, 1)
     assert again.compile_s == 0.0
@@ -101,7 +101,7 @@ def test_cache_reuses_the_library():
 
 def test_one_library_serves_every_mass_perturbation():
     """Two plants with different link masses: one compile, and each run matches the Python engine."""
-    base = paper("paper_circle_do_ctc.toml", duration_s=0.3)
+    base = paper("gentle_circle_do_ctc.toml", duration_s=0.3)
     for factors in ([1.0] * 5, [1.2, 0.8, 1.1, 0.9, 1.3]):
         py, comp = both(base.with_overrides({"plant.mass_factors": factors}))
         assert np.abs(py.q - comp.q).max() < 1e-9
@@ -110,16 +110,16 @@ def test_one_library_serves_every_mass_perturbation():
 
 def test_every_built_in_part_runs_compiled_and_unknown_engines_are_refused():
     for observer in ("high_gain", "dirty_derivative", "levant_arbitrary"):
-        res = paper("paper_circle_super_twisting.toml", **{"engine": "compiled", "observer.name": observer}).run()
+        res = paper("gentle_circle_super_twisting.toml", **{"engine": "compiled", "observer.name": observer}).run()
         assert res.meta["engine"] == "compiled"
-    res = paper("paper_circle_super_twisting.toml", **{"engine": "compiled", "controller.name": "smc"}).run()
+    res = paper("gentle_circle_super_twisting.toml", **{"engine": "compiled", "controller.name": "smc"}).run()
     assert res.meta["engine"] == "compiled"
     with pytest.raises(ScenarioError, match="engine"):
-        paper("paper_circle_super_twisting.toml", engine="gpu")
+        paper("gentle_circle_super_twisting.toml", engine="gpu")
 
 
 def test_scenario_engine_key_runs_compiled():
-    res = paper("paper_circle_do_ctc.toml", engine="compiled", duration_s=0.1).run()
+    res = paper("gentle_circle_do_ctc.toml", engine="compiled", duration_s=0.1).run()
     assert res.meta["engine"] == "compiled"
 
 

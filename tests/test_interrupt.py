@@ -45,7 +45,7 @@ BENCH = [
 ]
 SWEEP = [
     "sweep",
-    str(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml"),
+    str(PAPER_SCENARIO_DIR / "gentle_circle_super_twisting.toml"),
     "--n",
     "6",
     "--seed",
@@ -58,7 +58,7 @@ SWEEP = [
     "2",
     "--quiet",
     "--vary",
-    "plant.payload.masses_kg[0]=0:1",
+    "plant.payload.masses_kg.1=0:1",
 ]
 EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGKILL: -signal.SIGKILL}
 #: How long a stopped command may take to exit; the target is 1 s, the rest is slack for a loaded machine.
@@ -304,7 +304,7 @@ def test_interrupted_sweep_leaves_no_process_and_resumes_to_the_same_outputs(sig
 
 def test_a_killed_run_leaves_a_staging_folder_that_the_next_run_removes(tmp_path):
     out = tmp_path / "run"
-    argv = [*CLI, "run", str(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml"), "--engine", "python", "--quiet"]
+    argv = [*CLI, "run", str(PAPER_SCENARIO_DIR / "gentle_circle_do_ctc.toml"), "--engine", "python", "--quiet"]
     proc = subprocess.Popen([*argv, "--duration", "5", "--out", str(out)], start_new_session=True)
     deadline = time.monotonic() + 60
     while not list(tmp_path.glob(".run.partial-*")) and time.monotonic() < deadline:

@@ -32,7 +32,7 @@ def test_a_result_and_its_metrics_render_as_html_tables():
     import sensorless_ctrl as sc
     from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR
 
-    scenario = sc.load_scenario(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml").with_overrides(
+    scenario = sc.load_scenario(PAPER_SCENARIO_DIR / "gentle_circle_super_twisting.toml").with_overrides(
         {"duration_s": 0.1}
     )
     result = scenario.run()

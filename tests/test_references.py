@@ -189,7 +189,7 @@ def test_the_reference_knows_its_duration():
     """simulate() past the reference once extrapolated its spline silently (q1 = −1322 rad at 5 s)."""
     import sensorless_ctrl as sc
 
-    scenario = sc.load_scenario(sc.paper_scenarios()[0]).with_overrides({"duration_s": 0.5})
+    scenario = sc.load_scenario(sc.gentle_scenarios()[0]).with_overrides({"duration_s": 0.5})
     built = scenario.build()
     message = r"duration_s = 5\.0 .* at most the reference's duration, 0\.5 s"
     with pytest.raises(sc.InvalidParameterError, match=message):

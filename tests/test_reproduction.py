@@ -350,7 +350,9 @@ def test_report_numbers_come_from_the_computed_results(study):
     for section, key in (("## 3.", "identified"), ("### Over a broad prior", "prior")):
         part = text.split(section)[1].split("## 4.")[0].split("### Over")[0 if key == "identified" else -1]
         table = [ln for ln in part.splitlines() if ln.startswith("| circle") or ln.startswith("| rose")]
-        verdicts = stored[key]["verdicts"]
+        # the paper's claims first, this study's finding after them
+        verdicts = [v for v in stored[key]["verdicts"] if v["claim"] != "steady_state_4_of_5"]
+        verdicts += [v for v in stored[key]["verdicts"] if v["claim"] == "steady_state_4_of_5"]
         assert len(table) == len(verdicts)
         for line, v in zip(table, verdicts):
             pct = [int(x) for x in re.findall(r"(\d+) %", line.split("**")[-1])]
@@ -363,8 +365,8 @@ def test_report_numbers_come_from_the_computed_results(study):
             assert f"diverged at {v['diverged_at_s']:.3f} s" in text
     ident = json.loads((out / "identification.json").read_text())
     point = ident["identified"]
-    assert f"bound **{point['noise_rad']:.2g} rad**" in text
-    assert f"offset scale **{point['offset_scale']:.2g}**" in text
+    assert f"the noise bound is {point['noise_rad']:.2g} rad" in text
+    assert f"the offsets are {point['offset_scale']:.2g} × the calibrated ones" in text
     for r in ident["leave_one_out"]:
         assert f"| J{r['left_out']} |" in text and f"{r['predicted_ratio']:.3f}" in text
     region = json.loads((out / "region.json").read_text())
@@ -374,6 +376,48 @@ def test_report_numbers_come_from_the_computed_results(study):
     digits = ident["numerical_spread"]["digits"]
     line = next(ln for ln in text.splitlines() if ln.startswith("| ours, proposed (paper's units) |"))
     assert line.split("|")[2:7] == [f" {v:.{digits}g} " for v in rose["predicted_sta"]]
+
+
+@pytest.mark.slow
+def test_the_summary_speaks_to_a_reader_of_the_paper_with_the_runs_numbers(study):
+    out = study
+    text = (out / "report.md").read_text()
+    summary = text.split("## Summary")[1].split("## Table 4")[0]
+    stored = json.loads((out / "verdicts.json").read_text())
+    for claim in CLAIMS:  # the claims in words, never their identifiers
+        assert claim not in summary
+    paragraphs = {p.split("**")[1]: p for p in summary.split("\n\n") if p.strip().startswith("**")}
+    held = paragraphs["What holds."]
+    by_claim = {}
+    for v in stored["identified"]["verdicts"]:
+        by_claim.setdefault(v["claim"], []).append(v)
+    for claim in PAPER_CLAIMS:  # each claim in words, with its share of runs on each path
+        shares = ", ".join(f"{v['path']} {round(100 * v['fraction'])} %" for v in by_claim[claim])
+        assert f"{CLAIMS[claim]} ({shares} of runs)" in held
+        words = {v["verdict"] for v in by_claim[claim]}
+        if len(words) == 1:  # under the heading of its verdict
+            heading = {"holds": "Holds", "does not hold": "Does not hold", "undecided": "Undecided"}[words.pop()]
+            start = held.index(f"{heading} on both paths: ")
+            heads = ("Holds on", "Does not hold on", "Undecided on", "Differs between", "All of them")
+            end = min([i for h in heads if (i := held.find(h, start + 1)) > start] or [len(held)])
+            assert start < held.index(f"{CLAIMS[claim]} ({shares}") < end
+    # the finding is apart from the paper's claims
+    assert "lower RMS error after 3 s" not in held
+    assert "lower RMS error after 3 s" in paragraphs["A finding, not a claim of the paper."]
+    # the band, derived from DO-CTC, is given up front with its value
+    assert f"a band of {stored['band_rad'] * 1e3:.3g} mrad" in paragraphs["The band."]
+    # torque: recomputed here from the Monte Carlo records, independently of the study's code
+    mc = json.loads((out / "montecarlo.json").read_text())
+    for path in ("circle", "rose"):
+        pairs = {}
+        for r in mc:
+            if r["path"] == path and r["metrics"]:
+                pairs.setdefault(r["info"]["index"], {})[r["label"]] = r["metrics"]
+        tv = [np.sum(p["super_twisting+levant"]["tv_tau"]) / np.sum(p["do_ctc+velocity_sensor"]["tv_tau"])
+              for p in pairs.values() if len(p) == 2]  # fmt: skip
+        torque = paragraphs["Torque."].split("; its effort")[0]
+        assert f"{np.median(tv):.2g}× on the {path}" in torque or f"{np.median(tv):.2g}× on both paths" in torque
+    assert stored["torque_ratios"]["rose"]["tv_tau"]["n"] == len(tv)
 
 
 @pytest.mark.slow

@@ -10,22 +10,43 @@ from hypothesis import strategies as st
 
 import sensorless_ctrl as sc
 from sensorless_ctrl.errors import ScenarioError
-from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario, paper_scenarios
+from sensorless_ctrl.scenario import (
+    PAPER_SCENARIO_DIR,
+    Scenario,
+    gentle_scenarios,
+    load_scenario,
+    paper_geometry_scenarios,
+)
 
-PAPER = PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml"
+PAPER = PAPER_SCENARIO_DIR / "gentle_circle_super_twisting.toml"
 
 
 def paper_dict():
     return tomllib.loads(PAPER.read_text())
 
 
-def test_paper_scenarios_load_and_build():
-    files = paper_scenarios()
+def test_the_bundled_scenarios_are_named_for_what_they_are_and_their_former_names_are_refused():
+    geometry = paper_geometry_scenarios()
+    assert len(geometry) == 4 and all(load_scenario(f).name.startswith("paper-geometry-") for f in geometry)
+    assert all(load_scenario(f).name.startswith("gentle-") for f in gentle_scenarios())
+    for former, now in (
+        ("paper_rose_do_ctc.toml", "gentle_rose_do_ctc.toml"),
+        ("repro_circle_super_twisting.toml", "paper_geometry_circle_super_twisting.toml"),
+    ):
+        assert not (PAPER_SCENARIO_DIR / former).exists() and (PAPER_SCENARIO_DIR / now).exists()
+        with pytest.raises(ScenarioError, match=rf"{former} \(.*\) is now {now}"):
+            load_scenario(PAPER_SCENARIO_DIR / former)
+    with pytest.raises(ScenarioError, match=r"does not exist$"):  # another missing file: no hint
+        load_scenario(PAPER_SCENARIO_DIR / "paper_square_do_ctc.toml")
+
+
+def test_gentle_scenarios_load_and_build():
+    files = gentle_scenarios()
     assert {f.name for f in files} == {
-        "paper_circle_super_twisting.toml",
-        "paper_circle_do_ctc.toml",
-        "paper_rose_super_twisting.toml",
-        "paper_rose_do_ctc.toml",
+        "gentle_circle_super_twisting.toml",
+        "gentle_circle_do_ctc.toml",
+        "gentle_rose_super_twisting.toml",
+        "gentle_rose_do_ctc.toml",
     }
     for f in files:
         scen = load_scenario(f)
@@ -205,7 +226,7 @@ def test_a_boolean_is_a_boolean(value):
         with pytest.raises(sc.InvalidParameterError, match="true or false"):
             make()
     if value is not None:  # TOML has no null
-        scenario = sc.load_scenario(sc.paper_scenarios()[0])
+        scenario = sc.load_scenario(sc.gentle_scenarios()[0])
         with pytest.raises(sc.ScenarioError, match=r"controller\.params\.saturate = .* true or false"):
             scenario.with_overrides({"controller.params": {"saturate": value}}).build()
 
@@ -216,7 +237,7 @@ def test_a_file_states_its_robot_observer_and_controller(tmp_path):
     empty.write_text("")
     with pytest.raises(ScenarioError, match=r"does not state robot\.name.*empty or cut short"):
         load_scenario(empty)
-    text = (PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml").read_text()
+    text = (PAPER_SCENARIO_DIR / "gentle_circle_do_ctc.toml").read_text()
     for section in ("robot", "observer", "controller"):
         cut = tmp_path / f"cut_{section}.toml"
         cut.write_text(text[: text.index(f"[{section}]")])
@@ -226,12 +247,12 @@ def test_a_file_states_its_robot_observer_and_controller(tmp_path):
     nameless.write_text(text.replace('name = "do_ctc"', ""))
     with pytest.raises(ScenarioError, match=r"does not state controller\.name"):
         load_scenario(nameless)
-    assert load_scenario(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml").data["controller"]["name"] == "do_ctc"
+    assert load_scenario(PAPER_SCENARIO_DIR / "gentle_circle_do_ctc.toml").data["controller"]["name"] == "do_ctc"
 
 
 def test_a_run_too_large_for_memory_is_refused_before_anything_is_allocated(monkeypatch):
     """--duration 1e9 once tried to allocate 1.46 TiB and died with a traceback."""
-    scenario = load_scenario(paper_scenarios()[0])
+    scenario = load_scenario(gentle_scenarios()[0])
     with pytest.raises(ScenarioError, match=r"duration_s = 1e\+?0?9|duration_s = 1000000000\.0 .* fits in memory"):
         scenario.with_overrides({"duration_s": 1e9}).build()
     import sensorless_ctrl._resources as resources

@@ -42,7 +42,7 @@ SOURCES = sorted(PAPER_SCENARIO_DIR.glob("*.toml"))
 VALIDATOR = jsonschema.Draft202012Validator(json_schema())
 
 
-def _raw(name: str = "paper_circle_super_twisting.toml") -> dict[str, Any]:
+def _raw(name: str = "gentle_circle_super_twisting.toml") -> dict[str, Any]:
     return tomllib.loads((PAPER_SCENARIO_DIR / name).read_text(encoding="utf-8"))
 
 

@@ -287,7 +287,7 @@ def test_a_result_computes_its_metrics_plots_itself_and_writes_csv(tmp_path):
     from sensorless_ctrl.metrics import compute_metrics
     from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
 
-    scenario = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml")
+    scenario = load_scenario(PAPER_SCENARIO_DIR / "gentle_circle_super_twisting.toml")
     result = scenario.with_overrides({"duration_s": 0.2, "engine": "python"}).run()
     assert result.metrics(5e-3, 0.1).to_dict() == compute_metrics(result, 5e-3, 0.1).to_dict()  # nan as None
     for kind in result.PLOTS:
@@ -311,7 +311,7 @@ def test_a_reference_plots_itself():
     from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
 
     reference = (
-        load_scenario(PAPER_SCENARIO_DIR / "paper_rose_do_ctc.toml")
+        load_scenario(PAPER_SCENARIO_DIR / "gentle_rose_do_ctc.toml")
         .with_overrides({"duration_s": 1.0})
         .build()
         .reference
@@ -331,7 +331,7 @@ def test_run_info_is_immutable_typed_and_survives_a_file(tmp_path):
     from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
     from sensorless_ctrl.simulate import SimulationResult
 
-    scenario = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml")
+    scenario = load_scenario(PAPER_SCENARIO_DIR / "gentle_circle_do_ctc.toml")
     result = scenario.with_overrides({"duration_s": 0.05, "engine": "python"}).run()
     meta = result.meta
     assert isinstance(meta, RunInfo)

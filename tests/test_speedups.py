@@ -65,7 +65,7 @@ def test_an_arm_loaded_twice_gives_independent_models():
 
 
 def test_a_scenario_file_is_parsed_again_when_its_text_changes(tmp_path):
-    text = (PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml").read_text(encoding="utf-8")
+    text = (PAPER_SCENARIO_DIR / "gentle_circle_do_ctc.toml").read_text(encoding="utf-8")
     path = tmp_path / "s.toml"
     path.write_text(text, encoding="utf-8")
     a, b = load_scenario(path), load_scenario(path)

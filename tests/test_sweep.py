@@ -16,8 +16,8 @@ from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
 from sensorless_ctrl.sweep import parse_vary, plan_sweep, run_sweep
 from sensorless_ctrl.symbolic import c_compiler
 
-STA = PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml"
-VARY = ["plant.payload.masses_kg[0]=0:1", "plant.mass_factors[1]=0.9:1.1"]
+STA = PAPER_SCENARIO_DIR / "gentle_circle_super_twisting.toml"
+VARY = ["plant.payload.masses_kg.1=0:1", "plant.mass_factors.2=0.9:1.1"]
 
 
 def short():
@@ -43,11 +43,11 @@ def test_latin_hypercube_plan_is_seeded_and_covers_the_ranges():
     b = plan_sweep([short()], 8, variations, seed=3)
     c = plan_sweep([short()], 8, variations, seed=4)
     assert a == b and a != c
-    values = sorted(case["values"]["plant.payload.masses_kg[0]"] for case in a)
+    values = sorted(case["values"]["plant.payload.masses_kg.1"] for case in a)
     # A Latin hypercube puts exactly one sample in each eighth of the range.
     assert [int(v * 8) for v in values] == list(range(8))
     assert all(
-        case["overrides"]["plant.payload.masses_kg"][0] == case["values"]["plant.payload.masses_kg[0]"] for case in a
+        case["overrides"]["plant.payload.masses_kg"][0] == case["values"]["plant.payload.masses_kg.1"] for case in a
     )
     assert len({case["overrides"]["seed"] for case in a}) == 8
 
@@ -114,7 +114,7 @@ def test_killed_sweep_resumes_and_runs_each_case_once(serial_summary, tmp_path):
 
 
 def test_failed_runs_are_recorded(tmp_path):
-    do = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml").with_overrides(
+    do = load_scenario(PAPER_SCENARIO_DIR / "gentle_circle_do_ctc.toml").with_overrides(
         {"duration_s": 0.3, "observer.name": "levant"}  # DO-CTC's Kv = 900 with the differentiator diverges
     )
     summary = run_sweep([do], tmp_path / "f", 2, [], seed=0, workers=1, show_progress=False)
@@ -128,8 +128,17 @@ def test_failed_runs_are_recorded(tmp_path):
     [
         ("plant.payload.mass=0:1", ScenarioError, "no key 'plant.payload.mass'"),
         ("nothing=0:1", ScenarioError, "no key 'nothing'"),
-        ("plant.mass_factors=0.9:1.1", ScenarioError, "index a list"),
-        ("plant.payload.masses_kg[7]=0:1", ScenarioError, "not a list with an element 7"),
+        ("plant.mass_factors=0.9:1.1", ScenarioError, "numbered from 1"),
+        ("plant.mass_factors.0=0.9:1.1", InvalidParameterError, "number from 1"),
+        (
+            "plant.mass_factors[0]=0.9:1.1",
+            InvalidParameterError,
+            r"plant\.mass_factors\[0\] \(from 0\) is plant\.mass_factors\.1",
+        ),
+        ("plant.mass_factors.2.x=0.9:1.1", ScenarioError, "no key 'plant.mass_factors.2.x'"),
+        ("duration_s.1=0:1", ScenarioError, "'duration_s' is not a list"),
+        ("plant.payload.1=0:1", ScenarioError, "'plant.payload' is not a list"),
+        ("plant.payload.masses_kg.8=0:1", ScenarioError, "not a list with an element 8"),
         ("duration_s=2:1", InvalidParameterError, "non-empty range"),
         ("duration_s=1:1", InvalidParameterError, "non-empty range"),
         ("duration_s", InvalidParameterError, "KEY=LOW:HIGH"),
@@ -139,6 +148,23 @@ def test_failed_runs_are_recorded(tmp_path):
 def test_bad_variations(text, exc, match):
     with pytest.raises(exc, match=match):
         plan_sweep([short()], 2, [parse_vary(text)], seed=0)
+
+
+def test_a_list_element_is_numbered_from_1_and_the_override_is_the_list_with_it_changed():
+    base = short()
+    (plan,) = plan_sweep([base], 1, [parse_vary("plant.mass_factors.2=1.5:1.6")], seed=0)
+    factors = plan["overrides"]["plant.mass_factors"]
+    assert factors[0] == base.data["plant"]["mass_factors"][0] and 1.5 <= factors[1] <= 1.6
+    assert factors[2:] == base.data["plant"]["mass_factors"][2:]
+    # keys through an array of tables: two of them change one list, each keeps the other's value
+    disturbances = base.data["plant"]["disturbance"]
+    vary = [parse_vary("plant.disturbance.2.frequency_hz=1:3"), parse_vary("plant.disturbance.1.amplitude_nm.2=0:0.1")]
+    (plan,) = plan_sweep([base], 1, vary, seed=0)
+    new = plan["overrides"]["plant.disturbance"]
+    assert 1 <= new[1]["frequency_hz"] <= 3 and 0 <= new[0]["amplitude_nm"][1] <= 0.1
+    assert new[0]["amplitude_nm"][::2] == disturbances[0]["amplitude_nm"][::2] and new[2:] == disturbances[2:]
+    assert new[1]["frequency_hz"] == plan["values"]["plant.disturbance.2.frequency_hz"]
+    assert base.data["plant"]["disturbance"] == disturbances  # the scenario itself is unchanged
 
 
 def test_out_folder_of_another_sweep_is_refused(serial_summary, tmp_path):
@@ -186,7 +212,7 @@ def test_a_batch_keeps_each_run_apart(tmp_path):
     from sensorless_ctrl.engine.compiled import CompiledRun, simulate_compiled, simulate_compiled_batch
     from sensorless_ctrl.errors import SimulationDivergedError
 
-    b = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml").build()
+    b = load_scenario(PAPER_SCENARIO_DIR / "gentle_circle_do_ctc.toml").build()
     runs = [
         CompiledRun(b.plant, b.observer, b.controller, b.reference, 0.05, b.q0, None, 1),
         CompiledRun(b.plant, b.observer, b.controller, b.reference, 0.02, b.q0, None, 2),
@@ -251,6 +277,11 @@ def test_a_sweep_over_a_drive_parameter_has_the_chattering_in_runs_csv_and_the_s
         np.testing.assert_allclose(got, m.chatter_e_rad, rtol=1e-8)  # runs.csv keeps 9 digits
     values = sorted(float(r["chatter_e_rad_j1"]) for r in rows)
     assert values[-1] > values[0]  # the time constants made a difference
+    # summary.csv names the scenario as runs.csv does, and its mean is the mean of runs.csv's column
+    stats = list(csv.DictReader((out / "summary.csv").open()))
+    assert {(r["scenario"], r["name"]) for r in stats} == {(r["scenario"], r["name"]) for r in rows}
+    mean = next(r for r in stats if r["statistic"] == "chatter_e_rad_mean" and r["joint"] == "j1")
+    assert float(mean["value"]) == pytest.approx(np.mean([float(r["chatter_e_rad_j1"]) for r in rows]), rel=1e-8)
 
 
 def test_varying_a_key_of_a_section_left_off_is_refused():
@@ -266,7 +297,7 @@ def test_varying_a_key_of_a_section_left_off_is_refused():
 def test_a_sweep_of_short_runs_notes_their_short_window_once_without_raw_warnings(tmp_path):
     """Sweeps printed a raw ShortWindowWarning, source line and all, from every worker; now one note per scenario."""
     out = subprocess.run(
-        [sys.executable, "-m", "sensorless_ctrl.cli", "sweep", str(STA), "--vary", "plant.payload.masses_kg[0]=0:1",
+        [sys.executable, "-m", "sensorless_ctrl.cli", "sweep", str(STA), "--vary", "plant.payload.masses_kg.1=0:1",
          "--n", "2", "--duration", "0.05", "--workers", "2", "--out", str(tmp_path / "s"), "--quiet"],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip

@@ -10,7 +10,7 @@ from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
 from sensorless_ctrl.tuning import default_cases, tune
 
-SCEN = PAPER_SCENARIO_DIR / "paper_circle_super_twisting.toml"
+SCEN = PAPER_SCENARIO_DIR / "gentle_circle_super_twisting.toml"
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +45,7 @@ def test_tuning_is_reproducible(short, tuned):
 
 
 def test_vector_gains_are_tuned_as_a_factor():
-    do = load_scenario(PAPER_SCENARIO_DIR / "paper_circle_do_ctc.toml").with_overrides({"duration_s": 0.2})
+    do = load_scenario(PAPER_SCENARIO_DIR / "gentle_circle_do_ctc.toml").with_overrides({"duration_s": 0.2})
     result = tune(do, ["kp"], 3, cases=[do], seed=0)
     start, best = result.start["kp"], result.best["kp"]
     assert start == [375.0, 2375.0, 2375.0, 1375.0, 1125.0]

@@ -27,7 +27,7 @@ BROWSERS = ("chromium", "chromium-browser", "google-chrome")
 def runs(tmp_path_factory):
     base = Path(sc.__file__).parent / "data" / "scenarios"
     out = []
-    for name in ("repro_circle_super_twisting.toml", "repro_circle_do_ctc.toml"):
+    for name in ("paper_geometry_circle_super_twisting.toml", "paper_geometry_circle_do_ctc.toml"):
         result = sc.load_scenario(base / name).with_overrides({"duration_s": 0.5}).run()
         path = tmp_path_factory.mktemp("view") / "result.npz"
         result.save(path)

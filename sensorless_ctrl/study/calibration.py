@@ -1,6 +1,6 @@
 """Calibration of the unstated initial offsets on the paper's DO-CTC row, and the prediction from it.
 
-On the paper's geometry (``repro_*`` scenarios), the per-joint initial offsets are fitted to the
+On the paper's geometry (``paper_geometry_*`` scenarios), the per-joint initial offsets are fitted to the
 paper's DO-CTC row of Table 4 (the rose), under each reading of the units (rad·s or deg·s) and of
 the start (free offsets inside the joint limits, or at rest at the home configuration q = 0).
 Under DO-CTC the error dynamics are close to linear, so the IAE of joint j is close to

@@ -44,7 +44,7 @@ from sensorless_ctrl.outputs import ResumableFolder, checkpoint, remove_partial_
 from sensorless_ctrl.progress import Progress, reporter
 from sensorless_ctrl.study.actuators import actuator_maps
 from sensorless_ctrl.study.calibration import HYPOTHESES, calibrate, predict
-from sensorless_ctrl.study.claims import verdict_of, verdicts
+from sensorless_ctrl.study.claims import paired, verdict_of, verdicts
 from sensorless_ctrl.study.config import (
     StudyConfig,
     draw_conditions,
@@ -52,7 +52,7 @@ from sensorless_ctrl.study.config import (
     pairs,
 )
 from sensorless_ctrl.study.estimates import absolute_prediction, identify, numerical_spread
-from sensorless_ctrl.study.paper import CLAIMS, PAPER_TABLE4, PATHS, STA
+from sensorless_ctrl.study.paper import CLAIMS, DO, PAPER_TABLE4, PATHS, STA
 from sensorless_ctrl.study.region import band_curves, region_map
 from sensorless_ctrl.study.runner import BANDS_RAD, Runner, base_scenario
 from sensorless_ctrl.study.sensitivity import failure_analysis, offset_sensitivity
@@ -97,6 +97,8 @@ class StudyResult:
     figures: dict[str, str] = field(default_factory=dict)
     #: The paper's claims on a real actuator (:func:`~sensorless_ctrl.study.actuators.actuator_maps`).
     actuators: dict[str, Any] = field(default_factory=dict)
+    #: Per path, the proposed scheme's torque against DO-CTC's over the Monte Carlo pairs (:func:`torque_ratios`).
+    torque: dict[str, Any] = field(default_factory=dict)
 
     def _repr_html_(self) -> str:
         """The verdicts over the identified conditions as a table, each claim in words (Jupyter shows it)."""
@@ -111,6 +113,45 @@ class StudyResult:
             rows.append(f"<tr>{tds}<td>{v.get('n', '')}</td></tr>")
         where = escape(str(self.out_dir))
         return f"<p>{escape(self.command)}: {self.wall_s:.0f} s; outputs in {where}</p><table>{''.join(rows)}</table>"
+
+
+def torque_ratios(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """The proposed scheme's torque against DO-CTC's, per path, over the complete condition pairs of ``records``.
+
+    The median (and quartiles) of the proposed scheme's effort ∫τ² dt and total variation of τ, both summed over
+    joints, divided by DO-CTC's; and each scheme's median torque chattering above the chattering cutoff
+    (amplitude, RMS over joints, and frequency).
+    """
+    out: dict[str, Any] = {}
+
+    def spread(v: list[float]) -> dict[str, Any]:
+        return {"median": float(np.median(v)), "quartiles": [float(np.percentile(v, q)) for q in (25, 75)], "n": len(v)}
+
+    for path in PATHS:
+        ratios: dict[str, list[float]] = {"effort": [], "tv_tau": []}
+        chatter: dict[str, dict[str, list[float]]] = {STA: {"nm": [], "hz": []}, DO: {"nm": [], "hz": []}}
+        for (p, _), pair in sorted(paired(records).items()):
+            sta, do = pair.get(STA), pair.get(DO)
+            if p != path or not sta or not do or not sta["metrics"] or not do["metrics"]:
+                continue
+            for key, values in ratios.items():
+                den = float(np.sum(do["metrics"][key]))
+                if den > 0:
+                    values.append(float(np.sum(sta["metrics"][key])) / den)
+            for label, rec in ((STA, sta), (DO, do)):
+                m = rec["metrics"]
+                if m.get("chatter_tau_nm") is not None and m.get("chatter_hz") is not None:
+                    chatter[label]["nm"].append(float(np.sqrt(np.mean(np.square(m["chatter_tau_nm"])))))
+                    chatter[label]["hz"].append(float(np.median(m["chatter_hz"])))
+        if ratios["tv_tau"] and ratios["effort"]:
+            entry: dict[str, Any] = {key: spread(v) for key, v in ratios.items()}
+            if chatter[STA]["nm"] and chatter[DO]["nm"]:
+                entry["chatter"] = {
+                    label: {"tau_nm": float(np.median(c["nm"])), "hz": float(np.median(c["hz"]))}
+                    for label, c in chatter.items()
+                }
+            out[path] = entry
+    return out
 
 
 def run_study(
@@ -294,6 +335,7 @@ def _study(
         command=command + (" --quick" if config.quick and command.endswith("reproduce") else ""),
         config=config,
         actuators=actuators,
+        torque=torque_ratios(mc),
     )
     result.counts = {
         "monte_carlo_runs": len(mc),

@@ -13,6 +13,7 @@ from sensorless_ctrl.study.runner import Runner
 
 __all__ = [
     "band_curves",
+    "closest_cell",
     "region_map",
     "region_sentence",
 ]
@@ -53,6 +54,7 @@ def region_map(
         "offset_scale_range": list(scale_range),
         "cells": cells,
         "summary": region_sentence(cells),
+        "closest": closest_cell(cells),
     }
 
 
@@ -79,19 +81,9 @@ def region_sentence(cells: list[dict[str, Any]]) -> str:
             f"{bands[0] * 1e3:g} mrad)."
         )
 
-    def claims_at(cell: dict[str, Any]) -> list[dict[str, Any]]:
-        return [
-            c
-            for c in cells
-            if c["noise_rad"] == cell["noise_rad"]
-            and c["band_rad"] == cell["band_rad"]
-            and c["path"] == cell["path"]
-            and c["claim"] not in ("all_paper_claims", "steady_state_4_of_5")
-        ]
-
-    # Closest: the most runs with every claim; among equals, the highest mean fraction of the claims.
-    closest = max(together, key=lambda c: (c["fraction"], float(np.mean([o["fraction"] for o in claims_at(c)]))))
-    others = claims_at(closest)
+    closest = closest_cell(cells)
+    assert closest is not None  # `together` is not empty
+    others = _claims_at(cells, closest)
     failing = sorted(others, key=lambda c: c["fraction"])[:2]
     why = "; ".join(f"{CLAIMS[c['claim']]} in {100 * c['fraction']:.0f} % of runs" for c in failing)
     return (
@@ -99,6 +91,36 @@ def region_sentence(cells: list[dict[str, Any]]) -> str:
         f"{closest['noise_rad']:g} rad, band {closest['band_rad'] * 1e3:g} mrad, {closest['path']}, where they hold "
         f"together in {100 * closest['fraction']:.0f} % of runs; there {why}."
     )
+
+
+def _claims_at(cells: list[dict[str, Any]], cell: dict[str, Any]) -> list[dict[str, Any]]:
+    """The paper's claims (each alone) in the map cell of ``cell``."""
+    return [
+        c
+        for c in cells
+        if c["noise_rad"] == cell["noise_rad"]
+        and c["band_rad"] == cell["band_rad"]
+        and c["path"] == cell["path"]
+        and c["claim"] not in ("all_paper_claims", "steady_state_4_of_5")
+    ]
+
+
+def closest_cell(cells: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The map cell closest to all the paper's claims together (``None`` if the map judged none).
+
+    Closest: the most runs with every claim; among equals, the highest mean fraction of the claims alone.
+    """
+    together = [c for c in cells if c["claim"] == "all_paper_claims"]
+    if not together:
+        return None
+
+    def key(c: dict[str, Any]) -> tuple[float, float]:
+        alone = [o["fraction"] for o in _claims_at(cells, c)]
+        return (c["fraction"], float(np.mean(alone)) if alone else 0.0)
+
+    best = max(together, key=key)
+    out: dict[str, Any] = {k: best[k] for k in ("noise_rad", "band_rad", "path", "fraction", "verdict")}
+    return out
 
 
 def band_curves(records: list[dict[str, Any]], base_noise: float, bands: np.ndarray) -> list[dict[str, Any]]:

@@ -87,6 +87,7 @@ def write_outputs(
                 },
                 "band_rad": result.band_rad,
                 "band_curves": result.curves,
+                "torque_ratios": result.torque,
             }
         ),
     )
@@ -216,7 +217,10 @@ def _figures(
             ax.set_yticks(range(len(ident["offset_scale"])), [f"{v:g}" for v in ident["offset_scale"]], fontsize=7)
             bi = ident["noise_rad"].index(ident["best_cell"]["noise_rad"])
             bk = ident["offset_scale"].index(ident["best_cell"]["offset_scale"])
-            ax.plot(bi, bk, marker="*", ms=14, color="red", label="best cell")
+            # an outline, not a filled marker: the best cell's value stays readable
+            from matplotlib.patches import Rectangle
+
+            ax.add_patch(Rectangle((bi - 0.5, bk - 0.5), 1, 1, fill=False, edgecolor="red", lw=2, label="best cell"))
             for i in range(loss.shape[0]):
                 for k in range(loss.shape[1]):
                     ax.text(i, k, f"{loss[i, k]:.2g}", ha="center", va="center", fontsize=6, color="w")
@@ -419,46 +423,184 @@ def report_text(result: StudyResult, figures: dict[str, str], config: StudyConfi
 
 
 def _summary_lines(result: StudyResult) -> list[str]:
+    """The summary for a reader of the paper: one paragraph per question, each a quotable sentence or two."""
+    out: list[str] = []
+    for paragraph in reader_summary(result):
+        out += [paragraph, ""]
+    return out[:-1]
+
+
+def _paths_text(by_path: dict[str, dict[str, Any]]) -> str:
+    """A claim's verdicts on the paths in words: 'holds on both paths (circle 95 %, rose 97 % of runs)'."""
+    words = {v["verdict"] for v in by_path.values()}
+    shares = ", ".join(f"{p} {_pct(v['fraction'])}" for p, v in by_path.items())
+    if len(words) == 1 and len(by_path) > 1:
+        return f"{words.pop()} on both paths ({shares} of runs)"
+    return "; ".join(f"{v['verdict']} on the {p} ({_pct(v['fraction'])} of runs)" for p, v in by_path.items())
+
+
+def _by_claim(verdicts: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for v in verdicts:
+        out.setdefault(v["claim"], {})[v["path"]] = v
+    return out
+
+
+def _on_paths(phrases: dict[str, str]) -> str:
+    """Per-path phrases joined, or one phrase 'on both paths' when they agree."""
+    if len(phrases) > 1 and len(set(phrases.values())) == 1:
+        return f"{next(iter(phrases.values()))} on both paths"
+    return ", ".join(f"{text} on the {path}" for path, text in phrases.items())
+
+
+def _band_text(result: StudyResult) -> str:
+    """How the convergence verdicts move with the band, from the band curves: where each turns to 'holds'."""
+    from sensorless_ctrl.study.claims import BAND_CLAIMS
+    from sensorless_ctrl.study.paper import CLAIMS
+
+    parts = []
+    for claim in BAND_CLAIMS:
+        where: dict[str, str] = {}
+        for curve in (c for c in result.curves if c["claim"] == claim and c["points"]):
+            to_holds = [ch for ch in curve["changes"] if ch["to"] == "holds"]
+            lo_band = curve["points"][0]["band_rad"] * 1e3
+            hi_band = curve["points"][-1]["band_rad"] * 1e3
+            if all(p["verdict"] == "holds" for p in curve["points"]):
+                where[curve["path"]] = f"at every band from {lo_band:.2g} to {hi_band:.2g} mrad"
+            elif curve["points"][-1]["verdict"] == "holds" and to_holds:
+                a, b = (1e3 * x for x in to_holds[-1]["between_rad"])
+                where[curve["path"]] = f"from a band of {a:.2g}–{b:.2g} mrad on"
+            else:
+                where[curve["path"]] = f"at no band up to {hi_band:.2g} mrad"
+        if where:
+            parts.append(f"'{CLAIMS[claim]}' holds {_on_paths(where)}")
+    return "; ".join(parts)
+
+
+def _claims_by_verdict(verdicts: Sequence[dict[str, Any]], claims: Sequence[str]) -> str:
+    """The claims grouped by their verdicts on the paths, in words, each with its share of runs per path."""
+    from sensorless_ctrl.study.paper import CLAIMS
+
+    grouped = _by_claim(verdicts)
+    groups: dict[str, list[str]] = {}
+    for claim in (c for c in claims if c in grouped):
+        by_path = grouped[claim]
+        shares = ", ".join(f"{p} {_pct(v['fraction'])}" for p, v in by_path.items())
+        words = {v["verdict"] for v in by_path.values()}
+        if len(words) == 1:
+            head = {"holds": "Holds", "does not hold": "Does not hold", "undecided": "Undecided"}[words.pop()]
+            head += " on both paths" if len(by_path) > 1 else ""
+        else:
+            head = "Differs between the paths (" + ", ".join(f"{v['verdict']} on the {p}" for p, v in by_path.items())
+            head += ")"
+        groups.setdefault(head, []).append(f"{CLAIMS[claim]} ({shares} of runs)")
+    order = ["Holds", "Does not hold", "Undecided", "Differs"]
+    heads = sorted(groups, key=lambda h: next(i for i, o in enumerate(order) if h.startswith(o)))
+    return " ".join(f"{h}: {'; '.join(groups[h])}." for h in heads)
+
+
+def reader_summary(result: StudyResult) -> list[str]:
+    """The study's answer in a few paragraphs a referee could quote; every number comes from ``result``."""
+    from sensorless_ctrl.study.claims import PAPER_CLAIMS
+
     ident = result.identification
     point = ident["identified"]
     fit = ident["fit"]["all"]
-    noise = point["noise_rad"]
     lo, hi = point["noise_range_rad"]
     slo, shi = point["offset_scale_range"]
-    out = [
-        f"- Identified from the paper's per-joint ratios (all five joints, {fit['dof']} degrees of freedom): noise "
-        f"bound **{noise:.2g} rad** (95 % region {'0' if point['noise_range_includes_zero'] else f'{lo:.2g}'}–"
-        f"{hi:.2g} rad), "
-        f"offset scale **{point['offset_scale']:.2g}** × the calibrated offsets (region {slo:.2g}–{shi:.2g}); RMS "
-        f"log-ratio residual {fit['rms_log_residual']:.2f}.",
+    zero = bool(point["noise_range_includes_zero"])
+    errors = np.asarray(fit["rel_error"])
+    worst = int(np.argmax(np.abs(errors)))
+    paragraphs = [
+        "**What was identified.** The paper states neither the bound of its position noise nor its initial offsets. "
+        "Fitted to its per-joint IAE ratios proposed / DO-CTC (which do not depend on Table 4's unstated units), the "
+        f"noise bound is {point['noise_rad']:.2g} rad (95 % region {'0' if zero else f'{lo:.2g}'}–{hi:.2g} rad"
+        + ("; the data cannot tell it from zero" if zero else "")
+        + f") and the offsets are {point['offset_scale']:.2g} × the calibrated ones (region {slo:.2g}–{shi:.2g}). "
+        f"The fitted ratios miss the paper's by {100 * (np.exp(fit['rms_log_residual']) - 1):.0f} % per joint in RMS "
+        f"(worst J{worst + 1}, {100 * errors[worst]:+.0f} %), with {fit['dof']} degrees of freedom left."
     ]
     twenty = ident["within_20_percent"]
-    if twenty["exists"]:
-        out.append(
-            f"- Every joint's ratio is within 20 % of the paper's on {100 * twenty['share_of_grid']:.0f} % of the "
-            "scanned grid."
-        )
-    else:
+    if not twenty["exists"]:
         block = ", ".join(f"J{j}" for j in twenty["blocking_joints"])
-        out.append(
-            "- No point of the scanned grid puts every joint's ratio within 20 % of the paper's; the closest misses by "
-            f"{100 * twenty['closest_worst_rel_error']:.0f} % on J{twenty['closest_worst_joint']}"
-            + (f"; leaving out any one of {block} lets the other four fit within 20 % somewhere." if block else ".")
+        paragraphs[-1] += " No noise bound and offset size put all five ratios within 20 % of the paper's" + (
+            f"; leaving out one of {block} lets the other four fit." if block else "."
         )
-    held = [v for v in result.verdicts if v["claim"] != "all_paper_claims"]
-    words = {
-        w: [f"{v['path']} {v['claim']}" for v in held if v["verdict"] == w]
-        for w in ("holds", "does not hold", "undecided")
-    }
-    out.append(
-        f"- At the identified conditions: holds: {', '.join(words['holds']) or 'none'}; does not hold: "
-        f"{', '.join(words['does not hold']) or 'none'}; undecided: {', '.join(words['undecided']) or 'none'}."
+    band_mrad = result.band_rad * 1e3
+    n_do = result.identification.get("seeds", 0)
+    paragraphs.append(
+        f"**The band.** A scheme converges when its error enters a band of {band_mrad:.3g} mrad on every joint and "
+        "stays in it. The paper gives no band: this one is derived from DO-CTC itself, the largest error DO-CTC "
+        f"keeps after 2 s on the rose at the identified conditions (median of {n_do} noise seeds), so that the "
+        "paper's 'DO-CTC converges in about 2 s' is the band's definition at that one point and is tested over "
+        "the identified region, not assumed."
     )
+    n_mc = result.counts.get("monte_carlo_runs", 0)
+    grouped = _by_claim(result.verdicts)
+    paragraphs.append(
+        f"**What holds.** The paper's claims over {n_mc} Monte Carlo runs across the identified region (a claim "
+        "holds when the 95 % interval of its share of runs lies above one half, does not hold when it lies below, "
+        "and is undecided otherwise). " + _claims_by_verdict(result.verdicts, PAPER_CLAIMS)
+    )
+    if "all_paper_claims" in grouped:
+        paragraphs[-1] += f" All of them together in the same run: {_paths_text(grouped['all_paper_claims'])}."
+    band_text = _band_text(result)
+    if band_text:
+        paragraphs.append(
+            f"**Under which band.** The convergence verdicts depend on the band ({band_mrad:.3g} mrad above): "
+            f"{band_text} (section 4, figure verdict_vs_band)."
+        )
     if result.region:
-        out.append(f"- {result.region['summary']}")
+        text = result.region["summary"]
+        closest = result.region.get("closest")
+        if closest and closest["fraction"] < 1.0 and not text.startswith("All the paper's claims hold together on"):
+            n = closest["noise_rad"]
+            inside = (zero or n >= lo) and n <= hi
+            text += (
+                f" The map sets the noise bound to each of {', '.join(f'{x:g}' for x in result.region['noise_rad'])}"
+                f" rad in turn, independently of the identification: its closest cell (noise {n:g} rad) is where the "
+                f"claims fit best, not an estimate of the noise, which the ratios put at {point['noise_rad']:.2g} rad; "
+                + (
+                    "the cell lies inside the identified 95 % region."
+                    if inside
+                    else "the cell lies outside the identified 95 % region, so the claims and Table 4 ask for "
+                    "different conditions."
+                )
+            )
+        paragraphs.append(f"**Where they hold.** {text}")
+    torque = result.torque
+    if torque:
+        tv = _on_paths({p: f"{v['tv_tau']['median']:.2g}×" for p, v in torque.items()})
+        effort = _on_paths({p: f"{v['effort']['median']:.2g}×" for p, v in torque.items()})
+        text = (
+            "**Torque.** Medians over the Monte Carlo pairs: the proposed scheme's total variation of torque TV(τ) = "
+            f"Σ|τ(k+1) − τ(k)| is DO-CTC's {tv}; its effort ∫τ² dt is DO-CTC's {effort}."
+        )
+        chatter = {p: v["chatter"] for p, v in torque.items() if "chatter" in v}
+        if chatter:
+            amp = "; ".join(
+                f"{c[STA]['tau_nm']:.2g} N·m at {c[STA]['hz']:.0f} Hz against DO-CTC's {c[DO]['tau_nm']:.2g} N·m "
+                f"on the {p}"
+                for p, c in chatter.items()
+            )
+            text += (
+                f" Above {CHATTER_CUTOFF_HZ:g} Hz the proposed scheme's torque oscillates by {amp} (amplitude, RMS "
+                "over joints, median over runs)."
+            )
+            if all(v["tv_tau"]["median"] > max(1.0, v["effort"]["median"]) for v in torque.values()):
+                text += (
+                    " The proposed scheme's torque varies far more than it grows: that is its chattering, which "
+                    "∫τ² averages out and TV(τ) counts, and which a real drive has to follow (section 8)."
+                )
+        paragraphs.append(text)
+    if "steady_state_4_of_5" in grouped:
+        paragraphs.append(
+            "**A finding, not a claim of the paper.** The proposed scheme has the lower RMS error after 3 s on at "
+            f"least four of five joints: {_paths_text(grouped['steady_state_4_of_5'])}."
+        )
     if result.actuators:
-        out.append(f"- On a real actuator: {result.actuators['summary']}")
-    return out
+        paragraphs.append(f"**On a real actuator.** {result.actuators['summary']}")
+    return paragraphs
 
 
 def _table4_lines(result: StudyResult) -> list[str]:
@@ -654,6 +796,16 @@ def _noise_text(log10_value: float, ident: dict[str, Any]) -> str:
 
 
 def _verdict_table(verdicts: Sequence[dict[str, Any]]) -> list[str]:
+    """The paper's claims' verdicts as a table, and this study's finding (not a claim of the paper) after it."""
+    claims = [v for v in verdicts if v["claim"] != "steady_state_4_of_5"]
+    finding = [v for v in verdicts if v["claim"] == "steady_state_4_of_5"]
+    out = _verdict_rows(claims)
+    if finding:
+        out += ["", "A finding of this study, not a claim of the paper:", "", *_verdict_rows(finding)]
+    return out
+
+
+def _verdict_rows(verdicts: Sequence[dict[str, Any]]) -> list[str]:
     out = [_row(["path", "claim", "verdict", "fraction", "95 % CI", "n"]), _row(["---"] * 6)]
     for v in verdicts:
         out.append(
@@ -895,15 +1047,10 @@ def study_summary(result: Any) -> str:
             ("our ratio", rose["ratio"], f".{min(digits, 3)}g"),
         ):
             lines.append(f"{name:<26}" + "".join(f"{format(v, fmt):>9}" for v in values))
-    lines.append("verdicts at the identified conditions (fraction of runs, Wilson 95 % CI):")
-    for v in result.verdicts:
-        lines.append(
-            f"  {v['path']:<7}{v['claim']:<22}{v['verdict']:<15}{100 * v['fraction']:5.1f} % of {v['n']} "
-            f"(95 % CI {100 * v['ci_low']:.0f}-{100 * v['ci_high']:.0f} %)"
-        )
-    lines.append(f"where the claims hold: {result.region['summary']}")
-    if getattr(result, "actuators", None):
-        lines.append(f"on a real actuator: {result.actuators['summary']}")
+    import textwrap
+
+    for paragraph in reader_summary(result):
+        lines += ["", *textwrap.wrap(paragraph.replace("**", ""), width=110)]
     return "\n".join(lines)
 
 

@@ -1,6 +1,6 @@
 """The study's runs: cases on the paper's geometry, batched on the compiled engine, kept on disk.
 
-A case is one scenario change of a ``repro_*`` scenario (path, controller label, overrides); its
+A case is one scenario change of a ``paper_geometry_*`` scenario (path, controller label, overrides); its
 record holds the metrics, the convergence time per band and the |e| envelope from which every
 verdict is recomputed, all accumulated inside the compiled rollout
 (:func:`~sensorless_ctrl.engine.compiled.streamed_runs_batch`; the same record as :func:`_record`
@@ -43,7 +43,7 @@ _CONTROLLER_FILES = {STA: "super_twisting", DO: "do_ctc", DO_LEVANT: "do_ctc"}
 @functools.lru_cache(maxsize=16)
 def base_scenario(path: str, label: str) -> Scenario:
     """The paper-geometry scenario of a path and controller label, on the compiled engine (made once per process)."""
-    scenario = load_scenario(PAPER_SCENARIO_DIR / f"repro_{path}_{_CONTROLLER_FILES[label]}.toml")
+    scenario = load_scenario(PAPER_SCENARIO_DIR / f"paper_geometry_{path}_{_CONTROLLER_FILES[label]}.toml")
     changes: dict[str, Any] = {"engine": "compiled", "metrics.t_settle_s": T_STEADY_S}
     if label == DO_LEVANT:
         changes.update({"observer.name": "levant", "observer.params": {}})

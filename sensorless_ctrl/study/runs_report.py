@@ -209,6 +209,20 @@ def bench_sections(
             f"{max(m['peak_after']):.2e} | {tool} | {sum(m['effort']):.4g} | {sum(m['tv_tau']):.4g} | "
             f"{r.wall_s:.1f} | {r.engine or '-'} |"
         )
+    ratios = []
+    for path in PATHS:
+        pair = {r.case.label: r.metrics for r in runs if r.case.path == path and not r.error and r.metrics}
+        if STA in pair and DO in pair and sum(pair[DO]["tv_tau"]) > 0 and sum(pair[DO]["effort"]) > 0:
+            tv = sum(pair[STA]["tv_tau"]) / sum(pair[DO]["tv_tau"])
+            effort = sum(pair[STA]["effort"]) / sum(pair[DO]["effort"])
+            ratios.append(f"{path}: TV(τ) {tv:.2g}×, effort {effort:.2g}×")
+    if ratios:
+        lines += [
+            "",
+            "TV(τ) = Σ|τ(k+1) − τ(k)| summed over joints counts how much the torque moves, which the effort ∫τ² dt "
+            f"averages out; the proposed scheme's against DO-CTC's in these runs: {'; '.join(ratios)} (over the "
+            "Monte Carlo, in the summary).",
+        ]
     limited = next((r for r in runs if r.effort_limit_nm), None)
     if limited is not None:
         saturates = "saturate" if limited.case.scenario.spec.plant.saturate else "do not saturate"
