@@ -18,6 +18,8 @@ COMMANDS = [
     "view",
     "sweep",
     "tune",
+    "excite",
+    "identify",
     "export",
     "deploy",
     "schema",

@@ -71,6 +71,7 @@ LAYERS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
         (
             "sweep",
             "tuning",
+            "identify",
             "check",
             "study",
             "bench",

@@ -729,6 +729,148 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_excite(sub: Any) -> None:
+    p = sub.add_parser(
+        "excite",
+        help="an excitation trajectory for identification",
+        description="Design a periodic Fourier excitation trajectory (Swevers 1997) for ROBOT, optimised for the "
+        "condition number of the base regressor within 80 %% of the joint position, speed and acceleration limits; "
+        "writes t,q1..qn,v1..vn,a1..an (joint coordinates, SI). Prints the condition number and each limit's margin.",
+    )
+    p.add_argument("robot", help="a robot name (sensorless-ctrl list) or a URDF path")
+    p.add_argument("--out", required=True, help="the trajectory CSV (must not exist unless --force)")
+    p.add_argument("--duration", type=_positive_float, default=20.0, help="length [s] (default 20)")
+    p.add_argument("--periods", type=int, default=2, help="periods in it (default 2: data averaged over them)")
+    p.add_argument("--harmonics", type=int, default=5, help="harmonics per joint (default 5)")
+    p.add_argument("--dt", type=_positive_float, default=1e-3, help="sample time of the CSV [s] (default 1e-3)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the optimiser's random starts")
+    p.add_argument("--tool-frame", default="", help="the tool frame (default: the robot's)")
+    p.add_argument("--force", action="store_true", help="replace an existing file")
+    p.set_defaults(func=_cmd_excite)
+
+
+def _cmd_excite(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.errors import OutputExistsError
+    from sensorless_ctrl.identify import design_excitation
+    from sensorless_ctrl.robot import load_robot
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise OutputExistsError("--out", str(out), hint="pass --force to replace it")
+    robot = load_robot(args.robot, args.tool_frame or None)
+    exc = design_excitation(robot, args.duration, args.harmonics, args.periods, args.seed)
+    lo, hi, speed, accel = exc.limits
+    rows = exc.write_csv(out, args.dt)
+    print(
+        f"excitation of {robot.name}: {args.harmonics} harmonics, period {exc.period_s:g} s × {args.periods}; "
+        f"condition number of the scaled base regressor {exc.condition_number:.3g} (first random start "
+        f"{exc.start_condition_number:.3g})"
+    )
+    print(
+        f"{'joint':>5} {'range [rad]':>17} {'margin':>7} {'speed limit':>11} {'margin':>7} "
+        f"{'accel limit':>11} {'margin':>7}"
+    )
+    m = exc.margins
+    for j in range(robot.nv):
+        print(
+            f"{j + 1:>5} {lo[j]:>8.3g}..{hi[j]:<7.3g} {100 * m.position[j]:>6.0f}% {speed[j]:>11.3g} "
+            f"{100 * m.velocity[j]:>6.0f}% {accel[j]:>11.3g} {100 * m.acceleration[j]:>6.0f}%"
+        )
+    print(f"wrote {out} ({rows} rows); every limit {'met' if m.ok else 'NOT met'}")
+    return 0 if m.ok else 1
+
+
+def _add_identify(sub: Any) -> None:
+    p = sub.add_parser(
+        "identify",
+        help="identify the dynamics from positions and torques",
+        description="Identify a robot's inertial, friction and armature parameters from a log of joint positions "
+        "and torques: a result.npz of this toolkit (its measured positions y and torques), a CSV with the columns "
+        "t,q1..qn,tau1..taun[,v1..vn], or an NPZ of t, q, tau[, v]. Velocities and accelerations come from the "
+        "positions. Writes identified.json, identified.urdf, a report with figures and, with --scenario, a scenario "
+        "whose laws use the identified model.",
+    )
+    p.add_argument("data", help="the log (.npz or .csv)")
+    p.add_argument("--robot", required=True, help="the robot's name or URDF (its CAD inertias are the prior)")
+    p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
+    p.add_argument(
+        "--method", choices=("ols", "wls", "consistent"), default="consistent", help="estimator (default consistent)"
+    )
+    p.add_argument(
+        "--estimator",
+        choices=("zero-phase", "levant", "filtering"),
+        default="zero-phase",
+        help="velocities and accelerations from the positions (default zero-phase)",
+    )
+    p.add_argument(
+        "--cutoff", type=_positive_float, default=20.0, help="the parallel filter's cut-off [Hz] (default 20)"
+    )
+    p.add_argument(
+        "--holdout", type=float, default=0.25, help="the last share of the log kept to test on (default 0.25)"
+    )
+    p.add_argument("--mass-range", metavar="LOW:HIGH", help="consistent: link masses within LOW..HIGH × CAD")
+    p.add_argument("--com-box", type=_positive_float, help="consistent: centres of mass within this of CAD [m]")
+    p.add_argument("--scenario", help="a scenario file: written again with its laws on the identified model")
+    p.add_argument("--validate", action="store_true", help="with --scenario: run it on the CAD and identified models")
+    p.add_argument("--tool-frame", default="", help="the tool frame (default: the robot's)")
+    p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    p.set_defaults(func=_cmd_identify)
+
+
+def _cmd_identify(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.errors import InvalidParameterError
+    from sensorless_ctrl.identify import identify, load_log
+    from sensorless_ctrl.outputs import staged_output
+    from sensorless_ctrl.robot import load_robot
+    from sensorless_ctrl.scenario import load_scenario
+
+    robot = load_robot(args.robot, args.tool_frame or None)
+    mass_range = None
+    if args.mass_range:
+        lo, _, hi = args.mass_range.partition(":")
+        try:
+            mass_range = (float(lo), float(hi))
+        except ValueError:
+            raise InvalidParameterError("--mass-range", args.mass_range, "LOW:HIGH factors, e.g. 0.5:2") from None
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    if args.validate and scenario is None:
+        raise InvalidParameterError("--validate", True, "a --scenario to validate on")
+    log = load_log(args.data, robot)
+    out = Path(args.out)
+    with staged_output(out, args.force) as tmp:
+        ident = identify(
+            log,
+            robot,
+            args.method,
+            args.estimator,
+            args.cutoff,
+            args.holdout,
+            mass_range=mass_range,
+            com_box_m=args.com_box,
+        )
+        ident.write(tmp, scenario)
+        if args.validate and scenario is not None:
+            from sensorless_ctrl.identify.validate import closed_loop, validation_table
+
+            table = closed_loop(scenario, tmp / "identified.urdf", ident.pi[12 * robot.nv :].tolist())
+            (tmp / "validation.md").write_text(validation_table(table) + "\n", encoding="utf-8")
+    n_id = int(ident.identified.sum())
+    print(
+        f"identified {robot.name} ({args.method}, {args.estimator}): {ident.base.rank} base parameters, {n_id} with a "
+        f"relative std under 5 %; {ident.fit.rows} equations; {ident.wall_s:.1f} s"
+    )
+    held = ident.holdout_rms
+    print("joint  residual std [N·m]  held-out RMS [N·m]  pseudo-inertia min eig")
+    eig = ident.min_pseudo_inertia_eigenvalues()
+    for j in range(robot.nv):
+        h = "-" if held is None else f"{held[j]:.3g}"
+        print(f"{j + 1:>5}  {ident.fit.sigma[j]:>18.3g}  {h:>18}  {eig[j]:>22.3g}")
+    if args.validate and scenario is not None:
+        print((out / "validation.md").read_text(encoding="utf-8").rstrip())
+    print(f"results in {out}")
+    return 0
+
+
 def _add_export(sub: Any) -> None:
     p = sub.add_parser(
         "export",
@@ -926,6 +1068,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_check(sub)
     _add_sweep(sub)
     _add_tune(sub)
+    _add_excite(sub)
+    _add_identify(sub)
     _add_export(sub)
     _add_deploy(sub)
     _add_schema(sub)

@@ -10,6 +10,7 @@ every key (its JSON Schema is ``docs/scenario.schema.json``).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 import inspect
 import json
@@ -21,9 +22,11 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
+import pinocchio as pin
 from pydantic import BaseModel
 
 from sensorless_ctrl._resources import check_memory
+from sensorless_ctrl._validate import per_joint
 from sensorless_ctrl.controllers.base import CONTROLLERS, Controller
 from sensorless_ctrl.engine.select import run_on_engine
 from sensorless_ctrl.errors import (
@@ -265,10 +268,40 @@ class Scenario:
             law_robot = robot.with_armature(plant.flexibility.per_joint("motor_inertia_kgm2", robot.nv))
         elif actuator.enabled and actuator.model_knows_armature and plant.actuator is not None:
             law_robot = robot.with_armature(plant.actuator.per_joint("armature_kgm2", robot.nv))
+        if spec.robot.model:
+            law_robot = self._laws_model(robot, law_robot)
         observer = self._build_part("observer", OBSERVERS, law_robot, scaled)
         controller = self._build_part("controller", CONTROLLERS, law_robot, scaled)
         q0 = self._initial_configuration(robot, reference)
         return BuiltScenario(robot, plant, reference, observer, controller, q0)
+
+    def _laws_model(self, robot: Robot, law_robot: Robot) -> Robot:
+        """The laws' robot with the inertias of ``[robot] model`` (a URDF of the same arm) and its armature."""
+        section = self.spec.robot
+        try:
+            other = load_robot(section.model, section.tool_frame or robot.tool_frame)
+        except SensorlessCtrlError as exc:
+            raise ScenarioError(
+                f"robot.model = {section.model!r}: {exc}", key="robot.model", value=section.model
+            ) from exc
+        if other.joint_names != robot.joint_names:
+            raise ScenarioError(
+                f"robot.model = {section.model!r} has the joints {list(other.joint_names)}, not the robot's "
+                f"{list(robot.joint_names)}: it must describe the same arm",
+                key="robot.model",
+                value=section.model,
+            )
+        model = pin.Model(law_robot.model)
+        for j in range(1, model.njoints):
+            model.inertias[j] = other.model.inertias[j].copy()
+        if section.model_armature_kgm2 is not None:
+            try:
+                model.armature = per_joint("robot.model_armature_kgm2", section.model_armature_kgm2, robot.nv)
+            except InvalidParameterError as exc:
+                raise ScenarioError(
+                    str(exc), key="robot.model_armature_kgm2", value=section.model_armature_kgm2
+                ) from exc
+        return dataclasses.replace(law_robot, model=model)
 
     def robot(self, cache: MutableMapping[str, Any] | None = None) -> Robot:
         """The scenario's (nominal) robot; with ``cache`` (see :meth:`build`), loaded once.
@@ -724,15 +757,16 @@ def _is_path(name: str) -> bool:
 def resolve_paths(raw: dict[str, Any], folder: Path) -> dict[str, Any]:
     """The file's contents with every relative path in it made absolute against ``folder``, the file's own.
 
-    The paths of a scenario are the robot's URDF (``robot.name``, when it is a path) and the
-    plugins; stored resolved, a result later finds its robot from any directory.
+    The paths of a scenario are the robot's URDF (``robot.name``, when it is a path), the laws'
+    model (``robot.model``) and the plugins; stored resolved, a result later finds its robot from any directory.
     """
     out = dict(raw)
     robot = out.get("robot")
-    if isinstance(robot, dict) and isinstance(robot.get("name"), str) and _is_path(robot["name"]):
-        name = Path(robot["name"]).expanduser()
-        if not name.is_absolute():
-            out["robot"] = {**robot, "name": str((folder / name).resolve())}
+    for key in ("name", "model"):  # the robot's URDF and the laws' model's
+        if isinstance(robot, dict) and isinstance(robot.get(key), str) and robot[key] and _is_path(robot[key]):
+            name = Path(robot[key]).expanduser()
+            if not name.is_absolute():
+                robot = out["robot"] = {**robot, key: str((folder / name).resolve())}
     plugins = out.get("plugins")
     if isinstance(plugins, list):
         out["plugins"] = [_resolve_plugin(p, folder) for p in plugins]

@@ -122,6 +122,16 @@ class RobotSection(_Table):
         description="A robot of example-robot-data (e.g. 'ur5', 'panda'), 'catalyst5', or a URDF file's path.",
     )
     tool_frame: str = Field("", description="The tool's frame ('': the robot's default tool frame).")
+    model: str = Field(
+        "",
+        description="The laws' model: a URDF of the same arm whose inertias the observer and controller use instead "
+        "of the robot's, e.g. an identified one ('': the robot's; the plant always is the robot).",
+    )
+    model_armature_kgm2: NonNegativeOrList | None = Field(
+        None,
+        description="The laws' model's armature per joint [kg·m²], with model (none: the actuator section's "
+        "model_knows_armature decides).",
+    )
 
 
 class Payload(_Table):

@@ -396,8 +396,9 @@ def test_the_summary_speaks_to_a_reader_of_the_paper_with_the_runs_numbers(study
         assert f"{CLAIMS[claim]} ({shares} of runs)" in held
         words = {v["verdict"] for v in by_claim[claim]}
         if len(words) == 1:  # under the heading of its verdict
-            heading = {"holds": "Holds", "does not hold": "Does not hold", "undecided": "Undecided"}[words.pop()]
-            start = held.index(f"{heading} on both paths: ")
+            heading = {"holds": "Holds on both paths", "does not hold": "Does not hold on either path",
+                       "undecided": "Undecided on both paths"}[words.pop()]  # fmt: skip
+            start = held.index(f"{heading}: ")
             heads = ("Holds on", "Does not hold on", "Undecided on", "Differs between", "All of them")
             end = min([i for h in heads if (i := held.find(h, start + 1)) > start] or [len(held)])
             assert start < held.index(f"{CLAIMS[claim]} ({shares}") < end

@@ -435,8 +435,16 @@ def _paths_text(by_path: dict[str, dict[str, Any]]) -> str:
     words = {v["verdict"] for v in by_path.values()}
     shares = ", ".join(f"{p} {_pct(v['fraction'])}" for p, v in by_path.items())
     if len(words) == 1 and len(by_path) > 1:
-        return f"{words.pop()} on both paths ({shares} of runs)"
+        return f"{_BOTH[words.pop()]} ({shares} of runs)"
     return "; ".join(f"{v['verdict']} on the {p} ({_pct(v['fraction'])} of runs)" for p, v in by_path.items())
+
+
+#: A verdict on every path, in words.
+_BOTH = {
+    "holds": "holds on both paths",
+    "does not hold": "does not hold on either path",
+    "undecided": "undecided on both paths",
+}
 
 
 def _by_claim(verdicts: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
@@ -469,7 +477,7 @@ def _band_text(result: StudyResult) -> str:
                 where[curve["path"]] = f"at every band from {lo_band:.2g} to {hi_band:.2g} mrad"
             elif curve["points"][-1]["verdict"] == "holds" and to_holds:
                 a, b = (1e3 * x for x in to_holds[-1]["between_rad"])
-                where[curve["path"]] = f"from a band of {a:.2g}–{b:.2g} mrad on"
+                where[curve["path"]] = f"from a band of {a:.2g}–{b:.2g} mrad"
             else:
                 where[curve["path"]] = f"at no band up to {hi_band:.2g} mrad"
         if where:
@@ -488,8 +496,9 @@ def _claims_by_verdict(verdicts: Sequence[dict[str, Any]], claims: Sequence[str]
         shares = ", ".join(f"{p} {_pct(v['fraction'])}" for p, v in by_path.items())
         words = {v["verdict"] for v in by_path.values()}
         if len(words) == 1:
-            head = {"holds": "Holds", "does not hold": "Does not hold", "undecided": "Undecided"}[words.pop()]
-            head += " on both paths" if len(by_path) > 1 else ""
+            word = words.pop()
+            head = _BOTH[word] if len(by_path) > 1 else word
+            head = head[0].upper() + head[1:]
         else:
             head = "Differs between the paths (" + ", ".join(f"{v['verdict']} on the {p}" for p, v in by_path.items())
             head += ")"
