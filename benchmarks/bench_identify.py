@@ -14,7 +14,7 @@ files, viscous and Coulomb friction and armature on every joint, position noise 
    held-out data), every link's smallest pseudo-inertia eigenvalue, the time taken;
 4. on the Catalyst, the paper's DO-CTC rose with its laws on the CAD, the identified and the
    plant's exact model: IAE per joint side by side;
-5. FIGAROH (PyPI ``figaroh``) on the same data if it imports here (it is said when it does not).
+5. FIGAROH's derivative pipeline (PyPI ``figaroh``) on the same log, if it imports here (it is said when it does not).
 
 Targets (issue: identification): identified base parameters within 5 % of the plant's, held-out
 RMS within 1.5 × the noise floor, every link consistent, the identified model's closed-loop IAE
@@ -139,12 +139,47 @@ def bench_arm(arm: str, duration: float, validate: bool, out: Path) -> dict[str,
     return summary
 
 
-def figaroh_note() -> str:
+def figaroh_comparison(arm: str, out: Path) -> str:
+    """FIGAROH's derivative pipeline (its zero-phase low-pass and finite differences) on the same log.
+
+    What is compared is the derivatives: FIGAROH's low_pass_filter_data and
+    calculate_first_second_order_differentiation, at the same 20 Hz cut-off, against this toolkit's
+    zero-phase estimate; both then go through this toolkit's regressor and WLS (FIGAROH's own
+    identification needs a robot configuration file per arm, which this script does not write).
+    """
     try:
-        import figaroh  # noqa: F401
-    except Exception as exc:
+        from figaroh.identification.identification_tools import (
+            calculate_first_second_order_differentiation,
+            low_pass_filter_data,
+        )
+    except Exception as exc:  # any import failure is reported, not raised
         return f"FIGAROH does not import here ({type(exc).__name__}: {exc}); no comparison"
-    return "FIGAROH imports here, but its identification needs a robot configuration file (YAML) per arm; not compared"
+    from sensorless_ctrl.identify import base_parameters, least_squares
+
+    spec = ARMS[arm]
+    scenario = plant_scenario(arm)
+    built = scenario.build()
+    robot, plant = built.robot, built.plant
+    log = load_log(out / f"{arm}.npz", robot)
+    true = robot_parameters(plant.robot, spec["viscous"], spec["coulomb_nm"])
+    base = base_parameters(robot)
+    dt, fc = log.dt_s, 20.0
+    cfg = {"ts": dt, "cut_off_frequency_butterworth": 4 * fc}  # FIGAROH's Wn = ts × cut-off / 2: 20 Hz
+    start = time.perf_counter()
+    q = low_pass_filter_data(log.q, cfg)
+    tau = low_pass_filter_data(log.tau, cfg)
+    q, v, a = calculate_first_second_order_differentiation(robot.model, q, cfg)
+    Y, t, _ = parallel_filter(regressor(robot, q, v, a), tau[: len(q)], robot.nv, dt, fc)
+    fit = least_squares(base.columns(Y), t, robot.nv, weighted=True)
+    wall = time.perf_counter() - start
+    bt = base.of(true)
+    good = (fit.relative_std < 0.05) & (np.abs(bt) > 0)
+    worst = float(np.max(np.abs(fit.beta - bt)[good] / np.abs(bt)[good]))
+    return (
+        f"FIGAROH's derivatives (its filtfilt and finite differences) on the {arm}'s log, then this regressor and "
+        f"WLS: {int(good.sum())} of {base.rank} base parameters identified, the worst within {worst:.1%} "
+        f"({wall:.1f} s); this toolkit's zero-phase estimate: the table above"
+    )
 
 
 def main() -> int:
@@ -156,7 +191,7 @@ def main() -> int:
         bench_arm("catalyst5", 10.0 if args.quick else 20.0, not args.quick, out)
         if not args.quick:
             bench_arm("ur5", 20.0, False, out)
-    print("\n" + figaroh_note())
+        print("\n" + figaroh_comparison("catalyst5", out))
     return 0
 
 
