@@ -184,11 +184,14 @@ def test_identify_from_a_recorded_run_writes_its_outputs_and_a_scenario_on_the_i
     out = tmp_path / "id"
     proc = subprocess.run(
         [*CLI, "identify", str(folder / "result.npz"), "--robot", "catalyst5", "--out", str(out),
-         "--scenario", str(folder / "scenario.toml")],
+         "--scenario", str(folder / "scenario.toml"), "--validate"],
         capture_output=True, text=True, timeout=240,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert "base parameters" in proc.stdout and "held-out RMS" in proc.stdout
+    # the closed loop, side by side: the CAD, identified and exact models' IAE, as validation.md has them
+    table = (out / "validation.md").read_text()
+    assert all(f"| {name} |" in table for name in ("CAD", "identified", "exact")) and table.strip() in proc.stdout
     found = json.loads((out / "identified.json").read_text())
     assert found["method"] == "consistent" and min(found["pseudo_inertia_min_eigenvalue"]) >= -1e-7
     assert sum(found["base"]["identified"]) >= 5
