@@ -422,6 +422,26 @@ def test_the_summary_speaks_to_a_reader_of_the_paper_with_the_runs_numbers(study
 
 
 @pytest.mark.slow
+def test_the_stage_table_is_measured_by_the_run_and_counts_every_run(study):
+    out = study
+    stages = json.loads((out / "stages.json").read_text())
+    names = [s["stage"] for s in stages]
+    assert names[0] == "calibration" and "monte carlo" in names and names[-1] == "figures of the study"
+    # a fresh study: every record on disk was run by exactly one stage, none reused
+    assert sum(s["runs"] for s in stages) == len(_records(out)) and sum(s["reused"] for s in stages) == 0
+    for s in stages:
+        if s["runs"]:
+            assert 0 < s["rollout_s"] <= s["wall_s"] + 1e-3  # on one worker the rollouts are inside the stage's time
+            assert s["rollout_bound_s"] == pytest.approx(s["rollout_s"] / 1)  # the study ran on one worker
+            assert s["ratio"] == pytest.approx(s["wall_s"] / s["rollout_bound_s"])
+            assert s["us_per_run_step"] == pytest.approx(1e6 * s["rollout_s"] / s["run_steps"])
+    mc = next(s for s in stages if s["stage"] == "monte carlo")
+    assert mc["run_steps"] == sum(round(TINY.duration_s / 1e-4) for r in _records(out) if r["group"] == "montecarlo")
+    text = (out / "report.md").read_text()
+    assert "## Where the time went" in text and "| monte carlo | " in text
+
+
+@pytest.mark.slow
 def test_identification_json_holds_the_fit_residuals_and_the_leave_one_out(study):
     out = study
     ident = json.loads((out / "identification.json").read_text())

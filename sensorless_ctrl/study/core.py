@@ -99,6 +99,8 @@ class StudyResult:
     actuators: dict[str, Any] = field(default_factory=dict)
     #: Per path, the proposed scheme's torque against DO-CTC's over the Monte Carlo pairs (:func:`torque_ratios`).
     torque: dict[str, Any] = field(default_factory=dict)
+    #: Where the time went, stage by stage, as measured (:meth:`~sensorless_ctrl.study.runner.Runner.stage_table`).
+    stages: list[dict[str, Any]] = field(default_factory=list)
 
     def _repr_html_(self) -> str:
         """The verdicts over the identified conditions as a table, each claim in words (Jupyter shows it)."""
@@ -113,6 +115,24 @@ class StudyResult:
             rows.append(f"<tr>{tds}<td>{v.get('n', '')}</td></tr>")
         where = escape(str(self.out_dir))
         return f"<p>{escape(self.command)}: {self.wall_s:.0f} s; outputs in {where}</p><table>{''.join(rows)}</table>"
+
+
+def _unrun_stage(name: str, t0: float, cpu0: float) -> dict[str, Any]:
+    """A stage row for work that is not the study's runs (this process's wall and CPU time since t0, cpu0)."""
+    return {
+        "stage": name,
+        "runs": 0,
+        "reused": 0,
+        "run_steps": 0,
+        "batched_share": 0.0,
+        "mean_lanes": 0.0,
+        "wall_s": time.perf_counter() - t0,
+        "cpu_s": time.process_time() - cpu0,
+        "rollout_s": 0.0,
+        "rollout_bound_s": 0.0,
+        "ratio": float("inf"),
+        "us_per_run_step": 0.0,
+    }
 
 
 def torque_ratios(records: list[dict[str, Any]]) -> dict[str, Any]:
@@ -336,6 +356,7 @@ def _study(
         config=config,
         actuators=actuators,
         torque=torque_ratios(mc),
+        stages=runner.stage_table(),
     )
     result.counts = {
         "monte_carlo_runs": len(mc),
@@ -349,7 +370,9 @@ def _study(
     from sensorless_ctrl.study.report import write_outputs
 
     if extra is not None:
+        t0, cpu0 = time.perf_counter(), time.process_time()
         extra(work, result)
+        result.stages.append(_unrun_stage("bench: its runs, figures and animations", t0, cpu0))
     result.wall_s = time.perf_counter() - start
     write_outputs(result, work, mc, config, figures, workers)
     bar.close()

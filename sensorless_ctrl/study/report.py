@@ -113,8 +113,16 @@ def write_outputs(
     write_text_atomic(
         folder / "montecarlo.json", _json([{k: v for k, v in r.items() if not k.startswith("envelope")} for r in mc])
     )
+    import time
+
+    from sensorless_ctrl.study.core import _unrun_stage
+
+    t0, cpu0 = time.perf_counter(), time.process_time()
     drawn = draw_in_parallel(_figures, (result, folder / "figures", mc), FIGURE_GROUPS, workers) if figures else {}
     drawn = {name: drawn[name] for name in FIGURES if name in drawn}  # the report's order, whoever drew them
+    if figures:
+        result.stages.append(_unrun_stage("figures of the study", t0, cpu0))
+    write_text_atomic(folder / "stages.json", _json(result.stages))
     write_text_atomic(folder / "report.md", report_text(result, {**drawn, **result.figures}, config, figures))
 
 
@@ -414,12 +422,63 @@ def report_text(result: StudyResult, figures: dict[str, str], config: StudyConfi
     lines += _failure_lines(result)
     if result.actuators:
         lines += ["", "## 8. The claims on a real actuator", "", *_actuator_lines(result)]
+    lines += ["", "## Where the time went", "", *stage_lines(result.stages)]
     lines += ["", "## Figures", ""]
     if not drawn:
         lines += ["None: the figures were not asked for (`--no-figures`).", ""]
     for name, rel in figures.items():
         lines += [f"### {name.replace('_', ' ')}", "", f"![{name}]({rel})", ""]
     return "\n".join(lines) + "\n"
+
+
+def stage_lines(stages: Sequence[dict[str, Any]], markdown: bool = True) -> list[str]:
+    """The stage table: each stage's runs, run-steps, wall, CPU and rollout time, and its rollout bound.
+
+    Every figure was measured by the run that prints it. The rollout bound of a stage is its
+    rollout time (inside the batched compiled rollouts, summed over the processes) divided by the
+    workers; wall / bound is how far the stage is from spending its time in the rollout alone.
+    """
+    head = ["stage", "runs", "reused", "run-steps", "batched", "lanes", "wall [s]", "CPU [s]", "rollout [s]",
+            "bound [s]", "wall / bound", "µs / run-step"]  # fmt: skip
+    rows = []
+    for s in stages:
+        ratio = "-" if not np.isfinite(s["ratio"]) else f"{s['ratio']:.2f}"
+        rows.append(
+            [
+                s["stage"],
+                s["runs"],
+                s["reused"],
+                f"{s['run_steps']:.3g}",
+                _pct(s["batched_share"]),
+                f"{s['mean_lanes']:.1f}",
+                f"{s['wall_s']:.1f}",
+                f"{s['cpu_s']:.1f}",
+                f"{s['rollout_s']:.1f}",
+                f"{s['rollout_bound_s']:.1f}",
+                ratio,
+                f"{s['us_per_run_step']:.2f}",
+            ]
+        )
+    wall = sum(s["wall_s"] for s in stages)
+    bound = sum(s["rollout_bound_s"] for s in stages)
+    rows.append(["total", sum(s["runs"] for s in stages), sum(s["reused"] for s in stages),
+                 f"{sum(s['run_steps'] for s in stages):.3g}", "", "", f"{wall:.1f}",
+                 f"{sum(s['cpu_s'] for s in stages):.1f}", f"{sum(s['rollout_s'] for s in stages):.1f}",
+                 f"{bound:.1f}", f"{wall / bound:.2f}" if bound > 0 else "-", ""])  # fmt: skip
+    if markdown:
+        return [
+            "Measured by this run. CPU is this process's and its workers'; the rollout bound is the rollout "
+            "time divided by the workers (the stage's wall time if it did nothing but its rollouts).",
+            "",
+            _row(head),
+            _row(["---"] * len(head)),
+            *[_row(r) for r in rows],
+        ]
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *rows)]
+    return [
+        "  ".join(str(x).rjust(w) if i else str(x).ljust(w) for i, (x, w) in enumerate(zip(r, widths)))
+        for r in [head, *rows]
+    ]
 
 
 def _summary_lines(result: StudyResult) -> list[str]:
@@ -1060,6 +1119,13 @@ def study_summary(result: Any) -> str:
 
     for paragraph in reader_summary(result):
         lines += ["", *textwrap.wrap(paragraph.replace("**", ""), width=110)]
+    stages = getattr(result, "stages", None)
+    if stages:
+        lines += [
+            "",
+            "where the time went (measured; bound = rollout time / workers):",
+            *stage_lines(stages, markdown=False),
+        ]
     return "\n".join(lines)
 
 

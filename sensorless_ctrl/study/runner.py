@@ -112,11 +112,31 @@ def _scenario_of(c: dict[str, Any]) -> Scenario:
     return base_scenario(c["path"], c["label"]).with_overrides(c["overrides"])
 
 
+#: The key of a record's cost in the process that ran it (CPU and rollout seconds, run-steps, lanes),
+#: taken off by :meth:`Runner.run` for its stage table: never stored, so records do not change.
+COST = "_cost"
+
+
 def run_cases(cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Records of ``cases`` (in a worker or in-process): those sharing a library run batched (:func:`execute`)."""
+    """Records of ``cases`` (in a worker or in-process): those sharing a library run batched (:func:`execute`).
+
+    Each record carries its share of the batch's cost under :data:`COST`.
+    """
     from sensorless_ctrl.engine.compiled import StreamedRun, streamed_runs_batch
 
+    cpu0 = time.process_time()
+    rollout = {"s": 0.0, "lanes": 0, "batches": 0}
+
     def batch(members: list[Member], lanes: int) -> list[Any]:
+        start = time.perf_counter()
+        try:
+            return _batch(members, lanes)
+        finally:
+            rollout["s"] += time.perf_counter() - start
+            rollout["lanes"] += lanes
+            rollout["batches"] += 1
+
+    def _batch(members: list[Member], lanes: int) -> list[Any]:
         runs = [m.run for m in members]
         try:
             # The records are accumulated inside the rollout (metrics, per-band times, envelope): no history.
@@ -152,7 +172,25 @@ def run_cases(cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     def fallback(m: Member, error: SensorlessCtrlError, wall_s: float) -> dict[str, Any]:
         return _record(cases[m.index], None, error, wall_s)
 
-    return execute(cases, _scenario_of, batch=batch, finish=finish, alone=alone, fallback=fallback)
+    records = execute(cases, _scenario_of, batch=batch, finish=finish, alone=alone, fallback=fallback)
+    cpu = time.process_time() - cpu0
+    n = max(1, len(records))
+    for record, c in zip(records, cases):
+        record[COST] = {
+            "cpu_s": cpu / n,
+            "rollout_s": rollout["s"] / n,
+            "run_steps": _run_steps(c),
+            "batched": rollout["batches"] > 0,
+            "lanes": rollout["lanes"] / max(1, rollout["batches"]),
+        }
+    return records
+
+
+def _run_steps(c: dict[str, Any]) -> int:
+    """A case's controller samples (duration / Ts), from its overrides and its base scenario (no validation)."""
+    spec = base_scenario(c["path"], c["label"]).spec
+    over = c["overrides"]
+    return max(1, round(float(over.get("duration_s", spec.duration_s)) / float(over.get("Ts_s", spec.Ts_s))))
 
 
 def _group_key(c: dict[str, Any]) -> str:
@@ -180,6 +218,8 @@ class Runner:
         self.store = RecordStore(folder / "records")
         self.records_dir = self.store.folder
         self.pool: WorkerPool | None = None
+        #: Per stage: runs (run and reused), run-steps, wall, CPU and rollout seconds (:meth:`stage_table`).
+        self.stages: dict[str, dict[str, float]] = {}
 
     def _stored(self, key: str) -> dict[str, Any] | None:
         """The finished record of ``key``; None if there is none or it is damaged (it is run again)."""
@@ -215,9 +255,32 @@ class Runner:
             else:
                 todo[c["key"]] = c
         total = len({c["key"] for c in cases})
+        start, cpu0 = time.perf_counter(), time.process_time()
+        cost = self.stages.setdefault(
+            stage,
+            {
+                "runs": 0,
+                "reused": 0,
+                "run_steps": 0,
+                "wall_s": 0.0,
+                "cpu_s": 0.0,
+                "rollout_s": 0.0,
+                "batched": 0,
+                "lane_sum": 0.0,
+            },
+        )
+        cost["reused"] += len(out)
 
         def store(records: list[dict[str, Any]]) -> None:
             for record in records:
+                spent = record.pop(COST, None)
+                if spent is not None:
+                    cost["runs"] += 1
+                    cost["run_steps"] += spent["run_steps"]
+                    cost["cpu_s"] += spent["cpu_s"]
+                    cost["rollout_s"] += spent["rollout_s"]
+                    cost["batched"] += int(spent["batched"])
+                    cost["lane_sum"] += spent["lanes"]
                 self.store.store(record["key"], record)
                 out[record["key"]] = record
             if self.progress is not None:
@@ -235,4 +298,34 @@ class Runner:
                     store(fut.result())
         if self.progress is not None:
             self.progress(stage, 1.0)
+        cost["wall_s"] += time.perf_counter() - start
+        cost["cpu_s"] += time.process_time() - cpu0  # this process's part (in-process runs, reading records)
         return [out[c["key"]] for c in cases]
+
+    def stage_table(self) -> list[dict[str, Any]]:
+        """Per stage, as measured: runs run and reused, run-steps, wall, CPU and rollout time, and the rollout bound.
+
+        The rollout bound is the stage's rollout time (inside the batched rollouts, summed over the
+        processes) divided by the workers: the wall time the stage would take if nothing but its
+        rollouts ran, on every worker at once. ``ratio`` is wall time over that bound.
+        """
+        out = []
+        for stage, c in self.stages.items():
+            bound = c["rollout_s"] / max(1, self.workers)
+            out.append(
+                {
+                    "stage": stage,
+                    "runs": int(c["runs"]),
+                    "reused": int(c["reused"]),
+                    "run_steps": int(c["run_steps"]),
+                    "batched_share": c["batched"] / c["runs"] if c["runs"] else 0.0,
+                    "mean_lanes": c["lane_sum"] / c["runs"] if c["runs"] else 0.0,
+                    "wall_s": c["wall_s"],
+                    "cpu_s": c["cpu_s"],
+                    "rollout_s": c["rollout_s"],
+                    "rollout_bound_s": bound,
+                    "ratio": c["wall_s"] / bound if bound > 0 else float("inf"),
+                    "us_per_run_step": 1e6 * c["rollout_s"] / c["run_steps"] if c["run_steps"] else 0.0,
+                }
+            )
+        return out
