@@ -54,7 +54,7 @@ from sensorless_ctrl.study.config import (
 from sensorless_ctrl.study.estimates import absolute_prediction, identify, numerical_spread
 from sensorless_ctrl.study.paper import CLAIMS, DO, PAPER_TABLE4, PATHS, STA
 from sensorless_ctrl.study.region import band_curves, region_map
-from sensorless_ctrl.study.runner import BANDS_RAD, Runner, base_scenario
+from sensorless_ctrl.study.runner import BANDS_RAD, Runner, base_scenario, unrun_stage
 from sensorless_ctrl.study.sensitivity import failure_analysis, offset_sensitivity
 
 __all__ = [
@@ -115,24 +115,6 @@ class StudyResult:
             rows.append(f"<tr>{tds}<td>{v.get('n', '')}</td></tr>")
         where = escape(str(self.out_dir))
         return f"<p>{escape(self.command)}: {self.wall_s:.0f} s; outputs in {where}</p><table>{''.join(rows)}</table>"
-
-
-def _unrun_stage(name: str, t0: float, cpu0: float) -> dict[str, Any]:
-    """A stage row for work that is not the study's runs (this process's wall and CPU time since t0, cpu0)."""
-    return {
-        "stage": name,
-        "runs": 0,
-        "reused": 0,
-        "run_steps": 0,
-        "batched_share": 0.0,
-        "mean_lanes": 0.0,
-        "wall_s": time.perf_counter() - t0,
-        "cpu_s": time.process_time() - cpu0,
-        "rollout_s": 0.0,
-        "rollout_bound_s": 0.0,
-        "ratio": float("inf"),
-        "us_per_run_step": 0.0,
-    }
 
 
 def torque_ratios(records: list[dict[str, Any]]) -> dict[str, Any]:
@@ -372,7 +354,7 @@ def _study(
     if extra is not None:
         t0, cpu0 = time.perf_counter(), time.process_time()
         extra(work, result)
-        result.stages.append(_unrun_stage("bench: its runs, figures and animations", t0, cpu0))
+        result.stages.append(unrun_stage("bench: its runs, figures and animations", t0, cpu0))
     result.wall_s = time.perf_counter() - start
     write_outputs(result, work, mc, config, figures, workers)
     bar.close()

@@ -115,13 +115,13 @@ def write_outputs(
     )
     import time
 
-    from sensorless_ctrl.study.core import _unrun_stage
+    from sensorless_ctrl.study.runner import unrun_stage
 
     t0, cpu0 = time.perf_counter(), time.process_time()
     drawn = draw_in_parallel(_figures, (result, folder / "figures", mc), FIGURE_GROUPS, workers) if figures else {}
     drawn = {name: drawn[name] for name in FIGURES if name in drawn}  # the report's order, whoever drew them
     if figures:
-        result.stages.append(_unrun_stage("figures of the study", t0, cpu0))
+        result.stages.append(unrun_stage("figures of the study", t0, cpu0))
     write_text_atomic(folder / "stages.json", _json(result.stages))
     write_text_atomic(folder / "report.md", report_text(result, {**drawn, **result.figures}, config, figures))
 

@@ -30,7 +30,18 @@ from sensorless_ctrl.errors import SensorlessCtrlError
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
 from sensorless_ctrl.study.paper import DO, DO_LEVANT, STA
 
-__all__ = ["BANDS_RAD", "ENVELOPE_WINDOW_S", "T_STEADY_S", "Runner", "base_scenario", "case"]
+__all__ = [
+    "BANDS_RAD",
+    "COST",
+    "ENVELOPE_WINDOW_S",
+    "T_STEADY_S",
+    "Runner",
+    "base_scenario",
+    "case",
+    "run_cases",
+    "run_cases_costed",
+    "unrun_stage",
+]
 
 #: Bands of the stored per-band convergence times [rad] (the verdicts use the envelope, at any band).
 BANDS_RAD = (1e-3, 2e-3, 3e-3, 4e-3, 5e-3)
@@ -118,10 +129,15 @@ COST = "_cost"
 
 
 def run_cases(cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Records of ``cases`` (in a worker or in-process): those sharing a library run batched (:func:`execute`).
+    """Records of ``cases`` (in a worker or in-process): those sharing a library run batched (:func:`execute`)."""
+    records = run_cases_costed(cases)
+    for record in records:
+        record.pop(COST, None)
+    return records
 
-    Each record carries its share of the batch's cost under :data:`COST`.
-    """
+
+def run_cases_costed(cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """:func:`run_cases`, each record carrying its share of the batch's cost under :data:`COST`."""
     from sensorless_ctrl.engine.compiled import StreamedRun, streamed_runs_batch
 
     cpu0 = time.process_time()
@@ -208,6 +224,24 @@ def _group_key(c: dict[str, Any]) -> str:
     )
 
 
+def unrun_stage(name: str, t0: float, cpu0: float) -> dict[str, Any]:
+    """A row of :meth:`Runner.stage_table` for work that is not runs (this process's wall and CPU since t0, cpu0)."""
+    return {
+        "stage": name,
+        "runs": 0,
+        "reused": 0,
+        "run_steps": 0,
+        "batched_share": 0.0,
+        "mean_lanes": 0.0,
+        "wall_s": time.perf_counter() - t0,
+        "cpu_s": time.process_time() - cpu0,
+        "rollout_s": 0.0,
+        "rollout_bound_s": 0.0,
+        "ratio": float("inf"),
+        "us_per_run_step": 0.0,
+    }
+
+
 class Runner:
     """Runs cases on worker processes, keeps every finished record on disk, and resumes from it."""
 
@@ -289,9 +323,9 @@ class Runner:
         batches = self._batches(list(todo.values()))
         if self.pool is None:
             for batch in batches:
-                store(run_cases(batch))
+                store(run_cases_costed(batch))
         else:
-            futures = {self.pool.submit(run_cases, batch) for batch in batches}
+            futures = {self.pool.submit(run_cases_costed, batch) for batch in batches}
             while futures:
                 done, futures = wait(futures, timeout=0.2, return_when=FIRST_COMPLETED)
                 for fut in done:
