@@ -744,6 +744,8 @@ def _add_excite(sub: Any) -> None:
     p.add_argument("--harmonics", type=int, default=5, help="harmonics per joint (default 5)")
     p.add_argument("--dt", type=_positive_float, default=1e-3, help="sample time of the CSV [s] (default 1e-3)")
     p.add_argument("--seed", type=int, default=0, help="seed of the optimiser's random starts")
+    p.add_argument("--starts", type=int, default=8, help="random starts; the optimiser refines the best (default 8)")
+    p.add_argument("--iterations", type=int, default=40, help="the optimiser's iterations (default 40)")
     p.add_argument("--tool-frame", default="", help="the tool frame (default: the robot's)")
     p.add_argument("--force", action="store_true", help="replace an existing file")
     p.set_defaults(func=_cmd_excite)
@@ -758,7 +760,15 @@ def _cmd_excite(args: argparse.Namespace) -> int:
     if out.exists() and not args.force:
         raise OutputExistsError("--out", str(out), hint="pass --force to replace it")
     robot = load_robot(args.robot, args.tool_frame or None)
-    exc = design_excitation(robot, args.duration, args.harmonics, args.periods, args.seed)
+    exc = design_excitation(
+        robot,
+        args.duration,
+        args.harmonics,
+        args.periods,
+        args.seed,
+        max_iterations=args.iterations,
+        starts=args.starts,
+    )
     lo, hi, speed, accel = exc.limits
     rows = exc.write_csv(out, args.dt)
     print(

@@ -1,6 +1,7 @@
 """Identification: the regressor against Pinocchio's RNEA, base parameters, estimators, URDF, commands, bad logs."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -214,7 +215,8 @@ def test_identify_from_a_recorded_run_writes_its_outputs_and_a_scenario_on_the_i
 
 def test_excite_writes_a_trajectory_inside_the_limits_and_refuses_an_existing_file(tmp_path):
     out = tmp_path / "traj.csv"
-    args = [*CLI, "excite", "catalyst5", "--out", str(out), "--duration", "4", "--harmonics", "2", "--periods", "1"]
+    args = [*CLI, "excite", "catalyst5", "--out", str(out), "--duration", "4", "--harmonics", "2", "--periods", "1",
+            "--iterations", "3", "--starts", "2"]  # fmt: skip
     proc = subprocess.run(args, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr
     assert "condition number" in proc.stdout and "every limit met" in proc.stdout
@@ -242,10 +244,17 @@ def _bad_logs(folder, good):
 
 
 def test_bad_logs_are_refused_with_what_to_change_and_nothing_written(recorded, tmp_path):
+    from sensorless_ctrl.identify import identify
+
     folder, _, _ = recorded
-    log = load_log(folder / "result.npz", load_robot("catalyst5"))
+    robot = load_robot("catalyst5")
+    log = load_log(folder / "result.npz", robot)
     good = {"t": log.t_s, "q": log.q, "tau": log.tau}
-    for name, message in _bad_logs(tmp_path, good):
+    for name, message in _bad_logs(tmp_path, good):  # from Python: each refusal says what is wrong
+        with pytest.raises(InvalidParameterError, match=re.escape(message)):
+            identify(load_log(tmp_path / f"{name}.npz", robot), robot)
+    for name in ("backwards", "still"):  # from the command line (one read error, one fit error): one line, no file
+        message = dict(_bad_logs(tmp_path, good))[name]
         out = tmp_path / f"out-{name}"
         proc = subprocess.run(
             [*CLI, "identify", str(tmp_path / f"{name}.npz"), "--robot", "catalyst5", "--out", str(out)],

@@ -181,6 +181,11 @@ def design_excitation(
         raise InvalidParameterError("harmonics", harmonics, "a whole number of harmonics from 1 to 20")
     if isinstance(periods, bool) or not isinstance(periods, int) or periods < 1:
         raise InvalidParameterError("periods", periods, "a whole number of periods >= 1")
+    for name, count in (("starts", starts), ("max_iterations", max_iterations)):
+        if isinstance(count, bool) or not isinstance(count, int) or count < (1 if name == "starts" else 0):
+            raise InvalidParameterError(
+                name, count, "a whole number >= 1" if name == "starts" else "a whole number >= 0"
+            )
     base = base or base_parameters(robot)
     n, K = robot.nv, harmonics
     period = float(duration_s) / periods
