@@ -279,3 +279,18 @@ def test_load_log_reads_a_csv_with_the_documented_columns(tmp_path, catalyst):
     np.savetxt(wrong, np.column_stack([t, q, tau]), delimiter=",", header=header.replace("tau", "u"), comments="")
     with pytest.raises(InvalidParameterError, match="the columns t,q1,q2"):
         load_log(wrong, catalyst)
+
+
+def test_an_arm_without_a_urdf_gets_its_parameters_and_a_report_that_says_why(recorded, tmp_path):
+    import dataclasses
+
+    from sensorless_ctrl.identify import identify
+
+    folder, scenario, _ = recorded
+    robot = dataclasses.replace(load_robot("catalyst5"), source="")  # not loaded from a file
+    found = identify(load_log(folder / "result.npz", robot), robot, method="wls", holdout_fraction=0)
+    paths = found.write(tmp_path / "x", scenario)
+    assert "urdf" not in paths and "scenario" not in paths and found.holdout_rms is None
+    text = (tmp_path / "x" / "report.md").read_text()
+    assert "No identified URDF" in text and "holdout_torque" not in text
+    assert json.loads((tmp_path / "x" / "identified.json").read_text())["method"] == "wls"

@@ -132,12 +132,13 @@ class Identification:
         out.mkdir(parents=True, exist_ok=True)
         paths = {"json": out / "identified.json"}
         write_text_atomic(paths["json"], json.dumps(self.to_dict(), indent=1) + "\n")
+        notes = []
         try:
             paths["urdf"] = write_urdf(
                 urdf_of(self.robot), self.robot, self.identified_robot(), out / "identified.urdf"
             )
-        except RobotLoadError as exc:
-            paths["urdf_skipped"] = out / f"no URDF: {exc}"
+        except RobotLoadError as exc:  # said in the report: the parameters are in identified.json
+            notes.append(f"No identified URDF (nor a scenario on it): {exc}.")
         if scenario is not None and "urdf" in paths:
             over = {
                 "robot.model": "identified.urdf",  # beside the scenario file, relative to it
@@ -147,11 +148,11 @@ class Identification:
             scenario.with_overrides(over).write_toml(paths["scenario"])
         paths.update(self._figures(out))
         paths["report"] = out / "report.md"
-        write_text_atomic(paths["report"], self.report())
+        write_text_atomic(paths["report"], self.report(notes))
         return paths
 
-    def report(self) -> str:
-        """The report's Markdown: every number from this identification."""
+    def report(self, notes: list[str] | None = None) -> str:
+        """The report's Markdown: every number from this identification (and ``notes``, said as they are)."""
         n_id = int(self.identified.sum())
         lines = [
             f"# Identification of {self.robot.name}",
@@ -173,13 +174,11 @@ class Identification:
         lines += ["", "| base parameter | estimate | std | relative std |", "|---|---|---|---|"]
         for lab, b, s, rel in zip(self.base.labels(), self.beta, self.fit.std, self.fit.relative_std):
             lines.append(f"| `{lab}` | {b:.5g} | {s:.3g} | {100 * rel:.2g} % |")
-        lines += [
-            "",
-            "![held-out torque](figures/holdout_torque.png)",
-            "",
-            "![base parameters](figures/parameters.png)",
-            "",
-        ]
+        lines += [""]
+        if self.holdout:
+            lines += ["![held-out torque](figures/holdout_torque.png)", ""]
+        lines += ["![base parameters](figures/parameters.png)", ""]
+        lines += [f"- {note}" for note in notes or ()]
         return "\n".join(lines) + "\n"
 
     def _figures(self, out: Path) -> dict[str, Path]:
