@@ -730,11 +730,14 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 
 def _add_excite(sub: Any) -> None:
+    from sensorless_ctrl.identify.excitation import LIMIT_SHARE
+
     p = sub.add_parser(
         "excite",
         help="an excitation trajectory for identification",
         description="Design a periodic Fourier excitation trajectory (Swevers 1997) for ROBOT, optimised for the "
-        "condition number of the base regressor within 80 %% of the joint position, speed and acceleration limits; "
+        f"condition number of the base regressor within {100 * LIMIT_SHARE:g} %% of the joint position, speed and "
+        "acceleration limits; "
         "writes t,q1..qn,v1..vn,a1..an (joint coordinates, SI). Prints the condition number and each limit's margin.",
     )
     p.add_argument("robot", help="a robot name (sensorless-ctrl list) or a URDF path")

@@ -506,6 +506,10 @@ _BOTH = {
 }
 
 
+def _capital(text: str) -> str:
+    return text[:1].upper() + text[1:]
+
+
 def _by_claim(verdicts: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
     out: dict[str, dict[str, dict[str, Any]]] = {}
     for v in verdicts:
@@ -570,6 +574,8 @@ def _claims_by_verdict(verdicts: Sequence[dict[str, Any]], claims: Sequence[str]
 def reader_summary(result: StudyResult) -> list[str]:
     """The study's answer in a few paragraphs a referee could quote; every number comes from ``result``."""
     from sensorless_ctrl.study.claims import PAPER_CLAIMS
+    from sensorless_ctrl.study.paper import CLAIMS
+    from sensorless_ctrl.study.runner import HELD_FROM_S
 
     ident = result.identification
     point = ident["identified"]
@@ -599,8 +605,9 @@ def reader_summary(result: StudyResult) -> list[str]:
     paragraphs.append(
         f"**The band.** A scheme converges when its error enters a band of {band_mrad:.3g} mrad on every joint and "
         "stays in it. The paper gives no band: this one is derived from DO-CTC itself, the largest error DO-CTC "
-        f"keeps after 2 s on the rose at the identified conditions (median of {n_do} noise seeds), so that the "
-        "paper's 'DO-CTC converges in about 2 s' is the band's definition at that one point and is tested over "
+        f"keeps after {HELD_FROM_S:g} s on the rose at the identified conditions (median of {n_do} noise "
+        "seeds), so that the paper's 'DO-CTC converges in about 2 s' is the band's definition at that one point "
+        "and is tested over "
         "the identified region, not assumed."
     )
     n_mc = result.counts.get("monte_carlo_runs", 0)
@@ -663,8 +670,9 @@ def reader_summary(result: StudyResult) -> list[str]:
         paragraphs.append(text)
     if "steady_state_4_of_5" in grouped:
         paragraphs.append(
-            "**A finding, not a claim of the paper.** The proposed scheme has the lower RMS error after 3 s on at "
-            f"least four of five joints: {_paths_text(grouped['steady_state_4_of_5'])}."
+            "**A finding, not a claim of the paper.** "
+            + _capital(CLAIMS["steady_state_4_of_5"].split(") ", 1)[-1])
+            + f": {_paths_text(grouped['steady_state_4_of_5'])}."
         )
     if result.actuators:
         paragraphs.append(f"**On a real actuator.** {result.actuators['summary']}")

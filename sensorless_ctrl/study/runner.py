@@ -34,6 +34,7 @@ __all__ = [
     "BANDS_RAD",
     "COST",
     "ENVELOPE_WINDOW_S",
+    "HELD_FROM_S",
     "T_STEADY_S",
     "Runner",
     "base_scenario",
@@ -46,6 +47,8 @@ __all__ = [
 #: Bands of the stored per-band convergence times [rad] (the verdicts use the envelope, at any band).
 BANDS_RAD = (1e-3, 2e-3, 3e-3, 4e-3, 5e-3)
 T_STEADY_S = 3.0
+#: Start of the window whose largest |e| a record keeps (``band_held_after_2s``): DO-CTC's "about 2 s" [s].
+HELD_FROM_S = 2.0
 #: Window of the stored |e| envelope (max over each window) [s]; the convergence times of the verdicts use it.
 ENVELOPE_WINDOW_S = 0.02
 _CONTROLLER_FILES = {STA: "super_twisting", DO: "do_ctc", DO_LEVANT: "do_ctc"}
@@ -85,7 +88,7 @@ def _record(c: dict[str, Any], result: Any, error: BaseException | None, wall_s:
         m["convergence_by_band"] = {
             f"{b:g}": [None if not np.isfinite(x) else float(x) for x in convergence_time(t, e, b)] for b in BANDS_RAD
         }
-        after2 = t >= 2.0
+        after2 = t >= HELD_FROM_S
         m["band_held_after_2s"] = float(np.abs(e[after2]).max()) if after2.any() else None
         m["theta0_d"] = result.qd[0].tolist()
         step = max(1, round(ENVELOPE_WINDOW_S / (t[1] - t[0])))
@@ -161,7 +164,7 @@ def run_cases_costed(cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                     runs,
                     [(BANDS_RAD[-1], T_STEADY_S)] * len(runs),
                     bands=BANDS_RAD,
-                    held_from_s=2.0,
+                    held_from_s=HELD_FROM_S,
                     envelope_s=ENVELOPE_WINDOW_S,
                     lanes=lanes,
                 )
