@@ -18,6 +18,7 @@ LAYERS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
             "_validate",
             "_resources",
             "_workers",
+            "cluster",
             "_layers",
             "outputs",
             "progress",

@@ -231,6 +231,11 @@ def _add_bench(sub: Any) -> None:
     )
     p.add_argument("--workers", type=_workers, default=None, help="worker processes: 1 to the cores, or auto (default)")
     p.add_argument(
+        "--scheduler",
+        default=None,
+        help="address of a Dask scheduler, e.g. tcp://host:8786: the study's runs go to that cluster (same records)",
+    )
+    p.add_argument(
         "--engine",
         choices=ENGINES,
         help="simulation engine (default: auto, the compiled engine for every case that compiles, else Python)",
@@ -247,6 +252,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from sensorless_ctrl.study.report import study_summary
     from sensorless_ctrl.study.runs import iae_table
 
+    if args.workers is not None and args.scheduler:
+        print("sensorless-ctrl: error: give --workers or --scheduler, not both", file=sys.stderr)
+        return 2
     start = time.perf_counter()
     timings: dict[str, float] = {}
     bar = ProgressBar("bench", enabled=not args.quiet)
@@ -263,6 +271,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         timings=timings,
         figures=not args.no_figures,
         config=None if args.conditions is None else StudyConfig.reduced().with_conditions(args.conditions),
+        scheduler=args.scheduler,
     )
     checkpoint("finished")
     bar.close()
@@ -309,6 +318,11 @@ def _add_reproduce(sub: Any) -> None:
         "scans scale with it",
     )
     p.add_argument("--workers", type=_workers, default=None, help="worker processes: 1 to the cores, or auto (default)")
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        help="address of a Dask scheduler, e.g. tcp://host:8786: the study's runs go to that cluster (same records)",
+    )
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_reproduce)
@@ -318,12 +332,15 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from sensorless_ctrl.study import StudyConfig, run_study
     from sensorless_ctrl.study.report import study_summary
 
+    if args.workers is not None and args.scheduler:
+        print("sensorless-ctrl: error: give --workers or --scheduler, not both", file=sys.stderr)
+        return 2
     start = time.perf_counter()
     config = StudyConfig.reduced() if args.quick else StudyConfig()
     if args.conditions is not None:
         config = config.with_conditions(args.conditions)
     bar = ProgressBar("reproduce", enabled=not args.quiet)
-    result = run_study(args.out, config, args.workers, args.force, progress=bar.update)
+    result = run_study(args.out, config, args.workers, args.force, progress=bar.update, scheduler=args.scheduler)
     checkpoint("finished")
     bar.close()
     print(study_summary(result))

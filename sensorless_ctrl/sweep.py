@@ -19,7 +19,6 @@ import dataclasses
 import json
 import os
 import re
-import socket
 import time
 import uuid
 import warnings
@@ -33,10 +32,10 @@ import numpy as np
 
 from sensorless_ctrl._workers import WorkerPool, interruptible, signal_of, worker_count
 from sensorless_ctrl.batch import BUILD_CACHE, Member, RecordStore, execute
+from sensorless_ctrl.cluster import DaskPool, check_scheduler
 from sensorless_ctrl.errors import (
     Interrupted,
     InvalidParameterError,
-    MissingDependencyError,
     ScenarioError,
     SensorlessCtrlError,
 )
@@ -485,50 +484,6 @@ def _sweep_locked(
     return summary
 
 
-def check_scheduler(address: str, timeout_s: float = 3.0) -> None:
-    """Refuse, within ``timeout_s``, a Dask scheduler address where nothing answers.
-
-    Raises:
-        InvalidParameterError: The address does not parse, or nothing accepts a connection there.
-    """
-    m = re.match(r"^(?:(?:tcp|tls)://)?\[?([^\]/]+?)\]?:(\d+)/?$", address.strip())
-    if m is None:
-        raise InvalidParameterError("scheduler", address, "a Dask scheduler address, e.g. tcp://host:8786")
-    host, port = m.group(1), int(m.group(2))
-    greeting = b""
-    try:
-        with socket.create_connection((host, port), timeout=timeout_s) as sock:
-            if not address.strip().startswith("tls://"):  # (over TLS the greeting is encrypted)
-                deadline = time.monotonic() + timeout_s
-                while len(greeting) < 8 and time.monotonic() < deadline:
-                    sock.settimeout(max(0.01, deadline - time.monotonic()))
-                    try:
-                        chunk = sock.recv(8 - len(greeting))
-                    except TimeoutError:
-                        break
-                    if not chunk:
-                        break
-                    greeting += chunk
-                if len(greeting) < 8:
-                    raise TimeoutError("it accepted the connection but did not greet as a Dask scheduler does")
-    except OSError as exc:
-        why = str(exc) if isinstance(exc, TimeoutError) and str(exc) else exc.strerror or type(exc).__name__
-        raise InvalidParameterError(
-            "scheduler",
-            address,
-            "the address of a running Dask scheduler",
-            f"no answer within {timeout_s:g} s: {why}",
-        ) from None
-    # A Dask scheduler speaks first: its handshake's length, a small number (an HTTP server, say, waits)
-    if greeting and int.from_bytes(greeting, "little") > 1 << 24:
-        raise InvalidParameterError(
-            "scheduler",
-            address,
-            "the address of a running Dask scheduler",
-            f"what answers there does not speak Dask's protocol (it began with {greeting!r})",
-        )
-
-
 def _batches(
     scenarios: Sequence[Scenario], todo: list[dict[str, Any]], workers: int, lanes: int
 ) -> list[list[dict[str, Any]]]:
@@ -561,14 +516,7 @@ def _run_local(
                 store(case, record)
         return
     with WorkerPool(n_workers) as pool:
-        plugins = loaded_plugins()
-        futures = {pool.submit(_run_batch, [task(c) for c in batch], lanes, plugins): batch for batch in batches}
-        pending = set(futures)
-        while pending:
-            finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                for case, record in zip(futures[fut], fut.result()):
-                    store(case, record)
+        _run_on(pool, batches, store, lanes, task)
 
 
 def _run_dask(
@@ -579,33 +527,26 @@ def _run_dask(
     task: Callable[[dict[str, Any]], tuple[Any, ...]],
     scenarios: Sequence[Scenario],
 ) -> None:
-    try:
-        from distributed import Client, as_completed
-    except ImportError as exc:
-        raise MissingDependencyError(
-            "running on a Dask cluster needs dask.distributed: pip install 'sensorless-ctrl[cluster]'"
-        ) from exc
-    try:
-        client = Client(address, timeout="5s")  # type: ignore[no-untyped-call]  # distributed: unannotated
-    except (OSError, TimeoutError) as exc:
-        raise InvalidParameterError(
-            "scheduler", address, "the address of a running Dask scheduler", f"{type(exc).__name__}: {exc}"
-        ) from None
-    with client:
-        n_workers = max(1, len(client.scheduler_info().get("workers", {})))
-        batches = _batches(scenarios, todo, n_workers, lanes)
-        plugins = loaded_plugins()
-        futures = {
-            client.submit(_run_batch, [task(c) for c in batch], lanes, plugins, pure=False): batch for batch in batches
-        }
-        try:
-            for fut in as_completed(list(futures)):  # type: ignore[no-untyped-call]  # distributed: unannotated
-                for case, record in zip(futures[fut], fut.result()):
-                    store(case, record)
-        except BaseException:
-            # The cluster's workers are not ours to kill: their queued work is cancelled.
-            client.cancel(list(futures))  # type: ignore[no-untyped-call]  # distributed: unannotated
-            raise
+    with DaskPool(address) as pool:
+        _run_on(pool, _batches(scenarios, todo, pool.workers, lanes), store, lanes, task)
+
+
+def _run_on(
+    pool: WorkerPool | DaskPool,
+    batches: list[list[dict[str, Any]]],
+    store: Callable[[dict[str, Any], dict[str, Any]], None],
+    lanes: int,
+    task: Callable[[dict[str, Any]], tuple[Any, ...]],
+) -> None:
+    """Every batch on ``pool``'s workers, each record stored as its batch ends."""
+    plugins = loaded_plugins()
+    futures = {pool.submit(_run_batch, [task(c) for c in batch], lanes, plugins): batch for batch in batches}
+    pending = set(futures)
+    while pending:
+        finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+        for fut in finished:
+            for case, record in zip(futures[fut], fut.result()):
+                store(case, record)
 
 
 def _read_json(path: Path) -> Any:

@@ -467,6 +467,56 @@ def test_identification_json_holds_the_fit_residuals_and_the_leave_one_out(study
             np.testing.assert_allclose(ident["cell_ratio"][i][k], np.exp(np.mean(logs, axis=0)), rtol=1e-12)
 
 
+def _comparable(out):
+    """The study's records by key, without the wall time (the one field a worker's speed changes)."""
+    return {r["key"]: {k: v for k, v in r.items() if k != "wall_s"} for r in _records(out)}
+
+
+@pytest.mark.slow
+def test_a_study_on_a_dask_cluster_interrupted_and_resumed_gives_the_local_records(study, tmp_path, monkeypatch):
+    """On a LocalCluster of 2 workers: the records of one local worker, bit for bit, through an interruption."""
+    distributed = pytest.importorskip("distributed")
+    from sensorless_ctrl.batch import RecordStore
+    from sensorless_ctrl.errors import Interrupted
+
+    stored = RecordStore.store
+    count = {"n": 0}
+
+    def store_then_stop(self, key, record):
+        stored(self, key, record)
+        count["n"] += 1
+        if count["n"] == 30:  # Ctrl-C after the 30th record, in the middle of the stages submitted together
+            raise KeyboardInterrupt
+
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        monkeypatch.setattr(RecordStore, "store", store_then_stop)
+        with pytest.raises(Interrupted, match="kept 30 finished runs"):
+            run_study(tmp_path / "dask", TINY, scheduler=cluster.scheduler_address, figures=False)
+        monkeypatch.setattr(RecordStore, "store", stored)
+        result = run_study(tmp_path / "dask", TINY, scheduler=cluster.scheduler_address, figures=False)
+    assert sum(s["reused"] for s in result.stages) == 30  # resumed: the kept runs are not run again
+    assert sum(s["runs"] for s in result.stages) == len(_records(study)) - 30
+    assert _comparable(tmp_path / "dask") == _comparable(study)
+    assert all(s["rollout_bound_s"] == pytest.approx(s["rollout_s"] / 2) for s in result.stages)  # 2 workers
+
+
+def test_a_study_refuses_workers_and_a_scheduler_together_and_a_dead_scheduler_leaves_nothing(tmp_path, capsys):
+    from sensorless_ctrl.cli import main
+
+    assert (
+        main(
+            ["reproduce", "--quick", "--workers", "2", "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path / "a")]
+        )
+        == 2
+    )
+    assert "give --workers or --scheduler, not both" in capsys.readouterr().err
+    with pytest.raises(InvalidParameterError, match="scheduler"):
+        run_study(tmp_path / "b", TINY, scheduler="tcp://127.0.0.1:9")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_study_refuses_an_existing_folder_and_bad_workers(tmp_path):
     with pytest.raises(OutputExistsError, match="already exists"):
         run_study(tmp_path, TINY, workers=1)
@@ -570,6 +620,7 @@ def test_bench_and_reproduce_give_one_answer(study, tmp_path):
     summary = json.loads((study / "region.json").read_text())["summary"]
     # 2 workers, where the study used 1: a record does not depend on the worker or the batch it ran in.
     bench = run_bench(tmp_path / "bench", workers=2, figures=False, config=TINY)
+    assert _comparable(tmp_path / "bench") == _comparable(study)  # bit for bit, but the wall time
     for key, name in (("verdicts", "identified"), ("prior_verdicts", "prior")):
         ours, theirs = getattr(bench.study, key), stored[name]["verdicts"]
         assert [(v["path"], v["claim"]) for v in ours] == [(v["path"], v["claim"]) for v in theirs]

@@ -111,15 +111,10 @@ def _cell(records: list[dict[str, Any]], band: float, base_noise: float, **where
     return out
 
 
-def actuator_maps(
-    runner: Runner,
-    calibration: dict[str, Any],
-    ident: dict[str, Any],
-    config: StudyConfig,
-    band: float,
-    base_noise: float,
-) -> dict[str, Any]:
-    """Both maps at the identified conditions (see the module's docstring), and their sentence."""
+def actuator_cases(
+    calibration: dict[str, Any], ident: dict[str, Any], config: StudyConfig
+) -> tuple[list[dict[str, Any]], list[tuple[str, dict[str, Any]]]]:
+    """The runs of :func:`actuator_maps` and its cells: (group, where) for each drive and each stiffness."""
     point = ident["identified"]
     noise_range, scale_range = tuple(point["noise_range_rad"]), tuple(point["offset_scale_range"])
     conds = draw_conditions(config, config.n_actuator, 47, noise_range, scale_range)
@@ -138,10 +133,24 @@ def actuator_maps(
         group = f"flexible:stiffness={K:g}"
         cases += pairs(group, conds, calibration, config.duration_s, paths, flexible_overrides(K, inertia))
         groups.append((group, {"stiffness_nm_rad": float(K)}))
+    return cases, groups
+
+
+def actuator_maps(
+    runner: Runner,
+    calibration: dict[str, Any],
+    ident: dict[str, Any],
+    config: StudyConfig,
+    band: float,
+    base_noise: float,
+) -> dict[str, Any]:
+    """Both maps at the identified conditions (see the module's docstring), and their sentence."""
+    cases, groups = actuator_cases(calibration, ident, config)
     records = runner.run("actuator maps", cases)
     by_group: dict[str, list[dict[str, Any]]] = {}
     for r in records:
         by_group.setdefault(r["group"], []).append(r)
+    paths = PATHS if not config.quick else ("rose",)
     drive = [_cell(by_group[g], band, base_noise, **w) for g, w in groups if "bandwidth_hz" in w]
     flexible = [_cell(by_group[g], band, base_noise, **w) for g, w in groups if "stiffness_nm_rad" in w]
     return {

@@ -322,6 +322,7 @@ def run_bench(
     progress: Progress | None = None,
     figures: bool = True,
     config: StudyConfig | None = None,
+    scheduler: str | None = None,
 ) -> BenchResult:
     """Run the benchmark: the study into ``out_dir``, then its runs with histories, figures and animations.
 
@@ -334,7 +335,9 @@ def run_bench(
     ``animations`` adds one GIF per path; ``figures=False`` writes no PNG and no GIF;
     ``timings``, if given, receives the wall time of parts of the work ("study_s", "runs_s",
     "figures_s", "animations_s"). Progress goes to ``progress(fraction, detail)``, or to a bar on
-    stderr with ``show_progress``.
+    stderr with ``show_progress``. With ``scheduler`` (a Dask scheduler's address) the study's runs
+    go to that cluster (:func:`~sensorless_ctrl.study.run_study`); the benchmark's own few runs,
+    whose histories are written into ``out_dir``, and the figures stay on ``workers`` local processes.
 
     Everything finished is kept in ``.NAME.partial`` beside ``out_dir``; interrupted (Ctrl-C,
     SIGTERM, a crash, or SIGKILL), the same call again resumes from it. The folder becomes
@@ -377,6 +380,7 @@ def run_bench(
         extra=extra,
         command="sensorless-ctrl bench",
         figures=figures,
+        scheduler=scheduler,
     )
     # The runs' files now live in out_dir, not in the staging folder they were written to.
     runs = [

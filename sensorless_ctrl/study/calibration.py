@@ -149,15 +149,19 @@ def calibrate(runner: Runner, config: Any) -> dict[str, Any]:
     }
 
 
-def predict(runner: Runner, calibration: dict[str, Any], config: Any) -> list[dict[str, Any]]:
-    """The proposed scheme under the calibrated conditions (every reading); rows per joint for the best one."""
-    path = calibration["path"]
+def prediction_cases(calibration: dict[str, Any], config: Any) -> list[dict[str, Any]]:
+    """The runs of :func:`predict`: the proposed scheme under each calibrated reading."""
     cases = []
     for name, fit in calibration["hypotheses"].items():
         if "failed" not in fit:
             over = {"duration_s": config.duration_s, "initial.offset_rad": fit["offsets_rad"]}
-            cases.append(case("prediction", path, STA, over, hypothesis=name))
-    records = runner.run("prediction", cases)
+            cases.append(case("prediction", calibration["path"], STA, over, hypothesis=name))
+    return cases
+
+
+def predict(runner: Runner, calibration: dict[str, Any], config: Any) -> list[dict[str, Any]]:
+    """The proposed scheme under the calibrated conditions (every reading); rows per joint for the best one."""
+    records = runner.run("prediction", prediction_cases(calibration, config))
     for rec in records:
         fit = calibration["hypotheses"][rec["info"]["hypothesis"]]
         scale = HYPOTHESES[rec["info"]["hypothesis"]][0]

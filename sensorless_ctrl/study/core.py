@@ -39,11 +39,12 @@ from typing import Any
 import numpy as np
 
 from sensorless_ctrl._workers import interruptible, signal_of, worker_count
+from sensorless_ctrl.cluster import check_scheduler
 from sensorless_ctrl.errors import Interrupted
 from sensorless_ctrl.outputs import ResumableFolder, checkpoint, remove_partial_files, write_text_atomic
 from sensorless_ctrl.progress import Progress, reporter
-from sensorless_ctrl.study.actuators import actuator_maps
-from sensorless_ctrl.study.calibration import HYPOTHESES, calibrate, predict
+from sensorless_ctrl.study.actuators import actuator_cases, actuator_maps
+from sensorless_ctrl.study.calibration import HYPOTHESES, calibrate, predict, prediction_cases
 from sensorless_ctrl.study.claims import paired, verdict_of, verdicts
 from sensorless_ctrl.study.config import (
     StudyConfig,
@@ -51,11 +52,18 @@ from sensorless_ctrl.study.config import (
     noise_of,
     pairs,
 )
-from sensorless_ctrl.study.estimates import absolute_prediction, identify, numerical_spread
+from sensorless_ctrl.study.estimates import (
+    absolute_prediction,
+    identification_cases,
+    identified_cases,
+    identify,
+    numerical_spread,
+    spread_cases,
+)
 from sensorless_ctrl.study.paper import CLAIMS, DO, PAPER_TABLE4, PATHS, STA
-from sensorless_ctrl.study.region import band_curves, region_map
+from sensorless_ctrl.study.region import band_curves, region_cases, region_map
 from sensorless_ctrl.study.runner import BANDS_RAD, Runner, base_scenario, unrun_stage
-from sensorless_ctrl.study.sensitivity import failure_analysis, offset_sensitivity
+from sensorless_ctrl.study.sensitivity import failure_analysis, failure_cases, offset_sensitivity
 
 __all__ = [
     "CLAIMS",
@@ -166,24 +174,29 @@ def run_study(
     extra: Callable[[Path, StudyResult], None] | None = None,
     command: str = "sensorless-ctrl reproduce",
     figures: bool = True,
+    scheduler: str | None = None,
 ) -> StudyResult:
     """Run the whole study into ``out_dir`` (see the module docstring).
 
     The runs are kept in ``.NAME.partial`` beside ``out_dir`` as they finish; an interrupted study
     started again with the same configuration resumes from them, and the folder is moved into
     place once the report is written. Progress goes to ``progress(fraction, detail)``, or to a
-    bar on stderr with ``show_progress``. ``extra(folder, result)``, if given, runs after the
+    bar on stderr with ``show_progress``. With ``scheduler`` (a Dask scheduler's address) the runs go
+    to that cluster instead of ``workers`` local processes, with the same records; the figures are
+    still drawn here. ``extra(folder, result)``, if given, runs after the
     study inside the same folder before it is committed (the benchmark adds its runs, figures
     and report there).
 
     Raises:
-        InvalidParameterError: ``out_dir`` exists and ``force`` is false, ``workers`` < 1, or the
-            configuration does not make a study.
+        InvalidParameterError: ``out_dir`` exists and ``force`` is false, ``workers`` < 1, no Dask
+            scheduler answers at ``scheduler``, or the configuration does not make a study.
     """
     config = (config or StudyConfig()).validated()
     out_dir = Path(out_dir)
     worker_count(workers, 1)
     workers = (os.cpu_count() or 1) if workers is None else workers
+    if scheduler:
+        check_scheduler(scheduler)  # before anything is written
     start = time.perf_counter()
     stamp = json.dumps(asdict(config), sort_keys=True)
     folder = ResumableFolder(out_dir, force, name="out_dir", own=lambda d: _own_output(d, stamp))
@@ -195,7 +208,7 @@ def run_study(
             write_text_atomic(work / "config.json", stamp)
             checkpoint("started")
             bar = reporter("stage", progress, show_progress)
-            result = _study(work, out_dir, config, workers, bar, start, extra, command, figures)
+            result = _study(work, out_dir, config, workers, bar, start, extra, command, figures, scheduler)
             checkpoint("outputs-written")
             folder.commit()
         except KeyboardInterrupt as exc:
@@ -250,33 +263,64 @@ def _study(
     extra: Callable[[Path, StudyResult], None] | None,
     command: str,
     figures: bool,
+    scheduler: str | None = None,
 ) -> StudyResult:
     def progress(stage: str, fraction: float) -> None:
         i = STAGES.index(stage)
         bar.update(min(1.0, (i + fraction) / (len(STAGES) + (1 if extra else 0))), stage)
 
     base_noise = base_scenario("rose", STA).spec.plant.noise.amplitude
-    with Runner(work, workers, progress) as runner:
+    with Runner(work, workers, progress, scheduler) as runner:
         calibration = calibrate(runner, config)
+        # The stages that need only what is known so far are started together (see Runner.submit):
+        # the workers go from one stage's runs to the next while the study analyses the first.
+        runner.submit(
+            {
+                "prediction": prediction_cases(calibration, config),
+                "identification": identification_cases(calibration, config),
+            }
+        )
         prediction = predict(runner, calibration, config)
         ident = identify(runner, calibration, config)
+        point = ident["identified"]
+        noise_range = tuple(point["noise_range_rad"])
+        scale_range = tuple(point["offset_scale_range"])
+        prior_range = (min(config.id_scales), max(config.id_scales))
+        mc_cases = pairs(
+            "montecarlo",
+            draw_conditions(config, config.n_monte_carlo, 11, noise_range, scale_range),
+            calibration,
+            config.duration_s,
+        )
+        prior_cases = pairs(
+            "prior",
+            draw_conditions(config, config.n_prior, 13, config.prior_noise, prior_range),
+            calibration,
+            config.duration_s,
+        )
+        sens_cases = []
+        conds = draw_conditions(config, config.n_sensitivity, 23, noise_range, scale_range)
+        for level in config.offset_scales:
+            cs = [{**c, "offset_scale": float(level * point["offset_scale"])} for c in conds]
+            sens_cases += pairs(f"sensitivity:offset_scale={level:g}", cs, calibration, config.duration_s)
+        runner.submit(
+            {
+                "identified": identified_cases(calibration, ident, config),
+                "numerical spread": spread_cases(calibration, ident, config),
+                "monte carlo": mc_cases,
+                "prior": prior_cases,
+                "region map": region_cases(calibration, ident, config),
+                "sensitivity": sens_cases,
+                "failures": failure_cases(calibration, point, config),
+                "actuator maps": actuator_cases(calibration, ident, config)[0],
+            }
+        )
         absolute = absolute_prediction(runner, calibration, ident, config)
         spread = numerical_spread(runner, calibration, ident, config)
-        point = ident["identified"]
         # The band DO-CTC holds from 2 s on at the identified conditions (its "about 2 s"); runs that
         # end before 2 s have none, and their convergence claims are not judged (claims.MIN_TIMED_S).
         band = float(absolute["rose"].get("band_rad") or calibration["band_rad"] or BANDS_RAD[-1])
-        noise_range = tuple(point["noise_range_rad"])
-        scale_range = tuple(point["offset_scale_range"])
-        mc = runner.run(
-            "monte carlo",
-            pairs(
-                "montecarlo",
-                draw_conditions(config, config.n_monte_carlo, 11, noise_range, scale_range),
-                calibration,
-                config.duration_s,
-            ),
-        )
+        mc = runner.run("monte carlo", mc_cases)
         how = (
             "Monte Carlo over the identified region (noise bound log-uniform in "
             f"{noise_range[0]:.2g}–{noise_range[1]:.2g} rad, "
@@ -284,16 +328,7 @@ def _study(
             f"amplitude and payload timing; Wilson 95 % interval; band {band * 1e3:.3g} mrad"
         )
         verdict_list = verdicts(mc, band, noise_of(base_noise), how, together=True)
-        prior_range = (min(config.id_scales), max(config.id_scales))
-        prior = runner.run(
-            "prior",
-            pairs(
-                "prior",
-                draw_conditions(config, config.n_prior, 13, config.prior_noise, prior_range),
-                calibration,
-                config.duration_s,
-            ),
-        )
+        prior = runner.run("prior", prior_cases)
         prior_how = (
             "Monte Carlo over a broad prior (noise bound log-uniform in "
             f"{config.prior_noise[0]:g}–{config.prior_noise[1]:g} rad, "
@@ -302,11 +337,6 @@ def _study(
         prior_verdicts = verdicts(prior, band, noise_of(base_noise), prior_how, together=True)
         region = region_map(runner, calibration, ident, config, base_noise)
         curves = band_curves(mc, base_noise, np.geomspace(3e-4, 1e-2, 23))
-        sens_cases = []
-        conds = draw_conditions(config, config.n_sensitivity, 23, noise_range, scale_range)
-        for level in config.offset_scales:
-            cs = [{**c, "offset_scale": float(level * point["offset_scale"])} for c in conds]
-            sens_cases += pairs(f"sensitivity:offset_scale={level:g}", cs, calibration, config.duration_s)
         sens_records = runner.run("sensitivity", sens_cases)
         sensitivity = offset_sensitivity(mc, sens_records, band, base_noise)
         failures = failure_analysis(runner, calibration, point, config)

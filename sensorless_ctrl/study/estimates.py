@@ -26,8 +26,8 @@ __all__ = [
 
 
 # -------------------------------------------------------- identification
-def identify(runner: Runner, calibration: dict[str, Any], config: StudyConfig) -> dict[str, Any]:
-    """The identification grid on the rose, the fit, and the conditions it identifies."""
+def identification_cases(calibration: dict[str, Any], config: StudyConfig) -> list[dict[str, Any]]:
+    """The runs of :func:`identify`: the grid of noise bounds × offset scales × seeds on the rose, both schemes."""
     seeds = np.random.SeedSequence(config.seed + 31).generate_state(config.id_seeds, dtype=np.uint32)
     cases = []
     for noise in config.id_noise:
@@ -37,7 +37,12 @@ def identify(runner: Runner, calibration: dict[str, Any], config: StudyConfig) -
                 for label in (STA, DO):
                     over = overrides("rose", label, cond, calibration, config.duration_s)
                     cases.append(case("identification", "rose", label, over, seed_index=s, **cond))
-    records = runner.run("identification", cases)
+    return cases
+
+
+def identify(runner: Runner, calibration: dict[str, Any], config: StudyConfig) -> dict[str, Any]:
+    """The identification grid on the rose, the fit, and the conditions it identifies."""
+    records = runner.run("identification", identification_cases(calibration, config))
     shape = (len(config.id_noise), len(config.id_scales), config.id_seeds, 5)
     rows = {STA: np.full(shape, np.nan), DO: np.full(shape, np.nan)}
     failed = []
@@ -75,14 +80,8 @@ def identify(runner: Runner, calibration: dict[str, Any], config: StudyConfig) -
     return ident
 
 
-def absolute_prediction(
-    runner: Runner, calibration: dict[str, Any], ident: dict[str, Any], config: StudyConfig
-) -> dict[str, Any]:
-    """Both rows at the identified conditions; the units factor re-fitted on the DO-CTC row.
-
-    The factor u minimises the squared log error of u × ours against the paper's DO-CTC row
-    (u = 1 reads Table 4 in rad·s, 180/π in deg·s); the proposed row is then predicted as u × ours.
-    """
+def identified_cases(calibration: dict[str, Any], ident: dict[str, Any], config: StudyConfig) -> list[dict[str, Any]]:
+    """The runs of :func:`absolute_prediction`: both schemes on both paths at the identified conditions."""
     point = ident["identified"]
     seeds = np.random.SeedSequence(config.seed + 37).generate_state(config.id_seeds, dtype=np.uint32)
     cases = []
@@ -96,14 +95,26 @@ def absolute_prediction(
             for label in (STA, DO):
                 over = overrides(path, label, cond, calibration, config.duration_s)
                 cases.append(case("identified", path, label, over, seed_index=s, **cond))
-    records = runner.run("identified", cases)
+    return cases
+
+
+def absolute_prediction(
+    runner: Runner, calibration: dict[str, Any], ident: dict[str, Any], config: StudyConfig
+) -> dict[str, Any]:
+    """Both rows at the identified conditions; the units factor re-fitted on the DO-CTC row.
+
+    The factor u minimises the squared log error of u × ours against the paper's DO-CTC row
+    (u = 1 reads Table 4 in rad·s, 180/π in deg·s); the proposed row is then predicted as u × ours.
+    """
+    point = ident["identified"]
+    records = runner.run("identified", identified_cases(calibration, ident, config))
     out: dict[str, Any] = {"conditions": {"noise_rad": point["noise_rad"], "offset_scale": point["offset_scale"]}}
     for path in PATHS:
         rows: dict[str, dict[str, Any] | None] = {}
         bands = []
         for label in (STA, DO):
             recs = [r for r in records if r["path"] == path and r["label"] == label and r["metrics"]]
-            if len(recs) < len(seeds):
+            if len(recs) < config.id_seeds:
                 rows[label] = None
                 continue
             iae = np.array([r["metrics"]["iae"] for r in recs])
@@ -136,15 +147,8 @@ def absolute_prediction(
     return out
 
 
-def numerical_spread(
-    runner: Runner, calibration: dict[str, Any], ident: dict[str, Any], config: StudyConfig
-) -> dict[str, Any]:
-    """How far the reported IAE figures move under 1e-15 rad changes of the start, and the stable digits.
-
-    A sliding-mode loop amplifies last-bit differences (another CPU, another libm): the same run
-    started 1e-15 rad apart measures that amplification. The digits printed are those the
-    spread leaves unchanged.
-    """
+def spread_cases(calibration: dict[str, Any], ident: dict[str, Any], config: StudyConfig) -> list[dict[str, Any]]:
+    """The runs of :func:`numerical_spread`: the nominal rose started 1e-15 rad apart, both schemes."""
     point = ident["identified"]
     cases = []
     for k in range(config.n_spread + 1):
@@ -165,7 +169,19 @@ def numerical_spread(
                     **cond,
                 )
             )
-    records = runner.run("numerical spread", cases)
+    return cases
+
+
+def numerical_spread(
+    runner: Runner, calibration: dict[str, Any], ident: dict[str, Any], config: StudyConfig
+) -> dict[str, Any]:
+    """How far the reported IAE figures move under 1e-15 rad changes of the start, and the stable digits.
+
+    A sliding-mode loop amplifies last-bit differences (another CPU, another libm): the same run
+    started 1e-15 rad apart measures that amplification. The digits printed are those the
+    spread leaves unchanged.
+    """
+    records = runner.run("numerical spread", spread_cases(calibration, ident, config))
     out: dict[str, Any] = {"perturbation_rad": 1e-15, "runs": config.n_spread + 1}
     worst = 0.0
     for label in (STA, DO):

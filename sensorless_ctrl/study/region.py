@@ -20,10 +20,8 @@ __all__ = [
 
 
 # ------------------------------------------------- where the claims hold
-def region_map(
-    runner: Runner, calibration: dict[str, Any], ident: dict[str, Any], config: StudyConfig, base_noise: float
-) -> dict[str, Any]:
-    """Per noise bound × band and path: each claim's verdict and all the paper's claims together."""
+def region_cases(calibration: dict[str, Any], ident: dict[str, Any], config: StudyConfig) -> list[dict[str, Any]]:
+    """The runs of :func:`region_map`: condition pairs at each noise bound of the map."""
     point = ident["identified"]
     scale_range = tuple(point["offset_scale_range"])
     cases = []
@@ -33,7 +31,14 @@ def region_map(
             for c in draw_conditions(config, config.n_region, 41, scale_range=scale_range)
         ]
         cases += pairs(f"region:noise={noise:g}", conds, calibration, config.duration_s)
-    records = runner.run("region map", cases)
+    return cases
+
+
+def region_map(
+    runner: Runner, calibration: dict[str, Any], ident: dict[str, Any], config: StudyConfig, base_noise: float
+) -> dict[str, Any]:
+    """Per noise bound × band and path: each claim's verdict and all the paper's claims together."""
+    records = runner.run("region map", region_cases(calibration, ident, config))
     cells = []
     for noise in config.region_noise:
         recs = [r for r in records if r["group"] == f"region:noise={noise:g}"]
@@ -51,7 +56,7 @@ def region_map(
     return {
         "noise_rad": list(config.region_noise),
         "bands_rad": list(config.region_bands),
-        "offset_scale_range": list(scale_range),
+        "offset_scale_range": list(ident["identified"]["offset_scale_range"]),
         "cells": cells,
         "summary": region_sentence(cells),
         "closest": closest_cell(cells),

@@ -18,7 +18,7 @@ import hashlib
 import json
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, wait
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +26,7 @@ import numpy as np
 
 from sensorless_ctrl._workers import WorkerPool
 from sensorless_ctrl.batch import Member, RecordStore, execute
+from sensorless_ctrl.cluster import DaskPool
 from sensorless_ctrl.errors import SensorlessCtrlError
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
 from sensorless_ctrl.study.paper import DO, DO_LEVANT, STA
@@ -246,54 +247,59 @@ def unrun_stage(name: str, t0: float, cpu0: float) -> dict[str, Any]:
 
 
 class Runner:
-    """Runs cases on worker processes, keeps every finished record on disk, and resumes from it."""
+    """Runs cases on worker processes (or a Dask cluster), keeps every finished record on disk, and resumes from it.
 
-    def __init__(self, folder: Path, workers: int, progress: Callable[[str, float], None] | None) -> None:
+    :meth:`run` returns a stage's records; :meth:`submit` starts several stages' runs at once
+    without waiting, batched together where they share a library, so that the workers go from one
+    stage's runs to the next without waiting for the study between them (a later :meth:`run` of
+    those cases collects them).
+
+    Args:
+        folder: Where the records are kept (``records/``).
+        workers: Local worker processes (1: in this process); ignored with ``scheduler``.
+        progress: Called with (stage, fraction of its runs finished).
+        scheduler: The address of a Dask scheduler to run on (:class:`~sensorless_ctrl.cluster.DaskPool`).
+    """
+
+    def __init__(
+        self,
+        folder: Path,
+        workers: int,
+        progress: Callable[[str, float], None] | None,
+        scheduler: str | None = None,
+    ) -> None:
         self.folder = folder
         self.workers = workers
+        self.scheduler = scheduler
         self.progress = progress
         self.store = RecordStore(folder / "records")
         self.records_dir = self.store.folder
-        self.pool: WorkerPool | None = None
+        self.pool: WorkerPool | DaskPool | None = None
         #: Per stage: runs (run and reused), run-steps, wall, CPU and rollout seconds (:meth:`stage_table`).
         self.stages: dict[str, dict[str, float]] = {}
+        self._done: dict[str, dict[str, Any]] = {}  # records finished or read in this session, by key
+        self._inflight: dict[Future[Any], list[str]] = {}  # submitted batches: their cases' keys
+        self._stage_of: dict[str, str] = {}  # the stage a submitted case is counted in
+        self._queued: dict[str, dict[str, Any]] = {}  # submitted cases not yet run (one process: run on demand)
 
     def _stored(self, key: str) -> dict[str, Any] | None:
         """The finished record of ``key``; None if there is none or it is damaged (it is run again)."""
         return self.store.load(key, lambda record: record.get("key") == key)
 
     def __enter__(self) -> Runner:
-        if self.workers > 1:
+        if self.scheduler:
+            self.pool = DaskPool(self.scheduler)
+            self.workers = self.pool.workers
+        elif self.workers > 1:
             self.pool = WorkerPool(self.workers)
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if self.pool is not None:  # on an exception the workers are killed; what is on disk stays
+        if self.pool is not None:  # on an exception the workers are stopped; what is on disk stays
             self.pool.__exit__(*exc)
 
-    def _batches(self, todo: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
-        """Batches of at most :func:`preferred_lanes` cases that share a library, about as many per worker."""
-        groups: dict[str, list[dict[str, Any]]] = {}
-        for c in todo:
-            groups.setdefault(_group_key(c), []).append(c)
-        from sensorless_ctrl.engine.compiled import preferred_lanes
-
-        size = max(1, min(preferred_lanes(), -(-len(todo) // max(1, self.workers))))
-        return [g[i : i + size] for g in groups.values() for i in range(0, len(g), size)]
-
-    def run(self, stage: str, cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-        """The records of ``cases`` (stored ones are read, the others run), in their order."""
-        out: dict[str, dict[str, Any]] = {}
-        todo: dict[str, dict[str, Any]] = {}
-        for c in cases:
-            record = self._stored(c["key"])
-            if record is not None:
-                out[c["key"]] = record
-            else:
-                todo[c["key"]] = c
-        total = len({c["key"] for c in cases})
-        start, cpu0 = time.perf_counter(), time.process_time()
-        cost = self.stages.setdefault(
+    def _cost(self, stage: str) -> dict[str, float]:
+        return self.stages.setdefault(
             stage,
             {
                 "runs": 0,
@@ -306,38 +312,91 @@ class Runner:
                 "lane_sum": 0.0,
             },
         )
-        cost["reused"] += len(out)
 
-        def store(records: list[dict[str, Any]]) -> None:
-            for record in records:
-                spent = record.pop(COST, None)
-                if spent is not None:
-                    cost["runs"] += 1
-                    cost["run_steps"] += spent["run_steps"]
-                    cost["cpu_s"] += spent["cpu_s"]
-                    cost["rollout_s"] += spent["rollout_s"]
-                    cost["batched"] += int(spent["batched"])
-                    cost["lane_sum"] += spent["lanes"]
-                self.store.store(record["key"], record)
-                out[record["key"]] = record
-            if self.progress is not None:
-                self.progress(stage, len(out) / max(1, total))
+    def _batches(self, todo: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
+        """Batches of at most :func:`preferred_lanes` cases that share a library, about as many per worker."""
+        groups: dict[str, list[dict[str, Any]]] = {}
+        for c in todo:
+            groups.setdefault(_group_key(c), []).append(c)
+        from sensorless_ctrl.engine.compiled import preferred_lanes
 
-        batches = self._batches(list(todo.values()))
+        size = max(1, min(preferred_lanes(), -(-len(todo) // max(1, self.workers))))
+        return [g[i : i + size] for g in groups.values() for i in range(0, len(g), size)]
+
+    def submit(self, stages: dict[str, Sequence[dict[str, Any]]]) -> None:
+        """Start the runs of several stages now, in this order, without waiting for them.
+
+        Stored records are read; the other cases are batched together across the stages (a lane
+        computes what a single run does, so a record does not depend on its batch) and queued on
+        the workers. Each case's cost is counted in the stage it was first submitted with.
+        """
+        todo: dict[str, dict[str, Any]] = {}
+        for stage, cases in stages.items():
+            cost = self._cost(stage)
+            for c in cases:
+                key = c["key"]
+                if key in self._done or key in self._stage_of or key in todo:
+                    continue
+                record = self._stored(key)
+                if record is not None:
+                    self._done[key] = record
+                    cost["reused"] += 1
+                else:
+                    todo[key] = c
+                    self._stage_of[key] = stage
         if self.pool is None:
+            self._queued.update(todo)
+            return
+        for batch in self._batches(list(todo.values())):
+            self._inflight[self.pool.submit(run_cases_costed, batch)] = [c["key"] for c in batch]
+
+    def _store(self, records: list[dict[str, Any]]) -> None:
+        for record in records:
+            spent = record.pop(COST, None)
+            cost = self._cost(self._stage_of.get(record["key"], "unnamed"))
+            if spent is not None:
+                cost["runs"] += 1
+                cost["run_steps"] += spent["run_steps"]
+                cost["cpu_s"] += spent["cpu_s"]
+                cost["rollout_s"] += spent["rollout_s"]
+                cost["batched"] += int(spent["batched"])
+                cost["lane_sum"] += spent["lanes"]
+            self.store.store(record["key"], record)
+            self._done[record["key"]] = record
+
+    def run(self, stage: str, cases: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+        """The records of ``cases`` (stored ones are read, submitted ones collected, the others run), in their order.
+
+        The stage's wall time is the time spent here: the study waiting for its runs. Runs
+        submitted earlier with other stages may have gone on while an earlier stage was waited for.
+        """
+        start, cpu0 = time.perf_counter(), time.process_time()
+        self.submit({stage: cases})
+        cost = self._cost(stage)
+        keys = list(dict.fromkeys(c["key"] for c in cases))
+        missing = [k for k in keys if k not in self._done]
+
+        def report() -> None:
+            if self.progress is not None:
+                self.progress(stage, 1.0 - len(missing) / max(1, len(keys)))
+
+        report()
+        if self.pool is None:
+            batches = self._batches([self._queued.pop(k) for k in missing if k in self._queued])
             for batch in batches:
-                store(run_cases_costed(batch))
-        else:
-            futures = {self.pool.submit(run_cases_costed, batch) for batch in batches}
-            while futures:
-                done, futures = wait(futures, timeout=0.2, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    store(fut.result())
-        if self.progress is not None:
-            self.progress(stage, 1.0)
+                self._store(run_cases_costed(batch))
+                missing = [k for k in missing if k not in self._done]
+                report()
+        while missing:
+            finished, _ = wait(list(self._inflight), timeout=0.2, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                self._inflight.pop(fut)
+                self._store(fut.result())
+            missing = [k for k in missing if k not in self._done]
+            report()
         cost["wall_s"] += time.perf_counter() - start
         cost["cpu_s"] += time.process_time() - cpu0  # this process's part (in-process runs, reading records)
-        return [out[c["key"]] for c in cases]
+        return [self._done[c["key"]] for c in cases]
 
     def stage_table(self) -> list[dict[str, Any]]:
         """Per stage, as measured: runs run and reused, run-steps, wall, CPU and rollout time, and the rollout bound.

@@ -59,10 +59,8 @@ def _short(v: dict[str, Any]) -> dict[str, Any]:
     return {k: v[k] for k in ("claim", "path", "fraction", "ci_low", "ci_high", "n")}
 
 
-def failure_analysis(
-    runner: Runner, calibration: dict[str, Any], point: dict[str, Any], config: StudyConfig
-) -> dict[str, Any]:
-    """DO-CTC on the differentiator: divergence, the variants that remove it, and a stability map."""
+def failure_cases(calibration: dict[str, Any], point: dict[str, Any], config: StudyConfig) -> list[dict[str, Any]]:
+    """The runs of :func:`failure_analysis`: DO-CTC on the differentiator's variants, then its stability map."""
     nominal = {
         **nominal_condition(config.seed),
         "noise_amplitude": point["noise_rad"],
@@ -89,7 +87,14 @@ def failure_analysis(
             cond = {**nominal, "noise_amplitude": float(noise), "L_factor": float(lf)}
             over = overrides("rose", DO_LEVANT, cond, calibration, config.failure_duration_s)
             grid.append(case("failure-map", "rose", DO_LEVANT, over, **cond))
-    records = runner.run("failures", cases + grid)
+    return cases + grid
+
+
+def failure_analysis(
+    runner: Runner, calibration: dict[str, Any], point: dict[str, Any], config: StudyConfig
+) -> dict[str, Any]:
+    """DO-CTC on the differentiator: divergence, the variants that remove it, and a stability map."""
+    records = runner.run("failures", failure_cases(calibration, point, config))
     rows = [
         {
             "path": r["path"],
@@ -99,7 +104,8 @@ def failure_analysis(
             "error": r["error"],
             "peak_after_3s_rad": None if r["metrics"] is None else max(r["metrics"]["peak_after"]),
         }
-        for r in records[: len(cases)]
+        for r in records
+        if r["group"] == "failure"
     ]
     cells = [
         {
@@ -109,6 +115,7 @@ def failure_analysis(
             "diverged_at_s": r["diverged_at_s"],
             "peak_after_3s_rad": None if r["metrics"] is None else max(r["metrics"]["peak_after"]),
         }
-        for r in records[len(cases) :]
+        for r in records
+        if r["group"] == "failure-map"
     ]
     return {"duration_s": config.failure_duration_s, "variants": rows, "map": cells}
