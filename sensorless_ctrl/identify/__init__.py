@@ -21,10 +21,13 @@ SciPy/CVXPY for everything else, and compares with FIGAROH where it installs
 (``benchmarks/bench_identify.py``).
 """
 
-from sensorless_ctrl.identify.core import METHODS, Identification, identify, urdf_of, write_urdf
-from sensorless_ctrl.identify.data import ESTIMATORS, Derivatives, Log, derivatives, load_log, parallel_filter
-from sensorless_ctrl.identify.estimate import LeastSquares, consistent, least_squares, pseudo_inertia
-from sensorless_ctrl.identify.excitation import Excitation, LimitMargins, design_excitation, load_trajectory
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+# The regressor is imported at once: its function ``regressor`` shares its module's name, and a
+# submodule imported later would otherwise take the package's attribute.
 from sensorless_ctrl.identify.regressor import (
     BaseParameters,
     base_parameters,
@@ -33,6 +36,12 @@ from sensorless_ctrl.identify.regressor import (
     robot_parameters,
     robot_with_parameters,
 )
+
+if TYPE_CHECKING:
+    from sensorless_ctrl.identify.core import METHODS, Identification, identify, urdf_of, write_urdf
+    from sensorless_ctrl.identify.data import ESTIMATORS, Derivatives, Log, derivatives, load_log, parallel_filter
+    from sensorless_ctrl.identify.estimate import LeastSquares, consistent, least_squares, pseudo_inertia
+    from sensorless_ctrl.identify.excitation import Excitation, LimitMargins, design_excitation, load_trajectory
 
 __all__ = [
     "ESTIMATORS",
@@ -61,3 +70,26 @@ __all__ = [
     "urdf_of",
     "write_urdf",
 ]
+
+
+#: Where each public name lives: the package imports a module (SciPy, CVXPY) only when a name of it is used,
+#: so that ``import sensorless_ctrl.identify.excitation`` (the command line's help) stays light.
+_HOME = {
+    **dict.fromkeys(("METHODS", "Identification", "identify", "urdf_of", "write_urdf"), "core"),
+    **dict.fromkeys(("ESTIMATORS", "Derivatives", "Log", "derivatives", "load_log", "parallel_filter"), "data"),
+    **dict.fromkeys(("LeastSquares", "consistent", "least_squares", "pseudo_inertia"), "estimate"),
+    **dict.fromkeys(("Excitation", "LimitMargins", "design_excitation", "load_trajectory"), "excitation"),
+}
+
+
+def __getattr__(name: str) -> Any:
+    home = _HOME.get(name)
+    if home is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{home}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

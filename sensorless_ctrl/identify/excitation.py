@@ -20,7 +20,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import scipy.optimize
 
 from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.identify.regressor import BaseParameters, base_parameters, regressor
@@ -246,6 +245,8 @@ def design_excitation(
     costs = [cost(x) for x in candidates]
     start = float(np.exp(costs[0]))
     x0 = candidates[int(np.argmin(costs))]
+    import scipy.optimize  # here: the command line's help reads LIMIT_SHARE without SciPy's optimisers
+
     res = scipy.optimize.minimize(
         cost,
         x0,
