@@ -314,14 +314,19 @@ class Runner:
         )
 
     def _batches(self, todo: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
-        """Batches of at most :func:`preferred_lanes` cases that share a library, about as many per worker."""
-        groups: dict[str, list[dict[str, Any]]] = {}
-        for c in todo:
-            groups.setdefault(_group_key(c), []).append(c)
+        """Batches of at most :func:`preferred_lanes` cases that share a library, about as many per worker.
+
+        The batches go in the order of their first case in ``todo``: stages submitted together
+        finish in their order (the first is waited for first), whichever library their runs use.
+        """
+        groups: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+        for i, c in enumerate(todo):
+            groups.setdefault(_group_key(c), []).append((i, c))
         from sensorless_ctrl.engine.compiled import preferred_lanes
 
         size = max(1, min(preferred_lanes(), -(-len(todo) // max(1, self.workers))))
-        return [g[i : i + size] for g in groups.values() for i in range(0, len(g), size)]
+        chunks = [g[i : i + size] for g in groups.values() for i in range(0, len(g), size)]
+        return [[c for _, c in chunk] for chunk in sorted(chunks, key=lambda chunk: chunk[0][0])]
 
     def submit(self, stages: dict[str, Sequence[dict[str, Any]]]) -> None:
         """Start the runs of several stages now, in this order, without waiting for them.
