@@ -5,15 +5,14 @@
     python benchmarks/check_study.py                             # the full study against docs/study/
 
 Runs ``sensorless-ctrl reproduce`` (``--quick``: the reduced study) with this tree's package and
-compares its data files (and the report, but for its wall-time lines) with those of the
-documented study in ``docs/study/`` or, with ``--baseline REV``, with those of the same command
-run with that revision's package (a temporary git worktree, removed afterwards). Prints one line
-per file: ``same``, ``same, and N lines added`` (a new section, a new key: every line of the
-baseline is kept), ``new`` (a file the baseline has not), or ``DIFFERS`` (a line of the baseline
-changed or removed), and exits 1 if any differs. The chattering of the loops
-amplifies last-bit differences, so the check holds on one machine, not across machines: the
-documented study was made by an older build on another machine, and a refactoring is checked
-with ``--baseline``.
+compares its data files (and the report, but for its wall-time lines and its table of where the time
+went) with those of the documented study in ``docs/study/`` or, with ``--baseline REV``, with those
+of the same command run with that revision's package (a temporary git worktree, removed afterwards).
+Prints one line per file: ``same``, ``same, and N lines added`` (a new section, a new key: every
+line of the baseline is kept), ``new`` (a file the baseline has not), or ``DIFFERS`` (a line of the
+baseline changed or removed), and exits 1 if any differs. The chattering of the loops amplifies
+last-bit differences, so the check holds on one machine, not across machines: the documented study
+was made by an older build on another machine, and a refactoring is checked with ``--baseline``.
 """
 
 from __future__ import annotations
@@ -53,7 +52,9 @@ def reproduce(tree: Path, out: Path, quick: bool) -> None:
 def text_of(path: Path, name: str) -> str:
     text = path.read_text(encoding="utf-8")
     if name == "report.md":  # the documented copy links its figures from docs/
-        text = text.replace("](study/figures/", "](figures/").removeprefix("#")
+        text = text.replace("](study/figures/", "](figures/")
+        text = text.removeprefix("#") if text.startswith("##") else text  # docs/ includes it one level down
+        text = re.sub(r"\n## Where the time went\n.*?(?=\n## |\Z)", "\n", text, flags=re.DOTALL)  # measured times
         text = "\n".join(line for line in text.splitlines() if not TIMED.search(line))
     return text
 

@@ -560,8 +560,13 @@ _PART_ARGS = (
 )
 
 
-def _body(fn: ca.Function, lanes: int, inputs: Sequence[str], outputs: Sequence[tuple[str, int]]) -> list[str]:
-    """One C statement per instruction of ``fn``, as the lines of a function body.
+#: One statement of a generated body: the work entry it writes (None for an output), the work entries
+#: it reads, and its C text, with ``@D`` for the entry written and ``@0``, ``@1`` for those read.
+_Stmt = tuple[int | None, tuple[int, ...], str]
+
+
+def _body(fn: ca.Function, lanes: int, inputs: Sequence[str], outputs: Sequence[tuple[str, int]]) -> list[_Stmt]:
+    """One C statement per instruction of ``fn`` (see :data:`_Stmt`; :func:`_parts` writes them out).
 
     Input i is read from the array ``inputs[i]``, output o written to the array ``outputs[o][0]``
     from its row ``outputs[o][1]`` on (rows of B lanes).
@@ -570,7 +575,7 @@ def _body(fn: ca.Function, lanes: int, inputs: Sequence[str], outputs: Sequence[
         NotCompilableError: ``fn`` uses an operation the generator does not write.
     """
     names = {_op(n): n for n in SUPPORTED_OPERATIONS}
-    body = []
+    body: list[_Stmt] = []
     for k in range(fn.n_instructions()):
         code = fn.instruction_id(k)
         name = names.get(code)
@@ -578,36 +583,80 @@ def _body(fn: ca.Function, lanes: int, inputs: Sequence[str], outputs: Sequence[
             raise NotCompilableError(fn, f"operation {code} is not written by the batched generator")
         ins, outs = fn.instruction_input(k), fn.instruction_output(k)
         if name == "OP_INPUT":
-            body.append(f"memcpy(&w[{outs[0]}], {inputs[ins[0]]} + {ins[1] * lanes}, sizeof(vd));")
+            body.append((outs[0], (), f"memcpy(&@D, {inputs[ins[0]]} + {ins[1] * lanes}, sizeof(vd));"))
         elif name == "OP_OUTPUT":
             array, row = outputs[outs[0]]
-            body.append(f"memcpy({array} + {(row + outs[1]) * lanes}, &w[{ins[0]}], sizeof(vd));")
+            body.append((None, (ins[0],), f"memcpy({array} + {(row + outs[1]) * lanes}, &@0, sizeof(vd));"))
         elif name == "OP_CONST":
             c = repr(float(fn.instruction_constant(k)))
             c = {"inf": "INFINITY", "-inf": "-INFINITY", "nan": "NAN"}.get(c, c)
-            body.append(f"w[{outs[0]}] = (vd){{" + ", ".join([c] * lanes) + "};")
+            body.append((outs[0], (), "@D = (vd){" + ", ".join([c] * lanes) + "};"))
         elif name in _UNARY:
-            body.append(f"w[{outs[0]}] = " + _UNARY[name].format(a=f"w[{ins[0]}]") + ";")
+            body.append((outs[0], (ins[0],), "@D = " + _UNARY[name].format(a="@0") + ";"))
         else:
-            body.append(f"w[{outs[0]}] = " + _BINARY[name].format(a=f"w[{ins[0]}]", b=f"w[{ins[1]}]") + ";")
+            body.append((outs[0], (ins[0], ins[1]), "@D = " + _BINARY[name].format(a="@0", b="@1") + ";"))
     return body
 
 
-def _parts(body: list[str], prefix: str, units: int, static: bool) -> list[list[str]]:
+def _live_in(body: list[_Stmt], starts: Sequence[int]) -> list[set[int]]:
+    """For each statement index in ``starts``, the work entries read from there on before they are written."""
+    live: set[int] = set()
+    out: dict[int, set[int]] = {}
+    wanted = set(starts)
+    for i in range(len(body) - 1, -1, -1):
+        dest, reads, _ = body[i]
+        if dest is not None:
+            live.discard(dest)
+        live.update(reads)
+        if i in wanted:
+            out[i] = set(live)
+    return [out.get(i, set()) for i in starts]  # (from the end on: nothing)
+
+
+def _render(stmts: list[_Stmt], first: int, live_out: set[int]) -> list[str]:
+    """One part's statements on local variables; what later parts read is stored back into ``w[]``.
+
+    A value made and used inside the part stays in a local (the compiler keeps it in a register
+    and has no memory to analyse, which halves its work on these long straight-line functions);
+    one read from an earlier part comes from ``w[]``. Every statement computes the same double as
+    through ``w[]`` (``-ffp-contract=off``: no contraction across statements).
+    """
+    local: dict[int, str] = {}
+    lines = []
+    for k, (dest, reads, text) in enumerate(stmts):
+        for n, r in enumerate(reads):
+            text = text.replace(f"@{n}", local.get(r, f"w[{r}]"))
+        if dest is not None:
+            name = f"t{first + k}"
+            local[dest] = name
+            if text.startswith("memcpy(&@D"):
+                lines.append(f"vd {name}; " + text.replace("@D", name))
+            else:
+                lines.append("vd " + text.replace("@D", name))
+        else:
+            lines.append(text)
+    lines += [f"w[{slot}] = {name};" for slot, name in sorted(local.items()) if slot in live_out]
+    return lines
+
+
+def _parts(body: list[_Stmt], prefix: str, units: int, static: bool) -> list[list[str]]:
     """The statements in functions ``{prefix}{i}`` of :data:`CHUNK` each, spread evenly over ``units`` units.
 
     The compiler's time grows faster than the size of a function, so parts compile several times
-    faster than one function of them all, and each statement computes what it did (every value
-    passes through w[] as a double; no contraction across statements, -ffp-contract=off).
+    faster than one function of them all; values pass from one part to the next through w[] as
+    doubles (:func:`_render`), so each statement computes what it did in one function.
     """
     n_parts = max(1, -(-len(body) // CHUNK))
+    starts = [i * CHUNK for i in range(n_parts)]
+    live = _live_in(body, [*starts[1:], len(body)])
     out: list[list[str]] = [[] for _ in range(units)]
     for i in range(n_parts):
         unit = i * units // n_parts
+        stmts = body[i * CHUNK : (i + 1) * CHUNK]
         out[unit] += [
             f"{'static ' if static else ''}__attribute__((noinline)) void {prefix}{i}{_PART_ARGS} {{",
             "  (void)x; (void)u; (void)tb; (void)xn; (void)y;",
-            *("  " + line for line in body[i * CHUNK : (i + 1) * CHUNK]),
+            *("  " + line for line in _render(stmts, i * CHUNK, live[i])),
             "}",
         ]
     return out
@@ -655,7 +704,7 @@ def generate_units(
     The first unit holds ``rollout`` and the loop (and, given the sample function's ``metrics``
     layout, ``rollout_metrics``, which accumulates the metrics as it goes: :func:`_accumulator`);
     the others hold the instruction parts, spread evenly. Every statement is the same as in one
-    unit and each value passes through ``w[]`` as a double (no contraction across statements), so
+    unit and each value is a double, in a local or in ``w[]`` (no contraction across statements), so
     the library computes the same numbers however it is split (``-ffp-contract=off``; no link-time optimisation).
     """
     if not fn.is_a("SXFunction") or fn.n_in() != 2 or fn.n_out() != 2 or fn.size1_out(0) != fn.size1_in(0):
