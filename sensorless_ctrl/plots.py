@@ -275,3 +275,45 @@ def draw_in_parallel(
         for future in futures:
             out.update(future.result())
     return out
+
+
+def _draw_in_child(parent: int, draw: Callable[..., Any], args: tuple[Any, ...], group: Sequence[str]) -> None:
+    from sensorless_ctrl._workers import _init_worker
+
+    _init_worker(parent, None, ())
+    draw(*args, only=tuple(group))
+
+
+def draw_forked(draw: Callable[..., Any], args: tuple[Any, ...], groups: Sequence[Sequence[str]]) -> None:
+    """:func:`draw_in_parallel` for arguments that cannot be pickled (a run's result, say).
+
+    The first group is drawn here while forked children, which inherit ``args`` instead of receiving
+    them, draw the others; children that die with their parent, like the pools' workers. Where the
+    platform cannot fork, or on one core, every group is drawn here.
+
+    Raises:
+        SensorlessCtrlError: A child failed (its traceback is on stderr).
+    """
+    from sensorless_ctrl._workers import context
+    from sensorless_ctrl.errors import SensorlessCtrlError
+
+    ctx = context()
+    if len(groups) < 2 or (os.cpu_count() or 1) < 2 or ctx.get_start_method() != "fork":
+        for group in groups:
+            draw(*args, only=tuple(group))
+        return
+    children = [ctx.Process(target=_draw_in_child, args=(os.getpid(), draw, args, g)) for g in groups[1:]]
+    for child in children:
+        child.start()
+    try:
+        draw(*args, only=tuple(groups[0]))
+    except BaseException:
+        for child in children:
+            child.kill()
+        raise
+    finally:
+        for child in children:
+            child.join()
+    failed = [c.exitcode for c in children if c.exitcode != 0]
+    if failed:
+        raise SensorlessCtrlError(f"a process drawing figures failed (exit code {failed[0]})")

@@ -97,6 +97,13 @@ class BuiltScenario:
     q0: np.ndarray
 
 
+def _draw_run_figures(result: SimulationResult, fig_dir: Path, only: Sequence[str]) -> dict[str, str]:
+    """The run's figures ``only`` (of :attr:`SimulationResult.PLOTS`) into ``fig_dir``: name → file."""
+    from sensorless_ctrl import plots
+
+    return {kind: str(plots.save_figure(result.plot(kind), fig_dir / f"{kind}.png")) for kind in only}
+
+
 @dataclass(frozen=True, eq=False)
 class Scenario:
     """A validated scenario.
@@ -574,8 +581,8 @@ class Scenario:
         if figures:
             fig_dir = folder / "figures"
             fig_dir.mkdir(exist_ok=True)
-            for kind in result.PLOTS:
-                plots.save_figure(result.plot(kind), fig_dir / f"{kind}.png")
+            # Two processes draw the figures side by side (about 0.45 s each).
+            plots.draw_forked(_draw_run_figures, (result, fig_dir), [result.PLOTS[0::2], result.PLOTS[1::2]])
         return metrics
 
     def run_built(self, built: BuiltScenario, progress: Callable[[float], None] | None = None) -> SimulationResult:

@@ -138,3 +138,24 @@ def test_the_study_figure_groups_draw_every_figure_once():
 
     drawn = [name for group in FIGURE_GROUPS for name in group]
     assert sorted(drawn) == sorted(FIGURES) and len(set(drawn)) == len(drawn)
+
+
+def test_figures_drawn_by_a_forked_child_are_written_and_a_childs_failure_is_said(tmp_path):
+    """draw_forked hands unpicklable arguments to a forked child; what it draws is written, its failure raised."""
+    from sensorless_ctrl.errors import SensorlessCtrlError
+    from sensorless_ctrl.plots import draw_forked
+
+    lock = __import__("threading").Lock()  # not picklable: the child must inherit it, not receive it
+
+    def draw(folder, held, only):
+        assert held is lock
+        for name in only:
+            if name == "bad":
+                raise ValueError("cannot draw this one")
+            (folder / name).write_text(name)
+
+    draw_forked(draw, (tmp_path, lock), [["a", "b"], ["c"]])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b", "c"]
+    with pytest.raises(SensorlessCtrlError, match="exit code 1"):
+        draw_forked(draw, (tmp_path, lock), [["d"], ["bad"]])
+    assert (tmp_path / "d").is_file()
