@@ -28,7 +28,7 @@ from typing import Any
 
 from sensorless_ctrl.errors import Interrupted, InvalidParameterError
 
-__all__ = ["WorkerPool", "context", "interruptible", "signal_of", "worker_count"]
+__all__ = ["WorkerPool", "context", "interruptible", "prepare_child", "signal_of", "worker_count"]
 
 #: How often a worker checks that its parent is alive where prctl is not available [s].
 POLL_S = 0.25
@@ -62,6 +62,11 @@ def _init_worker(parent: int, initializer: Callable[..., None] | None, initargs:
     _die_with_parent(parent)
     if initializer is not None:
         initializer(*initargs)
+
+
+def prepare_child(parent: int) -> None:
+    """Set up a process forked by ``parent`` as the pools set up their workers (signals, dying with it)."""
+    _init_worker(parent, None, ())
 
 
 def context() -> Any:

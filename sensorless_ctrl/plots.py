@@ -278,9 +278,9 @@ def draw_in_parallel(
 
 
 def _draw_in_child(parent: int, draw: Callable[..., Any], args: tuple[Any, ...], group: Sequence[str]) -> None:
-    from sensorless_ctrl._workers import _init_worker
+    from sensorless_ctrl._workers import prepare_child
 
-    _init_worker(parent, None, ())
+    prepare_child(parent)
     draw(*args, only=tuple(group))
 
 
