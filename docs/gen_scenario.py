@@ -18,7 +18,7 @@ default. Keys are checked as the file is read: an unknown key, a value of the wr
 out of its range is refused with the key's full path, the value and what is allowed, e.g.
 
 ```text
-plant.disturbance[0].joints = [0] is out of range: allowed is values >= 1 (joints it acts on, numbered from 1)
+plant.disturbance.1.joints = [0] is out of range: allowed is values >= 1 (joints it acts on, numbered from 1)
 ```
 
 Values that depend on the robot (a list of one value per joint, a joint number, a reachable

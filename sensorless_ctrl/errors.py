@@ -118,7 +118,7 @@ class ScenarioError(SensorlessCtrlError, ValueError):
     """A scenario file is malformed: unknown key, wrong type or bad value.
 
     Attributes:
-        key: The key's full path in the file (e.g. ``plant.disturbance[0].joints``), "" if unknown.
+        key: The key's full path in the file (e.g. ``plant.disturbance.1.joints``), "" if unknown.
         value: The value refused (None if there is none, e.g. for a missing key).
         allowed: What the key allows, in words ("" if not known).
     """

@@ -221,9 +221,9 @@ class Disturbance:
         for i, term in enumerate(self.terms):
             try:
                 out += term.bound(nv)
-            except InvalidParameterError as exc:  # say which term: "disturbance[1].joints"
+            except InvalidParameterError as exc:  # say which term, numbered from 1: "disturbance.2.joints"
                 key = exc.name.rsplit(".", 1)[-1]
-                raise InvalidParameterError(f"disturbance[{i}].{key}", exc.value, exc.allowed, exc.hint) from None
+                raise InvalidParameterError(f"disturbance.{i + 1}.{key}", exc.value, exc.allowed, exc.hint) from None
         return out
 
 

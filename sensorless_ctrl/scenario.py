@@ -381,7 +381,7 @@ class Scenario:
         p = self.spec.plant
 
         def term(i: int, t: DisturbanceSection) -> DisturbanceTerm:
-            where = f"plant.disturbance[{i}]"
+            where = f"plant.disturbance.{i + 1}"  # numbered from 1, as --vary and the joints are
             amplitude = t.amplitude_nm
             if isinstance(amplitude, list) and len(amplitude) != len(t.joints):
                 allowed = f"one amplitude or {len(t.joints)} (one per listed joint)"

@@ -544,9 +544,14 @@ def validate(raw: Any) -> ScenarioFile:
 
 # ------------------------------------------------------------------ errors
 def _path(loc: Sequence[str | int]) -> str:
+    """A key as the file's user writes it for ``--vary``: dotted, a list's element by its number from 1.
+
+    ``("plant", "disturbance", 0, "joints")`` is ``plant.disturbance.1.joints``, as joints are numbered.
+    """
     out = ""
     for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+        name = str(part + 1) if isinstance(part, int) else part
+        out += f".{name}" if out else name
     return out
 
 

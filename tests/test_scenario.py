@@ -120,11 +120,11 @@ def test_bad_values_found_when_building():
 def test_disturbance_tables_checked():
     raw = paper_dict()
     raw["plant"]["disturbance"][0]["kind"] = "noise"
-    with pytest.raises(ScenarioError, match=r"plant.disturbance\[0\].kind = 'noise'"):
+    with pytest.raises(ScenarioError, match=r"plant\.disturbance\.1\.kind = 'noise'"):
         Scenario.from_dict(raw)
     raw = paper_dict()
     raw["plant"]["disturbance"][1]["amplitude_nm"] = [1.0, 2.0]
-    with pytest.raises(ScenarioError, match=r"plant.disturbance\[1\].amplitude_nm"):
+    with pytest.raises(ScenarioError, match=r"plant\.disturbance\.2\.amplitude_nm"):
         Scenario.from_dict(raw).build()
     raw = paper_dict()
     raw["plant"]["disturbance"][1]["joints"] = [7]
