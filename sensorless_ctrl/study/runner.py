@@ -403,6 +403,8 @@ class Runner:
                 missing = [k for k in missing if k not in self._done]
                 report()
         while missing:
+            if not self._inflight:  # (cannot happen: every submitted case is stored, queued or running)
+                raise RuntimeError(f"stage {stage!r}: {len(missing)} runs neither stored, queued nor running")
             finished, _ = wait(list(self._inflight), timeout=0.2, return_when=FIRST_COMPLETED)
             for fut in finished:
                 self._inflight.pop(fut)
