@@ -246,14 +246,21 @@ def _add_bench(sub: Any) -> None:
     p.set_defaults(func=_cmd_bench)
 
 
+def _both_executors(args: argparse.Namespace) -> bool:
+    """Whether ``--workers`` and ``--scheduler`` are both given (said on stderr): the command then exits 2."""
+    if args.workers is not None and args.scheduler:
+        print("sensorless-ctrl: error: give --workers or --scheduler, not both", file=sys.stderr)
+        return True
+    return False
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from sensorless_ctrl.study import StudyConfig
     from sensorless_ctrl.study.bench import run_bench
     from sensorless_ctrl.study.report import study_summary
     from sensorless_ctrl.study.runs import iae_table
 
-    if args.workers is not None and args.scheduler:
-        print("sensorless-ctrl: error: give --workers or --scheduler, not both", file=sys.stderr)
+    if _both_executors(args):
         return 2
     start = time.perf_counter()
     timings: dict[str, float] = {}
@@ -332,8 +339,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from sensorless_ctrl.study import StudyConfig, run_study
     from sensorless_ctrl.study.report import study_summary
 
-    if args.workers is not None and args.scheduler:
-        print("sensorless-ctrl: error: give --workers or --scheduler, not both", file=sys.stderr)
+    if _both_executors(args):
         return 2
     start = time.perf_counter()
     config = StudyConfig.reduced() if args.quick else StudyConfig()
@@ -616,8 +622,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if overrides:
         scenarios = [s.with_overrides(overrides) for s in scenarios]
     variations = [parse_vary(v) for v in args.vary]
-    if args.workers is not None and args.scheduler:
-        print("sensorless-ctrl: error: give --workers or --scheduler, not both", file=sys.stderr)
+    if _both_executors(args):
         return 2
     start = time.perf_counter()
     bar = ProgressBar("sweep", enabled=not args.quiet)
