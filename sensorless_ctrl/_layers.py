@@ -68,10 +68,11 @@ LAYERS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ),
     (
         "applications",
-        "commands on scenarios: sweeps, tuning, checks, the paper's study and bench (study/), deploy, viewer, CLI",
+        "commands on scenarios: sweeps, tuning, design, checks, the study and bench (study/), deploy, viewer, CLI",
         (
             "sweep",
             "tuning",
+            "design",
             "identify",
             "check",
             "study",

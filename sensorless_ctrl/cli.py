@@ -1058,6 +1058,128 @@ def _cmd_deploy(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_design(sub: Any) -> None:
+    from sensorless_ctrl.design.bound import DEFAULT_SAFETY
+    from sensorless_ctrl.design.core import DEFAULT_MARGIN
+    from sensorless_ctrl.design.measure import DEFAULT_BANDWIDTHS_HZ
+
+    p = sub.add_parser(
+        "design",
+        help="super-twisting gains from the model's uncertainty, margins, chattering predicted",
+        description="Bound the super-twisting loop's perturbation and its slope over the scenario's uncertainty "
+        "(link masses within +-MASS_SPREAD, payload from 0 to its maximum, the disturbance's bound and slope) along "
+        "its reference; design gains meeting Moreno and Osorio's condition with a margin, and L from the joints' "
+        "acceleration bound; give the scenario's own gains' margins; predict the chattering by harmonic balance "
+        "and measure it over torque-loop bandwidths. Writes design.json, designed.toml and figures/.",
+    )
+    p.add_argument("scenario", help="scenario file whose controller is super-twisting")
+    p.add_argument(
+        "--margin",
+        type=_positive_float,
+        default=DEFAULT_MARGIN,
+        help=f"factor on the slope bound the designed gains meet the condition with (default {DEFAULT_MARGIN:g})",
+    )
+    p.add_argument(
+        "--mass-spread",
+        type=_nonnegative_float,
+        help="link-mass uncertainty r: factors within [1-r, 1+r] (default: 0.1, the paper's, or the scenario's "
+        "own factors' spread if wider)",
+    )
+    p.add_argument(
+        "--safety",
+        type=_positive_float,
+        default=DEFAULT_SAFETY,
+        help=f"factor on the sampled maximum of the bound, >= 1 (default {DEFAULT_SAFETY:g})",
+    )
+    p.add_argument(
+        "--bandwidths",
+        default=",".join(f"{b:g}" for b in DEFAULT_BANDWIDTHS_HZ),
+        help="torque-loop bandwidths [Hz] of the chattering scan, comma-separated "
+        f"(default {','.join(f'{b:g}' for b in DEFAULT_BANDWIDTHS_HZ)})",
+    )
+    p.add_argument("--delays", default="0", help="command delays [samples] of the scan, comma-separated (default 0)")
+    p.add_argument("--no-scan", action="store_true", help="predict only: no runs")
+    p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
+    p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_plugin(p)
+    p.set_defaults(func=_cmd_design)
+
+
+def _numbers(flag: str, text: str, kind: Callable[[str], Any], allowed: str) -> list[Any]:
+    try:
+        values = [kind(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        values = []
+    if not values or any(not (v > 0 if kind is float else v >= 0) for v in values):
+        raise InvalidParameterError(flag, text, allowed)
+    return values
+
+
+def _cmd_design(args: argparse.Namespace) -> int:
+    from sensorless_ctrl.design.core import design_scenario
+    from sensorless_ctrl.design.measure import chattering_scan
+    from sensorless_ctrl.design.output import write_design
+    from sensorless_ctrl.outputs import staged_output
+    from sensorless_ctrl.scenario import load_scenario
+
+    bandwidths = _numbers("--bandwidths", args.bandwidths, float, "comma-separated bandwidths > 0 [Hz]")
+    delays = _numbers("--delays", args.delays, int, "comma-separated whole samples >= 0")
+    start = time.perf_counter()
+    scenario = load_scenario(args.scenario)
+    out = Path(args.out)
+    with staged_output(out, args.force) as tmp:
+        design = design_scenario(scenario, margin=args.margin, mass_spread=args.mass_spread, safety=args.safety)
+        designed_s = time.perf_counter() - start
+        scan = None
+        if not args.no_scan:
+            bar = ProgressBar("chattering scan", enabled=not args.quiet)
+            scan = chattering_scan(design, bandwidths, delays, progress=bar.update)
+            bar.close()
+        write_design(design, tmp, scan)
+    b = design.bound
+    print(
+        f"perturbation bound over masses +-{b.uncertainty.mass_spread:g}, "
+        f"payload 0..{b.uncertainty.payload_max_kg:g} kg, "
+        f"the disturbance's bound; {len(b.t_s)} samples of the reference, safety x{b.safety:g} "
+        f"(designed in {designed_s:.1f} s)"
+    )
+    print(design.table())
+    print(
+        "margin: the factor by which the scenario's (a, b) meet (>1) or miss (<1) the condition for the slope bound "
+        "(MO: Moreno-Osorio, L: Levant with the control gain's range); chattering: predicted with the scenario's "
+        "gains on its drive"
+    )
+    if "L" in design.given:
+        ratio = ", ".join(f"{x:.2g}" for x in design.given["L"] / design.acceleration)
+        print(f"the scenario's differentiator L over the joints' acceleration bound: {ratio}")
+    if scan is not None:
+        print(_scan_text(scan))
+    print(f"results in {out}; the scenario with the designed gains: {out / 'designed.toml'}")
+    return 0
+
+
+def _scan_text(scan: dict[str, Any]) -> str:
+    """Per cell and joint, the prediction's error against the measurement (amplitude, frequency)."""
+    import numpy as np
+
+    floor = np.asarray(scan["floor"]["error_amplitude_rad"])
+    lines = [
+        f"chattering (window {scan['window_s'][0]:g}-{scan['window_s'][1]:g} s, no measurement noise; noise floor "
+        f"with it: {', '.join(f'{x:.1e}' for x in floor)} rad): prediction / measurement - 1, amplitude | frequency",
+    ]
+    for c in scan["cells"]:
+        pe, me = np.asarray(c["predicted_error_rad"]), np.asarray(c["measured_error_rad"])
+        pf, mf = np.asarray(c["predicted_hz"]), np.asarray(c["measured_hz"])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            amp, fr = pe / me - 1.0, pf / mf - 1.0
+        lines.append(
+            f"  {c['bandwidth_hz']:>6g} Hz, delay {c['delay_samples']}: "
+            + "  ".join(f"J{j + 1} {amp[j]:+.0%} | {fr[j]:+.0%}" for j in range(len(pe)))
+        )
+    return "\n".join(lines)
+
+
 def _add_schema(sub: Any) -> None:
     p = sub.add_parser(
         "schema",
@@ -1103,6 +1225,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_check(sub)
     _add_sweep(sub)
     _add_tune(sub)
+    _add_design(sub)
     _add_excite(sub)
     _add_identify(sub)
     _add_export(sub)

@@ -1,0 +1,116 @@
+"""Validation of the super-twisting design (sensorless_ctrl.design): convergence over the box, chattering predicted.
+
+1. A Monte Carlo over the uncertainty box (link-mass factors within ±10 %, the payload's maximum
+   scaled within [0, 1], the seed of the noise) on the paper's gentle circle and rose: the share of
+   runs that converge (every joint inside the scenario's band from its t_settle on) with (a) the
+   designed gains, (b) the paper's (Table 3, and Table 2's L), (c) gains designed for half the
+   bound. Each run's measured perturbation slope is checked against the bound too.
+2. The chattering prediction against the measurement over five torque-loop bandwidths and three
+   delays (no measurement noise; the floor with it printed beside): the prediction's error in
+   amplitude and frequency per joint.
+
+Run: python benchmarks/bench_design.py [--runs N]   (N per path and gain set; default 20)
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from sensorless_ctrl.batch import BUILD_CACHE
+from sensorless_ctrl.design.conditions import design_gains
+from sensorless_ctrl.design.core import design_scenario
+from sensorless_ctrl.design.measure import chattering_scan, measured_perturbation
+from sensorless_ctrl.engine.runs import simulate_compiled_batch
+from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
+
+
+def monte_carlo(path: str, n: int, seed: int) -> None:
+    scenario = load_scenario(PAPER_SCENARIO_DIR / f"gentle_{path}_super_twisting.toml")
+    start = time.perf_counter()
+    design = design_scenario(scenario)
+    print(f"{path}: designed in {time.perf_counter() - start:.1f} s")
+    half = design_gains(design.bound.rate_max / 2.0, design.margin)
+    sets = {
+        "designed": design.designed_overrides(),
+        "paper": {},
+        "half the bound": {
+            "controller.params.a": half.a.tolist(),
+            "controller.params.b": half.b.tolist(),
+            "observer.params.L": design.designed_L.tolist(),
+        },
+    }
+    rng = np.random.default_rng(seed)
+    draws = []
+    for _ in range(n):
+        factors = (1.0 + design.bound.uncertainty.mass_spread * rng.uniform(-1, 1, 5)).round(4).tolist()
+        scale = float(rng.uniform(0.0, 1.0))
+        masses = [round(m * scale, 4) for m in scenario.spec.plant.payload.masses_kg]
+        draws.append({"plant.mass_factors": factors, "plant.payload.masses_kg": masses, "seed": int(rng.integers(1e6))})
+    band = scenario.spec.metrics.band_rad
+    for name, gains in sets.items():
+        runs = [scenario.with_overrides({**gains, **d}) for d in draws]
+        built = [s.build(cache=BUILD_CACHE) for s in runs]
+        results = simulate_compiled_batch([s.run_of(b) for s, b in zip(runs, built)])
+        converged, worst, over = 0, np.zeros(5), 0
+        for s, b, r in zip(runs, built, results):
+            if isinstance(r, Exception):
+                continue
+            m = s.metrics_of(r, warn=False)
+            peak = np.asarray(m.peak_after)
+            worst = np.maximum(worst, peak)
+            converged += bool(np.all(peak <= band))
+            base = b.robot.with_payload(0.0).with_armature(b.plant.robot.model.armature)
+            _, _, rate = measured_perturbation(b.controller.robot, base, r, design.bound.uncertainty.jumps_s)
+            over += bool(np.any(np.abs(rate).max(axis=0) > design.bound.rate_max))
+        print(
+            f"  {name:<15} converged {converged}/{n} ({converged / n:.0%}); worst |e| after t_settle per joint "
+            f"[mrad]: {', '.join(f'{1e3 * w:.2f}' for w in worst)}; runs whose slope exceeds the bound: {over}"
+        )
+
+
+def chattering(path: str) -> None:
+    scenario = load_scenario(PAPER_SCENARIO_DIR / f"gentle_{path}_super_twisting.toml")
+    design = design_scenario(scenario)
+    start = time.perf_counter()
+    scan = chattering_scan(design, (20.0, 50.0, 100.0, 200.0, 500.0), (0, 2, 5))
+    print(
+        f"chattering on the {path} ({time.perf_counter() - start:.0f} s; the paper's gains; window {scan['window_s']} s)"
+    )
+    floor = np.asarray(scan["floor"]["error_amplitude_rad"])
+    print(f"  noise floor (the scenario's noise, ideal drive) [rad]: {', '.join(f'{x:.1e}' for x in floor)}")
+    amp_err, f_err = [], []
+    for c in scan["cells"]:
+        pe, me = np.asarray(c["predicted_error_rad"]), np.asarray(c["measured_error_rad"])
+        pf, mf = np.asarray(c["predicted_hz"]), np.asarray(c["measured_hz"])
+        a, f = pe / me - 1.0, pf / mf - 1.0
+        amp_err.append(a)
+        f_err.append(f)
+        print(
+            f"  {c['bandwidth_hz']:>5g} Hz, delay {c['delay_samples']}: amplitude "
+            + " ".join(f"{x:+4.0%}" for x in a)
+            + " | frequency "
+            + " ".join(f"{x:+4.0%}" for x in f)
+            + f" | measured J1 {me[0]:.1e} rad at {mf[0]:.0f} Hz"
+        )
+    A, F = np.abs(np.asarray(amp_err)), np.abs(np.asarray(f_err))
+    print(
+        f"  within 30 % in amplitude: {np.mean(A <= 0.3):.0%} of (cell, joint); within 20 % in frequency: "
+        f"{np.mean(F <= 0.2):.0%}; worst amplitude error per joint: {', '.join(f'{x:.0%}' for x in A.max(axis=0))}"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs", type=int, default=20, help="Monte Carlo runs per path and gain set")
+    parser.add_argument("--seed", type=int, default=7)
+    args = parser.parse_args()
+    for path in ("circle", "rose"):
+        monte_carlo(path, args.runs, args.seed)
+    chattering("circle")
+
+
+if __name__ == "__main__":
+    main()

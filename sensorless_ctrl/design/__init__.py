@@ -1,0 +1,1 @@
+"""Design with guarantees: the perturbation bounded, gains from the bound, chattering predicted."""
