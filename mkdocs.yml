@@ -14,6 +14,7 @@ nav:
   - Command line: cli.md
   - Scenario files: scenario.md
   - Tuning: tuning.md
+  - Design with guarantees: design.md
   - Identification: identification.md
   - Actuators and chattering: actuators.md
   - Engines and sweeps: scaling.md

@@ -76,9 +76,8 @@ def chattering(path: str) -> None:
     design = design_scenario(scenario)
     start = time.perf_counter()
     scan = chattering_scan(design, (20.0, 50.0, 100.0, 200.0, 500.0), (0, 2, 5))
-    print(
-        f"chattering on the {path} ({time.perf_counter() - start:.0f} s; the paper's gains; window {scan['window_s']} s)"
-    )
+    took = time.perf_counter() - start
+    print(f"chattering on the {path} ({took:.0f} s; the paper's gains; window {scan['window_s']} s)")
     floor = np.asarray(scan["floor"]["error_amplitude_rad"])
     print(f"  noise floor (the scenario's noise, ideal drive) [rad]: {', '.join(f'{x:.1e}' for x in floor)}")
     amp_err, f_err = [], []
