@@ -4,7 +4,8 @@
    scaled within [0, 1], the seed of the noise) on the paper's gentle circle and rose: the share of
    runs that converge (every joint inside the scenario's band from its t_settle on) with (a) the
    designed gains, (b) the paper's (Table 3, and Table 2's L), (c) gains designed for half the
-   bound. Each run's measured perturbation slope is checked against the bound too.
+   bound and (d) for a tenth of it (with the designed L). Each run's measured perturbation slope
+   is checked against the bound too.
 2. The chattering prediction against the measurement over five torque-loop bandwidths and three
    delays (no measurement noise; the floor with it printed beside): the prediction's error in
    amplitude and frequency per joint.
@@ -20,6 +21,7 @@ import time
 import numpy as np
 
 from sensorless_ctrl.batch import BUILD_CACHE
+from sensorless_ctrl.design import DEFAULT_BANDWIDTHS_HZ
 from sensorless_ctrl.design.conditions import design_gains
 from sensorless_ctrl.design.core import design_scenario
 from sensorless_ctrl.design.measure import chattering_scan, measured_perturbation
@@ -32,16 +34,14 @@ def monte_carlo(path: str, n: int, seed: int) -> None:
     start = time.perf_counter()
     design = design_scenario(scenario)
     print(f"{path}: designed in {time.perf_counter() - start:.1f} s")
-    half = design_gains(design.bound.rate_max / 2.0, design.margin)
-    sets = {
-        "designed": design.designed_overrides(),
-        "paper": {},
-        "half the bound": {
-            "controller.params.a": half.a.tolist(),
-            "controller.params.b": half.b.tolist(),
+    sets = {"designed": design.designed_overrides(), "paper": {}}
+    for label, share in (("half the bound", 2.0), ("a tenth of it", 10.0)):
+        g = design_gains(design.bound.rate_max / share, design.margin)
+        sets[label] = {
+            "controller.params.a": g.a.tolist(),
+            "controller.params.b": g.b.tolist(),
             "observer.params.L": design.designed_L.tolist(),
-        },
-    }
+        }
     rng = np.random.default_rng(seed)
     draws = []
     for _ in range(n):
@@ -54,7 +54,7 @@ def monte_carlo(path: str, n: int, seed: int) -> None:
         runs = [scenario.with_overrides({**gains, **d}) for d in draws]
         built = [s.build(cache=BUILD_CACHE) for s in runs]
         results = simulate_compiled_batch([s.run_of(b) for s, b in zip(runs, built)])
-        converged, worst, over = 0, np.zeros(5), 0
+        converged, worst, over, seen = 0, np.zeros(5), 0, np.zeros(5)
         for s, b, r in zip(runs, built, results):
             if isinstance(r, Exception):
                 continue
@@ -65,9 +65,11 @@ def monte_carlo(path: str, n: int, seed: int) -> None:
             base = b.robot.with_payload(0.0).with_armature(b.plant.robot.model.armature)
             _, _, rate = measured_perturbation(b.controller.robot, base, r, design.bound.uncertainty.jumps_s)
             over += bool(np.any(np.abs(rate).max(axis=0) > design.bound.rate_max))
+            seen = np.maximum(seen, np.abs(rate).max(axis=0) / design.bound.rate_max)
         print(
             f"  {name:<15} converged {converged}/{n} ({converged / n:.0%}); worst |e| after t_settle per joint "
-            f"[mrad]: {', '.join(f'{1e3 * w:.2f}' for w in worst)}; runs whose slope exceeds the bound: {over}"
+            f"[mrad]: {', '.join(f'{1e3 * w:.2f}' for w in worst)}; runs whose slope exceeds the bound: {over} "
+            f"(the largest measured slope / the bound: {', '.join(f'{x:.2f}' for x in seen)})"
         )
 
 
@@ -75,7 +77,7 @@ def chattering(path: str) -> None:
     scenario = load_scenario(PAPER_SCENARIO_DIR / f"gentle_{path}_super_twisting.toml")
     design = design_scenario(scenario)
     start = time.perf_counter()
-    scan = chattering_scan(design, (20.0, 50.0, 100.0, 200.0, 500.0), (0, 2, 5))
+    scan = chattering_scan(design, DEFAULT_BANDWIDTHS_HZ, (0, 2, 5))
     took = time.perf_counter() - start
     print(f"chattering on the {path} ({took:.0f} s; the paper's gains; window {scan['window_s']} s)")
     floor = np.asarray(scan["floor"]["error_amplitude_rad"])

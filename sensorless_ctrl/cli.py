@@ -1059,9 +1059,7 @@ def _cmd_deploy(args: argparse.Namespace) -> int:
 
 
 def _add_design(sub: Any) -> None:
-    from sensorless_ctrl.design.bound import DEFAULT_SAFETY
-    from sensorless_ctrl.design.core import DEFAULT_MARGIN
-    from sensorless_ctrl.design.measure import DEFAULT_BANDWIDTHS_HZ
+    from sensorless_ctrl.design import DEFAULT_BANDWIDTHS_HZ, DEFAULT_MARGIN, DEFAULT_SAFETY
 
     p = sub.add_parser(
         "design",

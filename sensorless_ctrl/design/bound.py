@@ -41,24 +41,18 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from sensorless_ctrl.design import DEFAULT_SAFETY
 from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.plant import Disturbance, Pulse, Sinusoid, Step
 from sensorless_ctrl.robot import Robot, point_mass_inertia
 
 __all__ = [
-    "DEFAULT_MASS_SPREAD",
-    "DEFAULT_SAFETY",
     "PerturbationBound",
     "Uncertainty",
     "bound_along",
     "disturbance_rates",
     "perturbation_series",
 ]
-
-#: The link masses' uncertainty when a scenario says nothing wider: the paper's ±10 % (SPEC §7).
-DEFAULT_MASS_SPREAD = 0.10
-#: The factor on the sampled maximum (the path's sampling and the runs' distance from the reference).
-DEFAULT_SAFETY = 1.2
 
 
 @dataclass(frozen=True)
@@ -71,6 +65,9 @@ class Uncertainty:
         disturbance_nm: D_k, the bound of |τd_k| per joint [N·m].
         disturbance_rate_nm_s: D'_k, the bound of |τ̇d_k| between jumps per joint [N·m/s].
         jumps_s: The times at which ρ may jump (payload changes, the disturbance's pulse edges and steps).
+        smooth_disturbance_nm: The bound of the disturbance's terms that do not jump (its sinusoids) [N·m]
+            (None: all of ``disturbance_nm``).
+        initial_payload_kg: The payload from the start (its bound within [0, it] is the continuous part).
     """
 
     mass_spread: float
@@ -78,13 +75,19 @@ class Uncertainty:
     disturbance_nm: np.ndarray
     disturbance_rate_nm_s: np.ndarray
     jumps_s: tuple[float, ...] = ()
+    smooth_disturbance_nm: np.ndarray | None = None
+    initial_payload_kg: float = 0.0
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.mass_spread) and 0.0 <= self.mass_spread < 1.0):
             raise InvalidParameterError("mass_spread", self.mass_spread, "a fraction in [0, 1)")
         if not (np.isfinite(self.payload_max_kg) and self.payload_max_kg >= 0.0):
             raise InvalidParameterError("payload_max_kg", self.payload_max_kg, "a mass >= 0 in kg")
-        for name in ("disturbance_nm", "disturbance_rate_nm_s"):
+        if self.smooth_disturbance_nm is None:
+            object.__setattr__(self, "smooth_disturbance_nm", np.asarray(self.disturbance_nm, dtype=float))
+        if not (np.isfinite(self.initial_payload_kg) and 0.0 <= self.initial_payload_kg <= self.payload_max_kg):
+            raise InvalidParameterError("initial_payload_kg", self.initial_payload_kg, "a mass in [0, payload_max_kg]")
+        for name in ("disturbance_nm", "disturbance_rate_nm_s", "smooth_disturbance_nm"):
             value = np.asarray(getattr(self, name), dtype=float)
             if value.ndim != 1 or not np.all(np.isfinite(value)) or np.any(value < 0):
                 raise InvalidParameterError(name, getattr(self, name), "finite values >= 0, one per joint")
@@ -98,6 +101,8 @@ class Uncertainty:
             "disturbance_nm": self.disturbance_nm.tolist(),
             "disturbance_rate_nm_s": self.disturbance_rate_nm_s.tolist(),
             "jumps_s": list(self.jumps_s),
+            "smooth_disturbance_nm": np.asarray(self.smooth_disturbance_nm).tolist(),
+            "initial_payload_kg": self.initial_payload_kg,
         }
 
 
@@ -112,6 +117,8 @@ class PerturbationBound:
         rho_max: The bound on |ρ_j|: the samples' maximum times the safety factor [rad/s²].
         rate_max: The bound on |ρ̇_j| between jumps: likewise [rad/s³].
         jump_max: The bound on a jump of ρ_j (a payload change of m_max, a pulse or step) [rad/s²].
+        smooth_max: The bound on |ρ_j| without the jumping terms (the mass errors, the disturbance's
+            sinusoids, the payload from the start) [rad/s²]: what the integral term picks up from the start.
         safety: The safety factor.
         uncertainty: The box.
         gain_range: (Γ_min, Γ_max) per joint: the extremes over the box's vertices, at some of the
@@ -124,6 +131,7 @@ class PerturbationBound:
     rho_max: np.ndarray
     rate_max: np.ndarray
     jump_max: np.ndarray
+    smooth_max: np.ndarray
     safety: float
     uncertainty: Uncertainty
     gain_range: tuple[np.ndarray, np.ndarray] = field(default=(np.ones(0), np.ones(0)))
@@ -140,29 +148,33 @@ class PerturbationBound:
             "rho_max_rad_s2": self.rho_max.tolist(),
             "rate_max_rad_s3": self.rate_max.tolist(),
             "jump_max_rad_s2": self.jump_max.tolist(),
+            "smooth_max_rad_s2": self.smooth_max.tolist(),
             "gain_min": self.gain_range[0].tolist(),
             "gain_max": self.gain_range[1].tolist(),
         }
 
 
-def disturbance_rates(disturbance: Disturbance, nv: int) -> tuple[np.ndarray, np.ndarray, tuple[float, ...]]:
-    """(D, D', jump times): the bound of |τd|, of |τ̇d| between jumps, and when it jumps.
+def disturbance_rates(
+    disturbance: Disturbance, nv: int
+) -> tuple[np.ndarray, np.ndarray, tuple[float, ...], np.ndarray]:
+    """(D, D', jump times, D_smooth): the bound of |τd|, of |τ̇d| between jumps, when it jumps, the sinusoids' bound.
 
     A sinusoid's slope is at most 2π f times its amplitude; a pulse or a step has no slope but
     jumps (at its edges) by its amplitude.
     """
-    rate = np.zeros(nv)
+    rate, smooth = np.zeros(nv), np.zeros(nv)
     jumps: list[float] = []
     for term in disturbance.terms:
         if isinstance(term, Sinusoid):
             rate += 2.0 * np.pi * term.frequency_hz * term.bound(nv)
+            smooth += term.bound(nv)
         elif isinstance(term, Pulse):
             jumps += [term.start_s, term.start_s + term.width_s]
         elif isinstance(term, Step):
             jumps.append(term.start_s)
         else:  # a term kind this bound does not know cannot be bounded honestly
             raise InvalidParameterError("disturbance", type(term).__name__, "sinusoid, pulse or step terms")
-    return disturbance.bound(nv), rate, tuple(sorted(set(jumps)))
+    return disturbance.bound(nv), rate, tuple(sorted(set(jumps))), smooth
 
 
 def _mass_matrix(model: pin.Model, data: pin.Data, q: np.ndarray) -> np.ndarray:
@@ -261,7 +273,7 @@ def bound_along(
     r, m = uncertainty.mass_spread, uncertainty.payload_max_kg
     D, Dr = uncertainty.disturbance_nm, uncertainty.disturbance_rate_nm_s
 
-    def extreme(x0: np.ndarray, gi: np.ndarray, hh: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    def extreme(x0: np.ndarray, gi: np.ndarray, hh: np.ndarray, dist: np.ndarray, m: float = m) -> np.ndarray:
         spread = r * np.abs(gi).sum(axis=1) + dist
         pay = -m * hh
         upper = x0 + spread + np.maximum(pay, 0.0)
@@ -274,6 +286,8 @@ def bound_along(
         return np.asarray(np.gradient(x, t_s, axis=0))
 
     rate = extreme(d(rho0), d(g), d(h), np.abs(minv) @ Dr + np.abs(d(minv)) @ D)
+    smooth_d = np.abs(minv) @ np.asarray(uncertainty.smooth_disturbance_nm)
+    smooth = extreme(rho0, g, h, smooth_d, uncertainty.initial_payload_kg)
     jump = m * np.abs(h).max(axis=0) + (np.abs(minv) @ D).max(axis=0)
     return PerturbationBound(
         t_s=t_s,
@@ -282,6 +296,7 @@ def bound_along(
         rho_max=safety * rho.max(axis=0),
         rate_max=safety * rate.max(axis=0),
         jump_max=safety * jump,
+        smooth_max=safety * smooth.max(axis=0),
         safety=float(safety),
         uncertainty=uncertainty,
         gain_range=_gain_range(laws, base, q, uncertainty),

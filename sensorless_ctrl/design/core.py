@@ -15,9 +15,8 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from sensorless_ctrl.design import DEFAULT_DT_S, DEFAULT_MARGIN, DEFAULT_MASS_SPREAD, DEFAULT_SAFETY
 from sensorless_ctrl.design.bound import (
-    DEFAULT_MASS_SPREAD,
-    DEFAULT_SAFETY,
     PerturbationBound,
     Uncertainty,
     bound_along,
@@ -28,12 +27,7 @@ from sensorless_ctrl.design.conditions import CONDITIONS, StaGains, design_gains
 from sensorless_ctrl.errors import InvalidParameterError, ScenarioError
 from sensorless_ctrl.scenario import BuiltScenario, Scenario
 
-__all__ = ["DEFAULT_MARGIN", "Design", "design_scenario", "drive_model", "uncertainty_of"]
-
-#: The factor on the bound the designed gains meet Moreno–Osorio's condition with.
-DEFAULT_MARGIN = 2.0
-#: The reference's sampling for the bound [s].
-DEFAULT_DT_S = 1e-3
+__all__ = ["Design", "design_scenario", "drive_model", "uncertainty_of"]
 
 
 @dataclass(frozen=True)
@@ -53,7 +47,8 @@ class Design:
         chattering_given: The predicted oscillation per joint with the scenario's gains on its drive.
         chattering_designed: Likewise with the designed gains.
         drive: The drive the prediction uses.
-        acceleration: The bound on |q̈| per joint the L is designed from [rad/s²].
+        acceleration: The bound on |q̈| per joint the L is designed from: max |q̈d| plus the continuous part
+            of ρ's bound (:attr:`~sensorless_ctrl.design.bound.PerturbationBound.smooth_max`) [rad/s²].
     """
 
     scenario: Scenario
@@ -177,10 +172,10 @@ def uncertainty_of(scenario: Scenario, built: BuiltScenario, mass_spread: float 
             mass_spread,
             f">= {own:g}, the spread of the scenario's own plant.mass_factors (the box must hold its plant)",
         )
-    D, Dr, jumps = disturbance_rates(plant.disturbance, nv)
+    D, Dr, jumps, smooth = disturbance_rates(plant.disturbance, nv)
     pay = plant.payload
     jumps = tuple(sorted({*jumps, *[t for t in pay.times_s[1:]]}))
-    return Uncertainty(float(mass_spread), float(pay.max_kg), D, Dr, jumps)
+    return Uncertainty(float(mass_spread), float(pay.max_kg), D, Dr, jumps, smooth, float(pay.masses_kg[0]))
 
 
 def _given(scenario: Scenario, built: BuiltScenario) -> dict[str, np.ndarray]:
@@ -234,9 +229,11 @@ def design_scenario(
     designed = design_gains(bound.rate_max, margin)
     c = given["c"]
     gmin, gmax = bound.gain_range
-    # On the manifold q̈ = q̈d; a jump of ρ moves it by up to ρ's bound until w has followed. No factor on
-    # top: L costs accuracy under noise as √(L ε) (twice this left joints 2-3 of the paper's circle out of band).
-    acc = np.abs(ref.a).max(axis=0) + bound.rho_max
+    # On the manifold q̈ = q̈d; ρ shows in q̈ until the integral term w has picked it up: from the start
+    # its continuous part, at a jump the jump. L follows the first exactly; a jump it does not follow (the
+    # differentiator re-converges in finite time after it), since L costs accuracy under noise as √(L ε) at
+    # every instant: with the whole of ρ's bound in L, 3 of 12 runs of the gentle circle left their band.
+    acc = np.abs(ref.a).max(axis=0) + bound.smooth_max
     designed_L = acc.copy()
     drives = drive_model(scenario, robot.nv)
     data = laws.model.createData()

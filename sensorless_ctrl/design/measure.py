@@ -6,7 +6,9 @@ own floor is measured once, on the ideal drive with the scenario's noise). The w
 longest stretch of the run free of the perturbation's jumps (payload changes, pulse edges),
 starting 0.3 s after one, so that a transient does not count as chattering. The measured
 amplitude and frequency are the metrics' (:class:`~sensorless_ctrl.metrics.Chattering`):
-the error's high-frequency part's √2 RMS, the torque's zero crossings.
+the error's high-frequency part's √2 RMS, the torque's zero crossings. The prediction takes the
+control's gain Γ_jj of the runs' own plant (its mass factors and the payload in the window), not
+the box's.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 import pinocchio as pin
 
 from sensorless_ctrl.batch import BUILD_CACHE
+from sensorless_ctrl.design import DEFAULT_BANDWIDTHS_HZ
 from sensorless_ctrl.design.chattering import predict
 from sensorless_ctrl.design.core import Design, drive_model
 from sensorless_ctrl.engine.runs import simulate_compiled_batch
@@ -25,10 +28,8 @@ from sensorless_ctrl.errors import SensorlessCtrlError
 from sensorless_ctrl.robot import Robot
 from sensorless_ctrl.scenario import Scenario
 
-__all__ = ["DEFAULT_BANDWIDTHS_HZ", "chattering_scan", "measured_perturbation", "quiet_window"]
+__all__ = ["chattering_scan", "measured_perturbation", "quiet_window", "run_gain"]
 
-#: The torque-loop bandwidths the command scans [Hz].
-DEFAULT_BANDWIDTHS_HZ = (10.0, 20.0, 50.0, 100.0, 200.0)
 #: A window starts this long after a jump [s].
 _AFTER_JUMP_S = 0.3
 
@@ -88,7 +89,7 @@ def chattering_scan(
     results = _run_all(everything, progress)
     metrics = [s.metrics_of(r, warn=False) for s, r in zip(everything, results)]
     nv = len(design.c)
-    gain = 0.5 * (design.bound.gain_range[0] + design.bound.gain_range[1])
+    gain = run_gain(floor_scenario, lo, hi)
     out_cells = []
     for (bw, d), m, s in zip(cells, metrics[1:], scenarios):
         drives = drive_model(s, nv)
@@ -115,6 +116,22 @@ def chattering_scan(
         },
         "cells": out_cells,
     }
+
+
+def run_gain(scenario: Scenario, t0_s: float, t1_s: float) -> np.ndarray:
+    """diag(M_p⁻¹ M̂) of a scenario's own plant in the middle of [t0_s, t1_s]: its payload then, the reference there."""
+    built = scenario.build(cache=BUILD_CACHE)
+    t = 0.5 * (t0_s + t1_s)
+    pay = built.plant.payload
+    mass = [m for ts, m in zip(pay.times_s, pay.masses_kg) if ts <= t][-1]
+    q = built.reference.sample(np.array([t])).q[0]
+    plant, laws = built.plant.robot.with_payload(mass).model, built.controller.robot.model
+
+    def mass_matrix(model: pin.Model) -> np.ndarray:
+        M = np.asarray(pin.crba(model, model.createData(), q))
+        return np.asarray(np.triu(M) + np.triu(M, 1).T)
+
+    return np.asarray(np.diag(np.linalg.solve(mass_matrix(plant), mass_matrix(laws))))
 
 
 def _list(x: Any, nv: int) -> list[float]:
