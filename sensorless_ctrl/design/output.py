@@ -70,10 +70,22 @@ def chattering_figure(scan: dict[str, Any]) -> Figure:
             ax_f.plot(bw, [c["measured_hz"][j] for c in row], "o", color=color, ms=3)
     floor = scan["floor"]["error_amplitude_rad"]
     ax_a.axhline(float(np.nanmin(floor)), color="0.5", lw=0.8, ls=":", label="noise floor (lowest joint)")
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+    bandwidths = sorted({c["bandwidth_hz"] for c in cells})
     for ax in (ax_a, ax_f):
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ax.set_xticks(bandwidths)
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel("torque-loop bandwidth [Hz]")
+    freqs = [f for c in cells for key in ("predicted_hz", "measured_hz") for f in c[key] if f > 0]
+    if freqs:
+        lo, hi = min(freqs), max(freqs)
+        ax_f.set_yticks([f for f in (10, 20, 50, 100, 200, 500, 1000, 2000, 5000) if lo / 1.5 <= f <= hi * 1.5])
+    ax_f.yaxis.set_major_formatter(ScalarFormatter())
+    ax_f.yaxis.set_minor_formatter(NullFormatter())
     ax_a.set_ylabel("error's chattering amplitude [rad]")
     ax_f.set_ylabel("chattering frequency [Hz]")
     ax_a.legend(fontsize="x-small")
