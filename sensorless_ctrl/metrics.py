@@ -16,6 +16,8 @@ peak after t_settle.
 
 from __future__ import annotations
 
+import functools
+import json
 import warnings
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
@@ -418,15 +420,45 @@ class Chattering:
 def chatter_filter(dt_s: float, cutoff_hz: float = CHATTER_CUTOFF_HZ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The high-pass filter of :class:`Chattering` at the sample time ``dt_s``: (b, a, zi), zi per unit input.
 
+    SciPy's second-order Butterworth (``scipy.signal.butter``, ``lfilter_zi``). Importing
+    ``scipy.signal`` costs about a second, and a compiled run needs only these eight numbers, so
+    they are kept, exactly (as hexadecimal floats), in the on-disk cache
+    (:func:`~sensorless_ctrl._resources.cache_root`) under the SciPy version that computed them,
+    and in memory: a process that finds them imports nothing.
+
     Raises:
         InvalidParameterError: ``cutoff_hz`` not below 0.45 × the sampling rate.
     """
-    from scipy.signal import butter, lfilter_zi
-
     if not (np.isfinite(cutoff_hz) and 0 < cutoff_hz < 0.45 / dt_s):
         raise InvalidParameterError("cutoff_hz", cutoff_hz, f"a frequency in (0, {0.45 / dt_s:g}) Hz (below Nyquist)")
+    b, a, zi = _filter_coefficients(float(dt_s), float(cutoff_hz))
+    return np.array(b), np.array(a), np.array(zi)
+
+
+@functools.lru_cache(maxsize=64)
+def _filter_coefficients(dt_s: float, cutoff_hz: float) -> tuple[tuple[float, ...], ...]:
+    """(b, a, zi) of :func:`chatter_filter`, from the disk cache or computed by SciPy (and stored)."""
+    from importlib.metadata import version
+
+    from sensorless_ctrl._resources import cache_root
+    from sensorless_ctrl.outputs import write_text_atomic
+
+    path = cache_root() / "filters" / f"butter2-high-{dt_s.hex()}-{cutoff_hz.hex()}-scipy{version('scipy')}.json"
+    try:
+        stored = json.loads(path.read_text(encoding="utf-8"))
+        return tuple(tuple(float.fromhex(x) for x in stored[k]) for k in ("b", "a", "zi"))
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    from scipy.signal import butter, lfilter_zi
+
     b, a = butter(2, cutoff_hz, btype="highpass", fs=1.0 / dt_s)
-    return np.asarray(b, dtype=float), np.asarray(a, dtype=float), np.asarray(lfilter_zi(b, a), dtype=float)
+    out = tuple(tuple(float(x) for x in np.asarray(v, dtype=float)) for v in (b, a, lfilter_zi(b, a)))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(path, json.dumps({k: [x.hex() for x in v] for k, v in zip(("b", "a", "zi"), out)}))
+    except OSError:  # a read-only cache: computed again next time
+        pass
+    return out
 
 
 def high_frequency(x: np.ndarray, dt_s: float, cutoff_hz: float = CHATTER_CUTOFF_HZ) -> np.ndarray:

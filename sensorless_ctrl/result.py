@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import zipfile
 from collections.abc import Callable, Mapping
@@ -207,11 +208,19 @@ class SimulationResult:
         from sensorless_ctrl.outputs import atomic_file
 
         path = Path(path)
-        arrays = self._arrays()
-        write: Callable[..., None] = np.savez_compressed if compress else np.savez
         with atomic_file(path) as tmp, open(tmp, "wb") as fh:
-            write(fh, meta=np.array(json.dumps(self.meta.to_dict(), default=json_default)), **arrays)
+            self._write_npz(fh, compress)
         return path
+
+    def npz_bytes(self, compress: bool = False) -> bytes:
+        """The ``.npz`` file :meth:`save` writes, in memory (for a worker that leaves the writing to its parent)."""
+        buffer = io.BytesIO()
+        self._write_npz(buffer, compress)
+        return buffer.getvalue()
+
+    def _write_npz(self, fh: Any, compress: bool) -> None:
+        write: Callable[..., None] = np.savez_compressed if compress else np.savez
+        write(fh, meta=np.array(json.dumps(self.meta.to_dict(), default=json_default)), **self._arrays())
 
     @classmethod
     def load(cls, path: str | Path) -> SimulationResult:

@@ -142,10 +142,12 @@ def _init_worker(queue: Any) -> None:
     _QUEUE = queue
 
 
-def _execute(index: int, case: BenchCase, runs_dir: str, full_histories: bool = False) -> BenchRun:
-    """Run one case in a worker: simulate, compute the metrics (on every sample), save the histories.
+def _execute(index: int, case: BenchCase, runs_dir: str, full_histories: bool = False) -> tuple[BenchRun, bytes | None]:
+    """Run one case in a worker: simulate, compute the metrics (on every sample); the run and its histories' file.
 
-    The histories are stored every :data:`STORED_SAMPLE_S` unless ``full_histories``.
+    The histories are kept every :data:`STORED_SAMPLE_S` unless ``full_histories``. The worker
+    writes nothing: its parent writes the file, between its checkpoints, so that a parent killed
+    while it waits at one leaves no half-written file behind (a worker dies with its parent).
     """
     last = [0.0]
 
@@ -162,17 +164,16 @@ def _execute(index: int, case: BenchCase, runs_dir: str, full_histories: bool = 
             result = case.scenario.run(progress, cache=BUILD_CACHE)
     except SensorlessCtrlError as exc:
         partial = getattr(exc, "result", None)
-        if partial is not None:
-            partial.save(data_file, compress=False)
-        return BenchRun(case, {}, time.perf_counter() - start, data_file if partial is not None else "", error=str(exc))
+        data = None if partial is None else partial.npz_bytes(compress=False)
+        run = BenchRun(case, {}, time.perf_counter() - start, data_file if partial is not None else "", error=str(exc))
+        return run, data
     result = result.with_meta(label=case.label)
     wall = time.perf_counter() - start
     metrics = case.scenario.metrics_of(result, warn=False).to_dict()  # on every sample (the CLI notes a short window)
     every = 1 if full_histories else max(1, round(STORED_SAMPLE_S / case.scenario.spec.Ts_s))
     # The tool's path is stored with the histories: the report draws it without the robot.
     stored = result.decimated(every).with_tool_path(case.scenario.robot(BUILD_CACHE))
-    stored.save(data_file, compress=False)
-    return BenchRun(
+    run = BenchRun(
         case,
         metrics,
         wall,
@@ -181,6 +182,7 @@ def _execute(index: int, case: BenchCase, runs_dir: str, full_histories: bool = 
         engine_note=result.meta.engine_note,
         effort_limit_nm=tuple(result.meta["effort_limit_nm"]),
     )
+    return run, stored.npz_bytes(compress=False)
 
 
 def _slug(label: str) -> str:
@@ -298,7 +300,10 @@ def run_cases(
                     fractions[i] = max(fractions[i], f)
                 for fut in done:
                     i = futures[fut]
-                    run = fut.result()
+                    run, data = fut.result()
+                    if data is not None:
+                        with atomic_file(run.data_file) as tmp:
+                            tmp.write_bytes(data)
                     _store_run(run, runs_dir, full_histories)
                     out[i] = run
                     fractions[i] = 1.0

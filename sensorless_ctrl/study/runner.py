@@ -246,16 +246,6 @@ def unrun_stage(name: str, t0: float, cpu0: float) -> dict[str, Any]:
     }
 
 
-def _warm_worker() -> None:
-    """Import, as a worker starts, what every run imports on its first use.
-
-    That is SciPy's signal module, for the chattering filter: about a second. The workers do it
-    side by side as the pool starts, not one after the other on the study's first sequential runs.
-    The runs compute the same either way.
-    """
-    import scipy.signal  # noqa: F401
-
-
 class Runner:
     """Runs cases on worker processes (or a Dask cluster), keeps every finished record on disk, and resumes from it.
 
@@ -301,7 +291,7 @@ class Runner:
             self.pool = DaskPool(self.scheduler)
             self.workers = self.pool.workers
         elif self.workers > 1:
-            self.pool = WorkerPool(self.workers, _warm_worker)
+            self.pool = WorkerPool(self.workers)
         return self
 
     def __exit__(self, *exc: object) -> None:
