@@ -24,7 +24,7 @@ from sensorless_ctrl.batch import BUILD_CACHE
 from sensorless_ctrl.design import DEFAULT_BANDWIDTHS_HZ
 from sensorless_ctrl.design.conditions import design_gains
 from sensorless_ctrl.design.core import design_scenario
-from sensorless_ctrl.design.measure import chattering_scan, measured_perturbation
+from sensorless_ctrl.design.measure import FLOOR_FACTOR, chattering_scan, measured_perturbation
 from sensorless_ctrl.engine.runs import simulate_compiled_batch
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
 
@@ -82,24 +82,30 @@ def chattering(path: str) -> None:
     print(f"chattering on the {path} ({took:.0f} s; the paper's gains; window {scan['window_s']} s)")
     floor = np.asarray(scan["floor"]["error_amplitude_rad"])
     print(f"  noise floor (the scenario's noise, ideal drive) [rad]: {', '.join(f'{x:.1e}' for x in floor)}")
-    amp_err, f_err = [], []
+    ideal = np.asarray(scan["ideal_floor"]["error_amplitude_rad"])
+    print(f"  the sampling's own (ideal drive, no noise) [rad]: {', '.join(f'{x:.1e}' for x in ideal)}")
+    amp_err, f_err, above = [], [], []
     for c in scan["cells"]:
         pe, me = np.asarray(c["predicted_error_rad"]), np.asarray(c["measured_error_rad"])
         pf, mf = np.asarray(c["predicted_hz"]), np.asarray(c["measured_hz"])
         a, f = pe / me - 1.0, pf / mf - 1.0
         amp_err.append(a)
         f_err.append(f)
+        above.append(c["above_floor"])
+        marks = ["" if x else "~" for x in c["above_floor"]]
         print(
             f"  {c['bandwidth_hz']:>5g} Hz, delay {c['delay_samples']}: amplitude "
-            + " ".join(f"{x:+4.0%}" for x in a)
+            + " ".join(f"{m}{x:+4.0%}" for m, x in zip(marks, a))
             + " | frequency "
             + " ".join(f"{x:+4.0%}" for x in f)
             + f" | measured J1 {me[0]:.1e} rad at {mf[0]:.0f} Hz"
         )
-    A, F = np.abs(np.asarray(amp_err)), np.abs(np.asarray(f_err))
+    A, F, up = np.abs(np.asarray(amp_err)), np.abs(np.asarray(f_err)), np.asarray(above)
     print(
-        f"  within 30 % in amplitude: {np.mean(A <= 0.3):.0%} of (cell, joint); within 20 % in frequency: "
-        f"{np.mean(F <= 0.2):.0%}; worst amplitude error per joint: {', '.join(f'{x:.0%}' for x in A.max(axis=0))}"
+        f"  above {FLOOR_FACTOR:g}x the sampling's chattering ('~': not): {up.sum()} of {up.size} (cell, joint); "
+        f"of those, within 30 % in amplitude: {np.mean(A[up] <= 0.3):.0%}, within 20 % in frequency: "
+        f"{np.mean(F[up] <= 0.2):.0%}; worst amplitude error per joint: "
+        + ", ".join(f"{x:.0%}" for x in np.where(up, A, 0.0).max(axis=0))
     )
 
 

@@ -1162,9 +1162,12 @@ def _scan_text(scan: dict[str, Any]) -> str:
     import numpy as np
 
     floor = np.asarray(scan["floor"]["error_amplitude_rad"])
+    ideal = np.asarray(scan["ideal_floor"]["error_amplitude_rad"])
     lines = [
-        f"chattering (window {scan['window_s'][0]:g}-{scan['window_s'][1]:g} s, no measurement noise; noise floor "
-        f"with it: {', '.join(f'{x:.1e}' for x in floor)} rad): prediction / measurement - 1, amplitude | frequency",
+        f"chattering (window {scan['window_s'][0]:g}-{scan['window_s'][1]:g} s, no measurement noise; on the ideal "
+        f"drive: {', '.join(f'{x:.1e}' for x in ideal)} rad, with the scenario's noise: "
+        f"{', '.join(f'{x:.1e}' for x in floor)} rad): prediction / measurement - 1, amplitude | frequency "
+        "('~': the measurement is within 3x the ideal drive's, the sampling's chattering, not the drive's)",
     ]
     for c in scan["cells"]:
         pe, me = np.asarray(c["predicted_error_rad"]), np.asarray(c["measured_error_rad"])
@@ -1173,7 +1176,9 @@ def _scan_text(scan: dict[str, Any]) -> str:
             amp, fr = pe / me - 1.0, pf / mf - 1.0
         lines.append(
             f"  {c['bandwidth_hz']:>6g} Hz, delay {c['delay_samples']}: "
-            + "  ".join(f"J{j + 1} {amp[j]:+.0%} | {fr[j]:+.0%}" for j in range(len(pe)))
+            + "  ".join(
+                f"J{j + 1} {'' if c['above_floor'][j] else '~'}{amp[j]:+.0%} | {fr[j]:+.0%}" for j in range(len(pe))
+            )
         )
     return "\n".join(lines)
 

@@ -2,7 +2,9 @@
 
 Each run is the scenario with a first-order torque loop of the bandwidth (T_a = 1 / (2π bw)),
 the delay in samples, and no measurement noise (the chattering the drive causes; the noise's
-own floor is measured once, on the ideal drive with the scenario's noise). The window is the
+own floor is measured once, on the ideal drive with the scenario's noise, and the sampling's own
+chattering on the ideal drive without it: a cell whose measurement is not well above the latter
+measures the sampling, not the drive, and is marked so). The window is the
 longest stretch of the run free of the perturbation's jumps (payload changes, pulse edges),
 starting 0.3 s after one, so that a transient does not count as chattering. The measured
 amplitude and frequency are the metrics' (:class:`~sensorless_ctrl.metrics.Chattering`):
@@ -28,8 +30,11 @@ from sensorless_ctrl.errors import SensorlessCtrlError
 from sensorless_ctrl.robot import Robot
 from sensorless_ctrl.scenario import Scenario
 
-__all__ = ["chattering_scan", "measured_perturbation", "quiet_window", "run_gain"]
+__all__ = ["FLOOR_FACTOR", "chattering_scan", "measured_perturbation", "quiet_window", "run_gain"]
 
+#: A cell's chattering counts as the drive's where it is above this many times the ideal drive's (the
+#: sampling's own chattering, without noise): below it, what is measured is not what is predicted.
+FLOOR_FACTOR = 3.0
 #: A window starts this long after a jump [s].
 _AFTER_JUMP_S = 0.3
 
@@ -74,8 +79,10 @@ def chattering_scan(
         progress: Called with the fraction done.
 
     Returns:
-        ``{"window_s", "gains", "floor": {"error_amplitude_rad", ...}, "cells": [...]}``: each cell has
-        the bandwidth, the delay, and per joint the predicted and the measured amplitude and frequency.
+        ``{"window_s", "gains", "floor", "ideal_floor", "cells"}``: the floors are the ideal drive's
+        chattering with the scenario's noise and without it; each cell has the bandwidth, the delay,
+        and per joint the predicted and the measured amplitude and frequency, and whether the
+        measurement is above :data:`FLOOR_FACTOR` times the ideal floor (else it is the sampling's).
     """
     base = design.scenario if gains == "given" else design.designed_scenario()
     a, b = (design.given["a"], design.given["b"]) if gains == "given" else (design.designed.a, design.designed.b)
@@ -84,14 +91,16 @@ def chattering_scan(
     window = {"duration_s": float(hi), "metrics.t_settle_s": float(lo)}
     cells = [(float(bw), int(d)) for d in delays for bw in bandwidths_hz]
     scenarios = [base.with_overrides({**window, "plant.noise.amplitude": 0.0, **_drive(bw, d)}) for bw, d in cells]
-    floor_scenario = base.with_overrides(window)
-    everything = [floor_scenario, *scenarios]
+    floor_scenario = base.with_overrides({**window, "plant.actuator.enabled": False})
+    ideal_scenario = floor_scenario.with_overrides({"plant.noise.amplitude": 0.0})
+    everything = [floor_scenario, ideal_scenario, *scenarios]
     results = _run_all(everything, progress)
     metrics = [s.metrics_of(r, warn=False) for s, r in zip(everything, results)]
+    ideal = np.asarray(_list(metrics[1].chatter_e_rad, len(design.c)))
     nv = len(design.c)
     gain = run_gain(floor_scenario, lo, hi)
     out_cells = []
-    for (bw, d), m, s in zip(cells, metrics[1:], scenarios):
+    for (bw, d), m, s in zip(cells, metrics[2:], scenarios):
         drives = drive_model(s, nv)
         pred = [predict(a[j], b[j], design.c[j], drives[j], float(gain[j])) for j in range(nv)]
         out_cells.append(
@@ -103,6 +112,7 @@ def chattering_scan(
                 "measured_error_rad": _list(m.chatter_e_rad, nv),
                 "measured_hz": _list(m.chatter_hz, nv),
                 "measured_torque_nm": _list(m.chatter_tau_nm, nv),
+                "above_floor": [bool(x > FLOOR_FACTOR * f) for x, f in zip(_list(m.chatter_e_rad, nv), ideal)],
             }
         )
     floor = metrics[0]
@@ -114,6 +124,7 @@ def chattering_scan(
             "error_amplitude_rad": _list(floor.chatter_e_rad, nv),
             "frequency_hz": _list(floor.chatter_hz, nv),
         },
+        "ideal_floor": {"error_amplitude_rad": ideal.tolist(), "frequency_hz": _list(metrics[1].chatter_hz, nv)},
         "cells": out_cells,
     }
 
