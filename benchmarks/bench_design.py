@@ -10,13 +10,15 @@
    delays (no measurement noise; the floor with it printed beside): the prediction's error in
    amplitude and frequency per joint.
 
-Run: python benchmarks/bench_design.py [--runs N]   (N per path and gain set; default 20)
+Run: python benchmarks/bench_design.py [--runs N] [--figures DIR]   (N per path and gain set, default 20;
+the figures of the circle's bound and chattering into DIR, default bench-design; docs/figures has them)
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -25,7 +27,9 @@ from sensorless_ctrl.design import DEFAULT_BANDWIDTHS_HZ
 from sensorless_ctrl.design.conditions import design_gains
 from sensorless_ctrl.design.core import design_scenario
 from sensorless_ctrl.design.measure import FLOOR_FACTOR, chattering_scan, measured_perturbation
+from sensorless_ctrl.design.output import bound_figure, chattering_figure
 from sensorless_ctrl.engine.runs import simulate_compiled_batch
+from sensorless_ctrl.plots import save_figure
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
 
 
@@ -73,7 +77,7 @@ def monte_carlo(path: str, n: int, seed: int) -> None:
         )
 
 
-def chattering(path: str) -> None:
+def chattering(path: str, figures: str | None = None) -> None:
     scenario = load_scenario(PAPER_SCENARIO_DIR / f"gentle_{path}_super_twisting.toml")
     design = design_scenario(scenario)
     start = time.perf_counter()
@@ -100,6 +104,12 @@ def chattering(path: str) -> None:
             + " ".join(f"{x:+4.0%}" for x in f)
             + f" | measured J1 {me[0]:.1e} rad at {mf[0]:.0f} Hz"
         )
+    if figures:
+        out = Path(figures)
+        out.mkdir(parents=True, exist_ok=True)
+        save_figure(bound_figure(design), out / f"design_bound_{path}.png")
+        save_figure(chattering_figure(scan), out / f"design_chattering_{path}.png")
+        print(f"  figures: {out / f'design_bound_{path}.png'}, {out / f'design_chattering_{path}.png'}")
     A, F, up = np.abs(np.asarray(amp_err)), np.abs(np.asarray(f_err)), np.asarray(above)
     print(
         f"  above {FLOOR_FACTOR:g}x the sampling's chattering ('~': not): {up.sum()} of {up.size} (cell, joint); "
@@ -113,10 +123,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=20, help="Monte Carlo runs per path and gain set")
     parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--figures", default="bench-design", help="folder of the figures (the bound, the chattering)")
     args = parser.parse_args()
     for path in ("circle", "rose"):
         monte_carlo(path, args.runs, args.seed)
-    chattering("circle")
+    chattering("circle", args.figures)
 
 
 if __name__ == "__main__":
