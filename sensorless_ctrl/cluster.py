@@ -70,6 +70,24 @@ def check_scheduler(address: str, timeout_s: float = 3.0) -> None:
         )
 
 
+#: The periodic callbacks of a Dask worker's sampling profiler.
+_PROFILER_CALLBACKS = ("profile", "profile-cycle")
+
+
+def _set_profiler(on: bool, only: dict[str, list[str]] | None, dask_worker: Any = None) -> list[str]:
+    """On a Dask worker (``client.run``): start or stop its profiler's callbacks; the names changed."""
+    if dask_worker is None:  # run on something that is not a worker (a nanny, say): nothing to do
+        return []
+    names = _PROFILER_CALLBACKS if only is None else only.get(dask_worker.address, [])
+    changed = []
+    for name in names:
+        pc = dask_worker.periodic_callbacks.get(name)
+        if pc is not None and bool(pc.is_running()) != on:
+            (pc.start if on else pc.stop)()
+            changed.append(name)
+    return changed
+
+
 def _with_plugins(plugins: list[str], fn: Callable[..., Any], *args: Any) -> Any:
     """``fn(*args)`` on a Dask worker, after importing the caller's plugins there."""
     load_plugins(plugins)
@@ -106,6 +124,24 @@ class DaskPool:
         # pure=False: a task run twice (a resumed study, say) is run again, not taken from Dask's memory
         self.executor = self.client.get_executor(pure=False)  # type: ignore[no-untyped-call]  # distributed: unannotated
         self.plugins = loaded_plugins()
+        self._paused = self._profiler(False)
+
+    def _profiler(self, on: bool, only: dict[str, list[str]] | None = None) -> dict[str, list[str]]:
+        """Stop (``on`` False) or restart the workers' sampling profiler; the callbacks changed, per worker.
+
+        A Dask worker samples every thread's stack every 10 ms by default
+        (``distributed.worker.profile``), on its event loop: with as many busy workers as cores,
+        that time is taken from the rollouts (measured: 11 % more rollout time on a LocalCluster of
+        2 workers; 0.95x the wall time of 2 local workers without it, 1.14x with it). It is paused
+        while this pool's tasks run and restarted when the pool closes, on the workers where it ran.
+        """
+        try:
+            changed: dict[str, list[str]] = self.client.run(
+                _set_profiler, on, None if only is None else only, on_error="return"
+            )
+        except Exception:  # whatever a cluster answers that cannot pause it leaves it as it is: slower, not wrong
+            return {}
+        return {w: names for w, names in changed.items() if isinstance(names, list) and names}
 
     def submit(self, fn: Callable[..., Any], /, *args: Any) -> Future[Any]:
         """``fn(*args)`` on the cluster, after the caller's plugins are imported there; its future."""
@@ -120,4 +156,8 @@ class DaskPool:
             # On an exception the queued and running tasks are cancelled; what finished is the caller's.
             self.executor.shutdown(wait=exc_type is None)
         finally:
-            self.client.close()  # type: ignore[no-untyped-call]  # distributed: unannotated
+            try:
+                if self._paused:
+                    self._profiler(True, self._paused)
+            finally:
+                self.client.close()  # type: ignore[no-untyped-call]  # distributed: unannotated

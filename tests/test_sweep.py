@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 
+from sensorless_ctrl.cluster import DaskPool
 from sensorless_ctrl.errors import InvalidParameterError, ScenarioError
 from sensorless_ctrl.metrics import compute_metrics
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, load_scenario
@@ -67,10 +68,23 @@ def test_two_workers_give_the_same_summary(serial_summary, tmp_path):
 
 def test_dask_local_cluster_gives_the_same_summary(serial_summary, tmp_path):
     distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
-    ) as cluster:
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster.scheduler_address) as client,
+    ):
+
+        def profiling() -> list[bool]:
+            state = client.run(lambda dask_worker: dask_worker.periodic_callbacks["profile"].is_running())
+            return sorted(state.values())
+
+        assert profiling() == [True, True]
+        with DaskPool(cluster.scheduler_address) as pool:  # the sampling profiler is paused while it runs
+            assert profiling() == [False, False] and pool.submit(sum, [1, 2]).result() == 3
+        assert profiling() == [True, True]  # and restarted
         summary = sweep(tmp_path / "dask", scheduler=cluster.scheduler_address)
+        assert profiling() == [True, True]
     assert strip(summary) == strip(serial_summary)
 
 
