@@ -117,3 +117,39 @@ def test_compute_metrics_refuses_a_bad_settling_time(bad):
     with pytest.raises(InvalidParameterError, match="t_settle_s") as exc:
         compute_metrics(_synthetic(t, e, e, e), t_settle_s=bad)
     assert "a finite time >= 0" in str(exc.value)
+
+
+def test_the_chattering_filter_is_scipys_bit_for_bit_and_a_process_that_finds_it_cached_imports_no_scipy_signal(
+    tmp_path, monkeypatch
+):
+    import os
+    import subprocess
+    import sys
+
+    from scipy.signal import butter, lfilter_zi
+
+    from sensorless_ctrl import metrics
+
+    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path))
+    metrics._filter_coefficients.cache_clear()
+    b0, a0 = butter(2, 50.0, btype="highpass", fs=1.0 / 1.25e-4)
+    for _ in range(2):  # computed and stored, then read back (the in-memory cache cleared in between)
+        b, a, zi = metrics.chatter_filter(1.25e-4)
+        assert b.tobytes() == np.asarray(b0).tobytes() and a.tobytes() == np.asarray(a0).tobytes()
+        assert zi.tobytes() == np.asarray(lfilter_zi(b0, a0)).tobytes()
+        metrics._filter_coefficients.cache_clear()
+    (stored,) = (tmp_path / "filters").iterdir()
+    code = (
+        "import sys; from sensorless_ctrl.metrics import chatter_filter; b, a, zi = chatter_filter(1.25e-4); "
+        "print('scipy.signal' in sys.modules, b.tobytes().hex())"
+    )
+    env = {**os.environ, "SENSORLESS_CTRL_CACHE": str(tmp_path)}
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    ).stdout.split()
+    assert out == ["False", np.asarray(b0).tobytes().hex()]
+    stored.write_text("{damaged")  # a damaged entry is computed again, and rewritten
+    metrics._filter_coefficients.cache_clear()
+    assert metrics.chatter_filter(1.25e-4)[0].tobytes() == np.asarray(b0).tobytes()
+    assert stored.read_text().startswith('{"b"')
+    metrics._filter_coefficients.cache_clear()
