@@ -51,6 +51,7 @@ __all__ = [
     "Uncertainty",
     "bound_along",
     "disturbance_rates",
+    "mass_matrix",
     "perturbation_series",
 ]
 
@@ -177,7 +178,8 @@ def disturbance_rates(
     return disturbance.bound(nv), rate, tuple(sorted(set(jumps))), smooth
 
 
-def _mass_matrix(model: pin.Model, data: pin.Data, q: np.ndarray) -> np.ndarray:
+def mass_matrix(model: pin.Model, data: pin.Data, q: np.ndarray) -> np.ndarray:
+    """M(q) by CRBA, made symmetric (Pinocchio fills its upper triangle)."""
     M = np.asarray(pin.crba(model, data, q))
     return np.asarray(np.triu(M) + np.triu(M, 1).T)
 
@@ -202,7 +204,7 @@ def perturbation_series(
     minv = np.empty((n, nv, nv))
     armature = np.asarray(bmodel.armature, dtype=float)
     for k in range(n):
-        Mi = np.linalg.inv(_mass_matrix(model, data, q[k]))
+        Mi = np.linalg.inv(mass_matrix(model, data, q[k]))
         Y = pin.computeJointTorqueRegressor(bmodel, bdata, q[k], v[k], a[k])
         tau_i = np.stack([Y[:, 10 * i : 10 * i + 10] @ pi_links[i] for i in range(links)])  # (links, nv)
         tau0 = tau_i.sum(axis=0) + armature * a[k]
@@ -231,9 +233,9 @@ def _gain_range(
             p = base.perturbed(1.0 + unc.mass_spread * c).with_payload(m)
             plants.append((p.model, p.model.createData()))
     for k in np.linspace(0, len(q) - 1, min(samples, len(q))).astype(int):
-        Mhat = _mass_matrix(laws.model, data, q[k])
+        Mhat = mass_matrix(laws.model, data, q[k])
         for model, pdata in plants:
-            gain = np.diag(np.linalg.solve(_mass_matrix(model, pdata, q[k]), Mhat))
+            gain = np.diag(np.linalg.solve(mass_matrix(model, pdata, q[k]), Mhat))
             lo, hi = np.minimum(lo, gain), np.maximum(hi, gain)
     return lo, hi
 

@@ -23,6 +23,7 @@ import pinocchio as pin
 
 from sensorless_ctrl.batch import BUILD_CACHE
 from sensorless_ctrl.design import DEFAULT_BANDWIDTHS_HZ
+from sensorless_ctrl.design.bound import mass_matrix
 from sensorless_ctrl.design.chattering import predict
 from sensorless_ctrl.design.core import Design, drive_model
 from sensorless_ctrl.engine.runs import simulate_compiled_batch
@@ -138,11 +139,8 @@ def run_gain(scenario: Scenario, t0_s: float, t1_s: float) -> np.ndarray:
     q = built.reference.sample(np.array([t])).q[0]
     plant, laws = built.plant.robot.with_payload(mass).model, built.controller.robot.model
 
-    def mass_matrix(model: pin.Model) -> np.ndarray:
-        M = np.asarray(pin.crba(model, model.createData(), q))
-        return np.asarray(np.triu(M) + np.triu(M, 1).T)
-
-    return np.asarray(np.diag(np.linalg.solve(mass_matrix(plant), mass_matrix(laws))))
+    Mp, Mhat = (mass_matrix(model, model.createData(), q) for model in (plant, laws))
+    return np.asarray(np.diag(np.linalg.solve(Mp, Mhat)))
 
 
 def _list(x: Any, nv: int) -> list[float]:
@@ -202,8 +200,7 @@ def measured_perturbation(
             model = plant.with_payload(m).model
             heavy[m] = (model, model.createData())
         pmodel, pdata = heavy[m]
-        M = pin.crba(laws.model, ldata, q[k])
-        M = np.triu(M) + np.triu(M, 1).T
+        M = mass_matrix(laws.model, ldata, q[k])
         diff = pin.rnea(laws.model, ldata, q[k], v[k], acc[k]) - pin.rnea(pmodel, pdata, q[k], v[k], acc[k])
         rho[k] = np.linalg.solve(M, diff + tau_d[k])
     rate = np.gradient(rho, h, axis=0)
