@@ -113,8 +113,11 @@ def test_the_bound_and_the_gains_move_with_the_uncertainty(circle):
     assert np.all(wide.bound.rate_max > narrow.bound.rate_max)
     assert np.all(wide.designed.b > narrow.designed.b) and np.all(wide.designed.a > narrow.designed.a)
     assert np.all(heavy.bound.rho_max > narrow.bound.rho_max) and np.all(heavy.bound.jump_max > narrow.bound.jump_max)
-    assert np.all(wide.designed_L > narrow.designed_L)  # L follows the continuous part: the mass errors
-    np.testing.assert_allclose(heavy.designed_L, narrow.designed_L)  # not the payload picked up later (a jump)
+    # L follows the continuous part of the bound (the mass errors), above its floor of 5 rad/s²
+    assert np.all(wide.acceleration > narrow.acceleration)
+    assert np.all(wide.designed_L >= narrow.designed_L) and np.any(wide.designed_L > narrow.designed_L)
+    assert np.all(narrow.designed_L >= 5.0)
+    np.testing.assert_allclose(heavy.acceleration, narrow.acceleration)  # not the payload picked up later (a jump)
     # the scenario's own gains: their margin falls as the bound grows
     assert np.all(wide.margins_given["moreno_osorio"] < narrow.margins_given["moreno_osorio"])
     with pytest.raises(InvalidParameterError, match="mass_spread"):

@@ -110,9 +110,15 @@ def design_gains(C: Any, margin: float = 2.0, kappa: float = KAPPA) -> StaGains:
 
 
 def margins(a: Any, b: Any, C: Any, gain_min: Any = 1.0, gain_max: Any = 1.0) -> dict[str, np.ndarray]:
-    """Per condition (:data:`CONDITIONS`), per joint: C* / C, the factor by which (a, b) meet (>1) or miss (<1) it."""
-    C = _positive("C", C)
-    return {
-        "moreno_osorio": moreno_osorio_tolerance(a, b) / C,
-        "levant": levant_tolerance(a, b, gain_min, gain_max) / C,
-    }
+    """Per condition (:data:`CONDITIONS`), per joint: C* / C, the factor by which (a, b) meet (>1) or miss (<1) it.
+
+    A joint with C = 0 (nothing perturbs it) meets either condition by any factor: inf.
+    """
+    C = np.atleast_1d(np.asarray(C, dtype=float))
+    if not np.all(np.isfinite(C)) or np.any(C < 0):
+        raise InvalidParameterError("C", C.tolist(), "finite values >= 0")
+    with np.errstate(divide="ignore"):
+        return {
+            "moreno_osorio": moreno_osorio_tolerance(a, b) / C,
+            "levant": levant_tolerance(a, b, gain_min, gain_max) / C,
+        }

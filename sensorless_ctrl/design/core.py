@@ -27,7 +27,13 @@ from sensorless_ctrl.design.conditions import CONDITIONS, StaGains, design_gains
 from sensorless_ctrl.errors import InvalidParameterError, ScenarioError
 from sensorless_ctrl.scenario import BuiltScenario, Scenario
 
-__all__ = ["Design", "design_scenario", "drive_model", "uncertainty_of"]
+#: The slope [rad/s³] a joint's gains are designed for when nothing perturbs it (its bound is 0).
+C_FLOOR = 1e-3
+#: The smallest designed L [rad/s²]: Table 2's smallest, for a joint whose reference and perturbation
+#: ask for less (a joint at rest: its differentiator must still follow the reaching phase).
+L_FLOOR = 5.0
+
+__all__ = ["C_FLOOR", "L_FLOOR", "Design", "design_scenario", "drive_model", "uncertainty_of"]
 
 
 @dataclass(frozen=True)
@@ -226,7 +232,8 @@ def design_scenario(
     t = np.arange(0.0, scenario.spec.duration_s + 0.5 * dt_s, dt_s)
     ref = built.reference.sample(t)
     bound = bound_along(laws, base, t, ref.q, ref.v, ref.a, unc, safety)
-    designed = design_gains(bound.rate_max, margin)
+    # A joint nothing perturbs (C = 0) meets the conditions with any gains: it gets those of C_FLOOR.
+    designed = design_gains(np.maximum(bound.rate_max, C_FLOOR), margin)
     c = given["c"]
     gmin, gmax = bound.gain_range
     # On the manifold q̈ = q̈d; ρ shows in q̈ until the integral term w has picked it up: from the start
@@ -234,7 +241,7 @@ def design_scenario(
     # differentiator re-converges in finite time after it), since L costs accuracy under noise as √(L ε) at
     # every instant: with the whole of ρ's bound in L, 3 of 12 runs of the gentle circle left their band.
     acc = np.abs(ref.a).max(axis=0) + bound.smooth_max
-    designed_L = acc.copy()
+    designed_L = np.maximum(acc, L_FLOOR)
     drives = drive_model(scenario, robot.nv)
     data = laws.model.createData()
     M = pin.crba(laws.model, data, ref.q[len(t) // 2])
