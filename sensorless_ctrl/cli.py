@@ -1161,13 +1161,16 @@ def _scan_text(scan: dict[str, Any]) -> str:
     """Per cell and joint, the prediction's error against the measurement (amplitude, frequency)."""
     import numpy as np
 
+    from sensorless_ctrl.design.measure import FLOOR_FACTOR
+
     floor = np.asarray(scan["floor"]["error_amplitude_rad"])
     ideal = np.asarray(scan["ideal_floor"]["error_amplitude_rad"])
     lines = [
         f"chattering (window {scan['window_s'][0]:g}-{scan['window_s'][1]:g} s, no measurement noise; on the ideal "
         f"drive: {', '.join(f'{x:.1e}' for x in ideal)} rad, with the scenario's noise: "
         f"{', '.join(f'{x:.1e}' for x in floor)} rad): prediction / measurement - 1, amplitude | frequency "
-        "('~': the measurement is within 3x the ideal drive's, the sampling's chattering, not the drive's)",
+        f"('~': the measurement is within {FLOOR_FACTOR:g}x the ideal drive's, the sampling's chattering, "
+        "not the drive's)",
     ]
     for c in scan["cells"]:
         pe, me = np.asarray(c["predicted_error_rad"]), np.asarray(c["measured_error_rad"])
