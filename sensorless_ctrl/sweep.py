@@ -1,6 +1,6 @@
 """Monte Carlo robustness sweeps: N runs of one or more scenarios with sampled parameters.
 
-Parameters are sampled by a Latin hypercube (``scipy.stats.qmc.LatinHypercube``, seeded),
+Parameters are sampled by a Latin hypercube (:func:`~sensorless_ctrl.stats.latin_hypercube`, SciPy's, seeded),
 which covers each varied range evenly with few runs; run i of every scenario uses the same
 sampled values and the same noise seed, so controllers are compared on identical cases.
 
@@ -44,6 +44,7 @@ from sensorless_ctrl.outputs import LOCK_FILE, lock_folder, remove_partial_files
 from sensorless_ctrl.plugins import load_plugins, loaded_plugins
 from sensorless_ctrl.progress import Progress, reporter
 from sensorless_ctrl.scenario import Scenario
+from sensorless_ctrl.stats import latin_hypercube
 
 __all__ = ["Variation", "check_scheduler", "parse_vary", "plan_sweep", "run_sweep", "summarize"]
 
@@ -159,9 +160,7 @@ def plan_sweep(
     if not isinstance(n, int) or n < 1:
         raise InvalidParameterError("n", n, "an integer >= 1")
     if variations:
-        from scipy.stats import qmc
-
-        unit = qmc.LatinHypercube(d=len(variations), seed=np.random.default_rng(seed)).random(n)
+        unit = latin_hypercube(n, len(variations), np.random.default_rng(seed))
         lows = np.array([v.low for v in variations])
         highs = np.array([v.high for v in variations])
         values = lows + unit * (highs - lows)

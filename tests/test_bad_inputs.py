@@ -450,7 +450,7 @@ def damaged(tmp_path_factory):
     import json
 
     folder = tmp_path_factory.mktemp("damaged")
-    assert main(["run", str(STA), "--out", str(folder / "run"), "--duration", "0.05", "--quiet"]) == 0
+    assert main(["run", str(STA), "--out", str(folder / "run"), "--duration", "0.05", "--quiet", "--no-figures"]) == 0
     good = folder / "run" / "result.npz"
     with np.load(good, allow_pickle=False) as z:
         data = dict(z)
@@ -472,7 +472,8 @@ def damaged(tmp_path_factory):
     other = f'duration_s = 0.05\n[robot]\nname = "{arm3}"\n[observer]\nname = "levant"\n'
     other += '[controller]\nname = "super_twisting"\n'
     (folder / "arm3.toml").write_text(other)
-    assert main(["run", str(folder / "arm3.toml"), "--out", str(folder / "arm3"), "--duration", "0.05", "--quiet"]) == 0
+    arm3_run = ["run", str(folder / "arm3.toml"), "--out", str(folder / "arm3"), "--duration", "0.05", "--quiet"]
+    assert main([*arm3_run, "--no-figures"]) == 0  # the fixture's runs are read, not looked at
     diverging = _edit(DO_TEXT, 'name = "velocity_sensor"', 'name = "levant"')
     diverging = _edit(diverging, "duration_s = 10.0", "duration_s = 0.3")
     (folder / "diverging.toml").write_text(diverging)  # DO-CTC's Kv = 900 on the differentiator diverges

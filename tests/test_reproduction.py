@@ -2,6 +2,7 @@
 
 import csv
 import json
+import math
 import re
 
 import numpy as np
@@ -11,7 +12,7 @@ from scipy.stats import binomtest
 
 from sensorless_ctrl.errors import InvalidParameterError, OutputExistsError
 from sensorless_ctrl.references.unwind import Unwinding, unwind_joint
-from sensorless_ctrl.stats import clopper_pearson_interval, wilson_interval
+from sensorless_ctrl.stats import clopper_pearson_interval, f_quantile, latin_hypercube, wilson_interval
 from sensorless_ctrl.study import PAPER_TABLE4, StudyConfig, base_scenario, run_study
 from sensorless_ctrl.study.claims import CLAIMS, PAPER_CLAIMS
 from tests.conftest import shared_output
@@ -95,6 +96,35 @@ def test_wilson_interval_against_scipy_and_clopper_pearson(k, n):
     assert lo <= k / n <= hi and cl <= k / n <= ch
     if n >= 100:
         assert abs(lo - cl) < 0.03 and abs(hi - ch) < 0.03
+
+
+@pytest.mark.parametrize(("n", "d", "seed"), [(1, 1, 0), (7, 3, 5), (64, 10, 42), (455, 10, 2024), (6, 1, 5)])
+def test_latin_hypercube_is_scipys_bit_for_bit(n, d, seed):
+    from scipy.stats import qmc
+
+    ours = latin_hypercube(n, d, np.random.default_rng(seed))
+    theirs = qmc.LatinHypercube(d=d, rng=np.random.default_rng(seed)).random(n)
+    legacy = qmc.LatinHypercube(d=d, seed=np.random.default_rng(seed)).random(n)  # as the sweeps called it
+    assert np.array_equal(theirs, legacy)
+    assert ours.shape == (n, d) and np.array_equal(ours, theirs)
+    strata = np.sort(np.floor(ours * n).astype(int), axis=0)  # one point in every stratum of every axis
+    assert np.array_equal(strata, np.tile(np.arange(n)[:, None], (1, d)))
+    with pytest.raises(InvalidParameterError):
+        latin_hypercube(0, d, np.random.default_rng(seed))
+
+
+@pytest.mark.parametrize(("q", "dfn", "dfd"), [(0.95, 2, 1), (0.95, 2, 3), (0.5, 3, 10), (0.99, 2, 200)])
+def test_f_quantile_and_the_normal_quantile_are_scipy_stats_bit_for_bit(q, dfn, dfd):
+    from scipy.stats import f, norm
+
+    assert f_quantile(q, dfn, dfd) == float(f.ppf(q, dfn, dfd))
+    z = float(norm.ppf(0.5 + q / 2))
+    p = 0.3
+    center = (p + z * z / 20) / (1 + z * z / 10)
+    half = z * math.sqrt(p * (1 - p) / 10 + z * z / 400) / (1 + z * z / 10)
+    assert wilson_interval(3, 10, q) == (center - half, center + half)
+    with pytest.raises(InvalidParameterError):
+        f_quantile(1.0, dfn, dfd)
 
 
 # --------------------------------------------------------------- end to end

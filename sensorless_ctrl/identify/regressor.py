@@ -23,7 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-import scipy.linalg
 
 from sensorless_ctrl.errors import InvalidParameterError
 from sensorless_ctrl.robot import Robot
@@ -193,6 +192,8 @@ def base_parameters(
         drive: Include the friction and armature parameters (else they are left out: columns
             of zeros, never identified).
     """
+    import scipy.linalg  # here: importing the package (the command line's start) needs no SciPy
+
     q, v, a = random_states(robot, samples, seed)
     Y = regressor(robot, q, v, a, coulomb_smoothing_rad_s=1.0)
     P = Y.shape[1]

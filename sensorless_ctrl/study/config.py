@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from sensorless_ctrl.stats import latin_hypercube
 from sensorless_ctrl.study.paper import DO, PATHS, STA
 from sensorless_ctrl.study.runner import base_scenario, case
 
@@ -193,9 +194,7 @@ def draw_conditions(
     step at 1–3 s; the offset scale log-uniform over ``scale_range`` (default 0.5–1.5 uniform) and
     the noise bound log-uniform over ``noise_range`` (default: the scenario's bound).
     """
-    from scipy.stats import qmc
-
-    unit = qmc.LatinHypercube(d=10, seed=np.random.default_rng(config.seed + salt)).random(n)
+    unit = latin_hypercube(n, 10, np.random.default_rng(config.seed + salt))
     seeds = np.random.SeedSequence(config.seed + salt).generate_state(n, dtype=np.uint32)
     out = []
     for i in range(n):

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from sensorless_ctrl.stats import f_quantile
 from sensorless_ctrl.study.paper import DO, PAPER_TABLE4, STA
 
 __all__ = ["PAPER_RATIO", "fit_identification", "interpolator"]
@@ -81,8 +82,6 @@ def on_grid(x: np.ndarray, y: np.ndarray, values: np.ndarray, fx: np.ndarray, fy
 
 def _fine_fit(x: np.ndarray, y: np.ndarray, log_r: np.ndarray, joints: Sequence[int]) -> dict[str, Any]:
     """The minimum of the interpolated loss on ``joints`` over a fine grid, and its confidence region."""
-    from scipy.stats import f as fisher
-
     fx = np.linspace(x[0], x[-1], FINE) if len(x) > 1 else np.asarray(x)
     fy = np.linspace(y[0], y[-1], FINE) if len(y) > 1 else np.asarray(y)
     fine = on_grid(x, y, log_r, fx, fy)  # (fx, fy, joint)
@@ -92,7 +91,7 @@ def _fine_fit(x: np.ndarray, y: np.ndarray, log_r: np.ndarray, joints: Sequence[
     n, p = len(joints), 2
     best = float(loss[i, k])
     if n > p:
-        factor = 1.0 + p / (n - p) * float(fisher.ppf(0.95, p, n - p))
+        factor = 1.0 + p / (n - p) * f_quantile(0.95, p, n - p)
         inside = loss <= best * factor + 1e-15
     else:  # as many unknowns as data: no residual to estimate the spread from
         factor = float("inf")
