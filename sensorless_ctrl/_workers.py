@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import importlib
 import multiprocessing as mp
 import os
 import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any
 
@@ -106,11 +107,20 @@ class WorkerPool:
     Args:
         workers: Number of processes (>= 1).
         initializer: Called in each worker after it is set up, with ``initargs``.
+        preload: Modules the workers will import, imported here first: forked workers then
+            share them instead of importing each its own copy (``scipy.interpolate``, which a
+            run's reference needs, takes 0.5 s to import).
     """
 
     def __init__(
-        self, workers: int, initializer: Callable[..., None] | None = None, initargs: tuple[Any, ...] = ()
+        self,
+        workers: int,
+        initializer: Callable[..., None] | None = None,
+        initargs: tuple[Any, ...] = (),
+        preload: Sequence[str] = (),
     ) -> None:
+        for name in preload:  # before the fork: the workers start at the first submit
+            importlib.import_module(name)
         ctx = context()
         self.executor = ProcessPoolExecutor(
             workers, mp_context=ctx, initializer=_init_worker, initargs=(os.getpid(), initializer, initargs)

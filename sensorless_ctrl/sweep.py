@@ -43,6 +43,7 @@ from sensorless_ctrl.metrics import PER_JOINT, Metrics
 from sensorless_ctrl.outputs import LOCK_FILE, lock_folder, remove_partial_files
 from sensorless_ctrl.plugins import load_plugins, loaded_plugins
 from sensorless_ctrl.progress import Progress, reporter
+from sensorless_ctrl.references.task import SPLINE_MODULE
 from sensorless_ctrl.scenario import Scenario
 from sensorless_ctrl.stats import latin_hypercube
 
@@ -514,7 +515,7 @@ def _run_local(
             for case, record in zip(batch, records):
                 store(case, record)
         return
-    with WorkerPool(n_workers) as pool:
+    with WorkerPool(n_workers, preload=(SPLINE_MODULE,)) as pool:
         _run_on(pool, batches, store, lanes, task)
 
 

@@ -353,3 +353,31 @@ def test_a_scheduler_address_that_is_not_a_dask_scheduler_is_refused_in_bounded_
         thread.join(2.0)
         server.close()
     assert time.monotonic() - start < 3.0 and exc.value.name == "scheduler"
+
+
+def _imported(name):
+    import sys
+
+    return name in sys.modules
+
+
+def test_a_pools_preloaded_modules_are_imported_before_its_workers_fork():
+    """Forked workers share what the parent imported before the fork (``preload``), instead of importing it each."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from sensorless_ctrl._workers import WorkerPool\n"
+        "from tests.test_sweep import _imported\n"
+        "name = 'xml.dom.minidom'\n"
+        "assert name not in sys.modules\n"
+        "with WorkerPool(1, preload=(name,)) as pool:\n"
+        "    assert name in sys.modules\n"
+        "    print(pool.submit(_imported, name).result())\n"
+        "with WorkerPool(1) as pool:\n"
+        "    print(pool.submit(_imported, 'xml.sax.handler').result())\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["True", "False"]  # preloaded: in the worker before its task; else not

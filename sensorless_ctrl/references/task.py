@@ -26,7 +26,12 @@ from sensorless_ctrl.references.paths import Path, TimeLaw, timed
 from sensorless_ctrl.references.unwind import Unwinding, unwind_joint
 from sensorless_ctrl.robot import Robot
 
-__all__ = ["Feasibility", "TaskSpaceReference"]
+__all__ = ["SPLINE_MODULE", "Feasibility", "TaskSpaceReference"]
+
+#: The module of the reference's spline, imported when a path is first built rather than with
+#: the package (0.5 s). The pools whose workers run scenarios import it before they fork them
+#: (``WorkerPool(preload=...)``), so that the workers share it.
+SPLINE_MODULE = "scipy.interpolate"
 
 
 @dataclass(frozen=True)
@@ -142,7 +147,7 @@ class TaskSpaceReference:
             right = [(1, np.zeros(self.robot.nv)), (2, np.zeros(self.robot.nv))]
         else:
             right = [(1, _one_sided(solution.theta, self.dt_ik_s, 1)), (2, _one_sided(solution.theta, self.dt_ik_s, 2))]
-        from scipy.interpolate import make_interp_spline  # 0.4 s to import: only where a path is built
+        from scipy.interpolate import make_interp_spline  # SPLINE_MODULE: only where a path is built
 
         spline = make_interp_spline(t, solution.theta, k=5, bc_type=(left, right))
         object.__setattr__(self, "solution", solution)

@@ -32,6 +32,7 @@ from sensorless_ctrl.engine.select import EngineFallbackWarning
 from sensorless_ctrl.errors import SensorlessCtrlError
 from sensorless_ctrl.outputs import atomic_file, commit_output, prepare_output, write_text_atomic
 from sensorless_ctrl.progress import Progress, reporter
+from sensorless_ctrl.references.task import SPLINE_MODULE
 from sensorless_ctrl.robot import load_robot
 from sensorless_ctrl.scenario import Scenario
 from sensorless_ctrl.simulate import SimulationResult, json_default
@@ -290,7 +291,7 @@ def run_cases(
     fractions = [0.0 if r is None else 1.0 for r in out]
     if todo:
         queue = context().Queue()
-        with WorkerPool(n_workers, _init_worker, (queue,)) as pool:
+        with WorkerPool(n_workers, _init_worker, (queue,), preload=(SPLINE_MODULE,)) as pool:
             futures = {pool.submit(_execute, i, cases[i], str(runs_dir), full_histories): i for i in todo}
             pending = set(futures)
             while pending:

@@ -28,6 +28,7 @@ from sensorless_ctrl._workers import WorkerPool
 from sensorless_ctrl.batch import Member, RecordStore, execute
 from sensorless_ctrl.cluster import DaskPool
 from sensorless_ctrl.errors import SensorlessCtrlError
+from sensorless_ctrl.references.task import SPLINE_MODULE
 from sensorless_ctrl.scenario import PAPER_SCENARIO_DIR, Scenario, load_scenario
 from sensorless_ctrl.study.paper import DO, DO_LEVANT, STA
 
@@ -291,7 +292,7 @@ class Runner:
             self.pool = DaskPool(self.scheduler)
             self.workers = self.pool.workers
         elif self.workers > 1:
-            self.pool = WorkerPool(self.workers)
+            self.pool = WorkerPool(self.workers, preload=(SPLINE_MODULE,))
         return self
 
     def __exit__(self, *exc: object) -> None:
