@@ -29,13 +29,12 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="re
 
 CLI = [sys.executable, "-m", "sensorless_ctrl.cli"]
 # --no-figures: what is compared after a resume is the tables, metrics and runs (the figures of a
-# whole benchmark are tested in test_cli).
+# whole benchmark are tested in test_cli). The bench's own runs are compiled, as by default: the
+# study before them is most of its time, where the random signals land.
 BENCH = [
     "bench",
     "--duration",
     "0.5",
-    "--engine",
-    "python",
     "--no-figures",
     "--quiet",
     "--workers",
