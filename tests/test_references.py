@@ -5,7 +5,7 @@ import pytest
 
 from sensorless_ctrl.errors import InvalidParameterError, InverseKinematicsError
 from sensorless_ctrl.references.defaults import make_reference
-from sensorless_ctrl.references.ik import IKOptions
+from sensorless_ctrl.references.ik import IKOptions, solve_path_ik_cached
 from sensorless_ctrl.references.paths import Circle, CustomPath, Rose, Segment, TimeLaw, timed
 from sensorless_ctrl.references.task import TaskSpaceReference
 from sensorless_ctrl.robot import load_robot
@@ -213,7 +213,7 @@ def test_a_reference_built_again_reads_its_ik_from_the_cache_bit_for_bit(tmp_pat
     def refuse(*args, **kwargs):
         raise AssertionError("solved again")
 
-    monkeypatch.setattr(ik_mod, "solve_path_ik", refuse)
+    monkeypatch.setattr(ik_mod, "_solve", refuse)
     again = make_reference(robot, "circle", duration_s=1.0)
     for name in ("t_s", "theta", "residual_m", "axis_error_rad", "iterations", "locked"):
         assert np.array_equal(getattr(first.solution, name), getattr(again.solution, name)), name
@@ -227,3 +227,41 @@ def test_a_reference_built_again_reads_its_ik_from_the_cache_bit_for_bit(tmp_pat
     monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path))
     third = make_reference(robot, "circle", duration_s=1.0)
     assert np.array_equal(third.solution.theta, first.solution.theta)
+
+
+def test_a_stored_ik_serves_a_shorter_run_of_its_path_and_is_continued_for_a_longer_one(tmp_path, monkeypatch):
+    """Each sample is solved from the one before it: a stored solution's first samples are a shorter run's.
+
+    Compared bit for bit with the path solved whole, without the cache; a path that starts at the
+    same sample and then differs is solved on its own.
+    """
+    import sensorless_ctrl.references.ik as ik_mod
+
+    monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path))
+    robot = load_robot("catalyst5")
+    t = np.arange(300) * 2e-3
+    p = np.stack([0.36 - 0.03 * (1 - np.cos(2 * t)), 0.03 * np.sin(2 * t), 0.5 - 0.01 * t], axis=1)
+    bent = p.copy()
+    bent[120:, 2] -= 0.01  # the same start, another path after it
+    whole = {n: ik_mod.solve_path_ik(robot, t[:n], p[:n]) for n in (50, 200, 300)}
+    whole_bent = ik_mod.solve_path_ik(robot, t[:150], bent[:150])
+    calls = []
+    solve = ik_mod._solve
+
+    def counted(*args):
+        calls.append(0 if args[-1] is None else len(args[-1].t_s))  # the samples continued from
+        return solve(*args)
+
+    def same(a, b):
+        return all(np.array_equal(getattr(a, f), getattr(b, f)) for f in ik_mod._IK_FIELDS)
+
+    monkeypatch.setattr(ik_mod, "_solve", counted)
+    mid = solve_path_ik_cached(robot, t[:200], p[:200])
+    assert calls == [0] and same(mid, whole[200])
+    short = solve_path_ik_cached(robot, t[:50], p[:50])  # served by the first 50 samples: not solved
+    assert calls == [0] and same(short, whole[50]) and len(short.t_s) == 50
+    long = solve_path_ik_cached(robot, t, p)  # continued from the stored 200
+    assert calls == [0, 200] and same(long, whole[300])
+    other = solve_path_ik_cached(robot, t[:150], bent[:150])
+    assert calls[-1] == 0 and same(other, whole_bent)
+    assert len(list((tmp_path / "ik").glob("*.npz"))) == 3

@@ -25,9 +25,10 @@ so that θ̇ is the joint velocity v.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -295,7 +296,24 @@ def solve_path_ik(
     Raises:
         InverseKinematicsError: A sample cannot be reached inside the limits, or the solution jumps.
     """
-    options = options or IKOptions()
+    return _solve(robot, t_s, positions, options or IKOptions(), theta_init, postures, progress, None)
+
+
+def _solve(
+    robot: Robot,
+    t_s: np.ndarray,
+    positions: np.ndarray,
+    options: IKOptions,
+    theta_init: np.ndarray | None,
+    postures: np.ndarray | None,
+    progress: Callable[[float], None] | None,
+    done: IKSolution | None,
+) -> IKSolution:
+    """:func:`solve_path_ik`; ``done``: the solution of the first samples (the same inputs), continued.
+
+    Each sample is solved from the one before it alone, so that continuing a solved prefix gives
+    the same numbers, bit for bit, as solving the whole path.
+    """
     data = robot.model.createData()
     nv = robot.nv
     lo, hi = _bounds(robot, options)
@@ -320,8 +338,14 @@ def solve_path_ik(
     iterations = np.zeros(n, dtype=int)
     locked_all = np.zeros((n, nv), dtype=bool)
 
+    first = 0
+    if done is not None and len(done.t_s):
+        first = len(done.t_s)
+        out[:first], residual[:first], axis_err[:first] = done.theta, done.residual_m, done.axis_error_rad
+        iterations[:first], locked_all[:first] = done.iterations, done.locked
+        theta = np.array(done.theta[-1], dtype=float)
     every = max(1, n // 100)
-    for k in range(n):
+    for k in range(first, n):
         if progress is not None and k % every == 0:
             progress(k / n)
         target = positions[k]
@@ -353,13 +377,18 @@ def solve_path_ik(
 
 
 #: Bump when the IK's results change, so that stored solutions of an older IK are not read.
-_IK_CACHE_VERSION = "1"
+_IK_CACHE_VERSION = "2"
 
 
 def _ik_key(
     robot: Robot, t_s: np.ndarray, positions: np.ndarray, options: IKOptions, postures: np.ndarray | None
 ) -> str:
-    """Everything the path IK's result depends on, hashed: the kinematics, limits, samples and options."""
+    """What the path IK's result depends on, hashed: the kinematics, limits and options, and the first sample.
+
+    The samples after the first are not hashed: solutions of one path over different durations
+    share the key, and a stored one serves every shorter request whose samples it begins with
+    (checked sample for sample on reading, :func:`solve_path_ik_cached`).
+    """
     import hashlib
 
     model = robot.model
@@ -375,8 +404,8 @@ def _ik_key(
     arrays = [np.asarray(model.jointPlacements[j].homogeneous) for j in range(model.njoints)]
     arrays += [np.asarray(model.frames[robot.tool_frame_id].placement.homogeneous)]
     arrays += [robot.lower, robot.upper, robot.velocity_limit, robot.acceleration_limit, np.asarray(robot.q_rest)]
-    arrays += [np.asarray(t_s, dtype=float), np.asarray(positions, dtype=float)]
-    arrays += [np.zeros(0) if postures is None else np.asarray(postures, dtype=float)]
+    arrays += [np.asarray(t_s, dtype=float)[:1], np.asarray(positions, dtype=float)[:1]]
+    arrays += [np.zeros(0) if postures is None else np.asarray(postures, dtype=float)[:1]]
     for a in arrays:
         a = np.ascontiguousarray(a, dtype=float)
         h.update(repr(a.shape).encode())
@@ -403,34 +432,69 @@ def solve_path_ik_cached(
 
     The IK is deterministic, so a stored solution is the one the solver would return: every process
     that builds the same reference (each worker of a study, each command) solves it once per machine.
-    A cache that cannot be read or written is skipped; an IK that fails is not stored.
+    And each sample is solved from the one before it alone, so a stored solution of a longer run of
+    the same path (the same samples, bit for bit, as far as this one goes) serves this one by its
+    first samples, and one of a shorter run is continued rather than solved again. A cache that
+    cannot be read or written is skipped; an IK that fails is not stored.
     """
     import os
     import tempfile
-    import zipfile
 
     options = options or IKOptions()
-    file = ik_cache_dir() / f"{_ik_key(robot, t_s, positions, options, postures)}.npz"
-    try:
-        with np.load(file) as z:
-            found = IKSolution(*(np.array(z[name]) for name in _IK_FIELDS))
-        if progress is not None:
-            progress(1.0)
-        return found
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):  # none yet, or damaged: solve it
-        pass
-    solution = solve_path_ik(robot, t_s, positions, options, postures=postures, progress=progress)
+    t_s, positions = np.asarray(t_s, dtype=float), np.asarray(positions, dtype=float)
+    postures = None if postures is None else np.asarray(postures, dtype=float)
+    n = len(t_s)
+    key = _ik_key(robot, t_s, positions, options, postures)
+    folder = ik_cache_dir()
+    prefix: IKSolution | None = None
+    for length, stored in _stored_solutions(folder, key):
+        m = min(length, n)
+        same = np.array_equal(stored["t_s"][:m], t_s[:m]) and np.array_equal(stored["positions"][:m], positions[:m])
+        if same and postures is not None:
+            same = "postures" in stored and np.array_equal(stored["postures"][:m], postures[:m])
+        if not same:
+            continue  # another path with the same first sample
+        solution = IKSolution(*(np.array(stored[name][:m]) for name in _IK_FIELDS))
+        if length >= n:
+            if progress is not None:
+                progress(1.0)
+            return solution
+        prefix = solution  # the longest shorter one (they come shortest first)
+    solution = _solve(robot, t_s, positions, options, None, postures, progress, prefix)
     tmp = None
     try:
-        file.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=file.parent, suffix=".part.npz")
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".part.npz")
+        arrays: dict[str, Any] = {name: getattr(solution, name) for name in _IK_FIELDS}
+        arrays["positions"] = positions  # the inputs, to check a later request against sample for sample
+        if postures is not None:
+            arrays["postures"] = postures
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **{name: getattr(solution, name) for name in _IK_FIELDS})
-        os.replace(tmp, file)
+            np.savez(fh, **arrays)
+        os.replace(tmp, folder / f"{key}-{n:09d}.npz")
     except OSError:  # a read-only or full disk: the solution is still returned
         if tmp is not None:
             Path(tmp).unlink(missing_ok=True)
     return solution
+
+
+def _stored_solutions(folder: Path, key: str) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+    """The readable solutions stored under ``key``, shortest first: (samples, arrays)."""
+    import zipfile
+
+    found = []
+    for file in folder.glob(f"{key}-*.npz"):
+        tail = file.stem.rsplit("-", 1)[1]
+        if tail.isdigit():
+            found.append((int(tail), file))
+    for length, file in sorted(found):
+        try:
+            with np.load(file) as z:
+                arrays = {name: np.array(z[name]) for name in z.files}
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):  # damaged, or removed meanwhile
+            continue
+        if all(name in arrays for name in (*_IK_FIELDS, "positions")) and len(arrays["t_s"]) == length:
+            yield length, arrays
 
 
 _IK_FIELDS = ("t_s", "theta", "residual_m", "axis_error_rad", "iterations", "locked")
