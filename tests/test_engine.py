@@ -1,5 +1,7 @@
 """The compiled engine against the Python engine, and its cache."""
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -270,3 +272,27 @@ def test_a_new_law_on_a_compiled_plant_compiles_only_its_own_part(tmp_path, monk
     x_one, y_one = whole(x0, U)
     assert np.array_equal(x_split, x_one) and np.array_equal(y_split, y_one)
     assert np.abs(y_one[:, layout["y.tau"][0], :]).max() > 0
+
+
+@pytest.mark.skipif(not (shutil.which("gcc") and shutil.which("clang")), reason="compares the builds of GCC and Clang")
+def test_the_engine_prefers_clang_keys_its_library_by_the_compiler_and_gcc_gives_the_same_bits(tmp_path, monkeypatch):
+    """Clang is preferred for speed (docs/scaling.md); the numbers must not depend on which compiler built them."""
+    from sensorless_ctrl.native.plant_part import build_signature, engine_compiler
+
+    scenario = paper("gentle_circle_super_twisting.toml", duration_s=0.05)
+    monkeypatch.delenv("CC", raising=False)
+    assert engine_compiler() == shutil.which("clang")
+    runs = {}
+    for cc in ("clang", "gcc"):
+        monkeypatch.setenv("CC", cc)
+        monkeypatch.setenv("SENSORLESS_CTRL_CACHE", str(tmp_path / cc))
+        assert engine_compiler() == shutil.which(cc)
+        b = scenario.build()
+        d = scenario.data
+        runs[cc] = simulate_compiled(
+            b.plant, b.observer, b.controller, b.reference, d["duration_s"], h_s=d["h_s"], Ts_s=d["Ts_s"], q0=b.q0
+        )
+        runs[cc + "-key"] = build_signature(1)["compiler"]
+    assert "clang" in runs["clang-key"] and "gcc" in runs["gcc-key"]  # another compiler, another library
+    for name in ("q", "v", "tau", "q_hat", "v_hat"):
+        assert np.array_equal(getattr(runs["clang"], name), getattr(runs["gcc"], name)), name

@@ -101,10 +101,10 @@ def npyrandom_library() -> str | None:
 
     import numpy as np
 
-    from sensorless_ctrl.symbolic.export import c_compiler
+    from sensorless_ctrl.native.plant_part import engine_compiler
 
     path = os.path.join(os.path.dirname(np.random.__file__), "lib", "libnpyrandom.a")
-    cc = c_compiler()
+    cc = engine_compiler()  # the compiler that links it into the rollouts
     if not os.path.isfile(path) or cc is None:
         return None
     probe = "typedef struct bitgen bitgen_t; double random_standard_normal(bitgen_t*);\n"

@@ -12,10 +12,12 @@ need and imports neither engine.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import os
 import shutil
+import subprocess
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -30,13 +32,16 @@ from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.robot import Robot, fingerprint
 
 __all__ = [
+    "ENGINE_COMPILERS",
     "ENGINE_VERSION",
     "build_plant_part",
     "build_signature",
     "cache_dir",
     "code_signature",
     "compile_and_link",
+    "compiler_signature",
     "cpu_signature",
+    "engine_compiler",
     "exclusive",
     "model_signature",
     "plant_key",
@@ -203,14 +208,49 @@ def _globals_read(func: Any, seen: set[int] | None = None) -> str:
 
 
 def build_signature(lanes: int) -> dict[str, Any]:
-    """What every library of ``lanes`` lanes is built with: this code's version, CasADi, the CPU and the flags."""
+    """What every library of ``lanes`` lanes is built with: the code's version, CasADi, CPU, compiler and flags."""
     return {
         "version": ENGINE_VERSION,
         "casadi": getattr(ca, "__version__", ""),  # (not in casadi's type stubs)
         "lanes": lanes,
         "cpu": cpu_signature(),
+        "compiler": compiler_signature(engine_compiler()),
         "flags": _flags(lanes),
     }
+
+
+#: The compilers the compiled engine builds with when ``$CC`` is not set, the first found on the
+#: PATH. Clang's build of the generated rollout ran 25-35 % faster at 8 lanes, and its cold build
+#: about 20 % sooner, than GCC's on these machines (``benchmarks/bench_compile.py`` run with
+#: ``CC=clang`` and ``CC=gcc``), with the same numbers bit for bit: the arithmetic is IEEE's with
+#: no contraction (``-ffp-contract=off``) in both, and the quick study's 535 records and its
+#: outputs were identical. Exported code and the deployed package keep ``$CC`` or ``cc``.
+ENGINE_COMPILERS = ("clang", "cc")
+
+
+def engine_compiler() -> str | None:
+    """The compiled engine's C compiler: ``$CC`` when set, else the first of :data:`ENGINE_COMPILERS` found."""
+    from sensorless_ctrl.symbolic.export import c_compiler
+
+    if os.environ.get("CC"):
+        return c_compiler()
+    for name in ENGINE_COMPILERS:
+        found = shutil.which(name)
+        if found:
+            return found
+    return None
+
+
+@functools.lru_cache(maxsize=8)
+def compiler_signature(cc: str | None) -> str:
+    """The compiler in a library's key: its path and the first line of its ``--version``."""
+    if cc is None:
+        return ""
+    try:
+        done = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return cc
+    return f"{cc} {done.stdout.strip().splitlines()[0] if done.stdout.strip() else ''}"
 
 
 def signature_hash(sig: dict[str, Any]) -> str:
@@ -259,9 +299,10 @@ def compile_and_link(
         what = f"the rollout of {name} and its plant" if plant_files else f"the rollout of {name}"
     try:
         with compiling(what):
-            objects = compile_objects([*files, *plant_files], flags)
+            cc = engine_compiler()
+            objects = compile_objects([*files, *plant_files], flags, cc=cc)
             archives = [Path(npyrandom)] if npyrandom else []
-            link_objects([*objects, *(stored or []), *archives], library, flags)
+            link_objects([*objects, *(stored or []), *archives], library, flags, cc=cc)
     except MissingDependencyError:
         raise
     except (SensorlessCtrlError, OSError) as exc:  # e.g. a compiler without GCC's vector extensions

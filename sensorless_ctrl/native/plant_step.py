@@ -82,13 +82,13 @@ def use_c_plant(plant_step: str, n_steps: int) -> bool:
     Raises:
         InvalidParameterError: ``plant_step`` is not one of :data:`PLANT_STEPS`.
     """
-    from sensorless_ctrl.symbolic.export import c_compiler
+    from sensorless_ctrl.native.plant_part import engine_compiler
 
     if plant_step not in PLANT_STEPS:
         raise InvalidParameterError("plant_step", plant_step, " or ".join(map(repr, PLANT_STEPS)))
     if plant_step == "numpy":
         return False
-    return plant_step == "c" or (n_steps >= MIN_STEPS and c_compiler() is not None)
+    return plant_step == "c" or (n_steps >= MIN_STEPS and engine_compiler() is not None)
 
 
 class PlantStepper:

@@ -132,14 +132,18 @@ def _compiler() -> str:
     return cc
 
 
-def compile_objects(c_files: list[Path], optimize: tuple[str, ...] = ("-O2",), jobs: int = 0) -> list[Path]:
+def compile_objects(
+    c_files: list[Path], optimize: tuple[str, ...] = ("-O2",), jobs: int = 0, cc: str | None = None
+) -> list[Path]:
     """Compile C translation units into object files beside them (``name.o``), ``jobs`` at once (0: one per core).
+
+    ``cc``: the compiler (default :func:`c_compiler`).
 
     Raises:
         MissingDependencyError: No C compiler.
         SensorlessCtrlError: The compiler failed (no compiler is left running, nor a partial object).
     """
-    cc = _compiler()
+    cc = cc or _compiler()
     jobs = jobs or max(1, min(len(c_files), os.cpu_count() or 1))
     objects = [f.with_suffix(".o") for f in c_files]
     pending = list(zip(c_files, objects))
@@ -165,14 +169,16 @@ def compile_objects(c_files: list[Path], optimize: tuple[str, ...] = ("-O2",), j
     return objects
 
 
-def link_objects(objects: list[Path], library: Path, optimize: tuple[str, ...] = ("-O2",)) -> Path:
-    """Link object files into one shared library.
+def link_objects(
+    objects: list[Path], library: Path, optimize: tuple[str, ...] = ("-O2",), cc: str | None = None
+) -> Path:
+    """Link object files into one shared library (``cc``: the compiler, default :func:`c_compiler`).
 
     Raises:
         MissingDependencyError: No C compiler.
         SensorlessCtrlError: The linker failed.
     """
-    cmd = [_compiler(), *optimize, "-shared", *map(str, objects), "-o", str(library), "-lm"]
+    cmd = [cc or _compiler(), *optimize, "-shared", *map(str, objects), "-o", str(library), "-lm"]
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         raise SensorlessCtrlError(f"linking {library} failed: {done.stderr.strip()[:2000]}")
