@@ -277,7 +277,8 @@ def test_a_new_law_on_a_compiled_plant_compiles_only_its_own_part(tmp_path, monk
 @pytest.mark.skipif(not (shutil.which("gcc") and shutil.which("clang")), reason="compares the builds of GCC and Clang")
 def test_the_engine_prefers_clang_keys_its_library_by_the_compiler_and_gcc_gives_the_same_bits(tmp_path, monkeypatch):
     """Clang is preferred for speed (docs/scaling.md); the numbers must not depend on which compiler built them."""
-    from sensorless_ctrl.native.plant_part import build_signature, engine_compiler
+    from sensorless_ctrl.native.batched_c import engine_compiler
+    from sensorless_ctrl.native.plant_part import build_signature
 
     scenario = paper("gentle_circle_super_twisting.toml", duration_s=0.05)
     monkeypatch.delenv("CC", raising=False)

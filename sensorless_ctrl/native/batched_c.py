@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 import os
 import re
+import shutil
 import subprocess
 from collections.abc import Sequence
 
@@ -30,6 +31,7 @@ from sensorless_ctrl.errors import InvalidParameterError, NotCompilableError
 __all__ = [
     "ACC_SLOTS",
     "COMPILE_FLAGS",
+    "ENGINE_COMPILERS",
     "MAX_BANDS",
     "MAX_SWITCHES",
     "MAX_TERMS",
@@ -42,6 +44,8 @@ __all__ = [
     "SUPPORTED_OPERATIONS",
     "acc_offsets",
     "compile_flags",
+    "compiler_signature",
+    "engine_compiler",
     "engine_sources",
     "generate",
     "generate_units",
@@ -87,6 +91,40 @@ def compile_flags(lanes: int | None = None) -> tuple[str, ...]:
     return flags
 
 
+#: The compilers the compiled engine builds with when ``$CC`` is not set, the first found on the
+#: PATH. Clang's build of the generated rollout ran 25-35 % faster at 8 lanes, and its cold build
+#: about 20 % sooner, than GCC's on these machines (``benchmarks/bench_compile.py`` run with
+#: ``CC=clang`` and ``CC=gcc``), with the same numbers bit for bit: the arithmetic is IEEE's with
+#: no contraction (``-ffp-contract=off``) in both, and the quick study's 535 records and its
+#: outputs were identical. Exported code and the deployed package keep ``$CC`` or ``cc``.
+ENGINE_COMPILERS = ("clang", "cc")
+
+
+def engine_compiler() -> str | None:
+    """The compiled engine's C compiler: ``$CC`` when set, else the first of :data:`ENGINE_COMPILERS` found."""
+    from sensorless_ctrl.symbolic.export import c_compiler
+
+    if os.environ.get("CC"):
+        return c_compiler()
+    for name in ENGINE_COMPILERS:
+        found = shutil.which(name)
+        if found:
+            return found
+    return None
+
+
+@functools.lru_cache(maxsize=8)
+def compiler_signature(cc: str | None) -> str:
+    """The compiler in a library's key: its path and the first line of its ``--version``."""
+    if cc is None:
+        return ""
+    try:
+        done = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return cc
+    return f"{cc} {done.stdout.strip().splitlines()[0] if done.stdout.strip() else ''}"
+
+
 @functools.lru_cache(maxsize=1)
 def npyrandom_library() -> str | None:
     """The path of numpy's static library of its distributions (``numpy/random/lib/libnpyrandom.a``), or None.
@@ -100,8 +138,6 @@ def npyrandom_library() -> str | None:
     import tempfile
 
     import numpy as np
-
-    from sensorless_ctrl.native.plant_part import engine_compiler
 
     path = os.path.join(os.path.dirname(np.random.__file__), "lib", "libnpyrandom.a")
     cc = engine_compiler()  # the compiler that links it into the rollouts

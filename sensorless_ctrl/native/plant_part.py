@@ -12,12 +12,10 @@ need and imports neither engine.
 from __future__ import annotations
 
 import contextlib
-import functools
 import hashlib
 import json
 import os
 import shutil
-import subprocess
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -32,16 +30,13 @@ from sensorless_ctrl.plant import Plant
 from sensorless_ctrl.robot import Robot, fingerprint
 
 __all__ = [
-    "ENGINE_COMPILERS",
     "ENGINE_VERSION",
     "build_plant_part",
     "build_signature",
     "cache_dir",
     "code_signature",
     "compile_and_link",
-    "compiler_signature",
     "cpu_signature",
-    "engine_compiler",
     "exclusive",
     "model_signature",
     "plant_key",
@@ -86,6 +81,12 @@ def cpu_signature() -> str:
     except OSError:
         pass
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _compiler_signature() -> str:
+    from sensorless_ctrl.native.batched_c import compiler_signature, engine_compiler
+
+    return compiler_signature(engine_compiler())
 
 
 def _flags(lanes: int) -> list[str]:
@@ -214,43 +215,9 @@ def build_signature(lanes: int) -> dict[str, Any]:
         "casadi": getattr(ca, "__version__", ""),  # (not in casadi's type stubs)
         "lanes": lanes,
         "cpu": cpu_signature(),
-        "compiler": compiler_signature(engine_compiler()),
+        "compiler": _compiler_signature(),
         "flags": _flags(lanes),
     }
-
-
-#: The compilers the compiled engine builds with when ``$CC`` is not set, the first found on the
-#: PATH. Clang's build of the generated rollout ran 25-35 % faster at 8 lanes, and its cold build
-#: about 20 % sooner, than GCC's on these machines (``benchmarks/bench_compile.py`` run with
-#: ``CC=clang`` and ``CC=gcc``), with the same numbers bit for bit: the arithmetic is IEEE's with
-#: no contraction (``-ffp-contract=off``) in both, and the quick study's 535 records and its
-#: outputs were identical. Exported code and the deployed package keep ``$CC`` or ``cc``.
-ENGINE_COMPILERS = ("clang", "cc")
-
-
-def engine_compiler() -> str | None:
-    """The compiled engine's C compiler: ``$CC`` when set, else the first of :data:`ENGINE_COMPILERS` found."""
-    from sensorless_ctrl.symbolic.export import c_compiler
-
-    if os.environ.get("CC"):
-        return c_compiler()
-    for name in ENGINE_COMPILERS:
-        found = shutil.which(name)
-        if found:
-            return found
-    return None
-
-
-@functools.lru_cache(maxsize=8)
-def compiler_signature(cc: str | None) -> str:
-    """The compiler in a library's key: its path and the first line of its ``--version``."""
-    if cc is None:
-        return ""
-    try:
-        done = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30, check=False)
-    except (OSError, subprocess.SubprocessError):
-        return cc
-    return f"{cc} {done.stdout.strip().splitlines()[0] if done.stdout.strip() else ''}"
 
 
 def signature_hash(sig: dict[str, Any]) -> str:
@@ -289,6 +256,7 @@ def compile_and_link(
     npyrandom: str | None,
 ) -> None:
     """Compile the law's units (and the plant's, when not stored) side by side, and link them."""
+    from sensorless_ctrl.native.batched_c import engine_compiler
     from sensorless_ctrl.progress import compiling
     from sensorless_ctrl.symbolic.export import compile_objects, link_objects
 

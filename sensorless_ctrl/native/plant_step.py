@@ -82,7 +82,7 @@ def use_c_plant(plant_step: str, n_steps: int) -> bool:
     Raises:
         InvalidParameterError: ``plant_step`` is not one of :data:`PLANT_STEPS`.
     """
-    from sensorless_ctrl.native.plant_part import engine_compiler
+    from sensorless_ctrl.native.batched_c import engine_compiler
 
     if plant_step not in PLANT_STEPS:
         raise InvalidParameterError("plant_step", plant_step, " or ".join(map(repr, PLANT_STEPS)))
