@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -378,6 +379,7 @@ def test_a_pools_preloaded_modules_are_imported_before_its_workers_fork():
         "with WorkerPool(1) as pool:\n"
         "    print(pool.submit(_imported, 'xml.sax.handler').result())\n"
     )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    root = Path(__file__).resolve().parents[1]  # where ``tests`` imports from
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=root)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["True", "False"]  # preloaded: in the worker before its task; else not
